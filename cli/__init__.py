@@ -1,0 +1,1 @@
+"""Command-line interface (``warpgs`` console script)."""

@@ -1,0 +1,1 @@
+"""Dataset loaders, scene generation, COLMAP and EXR tools (later issues)."""

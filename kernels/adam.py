@@ -1,0 +1,116 @@
+"""Adam on flat float32 arrays, and the row bookkeeping (gather, zero, flags) that densification needs.
+
+**Step** (``torch.optim.Adam``'s non-capturable single-tensor form; ``t`` the group's step count after the
+increment, bias corrections ``bc1 = 1 - b1^t``, ``bc2 = 1 - b2^t`` computed on the host in float64)::
+
+    m <- b1 m + (1 - b1) g
+    v <- b2 v + (1 - b2) g^2
+    p <- p - (lr / bc1) m / (sqrt(v) / sqrt(bc2) + eps)          only if update_params != 0
+
+``1 - b1`` and ``1 - b2`` are passed in (rounded from float64) rather than formed in float32, where
+``1 - 0.999f`` is off by 1.3e-5 relative. ``update_params = 0`` advances the moments and leaves ``p``: torch's
+Adam with ``lr = 0`` (the host also advances ``t``).
+
+**Rows.** A per-Gaussian parameter of ``n`` rows is handled as a flat array of ``n * row`` floats, row ``r``
+at ``[r * row, (r + 1) * row)``. :func:`mask_to_flags` turns any bool/uint8/int8/int32 mask into int32 0/1 flags;
+with their exclusive scan ``offsets``, :func:`scatter_kept_rows` writes the kept row indices in order, and
+:func:`gather_rows3` copies those rows of (param, m, v). :func:`zero_rows` / :func:`zero_rows_flagged` clear the
+moments of a row subset.
+"""
+
+from typing import Any
+
+import warp as wp
+
+
+@wp.kernel(enable_backward=False)
+def adam_step(
+    param: wp.array(dtype=float),
+    grad: wp.array(dtype=float),
+    m: wp.array(dtype=float),
+    v: wp.array(dtype=float),
+    beta1: float,
+    one_minus_beta1: float,
+    beta2: float,
+    one_minus_beta2: float,
+    step_size: float,  # lr / (1 - beta1^t)
+    sqrt_bc2: float,  # sqrt(1 - beta2^t)
+    eps: float,
+    update_params: int,
+):
+    i = wp.tid()
+    g = grad[i]
+    mi = beta1 * m[i] + one_minus_beta1 * g
+    vi = beta2 * v[i] + one_minus_beta2 * g * g
+    m[i] = mi
+    v[i] = vi
+    if update_params != 0:
+        param[i] = param[i] - step_size * mi / (wp.sqrt(vi) / sqrt_bc2 + eps)
+
+
+@wp.kernel(enable_backward=False)
+def mask_to_flags(mask: wp.array(dtype=Any), flags: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    if mask[i]:
+        flags[i] = 1
+    else:
+        flags[i] = 0
+
+
+for _t in (wp.bool, wp.uint8, wp.int8, wp.int32):
+    wp.overload(mask_to_flags, {"mask": wp.array(dtype=_t), "flags": wp.array(dtype=wp.int32)})
+
+
+@wp.kernel(enable_backward=False)
+def count_flags(flags: wp.array(dtype=wp.int32), offsets: wp.array(dtype=wp.int32), total: wp.array(dtype=wp.int32)):
+    """dim=1: total[0] = offsets[n-1] + flags[n-1] (the number of set flags, from the exclusive scan)."""
+    n = flags.shape[0]
+    if n == 0:
+        total[0] = 0
+    else:
+        total[0] = offsets[n - 1] + flags[n - 1]
+
+
+@wp.kernel(enable_backward=False)
+def scatter_kept_rows(flags: wp.array(dtype=wp.int32), offsets: wp.array(dtype=wp.int32),
+                      kept: wp.array(dtype=wp.int32)):  # fmt: skip
+    i = wp.tid()
+    if flags[i] != 0:
+        kept[offsets[i]] = i
+
+
+@wp.kernel(enable_backward=False)
+def gather_rows3(
+    rows: wp.array(dtype=wp.int32),  # [n_out] source row of each output row
+    row: int,  # floats per row
+    src0: wp.array(dtype=float),
+    src1: wp.array(dtype=float),
+    src2: wp.array(dtype=float),
+    dst0: wp.array(dtype=float),
+    dst1: wp.array(dtype=float),
+    dst2: wp.array(dtype=float),
+):
+    o = wp.tid()
+    r = o // row
+    s = rows[r] * row + (o - r * row)
+    dst0[o] = src0[s]
+    dst1[o] = src1[s]
+    dst2[o] = src2[s]
+
+
+@wp.kernel(enable_backward=False)
+def zero_rows(rows: wp.array(dtype=wp.int32), row: int, m: wp.array(dtype=float), v: wp.array(dtype=float)):
+    o = wp.tid()
+    r = o // row
+    s = rows[r] * row + (o - r * row)
+    m[s] = 0.0
+    v[s] = 0.0
+
+
+@wp.kernel(enable_backward=False)
+def zero_rows_flagged(flags: wp.array(dtype=wp.int32), row: int, m: wp.array(dtype=float),
+                      v: wp.array(dtype=float)):  # fmt: skip
+    o = wp.tid()
+    if flags[o // row] != 0:
+        m[o] = 0.0
+        v[o] = 0.0

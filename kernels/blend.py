@@ -1,0 +1,308 @@
+"""Front-to-back alpha blending of colour and any number of extra channels, forward and adjoint.
+
+One thread per pixel; threads are numbered tile-major (``tid = tile * tile_size^2 + local``), so on CUDA a
+block of 256 threads is one 16x16 tile and walks the same depth-sorted list. Pixel (row i, col j) has its
+centre at ``(j + 0.5, i + 0.5)``; ``d = mean2d - centre``.
+
+Forward, per pixel, over the tile's Gaussians in increasing depth::
+
+    sigma = 0.5 (a dx^2 + c dy^2) + b dx dy            skip if sigma < 0
+    alpha = min(0.99, o exp(-sigma))                    skip if alpha < 1/255
+    if T (1 - alpha) < 1e-4: stop (this Gaussian excluded)
+    w = alpha T;  C += w c;  F += w f;  D += w z;  T *= 1 - alpha
+
+    color = C + T bg,  extra = F,  alpha_out = 1 - T,  depth = D / max(alpha_out, 1e-10)
+
+Stored for the adjoint: the final ``T`` and the sorted index of the last contributor.
+
+Adjoint, back to front from the last contributor, recovering ``T_i = T_{i+1} / (1 - alpha_i)`` and keeping
+the "behind" sums ``B = sum_{j > i} w_j x_j`` (x any channel)::
+
+    dL/dx_i     = w_i dL/dX                                          (per channel)
+    dL/dalpha_i = sum_ch (x_i T_i - (B + T_final bg) / (1 - alpha_i)) dL/dX + T_final / (1 - alpha_i) dL/dalpha_out
+    dL/do       = exp(-sigma) dL/dalpha_i;   dL/dsigma = -o exp(-sigma) dL/dalpha_i
+    dL/dmean2d  = dL/dsigma (a dx + b dy, b dx + c dy)                (pixels)
+    dL/dconic   = dL/dsigma (dx^2 / 2, dx dy, dy^2 / 2)
+
+**The 0.99 cap:** where ``o exp(-sigma) > 0.99`` alpha is the constant 0.99, so its true derivative with
+respect to opacity, mean and conic is zero and we return zero for those three (gsplat's convention; Inria
+lets the unclamped gradient through). We follow the math, which is also what autograd of the reference gives,
+so the tests can compare exactly; the colour and channel gradients still flow.
+
+The densification statistic (the 2D-mean gradient of the colour channels only, as the reference
+implementation) is accumulated separately when extra channels exist; with none it equals the full gradient.
+
+The channel count ``E`` is a compile-time constant: :func:`blend_kernels` builds (and caches) one kernel pair
+per ``E``, so a colour-only render does not pay for unused channels.
+"""
+
+import functools
+
+import warp as wp
+
+ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
+MAX_ALPHA = wp.constant(0.99)
+T_EPS = wp.constant(1.0e-4)
+MIN_ALPHA_FOR_DEPTH = wp.constant(1.0e-10)
+
+
+@wp.func
+def _pixel_of(tid: int, tile_size: int, tiles_x: int):
+    tile = tid // (tile_size * tile_size)
+    local = tid - tile * tile_size * tile_size
+    px = (tile % tiles_x) * tile_size + local % tile_size
+    py = (tile // tiles_x) * tile_size + local // tile_size
+    return wp.vec3i(tile, px, py)
+
+
+@wp.func
+def _sigma(m: wp.vec2, con: wp.vec3, cx: float, cy: float):
+    dx = m[0] - cx
+    dy = m[1] - cy
+    return wp.vec3(0.5 * (con[0] * dx * dx + con[2] * dy * dy) + con[1] * dx * dy, dx, dy)
+
+
+@functools.lru_cache(maxsize=None)
+def blend_kernels(num_extra: int):
+    """(forward, backward) kernels specialised for ``num_extra`` extra channels."""
+    E = int(num_extra)
+    vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def blend_forward(
+        means2d: wp.array(dtype=wp.vec2),
+        conics: wp.array(dtype=wp.vec3),
+        opacities: wp.array(dtype=float),
+        colors: wp.array(dtype=wp.vec3),
+        extras: wp.array2d(dtype=float),  # [N, E] (a dummy [1, 1] when E == 0)
+        depths: wp.array(dtype=float),
+        ranges: wp.array2d(dtype=wp.int32),
+        ids: wp.array(dtype=wp.int32),
+        background: wp.array2d(dtype=wp.vec3),  # [H, W] or [1, 1]
+        bg_per_pixel: int,
+        width: int,
+        height: int,
+        tile_size: int,
+        tiles_x: int,
+        # outputs
+        out_color: wp.array2d(dtype=wp.vec3),
+        out_extra: wp.array3d(dtype=float),  # [H, W, E]
+        out_alpha: wp.array2d(dtype=float),
+        out_depth: wp.array2d(dtype=float),
+        out_T: wp.array2d(dtype=float),
+        out_last: wp.array2d(dtype=wp.int32),
+    ):
+        tp = _pixel_of(wp.tid(), tile_size, tiles_x)
+        px = tp[1]
+        py = tp[2]
+        if px >= width or py >= height:
+            return
+        cx = float(px) + 0.5
+        cy = float(py) + 0.5
+        start = ranges[tp[0], 0]
+        end = ranges[tp[0], 1]
+        T = float(1.0)
+        acc_c = wp.vec3(0.0)
+        acc_e = vecE()
+        acc_d = float(0.0)
+        last = start - 1
+        for k in range(start, end):
+            g = ids[k]
+            sd = _sigma(means2d[g], conics[g], cx, cy)
+            if sd[0] < 0.0:
+                continue
+            a = wp.min(MAX_ALPHA, opacities[g] * wp.exp(-sd[0]))
+            if a < ALPHA_THRESHOLD:
+                continue
+            next_T = T * (1.0 - a)
+            if next_T < T_EPS:
+                break
+            w = a * T
+            acc_c += w * colors[g]
+            for e in range(E):
+                acc_e[e] += w * extras[g, e]
+            acc_d += w * depths[g]
+            T = next_T
+            last = k
+        bg = background[0, 0]
+        if bg_per_pixel != 0:
+            bg = background[py, px]
+        alpha = 1.0 - T
+        out_color[py, px] = acc_c + T * bg
+        for e in range(E):
+            out_extra[py, px, e] = acc_e[e]
+        out_alpha[py, px] = alpha
+        out_depth[py, px] = acc_d / wp.max(alpha, MIN_ALPHA_FOR_DEPTH)
+        out_T[py, px] = T
+        out_last[py, px] = last
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def blend_backward(
+        means2d: wp.array(dtype=wp.vec2),
+        conics: wp.array(dtype=wp.vec3),
+        opacities: wp.array(dtype=float),
+        colors: wp.array(dtype=wp.vec3),
+        extras: wp.array2d(dtype=float),
+        depths: wp.array(dtype=float),
+        ranges: wp.array2d(dtype=wp.int32),
+        ids: wp.array(dtype=wp.int32),
+        background: wp.array2d(dtype=wp.vec3),
+        bg_per_pixel: int,
+        width: int,
+        height: int,
+        tile_size: int,
+        tiles_x: int,
+        out_alpha: wp.array2d(dtype=float),
+        out_depth: wp.array2d(dtype=float),
+        out_T: wp.array2d(dtype=float),
+        out_last: wp.array2d(dtype=wp.int32),
+        # incoming gradients
+        v_color: wp.array2d(dtype=wp.vec3),
+        v_extra: wp.array3d(dtype=float),
+        v_alpha_out: wp.array2d(dtype=float),
+        v_depth_out: wp.array2d(dtype=float),
+        # outputs (accumulated with atomics; zero them first)
+        v_means2d: wp.array(dtype=wp.vec2),
+        v_conics: wp.array(dtype=wp.vec3),
+        v_opacities: wp.array(dtype=float),
+        v_colors: wp.array(dtype=wp.vec3),
+        v_extras: wp.array2d(dtype=float),
+        v_depths: wp.array(dtype=float),
+        v_means2d_color: wp.array(dtype=wp.vec2),  # colour-only statistic (written only when E > 0)
+        v_background: wp.array2d(dtype=wp.vec3),  # per pixel: T_final dL/dcolor
+    ):
+        tp = _pixel_of(wp.tid(), tile_size, tiles_x)
+        px = tp[1]
+        py = tp[2]
+        if px >= width or py >= height:
+            return
+        cx = float(px) + 0.5
+        cy = float(py) + 0.5
+        T_final = out_T[py, px]
+        vc = v_color[py, px]
+        v_background[py, px] = T_final * vc
+        start = ranges[tp[0], 0]
+        last = out_last[py, px]
+        if last < start:
+            return
+        ve = vecE()
+        for e in range(E):
+            ve[e] = v_extra[py, px, e]
+        # depth = D / max(alpha, eps): route its gradient to D and to alpha_out
+        alpha = out_alpha[py, px]
+        v_alpha_total = v_alpha_out[py, px]
+        v_D = v_depth_out[py, px] / wp.max(alpha, MIN_ALPHA_FOR_DEPTH)
+        if alpha > MIN_ALPHA_FOR_DEPTH:
+            v_alpha_total -= v_depth_out[py, px] * out_depth[py, px] / alpha
+        bg = background[0, 0]
+        if bg_per_pixel != 0:
+            bg = background[py, px]
+        bg_term = T_final * bg
+
+        T = T_final
+        buf_c = wp.vec3(0.0)
+        buf_e = vecE()
+        buf_d = float(0.0)
+        for kk in range(last - start + 1):
+            k = last - kk
+            g = ids[k]
+            sd = _sigma(means2d[g], conics[g], cx, cy)
+            if sd[0] < 0.0:
+                continue
+            G = wp.exp(-sd[0])
+            o = opacities[g]
+            a_raw = o * G
+            a = wp.min(MAX_ALPHA, a_raw)
+            if a < ALPHA_THRESHOLD:
+                continue
+            one_minus_a = 1.0 - a
+            T_i = T / one_minus_a
+            w = a * T_i
+            c = colors[g]
+            z = depths[g]
+            wp.atomic_add(v_colors, g, w * vc)
+            wp.atomic_add(v_depths, g, w * v_D)
+            va_color = wp.dot(c * T_i - (buf_c + bg_term) / one_minus_a, vc)
+            va = va_color + (z * T_i - buf_d / one_minus_a) * v_D + v_alpha_total * T_final / one_minus_a
+            for e in range(E):
+                f = extras[g, e]
+                wp.atomic_add(v_extras, g, e, w * ve[e])
+                va += (f * T_i - buf_e[e] / one_minus_a) * ve[e]
+                buf_e[e] += w * f
+            buf_c += w * c
+            buf_d += w * z
+            T = T_i
+            if a_raw <= MAX_ALPHA:
+                dx = sd[1]
+                dy = sd[2]
+                con = conics[g]
+                dsig = wp.vec2(con[0] * dx + con[1] * dy, con[1] * dx + con[2] * dy)
+                v_sigma = -o * G * va
+                wp.atomic_add(v_opacities, g, G * va)
+                wp.atomic_add(v_conics, g, v_sigma * wp.vec3(0.5 * dx * dx, dx * dy, 0.5 * dy * dy))
+                wp.atomic_add(v_means2d, g, v_sigma * dsig)
+                if E > 0:
+                    wp.atomic_add(v_means2d_color, g, (-o * G * va_color) * dsig)
+
+    return blend_forward, blend_backward
+
+
+@wp.kernel(enable_backward=False)
+def accumulate_grad2d_stats(
+    v_means2d: wp.array(dtype=wp.vec2),
+    radii: wp.array(dtype=wp.vec2i),
+    scale: wp.vec2,  # converts pixel gradients to the units the threshold is expressed in
+    grad2d_sum: wp.array(dtype=float),
+    visible_count: wp.array(dtype=wp.int32),
+):
+    """Densification statistic: sum over views of |dL/dmean2d| (colour channels only) and the view count."""
+    g = wp.tid()
+    if radii[g][0] == 0:
+        return
+    v = v_means2d[g]
+    grad2d_sum[g] = grad2d_sum[g] + wp.length(wp.vec2(v[0] * scale[0], v[1] * scale[1]))
+    visible_count[g] = visible_count[g] + 1
+
+
+@wp.kernel(enable_backward=False)
+def sum_background_grad(v_background: wp.array2d(dtype=wp.vec3), out: wp.array(dtype=wp.vec3)):
+    i, j = wp.tid()
+    wp.atomic_add(out, 0, v_background[i, j])
+
+
+@wp.kernel(enable_backward=False)
+def pack_extras(
+    normals: wp.array(dtype=wp.vec3),
+    with_normals: int,
+    user_extra: wp.array2d(dtype=float),
+    num_user: int,
+    packed: wp.array2d(dtype=float),
+):
+    """packed[g] = [normal (3, if with_normals), user extras (num_user)]: the blend's extra channels."""
+    g = wp.tid()
+    off = int(0)
+    if with_normals != 0:
+        n = normals[g]
+        packed[g, 0] = n[0]
+        packed[g, 1] = n[1]
+        packed[g, 2] = n[2]
+        off = 3
+    for c in range(num_user):
+        packed[g, off + c] = user_extra[g, c]
+
+
+@wp.kernel(enable_backward=False)
+def unpack_extras_grad(
+    v_packed: wp.array2d(dtype=float),
+    with_normals: int,
+    num_user: int,
+    v_normals: wp.array(dtype=wp.vec3),
+    v_user_extra: wp.array2d(dtype=float),
+):
+    g = wp.tid()
+    off = int(0)
+    if with_normals != 0:
+        v_normals[g] = wp.vec3(v_packed[g, 0], v_packed[g, 1], v_packed[g, 2])
+        off = 3
+    for c in range(num_user):
+        v_user_extra[g, c] = v_packed[g, off + c]

@@ -1,0 +1,197 @@
+"""Deferred reflection pass (per pixel) and its forward-shading variant (per Gaussian), forward and adjoint.
+
+Per pixel (row i, col j), with the splatted base colour C, normal N and reflection strength R::
+
+    d  = normalize(Rv^T ((j + 0.5 - cx) / fx, (i + 0.5 - cy) / fy, 1))     view ray, world space
+    n  = N / sqrt(|N|^2 + eps^2)                                            (eps = 1e-6: smooth at N = 0)
+    r  = d - 2 (d . n) n                                                    reflected ray
+    C' = (1 - R) C + R E(r)                                                 E: the cube map (envmap.py)
+
+Pixels no Gaussian covers (alpha == 0) are skipped exactly: C' = C (the background) and no gradient flows to
+R, N or the env map there. Pixels with small R are *not* skipped: dC'/dR = E - C is what lets R grow.
+
+Adjoint::
+
+    dL/dC = (1 - R) g,   dL/dR = (E - C) . g,   dL/dE = R g  (-> texels and dL/dr)
+    dL/dn = -2 ((d . n) dL/dr + (dL/dr . n) d),   dL/dN = dL/dn / s - N (N . dL/dn) / s^3,  s = sqrt(|N|^2 + eps^2)
+
+The forward-shading variant (the paper's "Ours, forward" ablation) evaluates the same formula once per
+Gaussian, with d the direction from the camera to the Gaussian's centre and n, R its own normal and strength;
+the result is then splatted as colour.
+"""
+
+import warp as wp
+
+from .envmap import cube_lookup, cube_lookup_adjoint
+
+NORMAL_EPS = wp.constant(1.0e-6)
+
+
+@wp.func
+def pixel_ray(px: int, py: int, cam_to_world: wp.mat33, intr: wp.vec4):
+    dc = wp.vec3((float(px) + 0.5 - intr[2]) / intr[0], (float(py) + 0.5 - intr[3]) / intr[1], 1.0)
+    return wp.normalize(cam_to_world * dc)
+
+
+@wp.func
+def safe_normalize(N: wp.vec3):
+    return N / wp.sqrt(wp.dot(N, N) + NORMAL_EPS * NORMAL_EPS)
+
+
+@wp.func
+def safe_normalize_adjoint(N: wp.vec3, v_n: wp.vec3):
+    s2 = wp.dot(N, N) + NORMAL_EPS * NORMAL_EPS
+    s = wp.sqrt(s2)
+    return v_n / s - N * (wp.dot(N, v_n) / (s2 * s))
+
+
+@wp.func
+def reflect(d: wp.vec3, n: wp.vec3):
+    return d - 2.0 * wp.dot(d, n) * n
+
+
+@wp.func
+def reflect_adjoint_n(d: wp.vec3, n: wp.vec3, v_r: wp.vec3):
+    return -2.0 * (wp.dot(d, n) * v_r + wp.dot(v_r, n) * d)
+
+
+@wp.kernel(enable_backward=False)
+def deferred_forward(
+    color: wp.array2d(dtype=wp.vec3),
+    extra: wp.array3d(dtype=float),  # splatted channels [H, W, E]
+    alpha: wp.array2d(dtype=float),
+    normal_ch: int,  # first of the three normal channels in `extra`
+    refl_ch: int,  # the reflection-strength channel in `extra`
+    cam_to_world: wp.mat33,
+    intr: wp.vec4,
+    tex: wp.array3d(dtype=wp.vec3),
+    table: wp.array3d(dtype=wp.vec3i),
+    L: int,
+    act: int,
+    out: wp.array2d(dtype=wp.vec3),
+    out_refl_color: wp.array2d(dtype=wp.vec3),
+):
+    py, px = wp.tid()
+    C = color[py, px]
+    if alpha[py, px] <= 0.0:
+        out[py, px] = C
+        out_refl_color[py, px] = wp.vec3(0.0)
+        return
+    N = wp.vec3(extra[py, px, normal_ch], extra[py, px, normal_ch + 1], extra[py, px, normal_ch + 2])
+    R = extra[py, px, refl_ch]
+    d = pixel_ray(px, py, cam_to_world, intr)
+    E = cube_lookup(tex, table, reflect(d, safe_normalize(N)), L, act)
+    out[py, px] = (1.0 - R) * C + R * E
+    out_refl_color[py, px] = E
+
+
+@wp.kernel(enable_backward=False)
+def deferred_backward(
+    color: wp.array2d(dtype=wp.vec3),
+    extra: wp.array3d(dtype=float),
+    alpha: wp.array2d(dtype=float),
+    normal_ch: int,
+    refl_ch: int,
+    cam_to_world: wp.mat33,
+    intr: wp.vec4,
+    tex: wp.array3d(dtype=wp.vec3),
+    table: wp.array3d(dtype=wp.vec3i),
+    L: int,
+    act: int,
+    v_out: wp.array2d(dtype=wp.vec3),
+    want_tex_grad: int,
+    # outputs: v_color overwritten; the normal/refl channels of v_extra overwritten; v_tex accumulated
+    v_color: wp.array2d(dtype=wp.vec3),
+    v_extra: wp.array3d(dtype=float),
+    v_tex: wp.array3d(dtype=wp.vec3),
+):
+    py, px = wp.tid()
+    g = v_out[py, px]
+    if alpha[py, px] <= 0.0:
+        v_color[py, px] = g
+        v_extra[py, px, refl_ch] = 0.0
+        for c in range(3):
+            v_extra[py, px, normal_ch + c] = 0.0
+        return
+    C = color[py, px]
+    N = wp.vec3(extra[py, px, normal_ch], extra[py, px, normal_ch + 1], extra[py, px, normal_ch + 2])
+    R = extra[py, px, refl_ch]
+    d = pixel_ray(px, py, cam_to_world, intr)
+    n = safe_normalize(N)
+    r = reflect(d, n)
+    E = cube_lookup(tex, table, r, L, act)
+    v_color[py, px] = (1.0 - R) * g
+    v_extra[py, px, refl_ch] = wp.dot(E - C, g)
+    v_r = cube_lookup_adjoint(tex, table, r, L, act, R * g, v_tex, want_tex_grad)
+    v_N = safe_normalize_adjoint(N, reflect_adjoint_n(d, n, v_r))
+    for c in range(3):
+        v_extra[py, px, normal_ch + c] = v_N[c]
+
+
+@wp.kernel(enable_backward=False)
+def forward_shading_forward(
+    means: wp.array(dtype=wp.vec3),
+    colors: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),
+    refl: wp.array(dtype=float),
+    radii: wp.array(dtype=wp.vec2i),
+    campos: wp.vec3,
+    tex: wp.array3d(dtype=wp.vec3),
+    table: wp.array3d(dtype=wp.vec3i),
+    L: int,
+    act: int,
+    out: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    if radii[i][0] == 0:
+        out[i] = wp.vec3(0.0)
+        return
+    d = wp.normalize(means[i] - campos)
+    E = cube_lookup(tex, table, reflect(d, safe_normalize(normals[i])), L, act)
+    R = refl[i]
+    out[i] = (1.0 - R) * colors[i] + R * E
+
+
+@wp.kernel(enable_backward=False)
+def forward_shading_backward(
+    means: wp.array(dtype=wp.vec3),
+    colors: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),
+    refl: wp.array(dtype=float),
+    radii: wp.array(dtype=wp.vec2i),
+    campos: wp.vec3,
+    tex: wp.array3d(dtype=wp.vec3),
+    table: wp.array3d(dtype=wp.vec3i),
+    L: int,
+    act: int,
+    v_out: wp.array(dtype=wp.vec3),
+    want_tex_grad: int,
+    # outputs: v_colors, v_refl overwritten; v_normals, v_means and v_tex accumulated
+    v_colors: wp.array(dtype=wp.vec3),
+    v_normals: wp.array(dtype=wp.vec3),
+    v_refl: wp.array(dtype=float),
+    v_means: wp.array(dtype=wp.vec3),
+    v_tex: wp.array3d(dtype=wp.vec3),
+):
+    i = wp.tid()
+    if radii[i][0] == 0:
+        v_colors[i] = wp.vec3(0.0)
+        v_refl[i] = 0.0
+        return
+    g = v_out[i]
+    delta = means[i] - campos
+    dist = wp.length(delta)
+    d = delta / dist
+    N = normals[i]
+    n = safe_normalize(N)
+    r = reflect(d, n)
+    E = cube_lookup(tex, table, r, L, act)
+    R = refl[i]
+    C = colors[i]
+    v_colors[i] = (1.0 - R) * g
+    v_refl[i] = wp.dot(E - C, g)
+    v_r = cube_lookup_adjoint(tex, table, r, L, act, R * g, v_tex, want_tex_grad)
+    v_normals[i] = v_normals[i] + safe_normalize_adjoint(N, reflect_adjoint_n(d, n, v_r))
+    # r = d - 2 (d.n) n  ->  dL/dd = v_r - 2 (v_r . n) n, then through d = delta / |delta|
+    v_d = v_r - 2.0 * wp.dot(v_r, n) * n
+    v_means[i] = v_means[i] + (v_d - wp.dot(v_d, d) * d) / dist

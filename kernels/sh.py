@@ -1,0 +1,162 @@
+"""Spherical-harmonics colour, forward and adjoint.
+
+Math (the real SH basis of 3DGS, degrees 0..3)::
+
+    d     = (mean - campos) / |mean - campos|           (view direction, world space)
+    raw   = sum_{k < (deg+1)^2} sh[k] * Y_k(d) + 0.5
+    color = max(raw, 0)                                  (per channel)
+
+Only the bands up to the *active* degree are evaluated: a degree-0 scene pays for one coefficient.
+
+Adjoint: ``v_sh[k] = Y_k(d) * v_color`` (zero where the channel was clamped) and the direction gradient
+``v_d = sum_k (sh[k] . v_color) dY_k/dd``, taken through the normalisation
+``v_mean = (v_d - (v_d . d) d) / |mean - campos|``. Culled Gaussians (``radii == 0``) get no gradient.
+
+Layout: ``sh`` is an ``(N, K)`` array of ``vec3`` (K >= (deg+1)^2; unused coefficients get zero gradient).
+"""
+
+import warp as wp
+
+SH_C0 = wp.constant(0.28209479177387814)
+SH_C1 = wp.constant(0.4886025119029199)
+SH_C2_0 = wp.constant(1.0925484305920792)
+SH_C2_1 = wp.constant(-1.0925484305920792)
+SH_C2_2 = wp.constant(0.31539156525252005)
+SH_C2_3 = wp.constant(-1.0925484305920792)
+SH_C2_4 = wp.constant(0.5462742152960396)
+SH_C3_0 = wp.constant(-0.5900435899266435)
+SH_C3_1 = wp.constant(2.890611442640554)
+SH_C3_2 = wp.constant(-0.4570457994644658)
+SH_C3_3 = wp.constant(0.3731763325901154)
+SH_C3_4 = wp.constant(-0.4570457994644658)
+SH_C3_5 = wp.constant(1.445305721320277)
+SH_C3_6 = wp.constant(-0.5900435899266435)
+
+
+def num_sh_coeffs(degree: int) -> int:
+    return (degree + 1) * (degree + 1)
+
+
+@wp.func
+def _sh_raw(sh: wp.array2d(dtype=wp.vec3), i: int, degree: int, d: wp.vec3):
+    x = d[0]
+    y = d[1]
+    z = d[2]
+    c = SH_C0 * sh[i, 0]
+    if degree >= 1:
+        c += -SH_C1 * y * sh[i, 1] + SH_C1 * z * sh[i, 2] - SH_C1 * x * sh[i, 3]
+    if degree >= 2:
+        xx = x * x
+        yy = y * y
+        zz = z * z
+        c += SH_C2_0 * x * y * sh[i, 4]
+        c += SH_C2_1 * y * z * sh[i, 5]
+        c += SH_C2_2 * (2.0 * zz - xx - yy) * sh[i, 6]
+        c += SH_C2_3 * x * z * sh[i, 7]
+        c += SH_C2_4 * (xx - yy) * sh[i, 8]
+        if degree >= 3:
+            c += SH_C3_0 * y * (3.0 * xx - yy) * sh[i, 9]
+            c += SH_C3_1 * x * y * z * sh[i, 10]
+            c += SH_C3_2 * y * (4.0 * zz - xx - yy) * sh[i, 11]
+            c += SH_C3_3 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[i, 12]
+            c += SH_C3_4 * x * (4.0 * zz - xx - yy) * sh[i, 13]
+            c += SH_C3_5 * z * (xx - yy) * sh[i, 14]
+            c += SH_C3_6 * x * (xx - 3.0 * yy) * sh[i, 15]
+    return c + wp.vec3(0.5)
+
+
+@wp.kernel(enable_backward=False)
+def sh_forward(
+    means: wp.array(dtype=wp.vec3),
+    sh: wp.array2d(dtype=wp.vec3),
+    degree: int,
+    campos: wp.vec3,
+    radii: wp.array(dtype=wp.vec2i),
+    colors: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    if radii[i][0] == 0:
+        colors[i] = wp.vec3(0.0)
+        return
+    d = wp.normalize(means[i] - campos)
+    c = _sh_raw(sh, i, degree, d)
+    colors[i] = wp.vec3(wp.max(c[0], 0.0), wp.max(c[1], 0.0), wp.max(c[2], 0.0))
+
+
+@wp.kernel(enable_backward=False)
+def sh_backward(
+    means: wp.array(dtype=wp.vec3),
+    sh: wp.array2d(dtype=wp.vec3),
+    degree: int,
+    campos: wp.vec3,
+    radii: wp.array(dtype=wp.vec2i),
+    v_colors: wp.array(dtype=wp.vec3),
+    # outputs (overwritten, one writer per Gaussian)
+    v_sh: wp.array2d(dtype=wp.vec3),
+    v_means: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    if radii[i][0] == 0:
+        return
+    delta = means[i] - campos
+    dist = wp.length(delta)
+    d = delta / dist
+    raw = _sh_raw(sh, i, degree, d)
+    g = v_colors[i]
+    # clamp mask: max(raw, 0) passes the gradient only where raw > 0
+    g = wp.vec3(
+        wp.where(raw[0] > 0.0, g[0], 0.0), wp.where(raw[1] > 0.0, g[1], 0.0), wp.where(raw[2] > 0.0, g[2], 0.0)
+    )
+    x = d[0]
+    y = d[1]
+    z = d[2]
+    v_sh[i, 0] = SH_C0 * g
+    v_d = wp.vec3(0.0)
+    if degree >= 1:
+        v_sh[i, 1] = -SH_C1 * y * g
+        v_sh[i, 2] = SH_C1 * z * g
+        v_sh[i, 3] = -SH_C1 * x * g
+        v_d += SH_C1 * wp.vec3(-wp.dot(sh[i, 3], g), -wp.dot(sh[i, 1], g), wp.dot(sh[i, 2], g))
+    if degree >= 2:
+        xx = x * x
+        yy = y * y
+        zz = z * z
+        v_sh[i, 4] = SH_C2_0 * x * y * g
+        v_sh[i, 5] = SH_C2_1 * y * z * g
+        v_sh[i, 6] = SH_C2_2 * (2.0 * zz - xx - yy) * g
+        v_sh[i, 7] = SH_C2_3 * x * z * g
+        v_sh[i, 8] = SH_C2_4 * (xx - yy) * g
+        s4 = SH_C2_0 * wp.dot(sh[i, 4], g)
+        s5 = SH_C2_1 * wp.dot(sh[i, 5], g)
+        s6 = SH_C2_2 * wp.dot(sh[i, 6], g)
+        s7 = SH_C2_3 * wp.dot(sh[i, 7], g)
+        s8 = SH_C2_4 * wp.dot(sh[i, 8], g)
+        v_d += s4 * wp.vec3(y, x, 0.0)
+        v_d += s5 * wp.vec3(0.0, z, y)
+        v_d += s6 * wp.vec3(-2.0 * x, -2.0 * y, 4.0 * z)
+        v_d += s7 * wp.vec3(z, 0.0, x)
+        v_d += s8 * wp.vec3(2.0 * x, -2.0 * y, 0.0)
+        if degree >= 3:
+            v_sh[i, 9] = SH_C3_0 * y * (3.0 * xx - yy) * g
+            v_sh[i, 10] = SH_C3_1 * x * y * z * g
+            v_sh[i, 11] = SH_C3_2 * y * (4.0 * zz - xx - yy) * g
+            v_sh[i, 12] = SH_C3_3 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * g
+            v_sh[i, 13] = SH_C3_4 * x * (4.0 * zz - xx - yy) * g
+            v_sh[i, 14] = SH_C3_5 * z * (xx - yy) * g
+            v_sh[i, 15] = SH_C3_6 * x * (xx - 3.0 * yy) * g
+            t9 = SH_C3_0 * wp.dot(sh[i, 9], g)
+            t10 = SH_C3_1 * wp.dot(sh[i, 10], g)
+            t11 = SH_C3_2 * wp.dot(sh[i, 11], g)
+            t12 = SH_C3_3 * wp.dot(sh[i, 12], g)
+            t13 = SH_C3_4 * wp.dot(sh[i, 13], g)
+            t14 = SH_C3_5 * wp.dot(sh[i, 14], g)
+            t15 = SH_C3_6 * wp.dot(sh[i, 15], g)
+            v_d += t9 * wp.vec3(6.0 * x * y, 3.0 * xx - 3.0 * yy, 0.0)
+            v_d += t10 * wp.vec3(y * z, x * z, x * y)
+            v_d += t11 * wp.vec3(-2.0 * x * y, 4.0 * zz - xx - 3.0 * yy, 8.0 * y * z)
+            v_d += t12 * wp.vec3(-6.0 * x * z, -6.0 * y * z, 6.0 * zz - 3.0 * xx - 3.0 * yy)
+            v_d += t13 * wp.vec3(4.0 * zz - 3.0 * xx - yy, -2.0 * x * y, 8.0 * x * z)
+            v_d += t14 * wp.vec3(2.0 * x * z, -2.0 * y * z, xx - yy)
+            v_d += t15 * wp.vec3(3.0 * xx - 3.0 * yy, -6.0 * x * y, 0.0)
+    # through the normalisation d = delta/|delta|
+    v_means[i] = v_means[i] + (v_d - wp.dot(v_d, d) * d) / dist

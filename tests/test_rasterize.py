@@ -1,0 +1,102 @@
+"""Forward images and all input gradients of warpgs.torch.rasterize against
+the float64 dense reference (tests/reference.py).
+
+Loss = sum over outputs of (out * fixed random weight); the weights are
+zeroed on pixels the reference flags as ambiguous (a float32 rounding could
+flip a discrete decision there), for both implementations.  Tolerances live
+in tests/tolerances.py.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from conftest import (
+    DENSE,
+    compare_grads,
+    compare_images,
+    impl_and_ref_with_grads,
+    make_scene,
+    run_impl,
+)
+
+# (id, make_scene kwargs).  Covers SH degree 0..3 with K=16 (and K=4 fully
+# used), colours given directly, 0 / 4 extra channels, normals on/off, no /
+# RGB / per-pixel background, two image sizes, antialiasing, a crowded
+# scene that terminates on most pixels.
+CONFIGS = [
+    ("colors_64x48", dict(seed=0)),
+    ("colors_37x23_extra4_rgbbg", dict(seed=1, width=37, height=23, n_extra=4, background="rgb")),
+    ("sh0_K16", dict(seed=2, sh_degree=0, background="rgb")),
+    ("sh1_K4_pixbg", dict(seed=3, sh_degree=1, sh_coeffs=4, background="pixel")),
+    ("sh1_K16_normals", dict(seed=4, sh_degree=1, normals="shortest_axis", width=37, height=23)),
+    ("sh2_K16_extra4_normals_pixbg", dict(seed=5, sh_degree=2, n_extra=4, normals="shortest_axis", background="pixel")),
+    ("sh3_K16_all", dict(seed=6, sh_degree=3, n_extra=4, normals="shortest_axis", background="pixel", width=37, height=23)),
+    ("sh3_antialiased_rgbbg", dict(seed=7, sh_degree=3, antialiased=True, background="rgb", n_extra=4)),
+    ("dense_terminating_colors_normals", dict(seed=8, n=500, width=37, height=23, normals="shortest_axis", background="rgb", **DENSE)),
+    ("dense_terminating_sh3_extra_aa", dict(seed=9, n=500, width=37, height=23, sh_degree=3, n_extra=4, antialiased=True, background="pixel", **DENSE)),
+]
+
+
+@pytest.mark.parametrize("cfg", [c[1] for c in CONFIGS], ids=[c[0] for c in CONFIGS])
+def test_forward_and_gradients(cfg, device):
+    scene = make_scene(**cfg).to("cpu")
+    out, r, gi, gr = impl_and_ref_with_grads(scene, device)
+    if cfg.get("opacity_range") == DENSE["opacity_range"]:
+        assert r["terminated"].double().mean() > 0.2, "crowded config no longer exercises termination"
+    compare_images(out, r)
+    compare_grads(gi, gr)
+    # unused SH coefficients (index >= (d+1)^2) get exactly zero gradient
+    if scene.sh_degree is not None:
+        nb = (scene.sh_degree + 1) ** 2
+        if scene.colors_or_sh.shape[1] > nb:
+            assert torch.all(gi["colors_or_sh"][:, nb:] == 0), "unused SH coefficients must get zero gradient"
+    # culled Gaussians: exactly zero gradient on every per-Gaussian input
+    culled = ~r["proj"]["visible"] & ~r["proj"]["visible_ambiguous"]
+    for k in ("means", "quats", "scales", "opacities", "colors_or_sh", "extra"):
+        if k in gi:
+            assert torch.all(gi[k][culled] == 0), f"culled Gaussians got a nonzero {k} gradient"
+
+
+def test_output_keys_and_dtypes(device):
+    scene = make_scene(seed=10, n=50, width=37, height=23, n_extra=3, normals="shortest_axis")
+    out, _ = run_impl(scene, device, grad=False)
+    H, W, N = 23, 37, 50
+    exp = {
+        "color": ((H, W, 3), torch.float32), "alpha": ((H, W), torch.float32), "depth": ((H, W), torch.float32),
+        "radii": ((N, 2), torch.int32), "means2d": ((N, 2), torch.float32), "conics": ((N, 3), torch.float32),
+        "depths": ((N,), torch.float32), "extra": ((H, W, 3), torch.float32), "normal": ((H, W, 3), torch.float32),
+    }
+    for k, (shape, dt) in exp.items():
+        assert k in out, f"missing output {k!r}"
+        assert tuple(out[k].shape) == shape and out[k].dtype == dt, f"{k}: {tuple(out[k].shape)} {out[k].dtype}, expected {shape} {dt}"
+        assert out[k].device.type == torch.device(device).type, f"{k} on {out[k].device}, expected {device}"
+    out2, _ = run_impl(make_scene(seed=10, n=50, width=37, height=23), device, grad=False)
+    assert "extra" not in out2 and "normal" not in out2, "extra/normal returned although not requested"
+
+
+def test_deterministic_forward(device):
+    """Two identical calls give bit-identical images (no races in the forward)."""
+    scene = make_scene(seed=12, n=300, width=37, height=23, n_extra=4, normals="shortest_axis")
+    a, _ = run_impl(scene, device, grad=False)
+    b, _ = run_impl(scene, device, grad=False)
+    for k in ("color", "alpha", "depth", "extra", "normal", "radii", "means2d", "conics", "depths"):
+        assert torch.equal(a[k], b[k]), f"{k} differs between two identical calls"
+
+
+def test_background_only_affects_color(device):
+    """Changing the background changes color by T_final * delta_bg and nothing else."""
+    scene = make_scene(seed=13, n=200, width=37, height=23, background="rgb", n_extra=2)
+    bg_a = scene.background.clone()
+    bg_b = torch.tensor([1.0, 0.0, 0.5])
+    a, _ = run_impl(scene, device, grad=False)
+    scene.background = bg_b
+    b, _ = run_impl(scene, device, grad=False)
+    for k in ("alpha", "depth", "extra"):
+        assert torch.equal(a[k], b[k]), f"{k} depends on the background"
+    T = (1 - a["alpha"]).double().cpu()
+    d = (b["color"].double() - a["color"].double()).cpu()
+    exp = T[..., None] * (bg_b - bg_a).double()
+    err = (d - exp).abs().max().item()
+    assert err < 2e-5, f"color(bg_b) - color(bg_a) != T_final (bg_b - bg_a): max err {err:.3g}"

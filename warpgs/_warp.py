@@ -1,0 +1,31 @@
+"""Warp start-up in one place: kernel cache location and quiet output."""
+
+import os
+
+import warp as wp
+
+_initialised = False
+
+
+def init_warp():
+    """Initialise Warp once: a stable kernel cache (``WARPGS_KERNEL_CACHE`` or ``WARP_CACHE_PATH``, else
+    Warp's per-user default) so repeated runs reuse compiled kernels, and no per-module load chatter unless
+    ``WARPGS_VERBOSE=1``."""
+    global _initialised
+    if _initialised:
+        return
+    cache = os.environ.get("WARPGS_KERNEL_CACHE")
+    if cache:
+        wp.config.kernel_cache_dir = cache
+    if os.environ.get("WARPGS_VERBOSE", "0") != "1":
+        wp.config.log_level = wp.LOG_WARNING
+    wp.init()
+    _initialised = True
+
+
+def resolve_device(device=None):
+    """``None`` -> CUDA when available, else CPU; otherwise whatever Warp accepts ("cpu", "cuda", "cuda:0")."""
+    init_warp()
+    if device is None:
+        return wp.get_device("cuda:0") if wp.is_cuda_available() else wp.get_device("cpu")
+    return wp.get_device(device)

@@ -1,0 +1,61 @@
+"""Pinhole camera: world-to-camera ``viewmat`` (OpenCV axes: x right, y down, z forward) and intrinsics."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+
+@dataclass
+class Camera:
+    viewmat: np.ndarray  # [4, 4] world-to-camera
+    K: np.ndarray  # [3, 3]
+    width: int
+    height: int
+    name: str = ""
+
+    def __post_init__(self):
+        self.viewmat = np.asarray(self.viewmat, np.float64).reshape(4, 4)
+        self.K = np.asarray(self.K, np.float64).reshape(3, 3)
+        if not np.all(np.isfinite(self.viewmat)) or not np.all(np.isfinite(self.K)):
+            raise ValueError(f"camera {self.name!r}: pose or intrinsics contain NaN/Inf")
+        R = self.viewmat[:3, :3]
+        if abs(np.linalg.det(R) - 1.0) > 1e-3 or np.abs(R @ R.T - np.eye(3)).max() > 1e-3:
+            raise ValueError(f"camera {self.name!r}: the rotation of the pose is not orthonormal")
+        if self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
+            raise ValueError(f"camera {self.name!r}: focal lengths must be positive")
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError(f"camera {self.name!r}: image size must be positive")
+
+    @property
+    def center(self) -> np.ndarray:
+        return -self.viewmat[:3, :3].T @ self.viewmat[:3, 3]
+
+    @property
+    def cam_to_world_rotation(self) -> wp.mat33:
+        return wp.mat33(*self.viewmat[:3, :3].T.astype(np.float32).flatten().tolist())
+
+    @property
+    def intrinsics(self) -> wp.vec4:
+        return wp.vec4(float(self.K[0, 0]), float(self.K[1, 1]), float(self.K[0, 2]), float(self.K[1, 2]))
+
+    @staticmethod
+    def look_at(eye, target, up, fov_x: float, width: int, height: int, name: str = "") -> "Camera":
+        """A camera at ``eye`` looking at ``target`` (OpenCV axes; ``up`` is world up), horizontal FOV in radians."""
+        eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
+        z = target - eye
+        z /= np.linalg.norm(z)
+        x = np.cross(z, up)
+        if np.linalg.norm(x) < 1e-9:
+            raise ValueError("look_at: view direction is parallel to up")
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        R = np.stack([x, y, z])  # rows: camera axes in world coordinates
+        viewmat = np.eye(4)
+        viewmat[:3, :3] = R
+        viewmat[:3, 3] = -R @ eye
+        f = 0.5 * width / np.tan(0.5 * fov_x)
+        K = np.array([[f, 0, 0.5 * width], [0, f, 0.5 * height], [0, 0, 1]])
+        return Camera(viewmat, K, int(width), int(height), name)

@@ -1,0 +1,144 @@
+"""Image losses on Warp arrays (no torch): the fused ``(1 - lam) L1 + lam (1 - SSIM)`` of the 3DGS reference
+and PSNR. The math and the kernels are in :mod:`warpgs.kernels.loss`.
+
+``image_loss(x, y)`` keeps one :class:`ImageLoss` (its scratch buffers) per ``(H, W, device)``, so a training
+loop allocates nothing after the first call of each image size. The returned gradient (and, with
+``sync=False``, the values array) *is* such a buffer: it is overwritten by the next call of the same size
+unless ``grad_out`` is given.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+
+import numpy as np
+import warp as wp
+
+from ._warp import init_warp
+from .kernels import loss as _loss
+
+DEFAULT_LAMBDA = 0.2
+
+VALUE_NAMES = ("loss", "l1", "ssim")
+
+
+class ImageLoss:
+    """Fused L1 + SSIM loss (forward and gradient) for ``height x width`` vec3 images on one device.
+
+    Scratch (allocated once): ``hbuf`` [5, H, W] vec3 (row-filtered moments, reused by the backward's row
+    pass), ``coef`` [3, H, W] vec3 (per-pixel SSIM partials), ``sums`` [2] float64, ``values`` [3] float32,
+    ``grad`` [H, W] vec3.
+    """
+
+    def __init__(self, height: int, width: int, device=None, window_size: int = _loss.WINDOW_SIZE,
+                 sigma: float = _loss.WINDOW_SIGMA):  # fmt: skip
+        init_warp()
+        if height <= 0 or width <= 0:
+            raise ValueError(f"image size must be positive, got {width}x{height}")
+        if window_size % 2 != 1:
+            raise ValueError("window_size must be odd")
+        self.height, self.width = int(height), int(width)
+        self.device = wp.get_device(device)
+        self.radius = window_size // 2
+        self.taps = wp.array(_loss.gaussian_taps(window_size, sigma).astype(np.float32), dtype=float,
+                             device=self.device)  # fmt: skip
+        H, W = self.height, self.width
+        self.hbuf = wp.empty((5, H, W), dtype=wp.vec3, device=self.device)
+        self.coef = wp.empty((3, H, W), dtype=wp.vec3, device=self.device)
+        self.sums = wp.zeros(2, dtype=wp.float64, device=self.device)
+        self.values = wp.zeros(3, dtype=float, device=self.device)
+        self.grad = wp.empty((H, W), dtype=wp.vec3, device=self.device)
+
+    def _check(self, a, name):
+        if a.dtype != wp.vec3 or a.ndim != 2 or tuple(a.shape) != (self.height, self.width):
+            raise ValueError(f"{name} must be a [{self.height}, {self.width}] vec3 array, got "
+                             f"{a.ndim}D {a.dtype.__name__} {tuple(a.shape)}")  # fmt: skip
+        if a.device != self.device:
+            raise ValueError(f"{name} is on {a.device}, the loss on {self.device}")
+
+    def __call__(self, x: wp.array, y: wp.array, lam: float = DEFAULT_LAMBDA, want_grad: bool = True,
+                 grad_out: wp.array | None = None):  # fmt: skip
+        """Launch the loss (and gradient). Returns ``(values, grad)``: ``values`` the [3] float32 device array
+        ``(L, L1, SSIM)``, ``grad`` dL/dx [H, W] vec3 (``grad_out`` if given, else this object's buffer), or
+        None when ``want_grad`` is false. Nothing is synchronised."""
+        self._check(x, "x")
+        self._check(y, "y")
+        H, W, r, dev = self.height, self.width, self.radius, self.device
+        n = 3 * H * W
+        lam = float(lam)
+        self.sums.zero_()
+        wp.launch(_loss.ssim_forward_h, dim=(H, W), inputs=[x, y, self.taps, r, W], outputs=[self.hbuf],
+                  device=dev)  # fmt: skip
+        rows = _loss.ROWS_PER_THREAD
+        wp.launch(_loss.ssim_forward_v, dim=((H + rows - 1) // rows, W),
+                  inputs=[self.hbuf, x, y, self.taps, r, H, rows, _loss.SSIM_C1, _loss.SSIM_C2, int(want_grad)],
+                  outputs=[self.coef, self.sums], device=dev)  # fmt: skip
+        wp.launch(_loss.loss_finalize, dim=1, inputs=[self.sums, 1.0 / n, lam], outputs=[self.values],
+                  device=dev)  # fmt: skip
+        if not want_grad:
+            return self.values, None
+        if grad_out is not None:
+            self._check(grad_out, "grad_out")
+        grad = self.grad if grad_out is None else grad_out
+        wp.launch(_loss.filter_h, dim=(3, H, W), inputs=[self.coef, self.taps, r, W], outputs=[self.hbuf],
+                  device=dev)  # fmt: skip
+        wp.launch(_loss.ssim_backward_v, dim=(H, W),
+                  inputs=[self.hbuf, x, y, self.taps, r, H, (1.0 - lam) / n, -lam / n], outputs=[grad],
+                  device=dev)  # fmt: skip
+        return self.values, grad
+
+
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_SIZE = 8
+
+
+def get_image_loss(height: int, width: int, device) -> ImageLoss:
+    """The cached :class:`ImageLoss` for ``(height, width, device)`` (least recently used of 8 evicted)."""
+    key = (int(height), int(width), str(wp.get_device(device)))
+    obj = _CACHE.get(key)
+    if obj is None:
+        obj = ImageLoss(height, width, device)
+        _CACHE[key] = obj
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    else:
+        _CACHE.move_to_end(key)
+    return obj
+
+
+def image_loss(x: wp.array, y: wp.array, lam: float = DEFAULT_LAMBDA, want_grad: bool = True, sync: bool = True,
+               grad_out: wp.array | None = None):  # fmt: skip
+    """``L = (1 - lam) L1 + lam (1 - SSIM)`` of render ``x`` against target ``y`` ([H, W] vec3, same device).
+
+    Returns ``(values, grad)``. ``values``: with ``sync`` a dict ``{"loss", "l1", "ssim"}`` of floats (a device
+    readback), else the [3] float32 device array ``(L, L1, SSIM)`` (a reused buffer). ``grad``: dL/dx [H, W]
+    vec3 (a reused buffer unless ``grad_out``), None when ``want_grad`` is false."""
+    if x.ndim != 2:
+        raise ValueError("images must be [H, W] vec3 arrays")
+    obj = get_image_loss(x.shape[0], x.shape[1], x.device)
+    values, grad = obj(x, y, lam=lam, want_grad=want_grad, grad_out=grad_out)
+    if sync:
+        v = values.numpy()
+        values = {k: float(v[i]) for i, k in enumerate(VALUE_NAMES)}
+    return values, grad
+
+
+def _as_numpy(a) -> np.ndarray:
+    if isinstance(a, wp.array):
+        a = a.numpy()
+    return np.asarray(a, dtype=np.float64)
+
+
+def mse(x, y) -> float:
+    """Mean squared error over all pixels and channels (Warp arrays or numpy, computed in float64)."""
+    a, b = _as_numpy(x), _as_numpy(y)
+    if a.shape != b.shape:
+        raise ValueError(f"shape mismatch {a.shape} vs {b.shape}")
+    return float(np.mean((a - b) ** 2))
+
+
+def psnr(x, y) -> float:
+    """PSNR of images in [0, 1]: ``20 log10(1 / sqrt(mse)) = -10 log10(mse)``; ``inf`` for identical images."""
+    m = mse(x, y)
+    return math.inf if m == 0.0 else -10.0 * math.log10(m)

@@ -1,0 +1,310 @@
+"""The splatting pipeline on Warp arrays: SH -> projection -> binning -> blend, and its adjoint.
+
+``rasterize(...)`` runs the forward pass and returns a :class:`Rasterization` that keeps what the adjoint
+needs; ``Rasterization.backward(...)`` returns :class:`RasterGradients`. No torch needed (``warpgs.torch``
+wraps this in an autograd function). Conventions: ``docs/conventions.md`` and the ``warpgs.kernels`` docstrings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ._warp import init_warp, resolve_device
+from .kernels import binning as _binning
+from .kernels import blend as _blend
+from .kernels import projection as _projection
+from .kernels import sh as _sh
+
+TILE_SIZE = 16
+
+
+@dataclass(frozen=True)
+class RasterSettings:
+    width: int
+    height: int
+    near_plane: float = 0.01  # gsplat default
+    far_plane: float = 1e10
+    eps2d: float = 0.3  # low-pass dilation (3DGS / gsplat)
+    antialiased: bool = False
+    tile_size: int = TILE_SIZE
+
+    @property
+    def tiles_x(self) -> int:
+        return (self.width + self.tile_size - 1) // self.tile_size
+
+    @property
+    def tiles_y(self) -> int:
+        return (self.height + self.tile_size - 1) // self.tile_size
+
+
+@dataclass
+class RasterGradients:
+    means: wp.array
+    quats: wp.array
+    scales: wp.array
+    opacities: wp.array
+    colors_or_sh: wp.array  # same shape as the input colours ([N] vec3) or SH ([N, K] vec3)
+    extra: wp.array | None  # [N, C] user extra channels
+    background: wp.array  # [1] vec3 (summed) or [H, W] vec3, matching the input background
+    means2d: wp.array  # pixel units, all channels
+    means2d_color: wp.array  # pixel units, colour channels only (the densification statistic)
+
+
+def _intrinsics(K) -> wp.vec4:
+    K = np.asarray(K, dtype=np.float64)
+    return wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+
+
+def _camera_center(viewmat: np.ndarray) -> wp.vec3:
+    R = viewmat[:3, :3].astype(np.float64)
+    t = viewmat[:3, 3].astype(np.float64)
+    return wp.vec3(*(-(R.T @ t)).tolist())
+
+
+class Rasterization:
+    """Forward outputs of one render and the state its adjoint needs."""
+
+    def __init__(self, inputs: dict, settings: RasterSettings, device):
+        self.inputs = inputs
+        self.settings = settings
+        self.device = device
+
+    # outputs, as Warp arrays: color [H, W] vec3, extra [H, W, E] (E = 3 normal channels first, when
+    # requested, then the user's), alpha [H, W], depth [H, W]; per Gaussian: radii, means2d, conics, depths.
+
+    def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None) -> RasterGradients:
+        """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
+        ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
+        v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
+        colours and may add to ``v_means`` and ``v_normals``."""
+        s = self.settings
+        dev = self.device
+        H, W = s.height, s.width
+        inp = self.inputs
+        n = inp["means"].shape[0]
+        num_e = self.num_extra
+
+        def image_grad(g, shape, dtype):
+            return g if g is not None else wp.zeros(shape, dtype=dtype, device=dev)
+
+        v_color = image_grad(v_color, (H, W), wp.vec3)
+        v_extra = image_grad(v_extra, (H, W, max(num_e, 1)), float)
+        v_alpha = image_grad(v_alpha, (H, W), float)
+        v_depth = image_grad(v_depth, (H, W), float)
+
+        v_means2d = wp.zeros(n, dtype=wp.vec2, device=dev)
+        v_conics = wp.zeros(n, dtype=wp.vec3, device=dev)
+        v_opac_eff = wp.zeros(n, dtype=float, device=dev)
+        v_colors = wp.zeros(n, dtype=wp.vec3, device=dev)
+        v_packed = wp.zeros((n, max(num_e, 1)), dtype=float, device=dev)
+        v_depths = wp.zeros(n, dtype=float, device=dev)
+        v_means2d_color = wp.zeros(n, dtype=wp.vec2, device=dev) if num_e > 0 else v_means2d
+        v_bg_image = wp.empty((H, W), dtype=wp.vec3, device=dev)
+
+        _, blend_bwd = _blend.blend_kernels(num_e)
+        wp.launch(
+            blend_bwd,
+            dim=s.tiles_x * s.tiles_y * s.tile_size * s.tile_size,
+            inputs=[
+                self.means2d, self.conics, self.opac_eff, self.colors, self.packed_extra, self.depths,
+                self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel),
+                W, H, s.tile_size, s.tiles_x,
+                self.alpha, self.depth, self.final_T, self.last_contributor,
+                v_color, v_extra, v_alpha, v_depth,
+            ],
+            outputs=[v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths, v_means2d_color, v_bg_image],
+            device=dev,
+        )  # fmt: skip
+
+        if self.bg_per_pixel:
+            v_background = v_bg_image
+        else:
+            v_background = wp.zeros(1, dtype=wp.vec3, device=dev)
+            wp.launch(_blend.sum_background_grad, dim=(H, W), inputs=[v_bg_image], outputs=[v_background], device=dev)
+
+        v_normals = wp.zeros(n, dtype=wp.vec3, device=dev)
+        v_user_extra = None
+        if num_e > 0:
+            num_user = self.num_user_extra
+            v_user_extra = wp.zeros((n, max(num_user, 1)), dtype=float, device=dev)
+            wp.launch(
+                _blend.unpack_extras_grad, dim=n,
+                inputs=[v_packed, int(self.with_normals), num_user], outputs=[v_normals, v_user_extra], device=dev,
+            )  # fmt: skip
+            if num_user == 0:
+                v_user_extra = None
+
+        v_means = wp.zeros(n, dtype=wp.vec3, device=dev)
+        if shade_adjoint is not None:
+            v_colors = shade_adjoint(self, v_colors, v_means, v_normals)
+        if self.sh_degree is not None:
+            v_colors_or_sh = wp.zeros(inp["colors_or_sh"].shape, dtype=wp.vec3, device=dev)
+            wp.launch(
+                _sh.sh_backward, dim=n,
+                inputs=[inp["means"], inp["colors_or_sh"], self.sh_degree, self.campos, self.radii, v_colors],
+                outputs=[v_colors_or_sh, v_means], device=dev,
+            )  # fmt: skip
+        else:
+            v_colors_or_sh = v_colors
+
+        v_quats = wp.empty(n, dtype=wp.vec4, device=dev)
+        v_scales = wp.empty(n, dtype=wp.vec3, device=dev)
+        v_opacities = wp.empty(n, dtype=float, device=dev)
+        wp.launch(
+            _projection.project_backward, dim=n,
+            inputs=[
+                inp["means"], inp["quats"], inp["scales"], inp["opacities"], self.viewmat, self.intr, W, H,
+                s.eps2d, int(s.antialiased), self.radii, self.normals,
+                v_means2d, v_conics, v_depths, v_opac_eff, v_normals, int(self.with_normals or shade_adjoint is not None),
+            ],
+            outputs=[v_means, v_quats, v_scales, v_opacities], device=dev,
+        )  # fmt: skip
+        return RasterGradients(
+            means=v_means, quats=v_quats, scales=v_scales, opacities=v_opacities, colors_or_sh=v_colors_or_sh,
+            extra=v_user_extra, background=v_background, means2d=v_means2d, means2d_color=v_means2d_color,
+        )  # fmt: skip
+
+
+def rasterize(
+    means: wp.array,
+    quats: wp.array,
+    scales: wp.array,
+    opacities: wp.array,
+    colors_or_sh: wp.array,
+    viewmat,
+    K,
+    width: int,
+    height: int,
+    *,
+    sh_degree: int | None = None,
+    extra: wp.array | None = None,
+    background: wp.array | None = None,
+    normals: bool = False,
+    near_plane: float = 0.01,
+    far_plane: float = 1e10,
+    eps2d: float = 0.3,
+    antialiased: bool = False,
+    tile_size: int = TILE_SIZE,
+    shade=None,
+) -> Rasterization:
+    """Render N Gaussians into a ``height x width`` image.
+
+    Arrays (all on one Warp device): means [N] vec3, quats [N] vec4 (wxyz), scales [N] vec3 (activated),
+    opacities [N] float (activated), colors_or_sh: [N] vec3 colours, or [N, K] vec3 SH coefficients with
+    ``sh_degree`` the active degree. ``extra`` [N, C] float channels blended like colour (no background).
+    ``background``: None (black), [1] vec3, or [H, W] vec3. ``normals=True`` also blends the shortest-axis
+    normal (3 channels, before the user's extras). ``viewmat`` 4x4 world-to-camera (OpenCV), ``K`` 3x3.
+    ``shade(r)``, if given, maps the evaluated colours to the colours that get blended (see
+    ``Rasterization.backward``'s ``shade_adjoint``).
+    """
+    init_warp()
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {width}x{height}")
+    device = means.device
+    n = means.shape[0]
+    settings = RasterSettings(int(width), int(height), float(near_plane), float(far_plane), float(eps2d),
+                              bool(antialiased), int(tile_size))  # fmt: skip
+    viewmat = np.asarray(viewmat, dtype=np.float32).reshape(4, 4)
+    r = Rasterization(
+        dict(means=means, quats=quats, scales=scales, opacities=opacities, colors_or_sh=colors_or_sh, extra=extra),
+        settings, device,
+    )  # fmt: skip
+    r.viewmat = wp.mat44(*viewmat.flatten().tolist())
+    r.intr = _intrinsics(K)
+    r.campos = _camera_center(viewmat)
+    r.sh_degree = None if sh_degree is None and colors_or_sh.ndim == 1 else int(sh_degree or 0)
+    if r.sh_degree is not None and colors_or_sh.ndim != 2:
+        raise ValueError("SH coefficients must be an [N, K] array of vec3 when sh_degree is given")
+    if r.sh_degree is not None and _sh.num_sh_coeffs(r.sh_degree) > colors_or_sh.shape[1]:
+        raise ValueError(f"sh_degree {r.sh_degree} needs {_sh.num_sh_coeffs(r.sh_degree)} coefficients, "
+                         f"got {colors_or_sh.shape[1]}")  # fmt: skip
+
+    # projection
+    r.means2d = wp.empty(n, dtype=wp.vec2, device=device)
+    r.conics = wp.empty(n, dtype=wp.vec3, device=device)
+    r.depths = wp.empty(n, dtype=float, device=device)
+    r.radii = wp.empty(n, dtype=wp.vec2i, device=device)
+    r.opac_eff = wp.empty(n, dtype=float, device=device)
+    r.normals = wp.empty(n, dtype=wp.vec3, device=device)
+    tile_rect = wp.empty(n, dtype=wp.vec4i, device=device)
+    tiles_touched = wp.empty(n, dtype=wp.int64, device=device)
+    if n > 0:
+        wp.launch(
+            _projection.project_forward, dim=n,
+            inputs=[means, quats, scales, opacities, r.viewmat, r.intr, settings.width, settings.height,
+                    settings.near_plane, settings.far_plane, settings.eps2d, int(settings.antialiased),
+                    settings.tile_size, settings.tiles_x, settings.tiles_y],
+            outputs=[r.means2d, r.conics, r.depths, r.radii, r.opac_eff, r.normals, tile_rect, tiles_touched],
+            device=device,
+        )  # fmt: skip
+
+    # colour
+    if r.sh_degree is not None:
+        r.colors = wp.empty(n, dtype=wp.vec3, device=device)
+        if n > 0:
+            wp.launch(_sh.sh_forward, dim=n, inputs=[means, colors_or_sh, r.sh_degree, r.campos, r.radii],
+                      outputs=[r.colors], device=device)  # fmt: skip
+    else:
+        r.colors = colors_or_sh
+    if shade is not None:  # per-Gaussian shading between colour evaluation and blending (forward shading)
+        r.base_colors = r.colors
+        r.colors = shade(r)
+
+    # extra channels: [normal (3)] + user extras
+    r.with_normals = bool(normals)
+    r.num_user_extra = 0 if extra is None else int(extra.shape[1])
+    r.num_extra = 3 * int(r.with_normals) + r.num_user_extra
+    if r.num_extra > 0:
+        r.packed_extra = wp.empty((n, r.num_extra), dtype=float, device=device)
+        user = extra if extra is not None else wp.zeros((1, 1), dtype=float, device=device)
+        if n > 0:
+            wp.launch(_blend.pack_extras, dim=n, inputs=[r.normals, int(r.with_normals), user, r.num_user_extra],
+                      outputs=[r.packed_extra], device=device)  # fmt: skip
+    else:
+        r.packed_extra = wp.zeros((1, 1), dtype=float, device=device)
+
+    # background
+    if background is None:
+        background = wp.zeros(1, dtype=wp.vec3, device=device)
+    r.bg_per_pixel = background.ndim == 2
+    if r.bg_per_pixel and tuple(background.shape) != (settings.height, settings.width):
+        raise ValueError(f"per-pixel background must be [{settings.height}, {settings.width}] vec3")
+    r.background = background if r.bg_per_pixel else background.reshape((1, 1))
+
+    # binning and sort
+    r.binning = _binning.bin_gaussians(tile_rect, tiles_touched, r.depths, settings.tiles_x, settings.tiles_y,
+                                       device)  # fmt: skip
+
+    # blend
+    H, W = settings.height, settings.width
+    r.color = wp.empty((H, W), dtype=wp.vec3, device=device)
+    r.extra = wp.empty((H, W, max(r.num_extra, 1)), dtype=float, device=device)
+    r.alpha = wp.empty((H, W), dtype=float, device=device)
+    r.depth = wp.empty((H, W), dtype=float, device=device)
+    r.final_T = wp.empty((H, W), dtype=float, device=device)
+    r.last_contributor = wp.empty((H, W), dtype=wp.int32, device=device)
+    blend_fwd, _ = _blend.blend_kernels(r.num_extra)
+    wp.launch(
+        blend_fwd,
+        dim=settings.tiles_x * settings.tiles_y * settings.tile_size * settings.tile_size,
+        inputs=[r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
+                r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
+                settings.tiles_x],
+        outputs=[r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor],
+        device=device,
+    )  # fmt: skip
+    return r
+
+
+def accumulate_densify_stats(grads: RasterGradients, r: Rasterization, grad2d_sum: wp.array, visible_count: wp.array,
+                             ndc_units: bool = True):  # fmt: skip
+    """Add this view's colour-only 2D-mean gradient norm to ``grad2d_sum`` and count the view in
+    ``visible_count`` for every visible Gaussian. With ``ndc_units`` the pixel gradient is scaled by
+    (W/2, H/2), the units of the reference implementation's 0.0002 threshold."""
+    s = r.settings
+    scale = wp.vec2(0.5 * s.width, 0.5 * s.height) if ndc_units else wp.vec2(1.0, 1.0)
+    wp.launch(_blend.accumulate_grad2d_stats, dim=r.radii.shape[0],
+              inputs=[grads.means2d_color, r.radii, scale], outputs=[grad2d_sum, visible_count], device=r.device)  # fmt: skip

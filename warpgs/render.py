@@ -1,0 +1,247 @@
+"""``warpgs.render``: Gaussians + camera (+ env map) -> final image and its maps, and the adjoint.
+
+Modes:
+
+* ``"deferred"`` (the paper): splat base colour, normal (3) and reflection strength (1), then the per-pixel
+  deferred pass ``C' = (1 - R) C + R E(reflect(d, N/|N|))``.
+* ``"forward"`` (the paper's ablation): shade every Gaussian with its own normal, then splat the shaded colour
+  (the normal and strength maps are still splatted, for inspection).
+* ``"color"``: plain 3DGS: colour only, a 3-channel blend and no env-map work (the bootstrap phase, diffuse
+  scenes, ``--reflection off``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .camera import Camera
+from .envmap import EnvMap
+from .kernels import activations as _act
+from .kernels import deferred as _deferred
+from .model import Gaussians
+from .rasterize import rasterize
+
+MODES = ("deferred", "forward", "color")
+NORMAL_CH = 0  # extra-channel layout of the reflection modes: normal (3), then strength (1)
+REFL_CH = 3
+
+
+@dataclass
+class RenderGradients:
+    """Gradients w.r.t. the raw parameters (same names as :class:`Gaussians`) and the env-map texels."""
+
+    means: wp.array
+    quats: wp.array
+    log_scales: wp.array
+    opacity_logits: wp.array
+    sh: wp.array
+    refl_logits: wp.array | None  # None in "color" mode
+    envmap: wp.array | None  # None without an env map (or when not requested)
+    means2d_color: wp.array  # colour-only 2D-mean gradient, pixels (densification statistic)
+
+    def as_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "means2d_color"}
+
+
+class Render:
+    """One rendered view. Images are Warp arrays [H, W] (vec3 or float); :meth:`maps` gives numpy copies."""
+
+    def __init__(self, gaussians: Gaussians, camera: Camera, envmap: EnvMap | None, mode: str, raster, act):
+        self.gaussians = gaussians
+        self.camera = camera
+        self.envmap = envmap
+        self.mode = mode
+        self.raster = raster
+        self.scales, self.opacities, self.refl = act
+        self.image = raster.color
+        self.refl_color = None
+        self._want_envmap_grad = True
+
+    @property
+    def base_color(self):
+        return self.raster.color
+
+    @property
+    def alpha(self):
+        return self.raster.alpha
+
+    @property
+    def depth(self):
+        return self.raster.depth
+
+    @property
+    def radii(self):
+        return self.raster.radii
+
+    def maps(self) -> dict:
+        """numpy copies of every map: final, base, normal, strength, reflection, alpha, depth."""
+        out = dict(final=self.image.numpy(), base=self.raster.color.numpy(), alpha=self.raster.alpha.numpy(),
+                   depth=self.raster.depth.numpy())  # fmt: skip
+        if self.mode != "color":
+            extra = self.raster.extra.numpy()
+            out["normal"] = extra[..., NORMAL_CH : NORMAL_CH + 3]
+            out["strength"] = extra[..., REFL_CH]
+        if self.refl_color is not None:
+            out["reflection"] = self.refl_color.numpy()
+        return out
+
+    def backward(self, v_image: wp.array, envmap_grad: bool = True) -> RenderGradients:
+        """Adjoint of the render for ``dL/dimage`` [H, W] vec3. ``envmap_grad=False`` skips the texel
+        gradient (e.g. while the env map is frozen) but still trains normals and strengths."""
+        g = self.gaussians
+        r = self.raster
+        dev = g.device
+        n = g.count
+        cam = self.camera
+        env = self.envmap
+        v_tex = None
+        want_tex = env is not None and envmap_grad and self.mode != "color"
+        if want_tex:
+            v_tex = wp.zeros_like(env.raw)
+        dummy_tex = v_tex if v_tex is not None else (wp.zeros((1, 1, 1), dtype=wp.vec3, device=dev))
+        v_extra = None
+        shade_adjoint = None
+        v_refl = wp.zeros(n, dtype=float, device=dev) if self.mode != "color" else None
+        if self.mode == "deferred":
+            v_color, v_extra = deferred_shade_backward(r.color, r.extra, r.alpha, cam, env, v_image, dummy_tex,
+                                                       want_tex)  # fmt: skip
+        else:
+            v_color = v_image
+        if self.mode == "forward":
+
+            def shade_adjoint(raster, v_shaded, v_means, v_normals):
+                v_base = wp.empty(n, dtype=wp.vec3, device=dev)
+                wp.launch(
+                    _deferred.forward_shading_backward, dim=n,
+                    inputs=[g.means, raster.base_colors, raster.normals, self.refl, raster.radii,
+                            wp.vec3(*cam.center.tolist()), env.raw, env.table, env.resolution, env.activation_id,
+                            v_shaded, int(want_tex)],
+                    outputs=[v_base, v_normals, v_refl, v_means, dummy_tex], device=dev,
+                )  # fmt: skip
+                return v_base
+
+        grads = r.backward(v_color=v_color, v_extra=v_extra, shade_adjoint=shade_adjoint)
+        if self.mode == "deferred" and grads.extra is not None:
+            v_refl = grads.extra.flatten()
+        elif self.mode == "forward" and grads.extra is not None:
+            wp.launch(_add_flat, dim=n, inputs=[grads.extra.flatten()], outputs=[v_refl], device=dev)
+
+        v_log_scales = wp.empty(n, dtype=wp.vec3, device=dev)
+        v_opacity_logits = wp.empty(n, dtype=float, device=dev)
+        v_refl_logits = wp.empty(n, dtype=float, device=dev) if v_refl is not None else None
+        if n > 0:
+            wp.launch(
+                _act.activate_backward, dim=n,
+                inputs=[self.scales, self.opacities, self.refl, grads.scales, grads.opacities,
+                        v_refl if v_refl is not None else self.refl, int(v_refl is not None)],
+                outputs=[v_log_scales, v_opacity_logits, v_refl_logits if v_refl_logits is not None else self.refl],
+                device=dev,
+            )  # fmt: skip
+        return RenderGradients(
+            means=grads.means, quats=grads.quats, log_scales=v_log_scales, opacity_logits=v_opacity_logits,
+            sh=grads.colors_or_sh, refl_logits=v_refl_logits, envmap=v_tex, means2d_color=grads.means2d_color,
+        )  # fmt: skip
+
+
+@wp.kernel(enable_backward=False)
+def _add_flat(src: wp.array(dtype=float), dst: wp.array(dtype=float)):
+    i = wp.tid()
+    dst[i] = dst[i] + src[i]
+
+
+def render(
+    gaussians: Gaussians,
+    camera: Camera,
+    envmap: EnvMap | None = None,
+    *,
+    mode: str = "deferred",
+    sh_degree: int | None = None,
+    background=(0.0, 0.0, 0.0),
+    antialiased: bool = False,
+    near_plane: float = 0.01,
+    far_plane: float = 1e10,
+) -> Render:
+    """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
+    the active SH degree (default: all the model has). Returns a :class:`Render` (``.image`` is the final
+    image; ``.backward(v_image)`` the adjoint)."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if mode != "color" and envmap is None:
+        raise ValueError(f"mode {mode!r} needs an env map")
+    dev = gaussians.device
+    n = gaussians.count
+    scales = wp.empty(n, dtype=wp.vec3, device=dev)
+    opacities = wp.empty(n, dtype=float, device=dev)
+    refl = wp.empty(n, dtype=float, device=dev)
+    if n > 0:
+        wp.launch(_act.activate_forward, dim=n, inputs=[gaussians.log_scales, gaussians.opacity_logits,
+                  gaussians.refl_logits], outputs=[scales, opacities, refl], device=dev)  # fmt: skip
+    bg = np.asarray(background, np.float32)
+    if bg.shape == (3,):
+        bg_arr = wp.array(bg.reshape(1, 3), dtype=wp.vec3, device=dev)
+    elif bg.shape == (camera.height, camera.width, 3):
+        bg_arr = wp.array(bg, dtype=wp.vec3, device=dev)
+    else:
+        raise ValueError(f"background must be RGB or [{camera.height}, {camera.width}, 3], got {bg.shape}")
+    degree = gaussians.max_sh_degree if sh_degree is None else int(sh_degree)
+    shade = None
+    if mode == "forward":
+
+        def shade(raster):
+            shaded = wp.empty(n, dtype=wp.vec3, device=dev)
+            wp.launch(
+                _deferred.forward_shading_forward, dim=n,
+                inputs=[gaussians.means, raster.colors, raster.normals, refl, raster.radii,
+                        wp.vec3(*camera.center.tolist()), envmap.raw, envmap.table, envmap.resolution,
+                        envmap.activation_id],
+                outputs=[shaded], device=dev,
+            )  # fmt: skip
+            return shaded
+
+    raster = rasterize(
+        gaussians.means, gaussians.quats, scales, opacities, gaussians.sh, camera.viewmat, camera.K, camera.width,
+        camera.height, sh_degree=degree, extra=refl.reshape((n, 1)) if mode != "color" else None,
+        background=bg_arr, normals=mode != "color", near_plane=near_plane, far_plane=far_plane,
+        antialiased=antialiased, shade=shade,
+    )  # fmt: skip
+    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl))
+    if mode == "deferred":
+        out.image, out.refl_color = deferred_shade(raster.color, raster.extra, raster.alpha, camera, envmap)
+    return out
+
+
+def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int = NORMAL_CH,
+                   refl_ch: int = REFL_CH):  # fmt: skip
+    """The deferred pass on splatted maps: color [H,W] vec3, extra [H,W,E] (normal at ``normal_ch``..+2,
+    strength at ``refl_ch``), alpha [H,W]. Returns (final image, reflected env colour)."""
+    H, W = camera.height, camera.width
+    dev = color.device
+    image = wp.empty((H, W), dtype=wp.vec3, device=dev)
+    refl_color = wp.empty((H, W), dtype=wp.vec3, device=dev)
+    wp.launch(
+        _deferred.deferred_forward, dim=(H, W),
+        inputs=[color, extra, alpha, normal_ch, refl_ch, camera.cam_to_world_rotation, camera.intrinsics, envmap.raw,
+                envmap.table, envmap.resolution, envmap.activation_id],
+        outputs=[image, refl_color], device=dev,
+    )  # fmt: skip
+    return image, refl_color
+
+
+def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap, v_image, v_tex, want_tex: bool,
+                            normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH):  # fmt: skip
+    """Adjoint of :func:`deferred_shade`: returns (dL/dcolor, dL/dextra) and adds dL/dtexels into ``v_tex``
+    when ``want_tex``. Channels of ``extra`` other than the normal and strength get zero."""
+    H, W = camera.height, camera.width
+    dev = color.device
+    v_color = wp.empty((H, W), dtype=wp.vec3, device=dev)
+    v_extra = wp.zeros(extra.shape, dtype=float, device=dev)
+    wp.launch(
+        _deferred.deferred_backward, dim=(H, W),
+        inputs=[color, extra, alpha, normal_ch, refl_ch, camera.cam_to_world_rotation, camera.intrinsics, envmap.raw,
+                envmap.table, envmap.resolution, envmap.activation_id, v_image, int(want_tex)],
+        outputs=[v_color, v_extra, v_tex], device=dev,
+    )  # fmt: skip
+    return v_color, v_extra

@@ -1,0 +1,212 @@
+"""PyTorch API: ``warpgs.torch.rasterize`` as a differentiable ``torch.autograd.Function``.
+
+Tensors stay where they are (CPU or CUDA): they are shared with Warp zero-copy through ``wp.from_torch``
+and the kernels run on torch's current CUDA stream.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+import warp as wp
+
+from ._warp import init_warp
+from .camera import Camera
+from .envmap import EnvMap
+from .rasterize import rasterize as _rasterize
+from .render import deferred_shade, deferred_shade_backward
+
+
+def _wp(t: torch.Tensor | None, dtype=None):
+    if t is None:
+        return None
+    t = t.detach()
+    if t.dtype != torch.float32 and t.is_floating_point():
+        t = t.float()
+    return wp.from_torch(t.contiguous(), dtype=dtype, requires_grad=False)
+
+
+def _torch(a: wp.array) -> torch.Tensor:
+    return wp.to_torch(a, requires_grad=False)
+
+
+def _stream_scope(device: torch.device):
+    if device.type == "cuda":
+        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(device)))
+    return contextlib.nullcontext()
+
+
+class _Rasterize(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means, quats, scales, opacities, colors_or_sh, extra, background, viewmat, K, options):
+        init_warp()
+        device = means.device
+        sh = colors_or_sh.dim() == 3
+        bg = None
+        if background is not None:
+            bg = _wp(background.reshape(-1, 3) if background.dim() == 1 else background, wp.vec3)
+        with _stream_scope(device):
+            r = _rasterize(
+                _wp(means, wp.vec3), _wp(quats, wp.vec4), _wp(scales, wp.vec3), _wp(opacities, wp.float32),
+                _wp(colors_or_sh, wp.vec3), viewmat.detach().cpu().numpy(), K.detach().cpu().numpy(),
+                options["width"], options["height"],
+                sh_degree=options["sh_degree"] if sh else None, extra=_wp(extra), background=bg,
+                normals=options["normals"], near_plane=options["near_plane"], far_plane=options["far_plane"],
+                eps2d=options["eps2d"], antialiased=options["antialiased"], tile_size=options["tile_size"],
+            )  # fmt: skip
+        ctx.r = r
+        if options["meta"] is not None:
+            b = r.binning
+            options["meta"].update(
+                isect_keys=_torch(b.keys), isect_ids=_torch(b.gaussian_ids), tile_ranges=_torch(b.ranges),
+                tiles_x=r.settings.tiles_x, tiles_y=r.settings.tiles_y, tile_size=r.settings.tile_size,
+                rasterization=r,
+            )
+        ctx.bg_shape = None if background is None else background.shape
+        ctx.keep = (means, quats, scales, opacities, colors_or_sh, extra, background)  # memory Warp views
+        extra_img = _torch(r.extra)[..., : r.num_extra]
+        outs = (_torch(r.color), extra_img, _torch(r.alpha), _torch(r.depth), _torch(r.radii), _torch(r.means2d),
+                _torch(r.conics), _torch(r.depths))  # fmt: skip
+        ctx.mark_non_differentiable(*outs[4:])
+        return outs
+
+    @staticmethod
+    def backward(ctx, v_color, v_extra, v_alpha, v_depth, *_):
+        r = ctx.r
+        device = ctx.keep[0].device
+        num_e = r.num_extra
+        if v_extra is not None and num_e > 0:
+            v_extra = v_extra.contiguous()
+        else:
+            v_extra = None
+        with _stream_scope(device):
+            g = r.backward(
+                v_color=_wp(v_color, wp.vec3) if v_color is not None else None,
+                v_extra=_wp(v_extra) if v_extra is not None else None,
+                v_alpha=_wp(v_alpha) if v_alpha is not None else None,
+                v_depth=_wp(v_depth) if v_depth is not None else None,
+            )
+        grads = [_torch(g.means), _torch(g.quats), _torch(g.scales), _torch(g.opacities), _torch(g.colors_or_sh)]
+        grads.append(_torch(g.extra)[:, : r.num_user_extra] if g.extra is not None else None)
+        if ctx.bg_shape is None:
+            grads.append(None)
+        else:
+            grads.append(_torch(g.background).reshape(ctx.bg_shape))
+        return (*grads, None, None, None)
+
+
+def rasterize(
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    scales: torch.Tensor,
+    opacities: torch.Tensor,
+    colors_or_sh: torch.Tensor,
+    viewmat: torch.Tensor,
+    K: torch.Tensor,
+    width: int,
+    height: int,
+    *,
+    sh_degree: int | None = None,
+    extra: torch.Tensor | None = None,
+    background: torch.Tensor | None = None,
+    normals: str | None = None,
+    near_plane: float = 0.01,
+    far_plane: float = 1e10,
+    eps2d: float = 0.3,
+    antialiased: bool = False,
+    tile_size: int = 16,
+    return_meta: bool = False,
+) -> dict:
+    """Differentiable render of N Gaussians (see ``docs/conventions.md``).
+
+    means [N,3], quats [N,4] wxyz (any length), scales [N,3] > 0, opacities [N] in (0,1);
+    colors_or_sh [N,3] colours or [N,K,3] SH coefficients (``sh_degree`` = active degree, default the
+    highest K allows); extra [N,C]; background [3] or [H,W,3]; normals "shortest_axis" or None;
+    viewmat [4,4] world-to-camera (OpenCV), K [3,3].
+
+    Returns a dict: ``color`` [H,W,3], ``alpha`` [H,W], ``depth`` [H,W] (expected depth), ``radii`` [N,2],
+    ``means2d`` [N,2], ``conics`` [N,3], ``depths`` [N], plus ``normal`` [H,W,3] and ``extra`` [H,W,C] when
+    asked for. Gradients flow to every Gaussian input, ``extra`` and ``background``.
+    """
+    if normals not in (None, "shortest_axis"):
+        raise ValueError(f"normals must be None or 'shortest_axis', got {normals!r}")
+    n = means.shape[0]
+    for name, t, shape in (("means", means, (n, 3)), ("quats", quats, (n, 4)), ("scales", scales, (n, 3)),
+                           ("opacities", opacities, (n,))):  # fmt: skip
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name} must have shape {list(shape)}, got {list(t.shape)}")
+    if colors_or_sh.dim() == 3:
+        k = colors_or_sh.shape[1]
+        degree_max = int(round(k**0.5)) - 1
+        if (degree_max + 1) ** 2 != k or colors_or_sh.shape[2] != 3:
+            raise ValueError(f"SH coefficients must be [N, (d+1)^2, 3], got {list(colors_or_sh.shape)}")
+        sh_degree = degree_max if sh_degree is None else int(sh_degree)
+        if not 0 <= sh_degree <= min(degree_max, 3):
+            raise ValueError(f"sh_degree {sh_degree} not in [0, {min(degree_max, 3)}]")
+    elif tuple(colors_or_sh.shape) != (n, 3):
+        raise ValueError(f"colors_or_sh must be [N,3] or [N,K,3], got {list(colors_or_sh.shape)}")
+    options = dict(width=int(width), height=int(height), sh_degree=sh_degree, normals=normals == "shortest_axis",
+                   near_plane=near_plane, far_plane=far_plane, eps2d=eps2d, antialiased=antialiased,
+                   tile_size=tile_size, meta={} if return_meta else None)  # fmt: skip
+    color, extra_img, alpha, depth, radii, means2d, conics, depths = _Rasterize.apply(
+        means, quats, scales, opacities, colors_or_sh, extra, background, viewmat, K, options
+    )
+    out = dict(color=color, alpha=alpha, depth=depth, radii=radii, means2d=means2d, conics=conics, depths=depths)
+    offset = 0
+    if options["normals"]:
+        out["normal"] = extra_img[..., :3]
+        offset = 3
+    if extra is not None:
+        out["extra"] = extra_img[..., offset:]
+    if return_meta:
+        out["meta"] = options["meta"]
+    return out
+
+
+class _DeferredShade(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, color, extra, alpha, envmap_raw, camera, activation):
+        init_warp()
+        env = EnvMap(_wp(envmap_raw, wp.vec3), activation)
+        args = (_wp(color, wp.vec3), _wp(extra), _wp(alpha), camera, env)
+        with _stream_scope(color.device):
+            image, refl_color = deferred_shade(*args)
+        ctx.args = args
+        ctx.keep = (color, extra, alpha, envmap_raw)
+        ctx.want_tex = envmap_raw.requires_grad
+        return _torch(image), _torch(refl_color)
+
+    @staticmethod
+    def backward(ctx, v_image, _v_refl_color):
+        color, extra, alpha, env_raw = ctx.keep
+        env = ctx.args[-1]
+        v_tex = torch.zeros_like(env_raw, dtype=torch.float32)
+        with _stream_scope(color.device):
+            v_color, v_extra = deferred_shade_backward(*ctx.args, _wp(v_image.contiguous(), wp.vec3),
+                                                       wp.from_torch(v_tex, dtype=wp.vec3), ctx.want_tex)  # fmt: skip
+        return _torch(v_color), _torch(v_extra), None, (v_tex if ctx.want_tex else None), None, None
+
+
+def deferred_shading(color, normal, strength, alpha, envmap_raw, viewmat, K, *, activation: str = "sigmoid") -> dict:
+    """The paper's deferred pass on splatted maps, differentiable w.r.t. color [H,W,3], normal [H,W,3],
+    strength [H,W] and the raw cube-map texels ``envmap_raw`` [6,L,L,3] (see ``warpgs.kernels.envmap``).
+    Pixels with ``alpha`` [H,W] == 0 pass ``color`` through. Returns ``image`` and ``reflection`` [H,W,3]."""
+    H, W = color.shape[0], color.shape[1]
+    camera = Camera(viewmat.detach().cpu().numpy(), K.detach().cpu().numpy(), W, H)
+    extra = torch.cat([normal, strength[..., None]], dim=-1)
+    image, refl_color = _DeferredShade.apply(color, extra, alpha.detach(), envmap_raw, camera, activation)
+    return dict(image=image, reflection=refl_color)
+
+
+def render_deferred(means, quats, scales, opacities, sh, refl, envmap_raw, viewmat, K, width, height, *,
+                    sh_degree=None, background=None, activation: str = "sigmoid", **raster_kwargs) -> dict:
+    """Full deferred-reflection render with autograd: splat colour, shortest-axis normal and reflection
+    strength ``refl`` [N] (activated), then :func:`deferred_shading`. Returns the rasterizer's dict plus
+    ``image`` (final), ``reflection`` and ``strength``."""
+    out = rasterize(means, quats, scales, opacities, sh, viewmat, K, width, height, sh_degree=sh_degree,
+                    extra=refl[:, None], background=background, normals="shortest_axis", **raster_kwargs)  # fmt: skip
+    out["strength"] = out.pop("extra")[..., 0]
+    out.update(deferred_shading(out["color"], out["normal"], out["strength"], out["alpha"], envmap_raw, viewmat, K,
+                                activation=activation))  # fmt: skip
+    return out
