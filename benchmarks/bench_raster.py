@@ -122,6 +122,9 @@ def parse_args(argv=None):
     p.add_argument("--gsplat-channels", choices=("precompute", "skip"), default="precompute",
                    help="with extra channels: give gsplat colors [N,3+C] (default) or skip gsplat")
     p.add_argument("--no-memory", action="store_true", help="skip the peak-memory pass")
+    p.add_argument("--pipeline", action="store_true",
+                   help="also time the training pipeline on Warp arrays (render + L1/SSIM loss + backward) in "
+                        "'color' and 'deferred' mode: the cost of the deferred reflection pass + loss")
     a = p.parse_args(argv)
     a.device = _split(a.device) or ["cpu"]
     a.sizes = [_size(s) for s in _split(a.sizes)] or [(256, 256)]
@@ -363,6 +366,62 @@ def _finite(out, params):
     return ok and all(p.grad is None or bool(torch.isfinite(p.grad).all()) for p in params)
 
 
+# ----------------------------------------------------------------------------- pipeline (Warp API)
+def bench_pipeline(device, width, height, n, args):
+    """render(mode) -> fused L1+SSIM loss -> backward, on Warp arrays (what the trainer runs per iteration).
+    Rows: mode 'color' (3-channel blend, no env map) and 'deferred' (normal + strength channels, the per-pixel
+    reflection pass against a 128^2 cube map)."""
+    import numpy as np
+    import warp as wp
+
+    import warpgs
+    from warpgs.losses import image_loss
+
+    s = make_scene(n, width, height, 0, max(args.sh_degree, 0), args.seed, "cpu")
+    rng = np.random.default_rng(args.seed)
+    params = dict(means=s["means"].detach().numpy(), quats=s["quats"].detach().numpy(),
+                  log_scales=np.log(s["scales"].detach().numpy()),
+                  opacity_logits=np.log(s["opacities"].detach().numpy() / (1 - s["opacities"].detach().numpy())),
+                  sh=s["colors"].detach().numpy(), refl_logits=rng.normal(-2.0, 1.0, n).astype(np.float32))
+    g = warpgs.Gaussians.from_numpy(params, device=device)
+    cam = warpgs.Camera(s["viewmat"].numpy(), s["K"].numpy(), width, height)
+    env = warpgs.EnvMap.random(128, seed=args.seed, device=device)
+    target = wp.array(rng.uniform(0, 1, (height, width, 3)).astype(np.float32), dtype=wp.vec3, device=device)
+    rows = {}
+    for mode in ("color", "deferred"):
+        def run(backward, mode=mode):
+            r = warpgs.render(g, cam, env, mode=mode)
+            if backward:
+                _values, grad = image_loss(r.image, target, sync=False)
+                r.backward(grad)
+            return r
+
+        def timed(backward):
+            for _ in range(max(args.warmup, 1)):
+                run(backward)
+            wp.synchronize_device(device)
+            times = []
+            start = time.perf_counter()
+            for _ in range(max(args.iters, 1)):
+                t0 = time.perf_counter()
+                run(backward)
+                wp.synchronize_device(device)
+                times.append((time.perf_counter() - t0) * 1e3)
+                if len(times) >= 3 and time.perf_counter() - start > args.time_budget:
+                    break
+            return {"mean_ms": statistics.fmean(times), "median_ms": statistics.median(times), "iters": len(times)}
+
+        rows[mode] = {"render_ms": timed(False), "render_loss_backward_ms": timed(True)}
+    c, d = rows["color"], rows["deferred"]
+    rows["ratio_render"] = d["render_ms"]["mean_ms"] / c["render_ms"]["mean_ms"]
+    rows["ratio_train_step"] = d["render_loss_backward_ms"]["mean_ms"] / c["render_loss_backward_ms"]["mean_ms"]
+    print(f"   pipeline {device} {width}x{height} N={n}: render color {c['render_ms']['mean_ms']:.2f} ms, "
+          f"deferred {d['render_ms']['mean_ms']:.2f} ms (x{rows['ratio_render']:.3f}); render+loss+backward "
+          f"color {c['render_loss_backward_ms']['mean_ms']:.2f} ms, deferred "
+          f"{d['render_loss_backward_ms']['mean_ms']:.2f} ms (x{rows['ratio_train_step']:.3f})", flush=True)
+    return rows
+
+
 # ------------------------------------------------------------------------------------------ driver
 def bench_one(impl_name, run, s, device, args, wp):
     r = {"impl": impl_name}
@@ -574,6 +633,13 @@ def main(argv=None):
                     if ia is not None and ib is not None:
                         row["image_rel_diff"] = float((ia - ib).norm() / ib.norm().clamp_min(1e-12))
                         row["image_max_abs_diff"] = float((ia - ib).abs().max())
+                    if args.pipeline and C == args.channels[0]:
+                        try:
+                            row["pipeline"] = bench_pipeline(device, W, H, n, args)
+                        except Exception as e:
+                            row["pipeline_error"] = f"{type(e).__name__}: {e}"
+                            traceback.print_exc()
+                            failures += 1
                     all_rows.append(row)
                     print_table([row])
                     del s

@@ -188,6 +188,12 @@ def make_scene(
     )
 
 
+@pytest.fixture
+def scene_builder():
+    """Fixture form of make_scene (seeded builder: call it with make_scene's kwargs)."""
+    return make_scene
+
+
 # --------------------------------------------------------------------------- running both implementations
 def _leaf(t, device, dtype, grad=True):
     if t is None:

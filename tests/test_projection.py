@@ -70,7 +70,7 @@ def test_projection_forward(case, kw, device):
     )
     assert vis.sum() > 0.2 * N, "scene should have plenty of visible Gaussians"
     if "near_plane" in kw:  # the planes really cull something on both sides
-        z = p["raw"]["depths"]
+        z = scene.means.double() @ scene.viewmat[2, :3].double() + scene.viewmat[2, 3].double()
         assert (z < kw["near_plane"]).any() and (z > kw["far_plane"]).any()
     both = vis & vis_impl & ~amb
     # radii: exact unless the ceil argument is within float rounding of an integer

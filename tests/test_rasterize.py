@@ -100,3 +100,13 @@ def test_background_only_affects_color(device):
     exp = T[..., None] * (bg_b - bg_a).double()
     err = (d - exp).abs().max().item()
     assert err < 2e-5, f"color(bg_b) - color(bg_a) != T_final (bg_b - bg_a): max err {err:.3g}"
+
+
+def test_sh_degree_default_is_highest(device):
+    """sh_degree=None with K=9 coefficients means degree 2 (all used)."""
+    scene = make_scene(seed=14, n=200, width=37, height=23, sh_degree=2, sh_coeffs=9, background="rgb")
+    scene.sh_degree = None
+    out, r, gi, gr = impl_and_ref_with_grads(scene, device)
+    compare_images(out, r)
+    compare_grads(gi, gr)
+    assert torch.all(gi["colors_or_sh"][:, 4:].abs().sum(-1).amax(0) > 0), "degree-2 coefficients must get gradient"

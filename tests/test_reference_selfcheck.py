@@ -393,7 +393,8 @@ def test_float32_reference_flips_only_on_ambiguous(seed, dense, aa):
     assert not (flip & ~p64["visible_ambiguous"]).any()
     rflip = (p64["radii"] != p32["radii"]) & (p64["visible"] & p32["visible"])[:, None]
     assert not (rflip & ~p64["radius_ambiguous"]).any()
-    assert ((p64["radii"] - p32["radii"]).abs() <= 1).all() | flip.any()
+    both = (p64["visible"] & p32["visible"])[:, None]
+    assert ((p64["radii"] - p32["radii"]).abs() <= 1)[both.expand(-1, 2)].all()
     for k in ("n_contrib", "terminated"):
         assert not ((o64[k] != o32[k]) & ~amb).any(), k
     for k, tol in (("color", 2e-5), ("alpha", 2e-5), ("extra", 5e-5), ("depth", 2e-4)):

@@ -1,0 +1,127 @@
+"""Tile binning metadata (return_meta=True) rebuilt in numpy from the
+implementation's own radii / means2d / depths and compared exactly.
+
+Spec (from the lead): tile_size 16, tiles_x = ceil(W/16), tiles_y = ceil(H/16);
+tile rect of a visible Gaussian: x in [clamp(floor((mx-rx)/16), 0, tiles_x),
+clamp(ceil((mx+rx)/16), 0, tiles_x)), same for y (float32 arithmetic);
+tile_id = ty*tiles_x + tx; key = tile_id << 32 | float32 bits of depth;
+entries generated Gaussian by Gaussian in index order, tiles row-major
+inside the rect, then stable-sorted by key.  tile_ranges[t] = (start, end)
+of tile t's run; for an empty tile only start == end is required (the spec
+does not fix its value).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import make_scene, run_impl, run_ref
+
+
+def rebuild_bins(means2d, radii, depths, width, height, tile_size=16):
+    m = means2d.astype(np.float32)
+    r = radii.astype(np.int64)
+    z = depths.astype(np.float32)
+    tiles_x = -(-width // tile_size)
+    tiles_y = -(-height // tile_size)
+    ts = np.float32(tile_size)
+    keys, ids = [], []
+    for g in range(m.shape[0]):
+        if r[g, 0] <= 0 or r[g, 1] <= 0:
+            continue
+        rx, ry = np.float32(r[g, 0]), np.float32(r[g, 1])
+        x0 = int(np.clip(np.floor((m[g, 0] - rx) / ts), 0, tiles_x))
+        x1 = int(np.clip(np.ceil((m[g, 0] + rx) / ts), 0, tiles_x))
+        y0 = int(np.clip(np.floor((m[g, 1] - ry) / ts), 0, tiles_y))
+        y1 = int(np.clip(np.ceil((m[g, 1] + ry) / ts), 0, tiles_y))
+        dbits = int(np.array([z[g]], dtype=np.float32).view(np.uint32)[0])
+        for ty in range(y0, y1):
+            for tx in range(x0, x1):
+                keys.append(((ty * tiles_x + tx) << 32) | dbits)
+                ids.append(g)
+    keys = np.array(keys, dtype=np.int64)
+    ids = np.array(ids, dtype=np.int32)
+    order = np.argsort(keys, kind="stable")
+    keys, ids = keys[order], ids[order]
+    ntiles = tiles_x * tiles_y
+    tile_of = keys >> 32
+    starts = np.searchsorted(tile_of, np.arange(ntiles), side="left")
+    ends = np.searchsorted(tile_of, np.arange(ntiles), side="right")
+    ranges = np.stack([starts, ends], -1).astype(np.int32)
+    return keys, ids, ranges, tiles_x, tiles_y
+
+
+def _np(t):
+    return t.detach().cpu().numpy()
+
+
+CASES = [
+    ("64x48", dict(seed=30, n=300)),
+    ("37x23_wide_margin", dict(seed=31, n=300, width=37, height=23, margin=1.0)),
+    ("64x64_big_splats", dict(seed=32, n=150, width=64, height=64, log_scale_range=(math.log(0.1), math.log(1.0)))),
+    ("50x33_aa", dict(seed=33, n=400, width=50, height=33, antialiased=True)),
+]
+
+
+@pytest.mark.parametrize("case", [c[1] for c in CASES], ids=[c[0] for c in CASES])
+def test_binning_exact(case, device):
+    scene = make_scene(**case)
+    out, _ = run_impl(scene, device, grad=False, return_meta=True)
+    assert "meta" in out, "return_meta=True must add out['meta']"
+    meta = out["meta"]
+    W, H = scene.width, scene.height
+    assert meta["tile_size"] == 16
+    keys, ids, ranges, tx, ty = rebuild_bins(_np(out["means2d"]), _np(out["radii"]), _np(out["depths"]), W, H)
+    assert (int(meta["tiles_x"]), int(meta["tiles_y"])) == (tx, ty), (meta["tiles_x"], meta["tiles_y"], tx, ty)
+    ik, ii, ir = meta["isect_keys"], meta["isect_ids"], meta["tile_ranges"]
+    assert ik.dtype == torch.int64 and ii.dtype == torch.int32 and ir.dtype == torch.int32, (ik.dtype, ii.dtype, ir.dtype)
+    assert tuple(ir.shape) == (tx * ty, 2), tuple(ir.shape)
+    ik, ii, ir = _np(ik), _np(ii), _np(ir)
+    assert ik.shape == keys.shape, f"M = {ik.shape[0]} intersections, rebuilt {keys.shape[0]}"
+    assert np.all(ik[1:] >= ik[:-1]), "isect_keys not sorted"
+    if not np.array_equal(ik, keys):
+        bad = int(np.nonzero(ik != keys)[0][0])
+        raise AssertionError(
+            f"isect_keys differ first at {bad}: impl tile {ik[bad] >> 32} bits {ik[bad] & 0xffffffff:#x}, "
+            f"rebuilt tile {keys[bad] >> 32} bits {keys[bad] & 0xffffffff:#x}"
+        )
+    if not np.array_equal(ii, ids):
+        bad = int(np.nonzero(ii != ids)[0][0])
+        raise AssertionError(f"isect_ids differ first at {bad}: impl {ii[bad]} rebuilt {ids[bad]} (stable order by index?)")
+    nonempty = ranges[:, 1] > ranges[:, 0]
+    assert np.array_equal(ir[nonempty], ranges[nonempty]), "tile_ranges differ on non-empty tiles"
+    assert np.all(ir[~nonempty, 0] == ir[~nonempty, 1]), "empty tiles must have start == end"
+    assert np.all((ir >= 0) & (ir <= len(keys)))
+
+
+def test_bins_cover_every_contributing_pair():
+    """Every (pixel, Gaussian) pair that the dense reference composites
+    (alpha >= 1/255) must be in that pixel's tile list: the box never cuts
+    a visible contribution.  Uses the implementation's bins (CPU)."""
+    scene = make_scene(seed=34, n=250, width=64, height=48, log_scale_range=(math.log(0.01), math.log(0.5)))
+    out, _ = run_impl(scene, "cpu", grad=False, return_meta=True)
+    r, _ = run_ref(scene, grad=False)
+    meta = out["meta"]
+    tx = int(meta["tiles_x"])
+    ids = _np(meta["isect_ids"])
+    ranges = _np(meta["tile_ranges"])
+    m2 = r["proj"]["raw"]["means2d"].detach()
+    con = r["proj"]["raw"]["conics"].detach()
+    oe = r["proj"]["raw"]["opacities_eff"].detach()
+    vis = r["proj"]["visible"]
+    H, W = scene.height, scene.width
+    jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    for g in torch.nonzero(vis)[:, 0].tolist():
+        dx = m2[g, 0].item() - jj
+        dy = m2[g, 1].item() - ii
+        a, b, c = con[g].tolist()
+        alpha = oe[g].item() * np.exp(-(0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy))
+        pix = np.argwhere(alpha >= (1 / 255) * (1 + 1e-4))
+        tiles = set((pix[:, 0] // 16 * tx + pix[:, 1] // 16).tolist())
+        for t in tiles:
+            s, e = ranges[t]
+            assert g in set(ids[s:e].tolist()), f"Gaussian {g} contributes to tile {t} but is not binned there"

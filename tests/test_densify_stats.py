@@ -1,0 +1,70 @@
+"""The densification statistic: colour-only 2D-mean gradient, its per-view norm and visibility count.
+
+Uses the Warp-level API (``warpgs.rasterize``), which must work without torch tensors."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warpgs
+from warpgs.kernels.binning import IntersectionOverflowError, bin_gaussians
+
+DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not wp.is_cuda_available(), reason="no CUDA device"))]
+
+
+def _scene(rng, n=150, device="cpu"):
+    means = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+    quats = rng.normal(size=(n, 4)).astype(np.float32)
+    scales = np.exp(rng.uniform(np.log(0.03), np.log(0.2), (n, 3))).astype(np.float32)
+    opac = rng.uniform(0.1, 0.9, n).astype(np.float32)
+    colors = rng.uniform(0, 1, (n, 3)).astype(np.float32)
+    extra = rng.normal(size=(n, 2)).astype(np.float32)
+    viewmat = np.eye(4, dtype=np.float32)
+    viewmat[2, 3] = 4.0
+    K = np.array([[40.0, 0, 20.0], [0, 40.0, 13.0], [0, 0, 1]], np.float32)
+    arrs = dict(means=wp.array(means, dtype=wp.vec3, device=device), quats=wp.array(quats, dtype=wp.vec4, device=device),
+                scales=wp.array(scales, dtype=wp.vec3, device=device), opacities=wp.array(opac, dtype=float, device=device),
+                colors_or_sh=wp.array(colors, dtype=wp.vec3, device=device))  # fmt: skip
+    return arrs, wp.array(extra, dtype=float, device=device), viewmat, K
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_color_only_mean2d_gradient(device):
+    rng = np.random.default_rng(0)
+    arrs, extra, viewmat, K = _scene(rng, device=device)
+    W, H = 41, 27
+    r = warpgs.rasterize(**arrs, viewmat=viewmat, K=K, width=W, height=H, extra=extra, normals=True)
+    v_color = rng.normal(size=(H, W, 3)).astype(np.float32)
+    v_extra = rng.normal(size=(H, W, 5)).astype(np.float32)
+    both = r.backward(v_color=wp.array(v_color, dtype=wp.vec3, device=device),
+                      v_extra=wp.array(v_extra, dtype=float, device=device))  # fmt: skip
+    color_only = r.backward(v_color=wp.array(v_color, dtype=wp.vec3, device=device))
+    stat = both.means2d_color.numpy()
+    full_color = color_only.means2d.numpy()
+    full_both = both.means2d.numpy()
+    scale = np.abs(full_color).max()
+    assert scale > 0
+    # the statistic ignores the extra channels: equals the mean2d gradient of a colour-only cotangent
+    np.testing.assert_allclose(stat, full_color, rtol=1e-5, atol=1e-6 * scale)
+    # ... and differs from the all-channel gradient (the test could fail)
+    assert np.abs(full_both - full_color).max() > 1e-3 * scale
+
+    # accumulate: |v * (W/2, H/2)| summed over views, visibility counted
+    grad_sum = wp.zeros(150, dtype=float, device=device)
+    count = wp.zeros(150, dtype=wp.int32, device=device)
+    for _ in range(2):
+        warpgs.accumulate_densify_stats(both, r, grad_sum, count)
+    visible = r.radii.numpy()[:, 0] > 0
+    expect = 2 * np.linalg.norm(stat * np.array([W / 2, H / 2]), axis=1) * visible
+    np.testing.assert_allclose(grad_sum.numpy(), expect, rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(count.numpy(), 2 * visible.astype(np.int32))
+
+
+def test_intersection_overflow_is_a_clear_error():
+    """More Gaussian-tile pairs than the int32 sort can index: a clear error before any huge allocation."""
+    n = 3
+    tiles_touched = wp.array(np.full(n, 2**30, np.int64), dtype=wp.int64)
+    rect = wp.zeros(n, dtype=wp.vec4i)
+    depths = wp.ones(n, dtype=float)
+    with pytest.raises(IntersectionOverflowError, match="intersections exceed"):
+        bin_gaussians(rect, tiles_touched, depths, 4, 4, "cpu")
