@@ -180,7 +180,7 @@ def forward_shading_backward(
         return
     g = v_out[i]
     delta = means[i] - campos
-    dist = wp.length(delta)
+    dist = wp.max(wp.length(delta), 1.0e-20)  # a Gaussian at the camera centre: no NaN
     d = delta / dist
     N = normals[i]
     n = safe_normalize(N)

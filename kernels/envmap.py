@@ -172,21 +172,22 @@ def _fetch(tex: wp.array3d(dtype=wp.vec3), r: wp.vec3i):
 
 
 @wp.func
-def cube_lookup(tex: wp.array3d(dtype=wp.vec3), table: wp.array3d(dtype=wp.vec3i), d: wp.vec3, L: int, act: int):
-    """Activated, seamlessly bilinear-filtered value in direction d (need not be unit; zero gives face 0's centre)."""
-    face = face_coords(d)
-    ma = wp.abs(d[face // 2])
-    ma = wp.max(ma, 1.0e-30)
+def _footprint(table: wp.array3d(dtype=wp.vec3i), d: wp.vec3, face: int, ma: float, L: int):
+    """The four bilinear taps (face, row, col) of direction d on ``face`` and the weights' fractions (fx, fy)."""
     x = 0.5 * (wp.dot(d, face_s(face)) / ma + 1.0) * float(L) - 0.5
     y = 0.5 * (wp.dot(d, face_t(face)) / ma + 1.0) * float(L) - 0.5
     j0 = int(wp.floor(x))
     i0 = int(wp.floor(y))
-    fx = x - float(j0)
-    fy = y - float(i0)
     r00 = texel_ref(table, face, i0, j0, L)
     r01 = texel_ref(table, face, i0, j0 + 1, L)
     r10 = texel_ref(table, face, i0 + 1, j0, L)
     r11 = texel_ref(table, face, i0 + 1, j0 + 1, L)
+    return r00, r01, r10, r11, wp.vec2(x - float(j0), y - float(i0))
+
+
+@wp.func
+def _tap_values(tex: wp.array3d(dtype=wp.vec3), r00: wp.vec3i, r01: wp.vec3i, r10: wp.vec3i, r11: wp.vec3i):
+    """Raw texels of the four taps; a missing corner tap is the mean of the other three."""
     t00 = _fetch(tex, r00)
     t01 = _fetch(tex, r01)
     t10 = _fetch(tex, r10)
@@ -199,13 +200,28 @@ def cube_lookup(tex: wp.array3d(dtype=wp.vec3), table: wp.array3d(dtype=wp.vec3i
         t10 = (t00 + t01 + t11) / 3.0
     if r11[0] < 0:
         t11 = (t00 + t01 + t10) / 3.0
-    raw = (1.0 - fy) * ((1.0 - fx) * t00 + fx * t01) + fy * ((1.0 - fx) * t10 + fx * t11)
-    return activate(raw, act)
+    return t00, t01, t10, t11
 
 
 @wp.func
-def _scatter(v_tex: wp.array3d(dtype=wp.vec3), r: wp.vec3i, g: wp.vec3):
-    wp.atomic_add(v_tex, r[0], r[1], r[2], g)
+def _bilerp(t00: wp.vec3, t01: wp.vec3, t10: wp.vec3, t11: wp.vec3, f: wp.vec2):
+    return (1.0 - f[1]) * ((1.0 - f[0]) * t00 + f[0] * t01) + f[1] * ((1.0 - f[0]) * t10 + f[0] * t11)
+
+
+@wp.func
+def cube_lookup(tex: wp.array3d(dtype=wp.vec3), table: wp.array3d(dtype=wp.vec3i), d: wp.vec3, L: int, act: int):
+    """Activated, seamlessly bilinear-filtered value in direction d (need not be unit; zero gives face 0's centre)."""
+    face = face_coords(d)
+    ma = wp.max(wp.abs(d[face // 2]), 1.0e-30)
+    r00, r01, r10, r11, f = _footprint(table, d, face, ma, L)
+    t00, t01, t10, t11 = _tap_values(tex, r00, r01, r10, r11)
+    return activate(_bilerp(t00, t01, t10, t11, f), act)
+
+
+@wp.func
+def _scatter(v_tex: wp.array3d(dtype=wp.vec3), r: wp.vec3i, w: float, g: wp.vec3):
+    if w != 0.0:
+        wp.atomic_add(v_tex, r[0], r[1], r[2], w * g)
 
 
 @wp.func
@@ -219,86 +235,63 @@ def cube_lookup_adjoint(
     v_tex: wp.array3d(dtype=wp.vec3),
     want_tex_grad: int,
 ):
-    """Accumulates dL/dtex into v_tex (when want_tex_grad) and returns dL/dd."""
+    """Accumulates dL/dtex into v_tex (when want_tex_grad) and returns dL/dd. A zero direction (face 0's
+    centre, as the forward) trains its texels but gets no direction gradient."""
     face = face_coords(d)
     m = face // 2
     ma_signed = d[m]
-    if not (wp.abs(ma_signed) > 1.0e-20):  # zero (or NaN) direction: constant lookup, no gradient
+    ma = wp.max(wp.abs(ma_signed), 1.0e-30)
+    r00, r01, r10, r11, f = _footprint(table, d, face, ma, L)
+    t00, t01, t10, t11 = _tap_values(tex, r00, r01, r10, r11)
+    fx = f[0]
+    fy = f[1]
+    g = wp.cw_mul(activate_grad(_bilerp(t00, t01, t10, t11, f), act), v_value)  # dL/draw
+    if want_tex_grad != 0:
+        # bilinear weights; a missing corner tap's weight is spread over the three taps it averages
+        e00 = (1.0 - fy) * (1.0 - fx)
+        e01 = (1.0 - fy) * fx
+        e10 = fy * (1.0 - fx)
+        e11 = fy * fx
+        if r00[0] < 0:
+            s = e00 / 3.0
+            e00 = 0.0
+            e01 += s
+            e10 += s
+            e11 += s
+        if r01[0] < 0:
+            s = e01 / 3.0
+            e01 = 0.0
+            e00 += s
+            e10 += s
+            e11 += s
+        if r10[0] < 0:
+            s = e10 / 3.0
+            e10 = 0.0
+            e00 += s
+            e01 += s
+            e11 += s
+        if r11[0] < 0:
+            s = e11 / 3.0
+            e11 = 0.0
+            e00 += s
+            e01 += s
+            e10 += s
+        _scatter(v_tex, r00, e00, g)
+        _scatter(v_tex, r01, e01, g)
+        _scatter(v_tex, r10, e10, g)
+        _scatter(v_tex, r11, e11, g)
+    if not (ma > 1.0e-20):  # zero or NaN direction
         return wp.vec3(0.0)
-    ma = wp.abs(ma_signed)
+    # d raw / d(fx, fy) with the (possibly corner-averaged) tap values
+    d_fx = (1.0 - fy) * (t01 - t00) + fy * (t11 - t10)
+    d_fy = (1.0 - fx) * (t10 - t00) + fx * (t11 - t01)
+    v_a = wp.dot(d_fx, g) * 0.5 * float(L)
+    v_b = wp.dot(d_fy, g) * 0.5 * float(L)
+    # a = d.S / ma, b = d.T / ma, ma = |d[m]|
     S = face_s(face)
     Tt = face_t(face)
     a = wp.dot(d, S) / ma
     b = wp.dot(d, Tt) / ma
-    Lf = float(L)
-    x = 0.5 * (a + 1.0) * Lf - 0.5
-    y = 0.5 * (b + 1.0) * Lf - 0.5
-    j0 = int(wp.floor(x))
-    i0 = int(wp.floor(y))
-    fx = x - float(j0)
-    fy = y - float(i0)
-    r00 = texel_ref(table, face, i0, j0, L)
-    r01 = texel_ref(table, face, i0, j0 + 1, L)
-    r10 = texel_ref(table, face, i0 + 1, j0, L)
-    r11 = texel_ref(table, face, i0 + 1, j0 + 1, L)
-    t00 = _fetch(tex, r00)
-    t01 = _fetch(tex, r01)
-    t10 = _fetch(tex, r10)
-    t11 = _fetch(tex, r11)
-    w00 = (1.0 - fy) * (1.0 - fx)
-    w01 = (1.0 - fy) * fx
-    w10 = fy * (1.0 - fx)
-    w11 = fy * fx
-    # a missing corner tap is the mean of the other three: fold its weight into them
-    if r00[0] < 0:
-        t00 = (t01 + t10 + t11) / 3.0
-    if r01[0] < 0:
-        t01 = (t00 + t10 + t11) / 3.0
-    if r10[0] < 0:
-        t10 = (t00 + t01 + t11) / 3.0
-    if r11[0] < 0:
-        t11 = (t00 + t01 + t10) / 3.0
-    raw = (1.0 - fy) * ((1.0 - fx) * t00 + fx * t01) + fy * ((1.0 - fx) * t10 + fx * t11)
-    g = wp.cw_mul(activate_grad(raw, act), v_value)  # dL/draw
-    if want_tex_grad != 0:
-        e00 = w00
-        e01 = w01
-        e10 = w10
-        e11 = w11
-        if r00[0] < 0:
-            e01 += w00 / 3.0
-            e10 += w00 / 3.0
-            e11 += w00 / 3.0
-            e00 = 0.0
-        if r01[0] < 0:
-            e00 += w01 / 3.0
-            e10 += w01 / 3.0
-            e11 += w01 / 3.0
-            e01 = 0.0
-        if r10[0] < 0:
-            e00 += w10 / 3.0
-            e01 += w10 / 3.0
-            e11 += w10 / 3.0
-            e10 = 0.0
-        if r11[0] < 0:
-            e00 += w11 / 3.0
-            e01 += w11 / 3.0
-            e10 += w11 / 3.0
-            e11 = 0.0
-        if e00 != 0.0:
-            _scatter(v_tex, r00, e00 * g)
-        if e01 != 0.0:
-            _scatter(v_tex, r01, e01 * g)
-        if e10 != 0.0:
-            _scatter(v_tex, r10, e10 * g)
-        if e11 != 0.0:
-            _scatter(v_tex, r11, e11 * g)
-    # d raw / d(fx, fy) with the (possibly corner-averaged) tap values
-    d_fx = (1.0 - fy) * (t01 - t00) + fy * (t11 - t10)
-    d_fy = (1.0 - fx) * (t10 - t00) + fx * (t11 - t01)
-    v_a = wp.dot(d_fx, g) * 0.5 * Lf
-    v_b = wp.dot(d_fy, g) * 0.5 * Lf
-    # a = d.S / ma, b = d.T / ma, ma = |d[m]|
     v_d = (v_a * S + v_b * Tt) / ma
     sgn = wp.where(ma_signed >= 0.0, 1.0, -1.0)
     v_d[m] = v_d[m] - (v_a * a + v_b * b) / ma * sgn

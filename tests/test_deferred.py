@@ -19,7 +19,8 @@ Tolerances (float32 kernel vs float64 reference on the same float32 inputs):
                           within 2e-4 texel of a texel line or 2e-5 (relative) of a face edge are excluded (the
                           direction gradient jumps there and float32 may take the other side); at most 2% are
   dL/dtex                 1e-4 |ref| + 1e-5 max|ref|   (bilinear weights at a float32 r: ~L 1e-7 error each)
-  alpha <= 0 pixels / radii == 0 Gaussians: exact (C returned bit for bit, zero gradients, v_means untouched).
+  alpha <= 0 pixels / radii == 0 Gaussians: exact (C returned bit for bit, zero gradients, accumulated outputs
+  untouched).
 """
 
 from __future__ import annotations
@@ -178,8 +179,9 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
     v_extra = wp.array(np.zeros((H, W, inp["E"]), np.float32) if v_extra0 is None else v_extra0, dtype=float,
                        device=dev)  # fmt: skip
     v_tex = wp.array(np.zeros((6, L, L, 3), np.float32) if v_tex0 is None else v_tex0, dtype=wp.vec3, device=dev)
-    wp.launch(kdef.deferred_backward, dim=(H, W), inputs=common + [wp.array(v_out, dtype=wp.vec3, device=dev), want_tex],
-              outputs=[v_color, v_extra, v_tex], device=dev)  # fmt: skip
+    g = wp.array(v_out, dtype=wp.vec3, device=dev)
+    wp.launch(kdef.deferred_backward, dim=(H, W), inputs=common + [g, want_tex], outputs=[v_color, v_extra, v_tex],
+              device=dev)  # fmt: skip
     res.update(v_color=v_color.numpy().astype(np.float64), v_extra=v_extra.numpy().astype(np.float64),
                v_tex=v_tex.numpy().astype(np.float64))  # fmt: skip
     return res
@@ -402,3 +404,23 @@ def test_forward_shading_tex_grad_flag(device):
     assert_close("v_tex accumulates", acc["v_tex"], base + on["v_tex"], atol=1e-5 * np.abs(on["v_tex"]).max())
     for key in ("out", "v_colors", "v_normals", "v_refl", "v_means"):
         np.testing.assert_array_equal(off[key], on[key])
+
+
+def test_reference_gradcheck():
+    """Autograd of deferred_ref vs finite differences on a small crop (colour, normal incl. |N| ~ 1e-8,
+    strength, texels)."""
+    inp = make_image_inputs(seed=4, layout="E4_n0_r3")
+    rng = np.random.default_rng(0)
+    h, w = 3, 4
+    color = t64(inp["color"][:h, :w], True)
+    N = random_normals(rng, h * w, 2, 0).reshape(h, w, 3)
+    normal = t64(N, True)
+    refl = t64(rng.uniform(0, 1, (h, w)), True)
+    alpha = t64(np.array([[1.0, 0.0, 1.0, 1.0]] * h))
+    tex = t64(random_raw(4, seed=4), True)
+    vm, K = t64(inp["viewmat"]), t64(inp["K"])
+    _, aux = ref.deferred_ref(color, normal, refl, alpha, vm, K, tex, "sigmoid", return_aux=True)
+    assert not aux["ambiguous"].any()
+    fn = lambda c, n, r, t: ref.deferred_ref(c, n, r, alpha, vm, K, t, "sigmoid")  # noqa: E731
+    # |N| ~ 1e-8 pixels: d out / dN ~ 1e6, so finite differences need a step far below |N|
+    assert torch.autograd.gradcheck(fn, (color, normal, refl, tex), eps=1e-10, atol=1e-4, rtol=1e-4)

@@ -113,3 +113,36 @@ def test_color_mode_does_no_envmap_work():
     assert r.raster.num_extra == 0, "colour-only render must use the 3-channel blend"
     grads = r.backward(wp.zeros((16, 20), dtype=wp.vec3))
     assert grads.envmap is None and grads.refl_logits is None
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_torch_render_deferred_matches_reference(device):
+    """``warpgs.torch.render_deferred`` (autograd) against the dense reference: image and every gradient."""
+    import warpgs.torch as wgt
+
+    sc, refl, tex, target = _unambiguous_scene("deferred", 300)
+    leaves, image, _ = _reference(sc, refl, tex, target, "deferred")
+    W = torch.rand(image.shape, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    (image * W).sum().backward()
+    dev = torch.device(device)
+    ins = dict(means=leaves["means"], quats=leaves["quats"], scales=leaves["log_scales"].exp(),
+               opacities=torch.sigmoid(leaves["opacity_logits"]), sh=leaves["sh"],
+               refl=torch.sigmoid(leaves["refl_logits"]), envmap_raw=leaves["envmap"])  # fmt: skip
+    ins = {k: v.detach().float().to(dev).requires_grad_(True) for k, v in ins.items()}
+    out = wgt.render_deferred(ins["means"], ins["quats"], ins["scales"], ins["opacities"], ins["sh"], ins["refl"],
+                              ins["envmap_raw"], sc.viewmat.to(dev), sc.K.to(dev), sc.width, sc.height,
+                              sh_degree=sc.sh_degree, background=sc.background.to(dev))  # fmt: skip
+    assert set(out) >= {"image", "color", "normal", "strength", "reflection", "alpha", "depth"}
+    np.testing.assert_allclose(out["image"].detach().cpu().numpy(), image.detach().numpy(), atol=3e-5)
+    (out["image"] * W.float().to(dev)).sum().backward()
+    # chain the reference's raw-parameter gradients to activated inputs where the torch API takes those
+    f64 = torch.float64
+    s = leaves["log_scales"].detach().exp()
+    o = torch.sigmoid(leaves["opacity_logits"].detach())
+    rr = torch.sigmoid(leaves["refl_logits"].detach())
+    expect = dict(means=leaves["means"].grad, quats=leaves["quats"].grad, scales=leaves["log_scales"].grad / s,
+                  opacities=leaves["opacity_logits"].grad / (o * (1 - o)), sh=leaves["sh"].grad,
+                  refl=leaves["refl_logits"].grad / (rr * (1 - rr)), envmap_raw=leaves["envmap"].grad)  # fmt: skip
+    for name, t in ins.items():
+        assert_grad_close(t.grad.cpu().to(f64), expect[name], f"torch deferred {name}", rtol=GRAD_RTOL,
+                          atol_frac=GRAD_ATOL_FRAC)  # fmt: skip

@@ -399,7 +399,8 @@ def test_seam_check_detects_a_clamped_table(L):
         table[f, 2] = np.stack([np.full(L, f), np.zeros(L, int), t], -1)
         table[f, 3] = np.stack([np.full(L, f), np.full(L, L - 1), t], -1)
     A, B, _, _ = seam_pairs(L, np.random.default_rng(L))
-    gap = np.abs(run_lookup(raw, A, "identity", "cpu", table=table) - run_lookup(raw, B, "identity", "cpu", table=table))
+    va = run_lookup(raw, A, "identity", "cpu", table=table)
+    gap = np.abs(va - run_lookup(raw, B, "identity", "cpu", table=table))
     assert gap.max() > 0.05
     gap_ok = np.abs(run_lookup(raw, A, "identity", "cpu") - run_lookup(raw, B, "identity", "cpu"))
     assert gap_ok.max() <= 1e-5 * max(1.0, np.abs(raw).max())
@@ -563,3 +564,18 @@ def test_latlong_roundtrip_smooth(device):
     assert_close("panorama of smooth map", pano, smooth_values(latlong_dirs(H, 2 * H)), atol=4e-3)
     back = EnvMap.from_latlong(pano, resolution=L, device=device)
     assert_close("round trip", back.values(), vals, atol=4e-3)
+
+
+# --------------------------------------------------------------------------- the reference itself
+@pytest.mark.parametrize("act", ACTS)
+def test_reference_gradcheck(act):
+    """Autograd of the float64 reference vs finite differences (tex and directions), on random directions and
+    corner footprints away from texel lines (where the bilinear gradient jumps)."""
+    L = 4
+    rng = np.random.default_rng(8)
+    d = np.concatenate([rng.normal(size=(40, 3)), set_corner_footprints(L, rng, per=1)[0].astype(np.float64)])
+    fp = ref.cube_footprint(torch.tensor(d), L, line_margin=1e-2)
+    d = d[~fp["near_line"].numpy()]
+    tex = torch.tensor(random_raw(L, seed=1).astype(np.float64), requires_grad=True)
+    dirs = torch.tensor(d, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda t, x: ref.cube_lookup_ref(t, x, act), (tex, dirs), eps=1e-6, atol=1e-6)

@@ -1,0 +1,43 @@
+"""Environment maps from and to files: HDR/EXR panoramas -> cube maps (initialise or replace a learned env map,
+relighting) and learned cube maps -> lat-long EXR (linear) and PNG for viewing."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+from warpgs.envmap import DEFAULT_RESOLUTION, EnvMap
+
+from .exr import read_panorama, write_exr
+
+
+def envmap_from_panorama(path: str, resolution: int = DEFAULT_RESOLUTION, *, exposure: float = 1.0, up: str = "z",
+                         activation: str = "sigmoid", device=None) -> EnvMap:  # fmt: skip
+    """Cube map from an equirectangular panorama, values scaled by ``exposure``. An LDR activation (sigmoid)
+    can only hold [0, 1]: values are clipped there (scale HDR maps down with ``exposure`` first)."""
+    img = read_panorama(path) * float(exposure)
+    if activation == "sigmoid":
+        img = np.clip(img, 0.0, 1.0)
+    return EnvMap.from_latlong(img, resolution, up=up, device=device, activation=activation)
+
+
+def save_envmap(env: EnvMap, path_prefix: str, height: int = 256, up: str = "z") -> tuple[str, str]:
+    """Write ``<prefix>.exr`` (linear lat-long) and ``<prefix>.png`` (clipped to [0, 1], 8-bit). Returns both paths."""
+    import cv2
+
+    img = env.to_latlong(height, up=up)
+    exr_path, png_path = path_prefix + ".exr", path_prefix + ".png"
+    write_exr(exr_path, img)
+    png = (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)[..., ::-1]
+    fd, tmp = tempfile.mkstemp(suffix=".png", dir=os.path.dirname(os.path.abspath(png_path)))
+    os.close(fd)
+    try:
+        if not cv2.imwrite(tmp, png):
+            raise OSError(f"could not write {png_path}")
+        os.replace(tmp, png_path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return exr_path, png_path
