@@ -5,7 +5,10 @@ increment, bias corrections ``bc1 = 1 - b1^t``, ``bc2 = 1 - b2^t`` computed on t
 
     m <- b1 m + (1 - b1) g
     v <- b2 v + (1 - b2) g^2
-    p <- p - (lr / bc1) m / (sqrt(v) / sqrt(bc2) + eps)          only if update_params != 0
+    p <- p - (lr s / bc1) m / (sqrt(v) / sqrt(bc2) + eps)        only if update_params != 0
+
+``s`` is 1, or ``lr_scale[i % row]`` for a group with a per-row learning-rate pattern (one SH array whose DC
+term and higher bands have different rates, as the reference's f_dc / f_rest groups).
 
 ``1 - b1`` and ``1 - b2`` are passed in (rounded from float64) rather than formed in float32, where
 ``1 - 0.999f`` is off by 1.3e-5 relative. ``update_params = 0`` advances the moments and leaves ``p``: torch's
@@ -37,6 +40,9 @@ def adam_step(
     sqrt_bc2: float,  # sqrt(1 - beta2^t)
     eps: float,
     update_params: int,
+    lr_scale: wp.array(dtype=float),  # per position within a row (e.g. SH DC vs higher bands), if has_lr_scale
+    row: int,
+    has_lr_scale: int,
 ):
     i = wp.tid()
     g = grad[i]
@@ -45,7 +51,10 @@ def adam_step(
     m[i] = mi
     v[i] = vi
     if update_params != 0:
-        param[i] = param[i] - step_size * mi / (wp.sqrt(vi) / sqrt_bc2 + eps)
+        step = step_size
+        if has_lr_scale != 0:
+            step = step * lr_scale[i % row]
+        param[i] = param[i] - step * mi / (wp.sqrt(vi) / sqrt_bc2 + eps)
 
 
 @wp.kernel(enable_backward=False)

@@ -254,14 +254,18 @@ def accumulate_grad2d_stats(
     scale: wp.vec2,  # converts pixel gradients to the units the threshold is expressed in
     grad2d_sum: wp.array(dtype=float),
     visible_count: wp.array(dtype=wp.int32),
+    max_radius: wp.array(dtype=float),
 ):
-    """Densification statistic: sum over views of |dL/dmean2d| (colour channels only) and the view count."""
+    """Densification statistics: sum over views of |dL/dmean2d| (colour channels only), the view count, and
+    the largest screen radius (pixels) seen."""
     g = wp.tid()
-    if radii[g][0] == 0:
+    r = radii[g]
+    if r[0] == 0:
         return
     v = v_means2d[g]
     grad2d_sum[g] = grad2d_sum[g] + wp.length(wp.vec2(v[0] * scale[0], v[1] * scale[1]))
     visible_count[g] = visible_count[g] + 1
+    max_radius[g] = wp.max(max_radius[g], float(wp.max(r[0], r[1])))
 
 
 @wp.kernel(enable_backward=False)

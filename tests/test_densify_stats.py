@@ -52,12 +52,14 @@ def test_color_only_mean2d_gradient(device):
     # accumulate: |v * (W/2, H/2)| summed over views, visibility counted
     grad_sum = wp.zeros(150, dtype=float, device=device)
     count = wp.zeros(150, dtype=wp.int32, device=device)
+    max_radius = wp.zeros(150, dtype=float, device=device)
     for _ in range(2):
-        warpgs.accumulate_densify_stats(both, r, grad_sum, count)
+        warpgs.accumulate_densify_stats(both.means2d_color, r, grad_sum, count, max_radius)
     visible = r.radii.numpy()[:, 0] > 0
     expect = 2 * np.linalg.norm(stat * np.array([W / 2, H / 2]), axis=1) * visible
     np.testing.assert_allclose(grad_sum.numpy(), expect, rtol=1e-5, atol=1e-7)
     np.testing.assert_array_equal(count.numpy(), 2 * visible.astype(np.int32))
+    np.testing.assert_array_equal(max_radius.numpy(), r.radii.numpy().max(1) * visible)
 
 
 def test_intersection_overflow_is_a_clear_error():

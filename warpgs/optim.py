@@ -63,6 +63,7 @@ class _Group:
     lr: float
     step: int
     per_gaussian: bool
+    lr_scale: wp.array | None = None  # [row] per-position learning-rate factors, or None
 
     @property
     def device(self):
@@ -92,16 +93,24 @@ class Adam:
         self.launches = 0  # Adam-step kernel launches so far (tests and profiling)
 
     # ------------------------------------------------------------------ groups
-    def add_group(self, name: str, param: wp.array, lr: float, per_gaussian: bool = True) -> None:
+    def add_group(self, name: str, param: wp.array, lr: float, per_gaussian: bool = True,
+                  row_lr_scale=None) -> None:  # fmt: skip
         """Register ``param`` (updated in place). ``per_gaussian=False`` (an env map, a global) keeps the group out
-        of ``compact``/``extend``."""
+        of ``compact``/``extend``. ``row_lr_scale`` (one factor per float of a row) gives positions within a row
+        their own learning rate: ``lr * row_lr_scale[j]``."""
         if name in self.groups:
             raise ValueError(f"group {name!r} already exists")
         flat = flat_f32(param)
         n = flat.shape[0]
         dev = param.device
-        self.groups[name] = _Group(name, param, flat, wp.zeros(n, dtype=float, device=dev),
-                                   wp.zeros(n, dtype=float, device=dev), float(lr), 0, bool(per_gaussian))  # fmt: skip
+        group = _Group(name, param, flat, wp.zeros(n, dtype=float, device=dev), wp.zeros(n, dtype=float, device=dev),
+                       float(lr), 0, bool(per_gaussian))  # fmt: skip
+        if row_lr_scale is not None:
+            scale = np.asarray(row_lr_scale, np.float32).reshape(-1)
+            if scale.size != group.row:
+                raise ValueError(f"{name}: row_lr_scale has {scale.size} factors, a row has {group.row} floats")
+            group.lr_scale = wp.array(scale, dtype=float, device=dev)
+        self.groups[name] = group
 
     @property
     def params(self) -> dict[str, wp.array]:
@@ -148,7 +157,8 @@ class Adam:
                 continue
             wp.launch(_adam.adam_step, dim=n,
                       inputs=[g.flat, gf, g.m, g.v, b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1, math.sqrt(bc2), self.eps,
-                              int(g.lr != 0.0)],
+                              int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf, max(g.row, 1),
+                              int(g.lr_scale is not None)],
                       device=g.device)  # fmt: skip
             self.launches += 1
 

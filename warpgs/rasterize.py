@@ -299,12 +299,15 @@ def rasterize(
     return r
 
 
-def accumulate_densify_stats(grads: RasterGradients, r: Rasterization, grad2d_sum: wp.array, visible_count: wp.array,
-                             ndc_units: bool = True):  # fmt: skip
-    """Add this view's colour-only 2D-mean gradient norm to ``grad2d_sum`` and count the view in
-    ``visible_count`` for every visible Gaussian. With ``ndc_units`` the pixel gradient is scaled by
-    (W/2, H/2), the units of the reference implementation's 0.0002 threshold."""
+def accumulate_densify_stats(means2d_color: wp.array, r: Rasterization, grad2d_sum: wp.array,
+                             visible_count: wp.array, max_radius: wp.array, ndc_units: bool = True):  # fmt: skip
+    """For every Gaussian visible in this view: add the norm of its colour-only 2D-mean gradient
+    (``RasterGradients.means2d_color``) to ``grad2d_sum``, count the view in ``visible_count`` and keep the
+    largest screen radius in ``max_radius``. With ``ndc_units`` the pixel gradient is scaled by (W/2, H/2), the
+    units of the reference implementation's 0.0002 threshold."""
     s = r.settings
     scale = wp.vec2(0.5 * s.width, 0.5 * s.height) if ndc_units else wp.vec2(1.0, 1.0)
-    wp.launch(_blend.accumulate_grad2d_stats, dim=r.radii.shape[0],
-              inputs=[grads.means2d_color, r.radii, scale], outputs=[grad2d_sum, visible_count], device=r.device)  # fmt: skip
+    n = r.radii.shape[0]
+    if n > 0:
+        wp.launch(_blend.accumulate_grad2d_stats, dim=n, inputs=[means2d_color, r.radii, scale],
+                  outputs=[grad2d_sum, visible_count, max_radius], device=r.device)  # fmt: skip

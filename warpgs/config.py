@@ -1,0 +1,181 @@
+"""Every training constant in one place. Each default names its source:
+
+* [ref] the authors' released code (``../shared/notes/reference-implementation.md``),
+* [paper] the paper,
+* [3dgs] vanilla 3D Gaussian Splatting (which the reference inherits),
+* [ours] a warpgs choice (documented where it is used).
+
+Iteration counts are for the full ``synthetic`` schedule (61k iterations). ``TrainConfig.scaled(total)``
+rescales every phase boundary and period proportionally (periods never below ``min_period``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+
+FULL_SCHEDULE_ITERATIONS = 61_000  # [ref] train.sh: --iterations 61000
+
+
+@dataclass
+class LearningRates:
+    position_init: float = 1.6e-4  # [ref] x scene extent
+    position_final: float = 1.6e-6  # [ref] x scene extent
+    position_max_steps: int = 30_000  # [ref] log-linear decay length, then constant
+    sh_dc: float = 0.0025  # [ref] f_dc
+    sh_rest: float = 0.0025 / 20  # [ref] f_rest
+    opacity: float = 0.05  # [ref]
+    scaling: float = 0.005  # [ref]
+    rotation: float = 0.001  # [ref]
+    refl: float = 0.006  # [ref] refl-strength logit
+    envmap: float = 0.05  # [ref] cube-map texels
+
+
+@dataclass
+class Schedule:
+    """Phase boundaries and periods, in iterations of the full schedule."""
+
+    total: int = FULL_SCHEDULE_ITERATIONS  # [ref] 61k
+    bootstrap_until: int = 3_000  # [ref] init_until_iter: view-independent stage
+    propagation_until: int = 24_000  # [ref] NORMAL_PROP_UNTIL: upper bound of discovery
+    propagation_every: int = 1_000  # [ref] normal-propagation step period
+    opacity_lr0_iterations: int = 200  # [ref] opac_lr0_interval: opacity frozen after a propagation step
+    opacity_reset_every: int = 3_000  # [ref] reset_opacity0 period
+    opacity_reset_white_bg_at: int = 500  # [ref] extra reset at 500 with a white background (0 = off)
+    densify_from: int = 500  # [3dgs] densification starts after this iteration
+    densify_until: int = 30_000  # [ref] DENSIFY_UNTIL
+    densify_every: int = 100  # [3dgs] bootstrap and refinement
+    densify_every_during_propagation: int = 500  # [ref] densification_interval_when_prop
+    sh_up_every: int = 1_000  # [paper]/[ref] one SH band per 1000 iterations, after termination
+    termination_window: int = 3_000  # [paper] r>0.1 count not increased for this long -> stop discovery
+    termination_check_every: int = 100  # [ours] how often the r>0.1 count is taken
+    eval_every: int = 5_000  # [ours] periodic test PSNR
+    checkpoint_every: int = 5_000  # [ours]
+    min_period: int = 10  # [ours] scaled periods never go below this
+
+    def scaled(self, total: int) -> "Schedule":
+        """The same phases scaled to ``total`` iterations (boundaries and periods proportional)."""
+        f = total / self.total
+        out = {}
+        for fl in dataclasses.fields(self):
+            v = getattr(self, fl.name)
+            if fl.name in ("total", "min_period"):
+                continue
+            if fl.name.endswith("_every") or fl.name in ("opacity_lr0_iterations", "termination_window"):
+                out[fl.name] = max(self.min_period, int(round(v * f)))
+            else:
+                out[fl.name] = int(round(v * f))
+        return dataclasses.replace(self, total=int(total), **out)
+
+
+@dataclass
+class Densification:
+    grad_threshold: float = 0.0002  # [3dgs] mean |dL/dmean2d| in NDC units (pixel gradient x W/2, H/2)
+    min_opacity: float = 0.005  # [3dgs] prune below
+    percent_dense: float = 0.01  # [3dgs] clone if max scale <= this x extent, else split
+    split_count: int = 2  # [3dgs]
+    split_scale_divisor: float = 1.6  # [3dgs] (0.8 * N)
+    max_screen_radius: float = 20.0  # [ref] size_thr (px) after the bootstrap
+    max_world_scale: float = 0.1  # [3dgs] prune if max scale > this x extent
+    max_gaussians: int = 3_000_000  # [ours] growth cap so a run cannot exhaust memory
+
+
+@dataclass
+class Reflection:
+    mode: str = "auto"  # [ours] auto | on | off
+    init_refl: float = 1e-3  # [ref] refl initialised to 1e-3 (logit)
+    refl_floor: float = 1e-3  # [paper]/[ref] floor at propagation and opacity reset
+    propagation_opacity: float = 0.9  # [paper]/[ref] opacity raised to at least this
+    enlarge_min_refl: float = 0.02  # [ref] scale up the two longest axes of Gaussians with refl >= this
+    enlarge_factor: float = 1.5  # [paper]/[ref]
+    sabotage_max_refl: float = 0.05  # [ref] (paper: 0.1)
+    sabotage_noise: float = 0.4  # [ref] U(-0.4, 0.4) added to the SH DC term
+    sabotage_mode: str = "reference"  # [ours] "reference" (DC noise) | "paper" (+-10% colour noise, r <= 0.1)
+    paper_sabotage_max_refl: float = 0.1  # [paper]
+    paper_sabotage_fraction: float = 0.1  # [paper] +-10% colour noise
+    reflective_threshold: float = 0.1  # [paper] a Gaussian counts as reflective above this
+    termination: str = "adaptive"  # [paper] "adaptive" (stop when the count stalls) | "fixed" ([ref] at 24k)
+    envmap_resolution: int = 128  # [ref]
+    envmap_activation: str = "sigmoid"  # [ref] LDR
+    render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
+
+
+@dataclass
+class Loss:
+    ssim_weight: float = 0.2  # [paper]/[ref] lambda
+
+
+@dataclass
+class Init:
+    random_points: int = 100_000  # [ref] synthetic scenes without points
+    random_extent: float = 1.3  # [ref] uniform in [-1.3, 1.3]^3 for NeRF-synthetic scenes, whose camera extent is
+    reference_scene_extent: float = 4.4  # [ours] ~1.1 x their 4.0 camera radius: the cube scales with extent / this
+    opacity: float = 0.1  # [ref]
+    knn: int = 3  # [ref] scale = sqrt(mean squared distance to the 3 nearest neighbours)
+    min_scale: float = 1e-7  # [ref] clamp
+
+
+@dataclass
+class TrainConfig:
+    preset: str = "synthetic"
+    schedule: Schedule = field(default_factory=Schedule)
+    lr: LearningRates = field(default_factory=LearningRates)
+    densify: Densification = field(default_factory=Densification)
+    reflection: Reflection = field(default_factory=Reflection)
+    loss: Loss = field(default_factory=Loss)
+    init: Init = field(default_factory=Init)
+    sh_degree: int = 3  # [ref] max SH degree
+    seed: int = 0  # [ref] safe_state seeds with 0
+    eval_views: int = 8  # [ours] test views used by the periodic evaluation
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @staticmethod
+    def from_dict(d: dict) -> "TrainConfig":
+        kinds = dict(schedule=Schedule, lr=LearningRates, densify=Densification, reflection=Reflection, loss=Loss,
+                     init=Init)  # fmt: skip
+        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown config keys: {sorted(unknown)}")
+        kw = {}
+        for k, v in d.items():
+            if k in kinds:
+                sub_known = {f.name for f in dataclasses.fields(kinds[k])}
+                bad = set(v) - sub_known
+                if bad:
+                    raise ValueError(f"unknown config keys in {k}: {sorted(bad)}")
+                kw[k] = kinds[k](**v)
+            else:
+                kw[k] = v
+        return TrainConfig(**kw)
+
+
+QUICK_ITERATIONS = 3_000  # [ours] the quick preset: the full phases scaled to 3k iterations
+
+
+def preset(name: str, iterations: int | None = None) -> TrainConfig:
+    """``synthetic`` (the full 61k schedule) or ``quick`` (the same phases scaled to 3k iterations, for CPU runs
+    and tests). ``iterations`` rescales either to that total."""
+    if name == "synthetic":
+        cfg = TrainConfig(preset=name)
+    elif name == "quick":
+        cfg = TrainConfig(preset=name, schedule=Schedule().scaled(QUICK_ITERATIONS))
+        cfg.init.random_points = 20_000  # [ours] fewer points for small CPU runs
+    else:
+        raise ValueError(f"unknown preset {name!r}: synthetic or quick")
+    if iterations is not None:
+        if iterations <= 0:
+            raise ValueError("--iterations must be positive")
+        cfg.schedule = Schedule().scaled(iterations)
+        cfg.lr.position_max_steps = max(1, int(round(LearningRates().position_max_steps * iterations
+                                                     / FULL_SCHEDULE_ITERATIONS)))  # fmt: skip
+    elif name == "quick":
+        cfg.lr.position_max_steps = max(1, int(round(LearningRates().position_max_steps * QUICK_ITERATIONS
+                                                     / FULL_SCHEDULE_ITERATIONS)))  # fmt: skip
+    return cfg

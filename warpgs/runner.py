@@ -1,0 +1,107 @@
+"""Running a training job: progress bar, JSON-lines metrics, periodic evaluation and checkpoints, Ctrl-C,
+and the final summary. The state machine itself is :class:`warpgs.train.Trainer`."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+
+from tqdm import tqdm
+
+from . import checkpoint as ckpt
+from .config import TrainConfig
+from .dataset import Dataset
+from .train import Phase, Trainer
+
+METRICS_FILE = "metrics.jsonl"
+SUMMARY_FILE = "summary.json"
+LOG_EVERY = 10  # [ours] iterations between metrics-log lines (loss is read back only then)
+
+
+def write_json_atomic(path: str, obj) -> None:
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".json", dir=directory)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=2, sort_keys=True, default=float)
+            f.write("\n")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+class RunLog:
+    """Appends JSON lines to ``metrics.jsonl`` (one record per event, loss lines every LOG_EVERY iterations)."""
+
+    def __init__(self, out_dir: str):
+        self.path = os.path.join(out_dir, METRICS_FILE)
+        self.file = open(self.path, "a")
+
+    def __call__(self, record: dict):
+        self.file.write(json.dumps(record, sort_keys=True, default=float) + "\n")
+        self.file.flush()
+
+    def close(self):
+        self.file.close()
+
+
+def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: str | None = None,
+          progress: bool = True, stop_after: int | None = None) -> dict:  # fmt: skip
+    """Train (or continue a run from ``resume``: a checkpoint file or a run directory) and return the summary.
+    ``stop_after`` ends the run after that many iterations in total (a checkpoint is written), for tests and
+    interrupted-run experiments."""
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt_dir = os.path.join(out_dir, "checkpoints")
+    log = RunLog(out_dir)
+    trainer = Trainer(dataset, cfg, device, log=log)
+    if resume is not None:
+        path = ckpt.resolve(resume)
+        meta, arrays = ckpt.load(path)
+        trainer.load_state(meta, arrays, source=path)
+        log(dict(event="resume", iteration=trainer.iteration, checkpoint=path))
+    s = cfg.schedule
+    end = s.total if stop_after is None else min(s.total, stop_after)
+    bar = tqdm(total=s.total, initial=trainer.iteration, disable=not progress, dynamic_ncols=True, unit="it")
+    interrupted = False
+    try:
+        while trainer.iteration < end:
+            t0 = time.perf_counter()
+            trainer.step()
+            it = trainer.iteration
+            if trainer.phase == Phase.DONE:
+                break
+            if it % LOG_EVERY == 0 or it == end:
+                vals = trainer._last_values.numpy()  # the one host sync of a logged iteration
+                rec = dict(event="train", iteration=it, phase=trainer.phase.value, loss=float(vals[0]),
+                           l1=float(vals[1]), ssim=float(vals[2]), gaussians=trainer.gaussians.count,
+                           elapsed=trainer.train_seconds + time.perf_counter() - t0)  # fmt: skip
+                log(rec)
+                bar.set_postfix(phase=trainer.phase.value[:5], loss=f"{rec['loss']:.4f}", psnr=f"{trainer.last_psnr:.2f}",
+                                n=trainer.gaussians.count, refresh=False)  # fmt: skip
+                bar.update(LOG_EVERY if it % LOG_EVERY == 0 else it % LOG_EVERY)
+            trainer.train_seconds += time.perf_counter() - t0
+            if s.eval_every and it % s.eval_every == 0 and dataset.test:
+                ev = trainer.evaluate(dataset.test[: cfg.eval_views])
+                trainer.last_psnr = ev["psnr"]
+                log(dict(event="eval", iteration=it, elapsed=trainer.train_seconds, **ev))
+            if s.checkpoint_every and it % s.checkpoint_every == 0:
+                trainer.save_checkpoint(ckpt_dir)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    path = trainer.save_checkpoint(ckpt_dir)
+    summary = trainer.summary()
+    summary.update(checkpoint=path, interrupted=interrupted, device=str(trainer.device), preset=cfg.preset,
+                   dataset=dataset.source)  # fmt: skip
+    if not interrupted and trainer.iteration >= s.total and dataset.test:
+        summary["test"] = trainer.evaluate(dataset.test)
+        log(dict(event="final_eval", iteration=trainer.iteration, elapsed=trainer.train_seconds, **summary["test"]))
+    write_json_atomic(os.path.join(out_dir, SUMMARY_FILE), summary)
+    log.close()
+    if interrupted:
+        raise KeyboardInterrupt
+    return summary

@@ -1,0 +1,426 @@
+"""The training state machine.
+
+Phases and their transitions (all in :meth:`Trainer._advance_phase`; constants in :mod:`warpgs.config`)::
+
+    BOOTSTRAP  --(it > bootstrap_until; reflection on/auto)------------------> DISCOVERY
+    BOOTSTRAP  --(it > bootstrap_until; reflection off)----------------------> REFINEMENT
+    DISCOVERY  --(r>0.1 count stalled for termination_window, or it > propagation_until)--> REFINEMENT
+                 (auto: no Gaussian with r > 0.1 -> the scene is diffuse: drop the env map, plain 3DGS on)
+    REFINEMENT --(it > total)------------------------------------------------> DONE
+
+* BOOTSTRAP: view-independent: SH degree 0, colour-only render, no env map, refl frozen at its init value.
+* DISCOVERY: deferred render; refl, env map and normals train. Every ``propagation_every`` iterations a
+  normal-propagation step (opacity >= 0.9, refl >= 1e-3, two longest axes x1.5 for refl >= 0.02, colour
+  sabotage for refl <= 0.05, opacity lr 0 for 200 iterations), never on an opacity-reset iteration.
+* REFINEMENT: one more SH band every ``sh_up_every`` iterations; densification continues to ``densify_until``.
+
+Densification (clone/split/prune, 3DGS) and the opacity reset run in every phase until ``densify_until``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+
+import numpy as np
+import warp as wp
+
+from . import checkpoint as ckpt
+from .config import TrainConfig
+from .dataset import Dataset
+from .envmap import EnvMap
+from .initialize import points_init, random_init
+from .losses import image_loss, psnr
+from .model import PARAM_NAMES, SH_C0, Gaussians, logit
+from .optim import Adam, expon_lr
+from .rasterize import accumulate_densify_stats
+from .render import render
+
+
+class Phase(str, enum.Enum):
+    BOOTSTRAP = "bootstrap"
+    DISCOVERY = "discovery"
+    REFINEMENT = "refinement"
+    DONE = "done"
+
+
+def _quat_to_rotmat_np(q: np.ndarray) -> np.ndarray:
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)  # fmt: skip
+
+
+class Trainer:
+    def __init__(self, dataset: Dataset, cfg: TrainConfig, device, log=None):
+        self.data = dataset
+        self.cfg = cfg
+        self.device = wp.get_device(device)
+        self.log = log or (lambda record: None)
+        self.extent = dataset.scene_extent
+        self.rng = np.random.default_rng(cfg.seed)
+        self.iteration = 0  # iterations completed
+        self.phase = Phase.BOOTSTRAP
+        self.phase_history = [dict(phase=Phase.BOOTSTRAP.value, start=1)]
+        self.reflection_active = cfg.reflection.mode != "off"
+        self.sh_degree = 0
+        self.refinement_start = None
+        self.best_reflective = 0
+        self.best_reflective_at = 0
+        self.opacity_frozen_until = 0
+        self.train_seconds = 0.0
+        self.view_order = np.zeros(0, np.int64)
+        self.view_pos = 0
+        self.last_loss = float("nan")
+        self.last_psnr = float("nan")
+        if dataset.points is not None and len(dataset.points) > 0:
+            colors = dataset.point_colors if dataset.point_colors is not None else np.full_like(dataset.points, 0.5)
+            self.gaussians = points_init(dataset.points, colors, cfg, self.device)
+        else:
+            self.gaussians = random_init(cfg, self.extent, self.rng, self.device)
+        self.envmap = None
+        if self.reflection_active:
+            self.envmap = EnvMap.random(cfg.reflection.envmap_resolution, seed=cfg.seed, device=self.device,
+                                        activation=cfg.reflection.envmap_activation)  # fmt: skip
+        self._build_optimizer()
+        self._reset_stats()
+
+    # ------------------------------------------------------------------ setup
+    def _build_optimizer(self):
+        lr = self.cfg.lr
+        g = self.gaussians
+        k = g.sh.shape[1]
+        self.opt = Adam()
+        self.opt.add_group("means", g.means, lr.position_init * self.extent)
+        self.opt.add_group("quats", g.quats, lr.rotation)
+        self.opt.add_group("log_scales", g.log_scales, lr.scaling)
+        self.opt.add_group("opacity_logits", g.opacity_logits, lr.opacity)
+        # one SH array: DC at the group's lr, the higher bands at 1/20 of it ([ref] f_dc vs f_rest)
+        sh_scale = np.full((k, 3), lr.sh_rest / lr.sh_dc, np.float32)
+        sh_scale[0] = 1.0
+        self.opt.add_group("sh", g.sh, lr.sh_dc, row_lr_scale=sh_scale.reshape(-1))
+        self.opt.add_group("refl_logits", g.refl_logits, lr.refl)
+        if self.envmap is not None:
+            self.opt.add_group("envmap", self.envmap.raw, lr.envmap, per_gaussian=False)
+
+    def _rebind(self, params: dict):
+        for name, arr in params.items():
+            if name in PARAM_NAMES:
+                setattr(self.gaussians, name, arr)
+
+    def _reset_stats(self):
+        n = self.gaussians.count
+        self.grad2d_sum = wp.zeros(n, dtype=float, device=self.device)
+        self.visible_count = wp.zeros(n, dtype=wp.int32, device=self.device)
+        self.max_radius = wp.zeros(n, dtype=float, device=self.device)
+
+    # ------------------------------------------------------------------ schedule
+    @property
+    def schedule(self):
+        return self.cfg.schedule
+
+    def render_mode(self) -> str:
+        if self.phase == Phase.BOOTSTRAP or not self.reflection_active:
+            return "color"
+        return self.cfg.reflection.render_mode
+
+    def _densify_interval(self, it: int) -> int:
+        s = self.schedule
+        if self.phase == Phase.DISCOVERY:
+            return s.densify_every_during_propagation
+        return s.densify_every
+
+    def _is_opacity_reset(self, it: int) -> bool:
+        s = self.schedule
+        if it >= s.densify_until:
+            return False
+        white = bool(np.all(self.data.background >= 0.999))
+        return it % s.opacity_reset_every == 0 or (white and s.opacity_reset_white_bg_at > 0
+                                                    and it == s.opacity_reset_white_bg_at)  # fmt: skip
+
+    def _advance_phase(self, it: int):
+        """Phase transitions at the start of iteration ``it`` (1-based)."""
+        s, rc = self.schedule, self.cfg.reflection
+        if self.phase == Phase.BOOTSTRAP and it > s.bootstrap_until:
+            self._enter(Phase.DISCOVERY if self.reflection_active else Phase.REFINEMENT, it)
+        elif self.phase == Phase.DISCOVERY:
+            stalled = rc.termination == "adaptive" and it - self.best_reflective_at > s.termination_window
+            if stalled or it > s.propagation_until:
+                if rc.mode == "auto" and self.count_reflective() == 0:
+                    self._drop_reflection(it)
+                self._enter(Phase.REFINEMENT, it, reason="stalled" if stalled else "propagation_until")
+        if self.phase == Phase.REFINEMENT:
+            steps = (it - self.refinement_start) // s.sh_up_every
+            self.sh_degree = min(self.cfg.sh_degree, steps)
+        if it > s.total:
+            self._enter(Phase.DONE, it)
+
+    def _enter(self, phase: Phase, it: int, **info):
+        if phase == self.phase:
+            return
+        self.phase = phase
+        if phase == Phase.REFINEMENT:
+            self.refinement_start = it
+        if phase == Phase.DISCOVERY:
+            self.best_reflective_at = it
+        self.phase_history.append(dict(phase=phase.value, start=it, **info))
+        self.log(dict(event="phase", phase=phase.value, iteration=it, **info))
+
+    def _drop_reflection(self, it: int):
+        """``--reflection auto`` found no reflective Gaussian: plain 3DGS from here on (no env map, no deferred
+        pass, no refl gradient)."""
+        self.reflection_active = False
+        self.envmap = None
+        del self.opt.groups["envmap"]
+        self.log(dict(event="reflection_off", iteration=it, reason="no Gaussian with r > "
+                      f"{self.cfg.reflection.reflective_threshold} after discovery: the scene is diffuse"))  # fmt: skip
+
+    def count_reflective(self) -> int:
+        thr = logit(self.cfg.reflection.reflective_threshold)
+        return int((self.gaussians.refl_logits.numpy() > thr).sum())
+
+    # ------------------------------------------------------------------ one iteration
+    def _next_view(self):
+        if self.view_pos >= len(self.view_order):
+            self.view_order = self.rng.permutation(len(self.data.train))
+            self.view_pos = 0
+        v = self.data.train[int(self.view_order[self.view_pos])]
+        self.view_pos += 1
+        return v
+
+    def _update_lrs(self, it: int):
+        lr = self.cfg.lr
+        self.opt.set_lr("means", expon_lr(it, lr.position_init * self.extent, lr.position_final * self.extent,
+                                          lr.position_max_steps))  # fmt: skip
+        self.opt.set_lr("opacity_logits", 0.0 if it <= self.opacity_frozen_until else lr.opacity)
+
+    def step(self):
+        it = self.iteration + 1
+        self._advance_phase(it)
+        if self.phase == Phase.DONE:
+            return
+        self._update_lrs(it)
+        view = self._next_view()
+        mode = self.render_mode()
+        r = render(self.gaussians, view.camera, self.envmap if mode != "color" else None, mode=mode,
+                   sh_degree=self.sh_degree, background=self.data.background)  # fmt: skip
+        values, v_image = image_loss(r.image, view.image_on(self.device), lam=self.cfg.loss.ssim_weight, sync=False)
+        grads = r.backward(v_image, envmap_grad=mode != "color")
+        step_grads = {name: getattr(grads, name) for name in PARAM_NAMES}
+        if mode == "color":
+            step_grads["refl_logits"] = None  # bootstrap / diffuse: refl frozen, costs nothing
+        else:
+            step_grads["envmap"] = grads.envmap
+        self.opt.step(step_grads)
+        if it < self.schedule.densify_until:
+            accumulate_densify_stats(grads.means2d_color, r.raster, self.grad2d_sum, self.visible_count,
+                                     self.max_radius)  # fmt: skip
+        self._events(it)
+        self.iteration = it
+        self._last_values = values
+
+    def _events(self, it: int):
+        s = self.schedule
+        densifying = it < s.densify_until
+        if densifying and it > s.densify_from and it % self._densify_interval(it) == 0:
+            self.densify_and_prune(it, use_screen_size=it > s.bootstrap_until)
+        reset = densifying and self._is_opacity_reset(it)
+        if reset:
+            self.opacity_reset(it)
+        if self.phase == Phase.DISCOVERY:
+            if it % s.propagation_every == 0 and not reset and it < s.propagation_until:
+                self.normal_propagation(it)
+            if it % s.termination_check_every == 0:
+                count = self.count_reflective()
+                if count > self.best_reflective:
+                    self.best_reflective, self.best_reflective_at = count, it
+
+    # ------------------------------------------------------------------ periodic operations
+    def _params_np(self) -> dict:
+        return self.gaussians.to_numpy()
+
+    def _assign(self, name: str, value: np.ndarray):
+        arr = getattr(self.gaussians, name)
+        arr.assign(wp.array(np.ascontiguousarray(value, np.float32), dtype=arr.dtype, device=self.device))
+
+    def opacity_reset(self, it: int):
+        """[3dgs]/[ref] opacity <= 0.01 for all (moments zeroed), refl floored at 1e-3."""
+        p = self._params_np()
+        self._assign("opacity_logits", np.minimum(p["opacity_logits"], logit(0.01)))
+        self.opt.reset_moments("opacity_logits")
+        self._assign("refl_logits", np.maximum(p["refl_logits"], logit(self.cfg.reflection.refl_floor)))
+        self.log(dict(event="opacity_reset", iteration=it))
+
+    def normal_propagation(self, it: int):
+        rc = self.cfg.reflection
+        p = self._params_np()
+        refl = 1.0 / (1.0 + np.exp(-p["refl_logits"].astype(np.float64)))
+        self._assign("opacity_logits", np.maximum(p["opacity_logits"], logit(rc.propagation_opacity)))
+        self.opt.reset_moments("opacity_logits")
+        self._assign("refl_logits", np.maximum(p["refl_logits"], logit(rc.refl_floor)))
+        ls = p["log_scales"].copy()
+        enlarge = refl >= rc.enlarge_min_refl
+        keep_axis = np.argmin(ls, axis=1)
+        bump = np.full(ls.shape, math.log(rc.enlarge_factor))
+        bump[np.arange(len(ls)), keep_axis] = 0.0
+        ls[enlarge] += bump[enlarge]
+        self._assign("log_scales", ls)
+        sh = p["sh"].copy()
+        if rc.sabotage_mode == "paper":
+            victims = refl <= rc.paper_sabotage_max_refl
+            noise = self.rng.uniform(-rc.paper_sabotage_fraction, rc.paper_sabotage_fraction, (len(sh), 3)) / SH_C0
+        else:
+            victims = refl <= rc.sabotage_max_refl
+            noise = self.rng.uniform(-rc.sabotage_noise, rc.sabotage_noise, (len(sh), 3))
+        sh[victims, 0] += noise[victims]
+        self._assign("sh", sh)
+        self.opacity_frozen_until = it + self.schedule.opacity_lr0_iterations
+        self.log(dict(event="propagation", iteration=it, enlarged=int(enlarge.sum()), sabotaged=int(victims.sum())))
+
+    def densify_and_prune(self, it: int, use_screen_size: bool):
+        d = self.cfg.densify
+        n = self.gaussians.count
+        count = self.visible_count.numpy()
+        grads = np.where(count > 0, self.grad2d_sum.numpy() / np.maximum(count, 1), 0.0)
+        p = self._params_np()
+        scales = np.exp(p["log_scales"].astype(np.float64))
+        max_scale = scales.max(1)
+        big = grads >= d.grad_threshold
+        dense_limit = d.percent_dense * self.extent
+        clone = big & (max_scale <= dense_limit)
+        split = big & (max_scale > dense_limit)
+        room = max(0, d.max_gaussians - n)
+        # growth cap: keep the candidates with the largest gradients
+        want = clone.sum() + split.sum() * (d.split_count - 1)
+        if want > room:
+            order = np.argsort(-grads, kind="stable")
+            budget = room
+            keep_c = np.zeros(n, bool)
+            keep_s = np.zeros(n, bool)
+            for i in order:
+                if not big[i]:
+                    break
+                cost = 1 if clone[i] else d.split_count - 1
+                if cost > budget:
+                    continue
+                budget -= cost
+                (keep_c if clone[i] else keep_s)[i] = True
+            clone, split = keep_c, keep_s
+        ci = np.nonzero(clone)[0]
+        si = np.nonzero(split)[0]
+        new = {k: [v[ci]] for k, v in p.items()}
+        if len(si):
+            R = _quat_to_rotmat_np(p["quats"][si].astype(np.float64))
+            for _ in range(d.split_count):
+                offs = np.einsum("nij,nj->ni", R, scales[si] * self.rng.standard_normal((len(si), 3)))
+                for k, v in p.items():
+                    new[k].append(v[si])
+                new["means"][-1] = (p["means"][si] + offs).astype(np.float32)
+                new["log_scales"][-1] = np.log(scales[si] / d.split_scale_divisor).astype(np.float32)
+        new = {k: np.concatenate(v) for k, v in new.items()}
+        n_new = len(new["means"])
+        if n_new:
+            params = self.opt.extend_all({k: wp.array(np.ascontiguousarray(v), dtype=getattr(self.gaussians, k).dtype,
+                                                      device=self.device) for k, v in new.items()})  # fmt: skip
+            self._rebind(params)
+        # prune: split originals, transparent, oversized (screen and world)
+        opac = 1.0 / (1.0 + np.exp(-p["opacity_logits"].astype(np.float64)))
+        prune_old = split | (opac < d.min_opacity) | (max_scale > d.max_world_scale * self.extent)
+        if use_screen_size:
+            prune_old |= self.max_radius.numpy() > d.max_screen_radius
+        new_opac = 1.0 / (1.0 + np.exp(-new["opacity_logits"].astype(np.float64))) if n_new else np.zeros(0)
+        keep = np.concatenate([~prune_old, new_opac >= d.min_opacity])
+        if not keep.all():
+            self._rebind(self.opt.compact(keep))
+        self._reset_stats()
+        self.log(dict(event="densify", iteration=it, cloned=int(len(ci)), split=int(len(si)),
+                      pruned=int((~keep).sum()), count=self.gaussians.count))  # fmt: skip
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, views=None) -> dict:
+        views = self.data.test if views is None else views
+        if not views:
+            return {}
+        mode = self.render_mode()
+        ps, ss = [], []
+        for v in views:
+            r = render(self.gaussians, v.camera, self.envmap if mode != "color" else None, mode=mode,
+                       sh_degree=self.sh_degree, background=self.data.background)  # fmt: skip
+            vals, _ = image_loss(r.image, v.image_on(self.device), want_grad=False)
+            ss.append(vals["ssim"])
+            ps.append(psnr(r.image.numpy(), v.image))
+        return dict(psnr=float(np.mean(ps)), ssim=float(np.mean(ss)), views=len(views))
+
+    # ------------------------------------------------------------------ checkpoints
+    def state(self) -> tuple[dict, dict]:
+        opt_state = self.opt.state_dict()
+        arrays, groups = {}, {}
+        for name, gstate in opt_state["groups"].items():
+            for key in ("param", "exp_avg", "exp_avg_sq"):
+                arrays[f"opt/{name}/{key}"] = gstate[key]
+            groups[name] = dict(step=gstate["step"], lr=gstate["lr"], per_gaussian=gstate["per_gaussian"])
+        arrays["stats/grad2d_sum"] = self.grad2d_sum.numpy()
+        arrays["stats/visible_count"] = self.visible_count.numpy()
+        arrays["stats/max_radius"] = self.max_radius.numpy()
+        arrays["view_order"] = np.asarray(self.view_order, np.int64)
+        meta = dict(
+            iteration=self.iteration, phase=self.phase.value, phase_history=self.phase_history,
+            reflection_active=self.reflection_active, sh_degree=self.sh_degree,
+            refinement_start=self.refinement_start, best_reflective=self.best_reflective,
+            best_reflective_at=self.best_reflective_at, opacity_frozen_until=self.opacity_frozen_until,
+            train_seconds=self.train_seconds, view_pos=self.view_pos, rng=self.rng.bit_generator.state,
+            config=self.cfg.to_dict(), dataset=self.data.fingerprint(), dataset_source=self.data.source,
+            dataset_format=self.data.format, optimizer=dict(betas=opt_state["betas"], eps=opt_state["eps"],
+                                                            groups=groups),
+            extent=self.extent, num_gaussians=self.gaussians.count,
+            envmap_activation=None if self.envmap is None else self.envmap.activation,
+        )  # fmt: skip
+        return meta, arrays
+
+    def save_checkpoint(self, directory: str) -> str:
+        meta, arrays = self.state()
+        return ckpt.save(os.path.join(directory, ckpt.checkpoint_name(self.iteration)), meta, arrays)
+
+    def load_state(self, meta: dict, arrays: dict, source: str = "checkpoint"):
+        if meta["dataset"] != self.data.fingerprint():
+            raise ckpt.CheckpointError(f"{source}: it was trained on another dataset ({meta.get('dataset_source')})")
+        groups = {}
+        for name, g in meta["optimizer"]["groups"].items():
+            groups[name] = dict(g, param=arrays[f"opt/{name}/param"], exp_avg=arrays[f"opt/{name}/exp_avg"],
+                                exp_avg_sq=arrays[f"opt/{name}/exp_avg_sq"])  # fmt: skip
+        self.reflection_active = bool(meta["reflection_active"])
+        if not self.reflection_active and self.envmap is not None:
+            self.envmap = None
+            del self.opt.groups["envmap"]
+        params = self.opt.load_state_dict(dict(betas=meta["optimizer"]["betas"], eps=meta["optimizer"]["eps"],
+                                               groups=groups))  # fmt: skip
+        self._rebind(params)
+        if self.envmap is not None:
+            self.envmap = EnvMap(params["envmap"], meta["envmap_activation"])
+        self.grad2d_sum = wp.array(arrays["stats/grad2d_sum"], dtype=float, device=self.device)
+        self.visible_count = wp.array(arrays["stats/visible_count"], dtype=wp.int32, device=self.device)
+        self.max_radius = wp.array(arrays["stats/max_radius"], dtype=float, device=self.device)
+        self.view_order = arrays["view_order"]
+        self.iteration = int(meta["iteration"])
+        self.phase = Phase(meta["phase"])
+        self.phase_history = list(meta["phase_history"])
+        self.sh_degree = int(meta["sh_degree"])
+        self.refinement_start = meta["refinement_start"]
+        self.best_reflective = int(meta["best_reflective"])
+        self.best_reflective_at = int(meta["best_reflective_at"])
+        self.opacity_frozen_until = int(meta["opacity_frozen_until"])
+        self.train_seconds = float(meta["train_seconds"])
+        self.view_pos = int(meta["view_pos"])
+        self.rng.bit_generator.state = meta["rng"]
+
+    # ------------------------------------------------------------------ summary
+    def summary(self) -> dict:
+        return dict(iterations=self.iteration, phase=self.phase.value, phase_history=self.phase_history,
+                    num_gaussians=self.gaussians.count, reflection_active=self.reflection_active,
+                    reflective_gaussians=self.count_reflective(), train_seconds=self.train_seconds,
+                    sh_degree=self.sh_degree)  # fmt: skip
+
