@@ -1,7 +1,26 @@
-"""``warpgs`` command line. The verbs (train, render, eval, export) arrive with the trainer."""
+"""``warpgs`` command line: ``warpgs train`` (``render``, ``eval`` and ``export`` come with later work).
+
+User mistakes (missing folders, unreadable files, bad options) print one ``warpgs: error: ...`` line and exit
+with status 2; nothing half-written is left behind.
+"""
+
+from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem with the user's input: reported as one line, exit status 2."""
+
+
+def _fail(msg: str) -> int:
+    print(f"warpgs: error: {msg}", file=sys.stderr)
+    return EXIT_USAGE
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -12,8 +31,139 @@ def build_parser() -> argparse.ArgumentParser:
         description="Gaussian splatting with deferred reflection, in NVIDIA Warp (CPU and CUDA).",
     )
     p.add_argument("--version", action="version", version=f"warpgs {__version__}")
-    p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    t = sub.add_parser("train", help="train a scene (with no DATA: the built-in reflective scene)",
+                       description="Train Gaussians with deferred reflection on a dataset folder. Without DATA, "
+                                   "the built-in reflective scene is generated into OUT/scene and trained.")  # fmt: skip
+    t.add_argument("data", nargs="?", help="dataset folder (Blender / NeRF-synthetic format)")
+    t.add_argument("--out", required=True, help="run directory (checkpoints, metrics.jsonl, summary.json)")
+    t.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when available, else cpu")
+    t.add_argument("--preset", choices=("synthetic", "quick"), default=None,
+                   help="synthetic: the full 61k schedule; quick: the same phases scaled to 3k iterations "
+                        "(default: quick for the built-in scene, synthetic otherwise)")
+    t.add_argument("--iterations", type=int, help="total iterations; every phase boundary scales with it")
+    t.add_argument("--reflection", choices=("auto", "on", "off"), default=None,
+                   help="auto (default): drop reflection if discovery finds no reflective Gaussian; off: plain 3DGS")
+    t.add_argument("--config", help="JSON file overriding config fields, e.g. {\"schedule\": {\"eval_every\": 500}}")
+    t.add_argument("--resume", help="continue from a checkpoint file or a run directory (its newest checkpoint)")
+    t.add_argument("--seed", type=int, default=None)
+    t.add_argument("--background", choices=("white", "black"), default="white",
+                   help="background the RGBA images are composited onto (Blender format: white)")
+    t.add_argument("--builtin-size", type=int, default=None, help="image size of the generated built-in scene")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+def _merge(base: dict, override: dict, where: str) -> dict:
+    out = dict(base)
+    for k, v in override.items():
+        if k not in base:
+            raise UserError(f"{where}: unknown config key {k!r}")
+        out[k] = _merge(base[k], v, f"{where}.{k}") if isinstance(base[k], dict) and isinstance(v, dict) else v
+    return out
+
+
+def _config(args):
+    from warpgs.config import TrainConfig, preset
+
+    try:
+        cfg = preset(args.preset, args.iterations)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if args.config:
+        try:
+            with open(args.config) as f:
+                override = json.load(f)
+        except OSError as e:
+            raise UserError(f"{args.config}: cannot read config file ({e.strerror})") from None
+        except ValueError as e:
+            raise UserError(f"{args.config}: invalid JSON ({e})") from None
+        if not isinstance(override, dict):
+            raise UserError(f"{args.config}: the config must be a JSON object")
+        try:
+            cfg = TrainConfig.from_dict(_merge(cfg.to_dict(), override, args.config))
+        except (TypeError, ValueError) as e:
+            raise UserError(f"{args.config}: {e}") from None
+    if args.reflection is not None:
+        cfg.reflection.mode = args.reflection
+    if args.seed is not None:
+        cfg.seed = args.seed
+    return cfg
+
+
+def _check_writable(out: str):
+    probe_dir = out if os.path.isdir(out) else os.path.dirname(os.path.abspath(out)) or "."
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise UserError(f"--out {out}: exists and is not a directory")
+    while not os.path.isdir(probe_dir):
+        probe_dir = os.path.dirname(probe_dir)
+    if not os.access(probe_dir, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: not writable")
+
+
+def cmd_train(args) -> int:
+    from warpgs._warp import resolve_device
+    from warpgs.checkpoint import CheckpointError
+    from warpgs.data_tools.loaders import load_dataset
+    from warpgs.dataset import DatasetError
+    from warpgs.runner import train
+
+    builtin = args.data is None
+    if args.preset is None:
+        args.preset = "quick" if builtin else "synthetic"
+    cfg = _config(args)
+    _check_writable(args.out)
+    if args.device == "cuda":
+        import warp as wp
+
+        resolve_device(None)
+        if not wp.is_cuda_available():
+            raise UserError("--device cuda: no CUDA device is available")
+    device = resolve_device(args.device)
+    print(f"warpgs: training on {device} ({'CUDA' if device.is_cuda else 'CPU'})"
+          + ("" if args.device else " -- the default: CUDA when available, else CPU"), file=sys.stderr)  # fmt: skip
+    if builtin:
+        from warpgs.data_tools.synthetic import generate
+
+        data_dir = os.path.join(args.out, "scene")
+        if not os.path.isfile(os.path.join(data_dir, "transforms_train.json")):
+            size = args.builtin_size or 96
+            print(f"warpgs: generating the built-in reflective scene ({size}x{size}) into {data_dir}", file=sys.stderr)
+            generate(data_dir, scene="reflective", width=size, height=size, seed=cfg.seed)
+        args.data = data_dir
+    if not os.path.isdir(args.data):
+        raise UserError(f"{args.data}: no such dataset folder")
+    try:
+        dataset = load_dataset(args.data, background=args.background)
+    except DatasetError as e:
+        raise UserError(str(e)) from None
+    os.makedirs(args.out, exist_ok=True)
+    try:
+        summary = train(dataset, cfg, args.out, device, resume=args.resume, progress=not args.no_progress)
+    except CheckpointError as e:
+        raise UserError(str(e)) from None
+    except KeyboardInterrupt:
+        print(f"warpgs: interrupted; checkpoint saved in {os.path.join(args.out, 'checkpoints')}", file=sys.stderr)
+        return 130
+    _print_summary(summary)
+    return 0
+
+
+def _print_summary(s: dict):
+    test = s.get("test") or {}
+    lines = [
+        f"iterations      {s['iterations']}",
+        f"train time      {s['train_seconds']:.1f} s",
+        f"gaussians       {s['num_gaussians']}",
+        f"reflection      {'on' if s['reflection_active'] else 'off'} ({s['reflective_gaussians']} with r > 0.1)",
+        f"test PSNR/SSIM  {test.get('psnr', float('nan')):.2f} dB / {test.get('ssim', float('nan')):.4f}",
+        "phases          " + ", ".join(f"{p['phase']}@{p['start']}" for p in s["phase_history"]),
+        f"checkpoint      {s['checkpoint']}",
+    ]
+    print("\n".join(lines))
+
+
+COMMANDS = {"train": cmd_train}
 
 
 def main(argv=None) -> int:
@@ -22,7 +172,10 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    return 0
+    try:
+        return COMMANDS[args.command](args)
+    except UserError as e:
+        return _fail(str(e))
 
 
 if __name__ == "__main__":

@@ -4,6 +4,12 @@
 - :mod:`.projection` -- EWA projection, culling, tile rectangles, shortest-axis normals
 - :mod:`.binning` -- tile keys, radix sort, per-tile ranges
 - :mod:`.blend` -- front-to-back blending of colour and extra channels
+- :mod:`.envmap` -- the cube environment map: seamless bilinear lookup, lat-long conversions
+- :mod:`.deferred` -- the per-pixel deferred reflection pass (and per-Gaussian forward shading)
+- :mod:`.loss` -- fused L1 + SSIM loss and its gradient
+- :mod:`.adam` -- Adam and the row bookkeeping of densification
+- :mod:`.activations` -- exp / sigmoid parameter activations
+- :mod:`.knn` -- k-nearest-neighbour distances (initial scales)
 
 This package imports only ``warp`` and ``numpy``.
 """

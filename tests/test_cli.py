@@ -1,0 +1,54 @@
+"""The ``warpgs`` command in a subprocess: exit codes, one-line errors, nothing half-written."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+
+def run(*args, cwd=None):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    return subprocess.run([sys.executable, "-m", "warpgs.cli.main", *args], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=300)  # fmt: skip
+
+
+def _one_line_error(p, what):
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    lines = [line for line in p.stderr.splitlines() if line.startswith("warpgs: error:")]
+    assert len(lines) == 1 and what in lines[0], p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_version_and_help():
+    p = run("--version")
+    assert p.returncode == 0 and p.stdout.startswith("warpgs ")
+    p = run("train", "--help")
+    assert p.returncode == 0 and "--reflection" in p.stdout and "--resume" in p.stdout
+
+
+@pytest.mark.parametrize("case", ["missing_data", "bad_config_json", "unknown_config_key", "out_is_file",
+                                  "bad_iterations", "not_a_dataset"])
+def test_bad_input_is_one_line_exit_2(tmp_path, case):
+    out = str(tmp_path / "run")
+    if case == "missing_data":
+        p, what = run("train", str(tmp_path / "nope"), "--out", out), "no such dataset folder"
+    elif case == "bad_config_json":
+        cfg = tmp_path / "c.json"
+        cfg.write_text("{oops")
+        p, what = run("train", str(tmp_path), "--out", out, "--config", str(cfg)), "invalid JSON"
+    elif case == "unknown_config_key":
+        cfg = tmp_path / "c.json"
+        cfg.write_text(json.dumps({"schedule": {"totl": 5}}))
+        p, what = run("train", str(tmp_path), "--out", out, "--config", str(cfg)), "unknown config key 'totl'"
+    elif case == "out_is_file":
+        (tmp_path / "file").write_text("x")
+        p, what = run("train", str(tmp_path), "--out", str(tmp_path / "file")), "not a directory"
+    elif case == "bad_iterations":
+        p, what = run("train", str(tmp_path), "--out", out, "--iterations", "0"), "--iterations must be positive"
+    else:
+        (tmp_path / "data").mkdir()
+        p, what = run("train", str(tmp_path / "data"), "--out", out), "unknown dataset format"
+    _one_line_error(p, what)
+    assert not os.path.exists(out), "nothing may be written for bad input"

@@ -1,0 +1,167 @@
+"""The training state machine, checkpoints and resume (CPU, tiny in-memory scenes)."""
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+import warpgs
+from warpgs import checkpoint as ckpt
+from warpgs.config import Schedule, TrainConfig, preset
+from warpgs.dataset import Dataset, View
+from warpgs.runner import train
+from warpgs.train import Phase, Trainer
+
+from test_optimisation import _mirror_sphere, _smooth_env_values
+
+SIZE = 24
+
+
+def _dataset(refl=0.95, n_train=8, n_test=2, seed=0):
+    params, _ = _mirror_sphere(200, refl=refl)
+    g = warpgs.Gaussians.from_numpy(params)
+    env = warpgs.EnvMap.from_values(_smooth_env_values())
+    rng = np.random.default_rng(seed)
+
+    def views(n, prefix):
+        out = []
+        for i in range(n):
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            cam = warpgs.Camera.look_at(d * 4.0, (0, 0, 0), (0, 0, 1), 0.7, SIZE, SIZE, name=f"{prefix}{i}")
+            out.append(View(cam, warpgs.render(g, cam, env, background=(1, 1, 1)).image.numpy(), cam.name))
+        return out
+
+    return Dataset(views(n_train, "train_"), views(n_test, "test_"), (1.0, 1.0, 1.0), source=f"mem-{refl}-{seed}",
+                   format="memory")  # fmt: skip
+
+
+def _tiny_config(**reflection):
+    cfg = TrainConfig(preset="test")
+    cfg.schedule = Schedule(total=80, bootstrap_until=20, propagation_until=60, propagation_every=10,
+                            opacity_lr0_iterations=5, opacity_reset_every=30, opacity_reset_white_bg_at=0,
+                            densify_from=5, densify_until=70, densify_every=10, densify_every_during_propagation=20,
+                            sh_up_every=5, termination_window=200, termination_check_every=5, eval_every=40,
+                            checkpoint_every=25)  # fmt: skip
+    cfg.init.random_points = 400
+    cfg.reflection.envmap_resolution = 8
+    cfg.lr.position_max_steps = 70
+    for k, v in reflection.items():
+        setattr(cfg.reflection, k, v)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def mirror_data():
+    return _dataset()
+
+
+def test_phases_and_their_work(mirror_data):
+    cfg = _tiny_config(mode="on")
+    events = []
+    t = Trainer(mirror_data, cfg, "cpu", log=events.append)
+    for _ in range(cfg.schedule.bootstrap_until):
+        t.step()
+        assert t.render_mode() == "color" and t.sh_degree == 0
+    assert t.opt.step_count("refl_logits") == 0, "refl must not train during the bootstrap"
+    assert t.opt.step_count("envmap") == 0, "no env-map work during the bootstrap"
+    t.step()
+    assert t.phase == Phase.DISCOVERY and t.render_mode() == "deferred"
+    while t.iteration < cfg.schedule.total:
+        t.step()
+    kinds = [e["event"] for e in events]
+    assert "propagation" in kinds and "densify" in kinds and "opacity_reset" in kinds
+    prop = [e["iteration"] for e in events if e["event"] == "propagation"]
+    resets = [e["iteration"] for e in events if e["event"] == "opacity_reset"]
+    assert not set(prop) & set(resets), "propagation and opacity reset never on the same iteration"
+    assert all(cfg.schedule.bootstrap_until < i < cfg.schedule.propagation_until for i in prop)
+    phases = [p["phase"] for p in t.phase_history]
+    assert phases == ["bootstrap", "discovery", "refinement"]
+    assert t.sh_degree == 3, "SH bands switched on one per sh_up_every in the refinement"
+    assert t.opt.step_count("refl_logits") > 0 and t.opt.step_count("envmap") > 0
+    n = t.gaussians.count
+    for name in warpgs.model.PARAM_NAMES:
+        assert getattr(t.gaussians, name).shape[0] == n
+        assert t.opt.param(name) is getattr(t.gaussians, name)
+
+
+def test_reflection_off_is_plain_3dgs(mirror_data):
+    cfg = _tiny_config(mode="off")
+    t = Trainer(mirror_data, cfg, "cpu")
+    assert t.envmap is None and "envmap" not in t.opt.groups
+    while t.iteration < 40:
+        t.step()
+        assert t.render_mode() == "color"
+    assert t.opt.step_count("refl_logits") == 0
+    assert [p["phase"] for p in t.phase_history] == ["bootstrap", "refinement"]
+
+
+def test_auto_drops_reflection_on_a_diffuse_result(mirror_data):
+    """auto: when discovery ends with no Gaussian above r > 0.1 the env map and deferred pass are dropped."""
+    cfg = _tiny_config(mode="auto")
+    cfg.schedule = dataclasses.replace(cfg.schedule, propagation_until=30)  # too short for r to reach 0.1
+    events = []
+    t = Trainer(mirror_data, cfg, "cpu", log=events.append)
+    while t.iteration < 40:
+        t.step()
+    assert not t.reflection_active and t.envmap is None and "envmap" not in t.opt.groups
+    assert t.render_mode() == "color"
+    assert any(e["event"] == "reflection_off" for e in events)
+
+
+def test_resumed_run_equals_uninterrupted(tmp_path, mirror_data):
+    cfg = _tiny_config(mode="on")
+    a = train(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
+    train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False, stop_after=37)
+    b = train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False, resume=str(tmp_path / "b"))
+    ma, xa = ckpt.load(a["checkpoint"])
+    mb, xb = ckpt.load(b["checkpoint"])
+    assert ma["iteration"] == mb["iteration"] == cfg.schedule.total
+    assert set(xa) == set(xb)
+    for k in xa:
+        np.testing.assert_array_equal(xa[k], xb[k], err_msg=f"{k} differs after resume")
+    for k in ("phase", "phase_history", "sh_degree", "best_reflective", "rng", "view_pos", "num_gaussians"):
+        assert ma[k] == mb[k], k
+    assert a["test"]["psnr"] == b["test"]["psnr"]
+
+
+def test_checkpoints_newest_corrupt_and_foreign(tmp_path, mirror_data):
+    cfg = _tiny_config(mode="on")
+    out = tmp_path / "run"
+    train(mirror_data, cfg, str(out), "cpu", progress=False, stop_after=52)
+    names = sorted(os.listdir(out / "checkpoints"))
+    assert names == ["ckpt_00000025.npz", "ckpt_00000050.npz", "ckpt_00000052.npz"], names
+    assert ckpt.resolve(str(out)).endswith("ckpt_00000052.npz")
+    assert ckpt.resolve(str(out / "checkpoints" / names[0])).endswith(names[0])
+    bad = out / "checkpoints" / "ckpt_00000099.npz"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ckpt.CheckpointError, match="not a readable"):
+        ckpt.load(str(bad))
+    bad.unlink()
+    other = _dataset(seed=1)
+    with pytest.raises(ckpt.CheckpointError, match="another dataset"):
+        train(other, cfg, str(tmp_path / "other"), "cpu", progress=False, resume=str(out))
+    # a checkpoint of another format version is refused
+    with np.load(ckpt.resolve(str(out))) as z:
+        payload = {k: z[k] for k in z.files}
+    meta = json.loads(payload["meta"].tobytes())
+    meta["format_version"] = 999
+    payload["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(str(tmp_path / "v.npz"), **payload)
+    with pytest.raises(ckpt.CheckpointError, match="format 999 is not supported"):
+        ckpt.load(str(tmp_path / "v.npz"))
+
+
+def test_presets_scale_every_boundary():
+    full = preset("synthetic").schedule
+    q = preset("quick").schedule
+    assert q.total == 3000 and full.total == 61000
+    f = 3000 / 61000
+    assert q.bootstrap_until == round(full.bootstrap_until * f)
+    assert q.densify_until == round(full.densify_until * f)
+    n = preset("synthetic", iterations=6100).schedule
+    assert n.total == 6100 and n.propagation_until == 2400 and n.opacity_reset_every == 300
+    with pytest.raises(ValueError):
+        preset("nope")
