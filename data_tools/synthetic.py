@@ -36,7 +36,9 @@ LDR lat-long source) with :func:`warpgs.kernels.envmap.lookup_forward`, so a lea
 exactly; ``envmap_gt.exr`` is ``env.to_latlong(256)`` of that same cube map (512 x 256).
 
 Antialiasing: 3 x 3 rays per pixel at offsets ((a + 0.5) / 3, (b + 0.5) / 3); alpha = covered fraction, RGB =
-mean colour of the covered rays, normal = normalised mean normal of the covered rays.
+mean colour of the covered rays, normal = normalised mean normal of the covered rays. Views are rendered on up
+to 4 threads (numpy and OpenCV release the GIL; env lookups are serialised); the output does not depend on it.
+Speed: the default (96 x 96, 60 + 10 views) takes ~1.5-2.5 s on 2 CPU cores once Warp's kernel cache is warm.
 
 Env-map sources (``envmap=``):
 
@@ -483,12 +485,13 @@ def render_view(c2w, width, height, objects, env_lookup, ss: int = SUPERSAMPLE):
 
 # --------------------------------------------------------------------------- output
 def _file_mode() -> int:
-    umask = os.umask(0)
+    """0o666 less the umask (read by setting it: call from the main thread only, never from workers)."""
+    umask = os.umask(0o022)
     os.umask(umask)
     return 0o666 & ~umask
 
 
-def _write_png(path: str, img: np.ndarray) -> None:
+def _write_png(path: str, img: np.ndarray, mode: int | None = None) -> None:
     import cv2
 
     fd, tmp = tempfile.mkstemp(suffix=".png", dir=os.path.dirname(os.path.abspath(path)))
@@ -496,7 +499,7 @@ def _write_png(path: str, img: np.ndarray) -> None:
     try:
         if not cv2.imwrite(tmp, img):
             raise OSError(f"could not write {path}")
-        os.chmod(tmp, _file_mode())
+        os.chmod(tmp, _file_mode() if mode is None else mode)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -526,6 +529,8 @@ def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: i
     os.makedirs(os.path.join(out_dir, "test"), exist_ok=True)
     train, test = camera_poses(n_train, n_test, seed)
 
+    mode = _file_mode()
+
     def one(job):
         split, i, c2w = job
         rgb, alpha, nrm = render_view(c2w, width, height, objects, lookup)
@@ -533,11 +538,11 @@ def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: i
         rgba = np.concatenate([np.clip(rgb, 0.0, 1.0), alpha[..., None]], -1)
         rgba8 = np.round(rgba * 255.0).astype(np.uint8)
         rgba8[alpha == 0, :3] = 0
-        _write_png(stem + ".png", rgba8[..., [2, 1, 0, 3]])
+        _write_png(stem + ".png", rgba8[..., [2, 1, 0, 3]], mode)
         if split == "test":
             n16 = np.round((nrm * 0.5 + 0.5) * 65535.0).astype(np.uint16)
             n16[alpha == 0] = 0
-            _write_png(stem + "_normal.png", n16[..., ::-1])
+            _write_png(stem + "_normal.png", n16[..., ::-1], mode)
         return {"file_path": f"./{split}/r_{i}", "transform_matrix": c2w.tolist()}
 
     jobs = [("train", i, c) for i, c in enumerate(train)] + [("test", i, c) for i, c in enumerate(test)]
@@ -550,7 +555,7 @@ def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: i
         _write_json(os.path.join(out_dir, f"transforms_{name}.json"), {"camera_angle_x": CAMERA_ANGLE_X, "frames": fr})
 
     for path in save_envmap(lookup.env, os.path.join(out_dir, "envmap_gt"), height=ENV_GT_HEIGHT, up="z"):
-        os.chmod(path, _file_mode())  # (written through mkstemp: 0600)
+        os.chmod(path, mode)  # (written through mkstemp: 0600)
     light = (np.asarray(LIGHT_DIR) / np.linalg.norm(LIGHT_DIR)).tolist()
     _write_json(os.path.join(out_dir, "scene.json"), {
         "generator": "warpgs.data_tools.synthetic", "scene": scene, "seed": seed, "width": width, "height": height,
@@ -562,7 +567,8 @@ def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: i
         "background": "transparent (alpha 0); Blender convention: loaders composite onto white",
         "camera": {"camera_angle_x": CAMERA_ANGLE_X, "radius": CAMERA_RADIUS, "target": [0.0, 0.0, 0.0],
                    "up": [0.0, 0.0, 1.0], "elevation_sin_range": list(ELEVATION_SIN_RANGE),
-                   "intrinsics": "fx = fy = W / (2 tan(camera_angle_x / 2)), cx = W / 2, cy = H / 2, pixel centres +0.5"},
+                   "intrinsics": "fx = fy = W / (2 tan(camera_angle_x / 2)), cx = W / 2, cy = H / 2, "
+                                 "pixel centres at +0.5"},
         "envmap": {"source": env_source, "gt_file": "envmap_gt.exr", "gt_size": [2 * ENV_GT_HEIGHT, ENV_GT_HEIGHT],
                    "cube_resolution": ENV_RESOLUTION, "activation": "identity", "up": "z",
                    "ldr_rule": f"area-downscale to {LDR_SIZE[0]}x{LDR_SIZE[1]}, scale so the {LDR_PERCENTILE:g}th "

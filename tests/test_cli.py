@@ -52,3 +52,21 @@ def test_bad_input_is_one_line_exit_2(tmp_path, case):
         p, what = run("train", str(tmp_path / "data"), "--out", out), "unknown dataset format"
     _one_line_error(p, what)
     assert not os.path.exists(out), "nothing may be written for bad input"
+
+
+def test_train_builtin_scene_end_to_end(tmp_path):
+    """``warpgs train`` with no DATA generates the built-in scene and trains it; summary and logs written."""
+    out = tmp_path / "run"
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"init": {"random_points": 500}, "reflection": {"envmap_resolution": 8}}))
+    p = run("train", "--out", str(out), "--builtin-size", "24", "--iterations", "60", "--no-progress",
+            "--device", "cpu", "--config", str(cfg))  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert "training on cpu" in p.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["iterations"] == 60 and summary["test"]["psnr"] > 5
+    assert (out / "scene" / "transforms_train.json").exists()
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert any(r["event"] == "train" for r in lines) and any(r["event"] == "final_eval" for r in lines)
+    assert sorted(os.listdir(out / "checkpoints"))[-1] == "ckpt_00000060.npz"
+    assert "test PSNR/SSIM" in p.stdout

@@ -228,7 +228,8 @@ def _paper_colour(scene, sph, d, n, env):
 def test_mirror_sphere_matches_paper_model(refl):
     """(1 - r) base + r E(reflect(d, n)) per sub-ray, averaged, vs the stored 8-bit colour. E here is a bilinear
     lookup of the 512x256 GT EXR (itself sampled from the 64^2 cube map the generator used): tolerance
-    0.5/255 quantisation + the lat-long vs cube resampling difference, 0.03 per pixel (max) and 0.006 (mean)."""
+    0.5/255 quantisation + the lat-long vs cube resampling difference: 0.02 per channel (max; measured up to
+    0.014 over 10 views at 96x96) and 0.003 (mean; measured 0.001, mostly the 8-bit rounding)."""
     env = read_exr(os.path.join(refl, "envmap_gt.exr"))
     views = _sphere_pixels(refl, W_R, H_R)
     n_ok = sum(int(v["ok"].sum()) for v in views)
@@ -239,7 +240,7 @@ def test_mirror_sphere_matches_paper_model(refl):
         expect = _paper_colour(v["scene"], v["sphere"], v["d"], v["n"], env)
         errs.append(np.abs(expect - v["rgb"]).ravel())
     err = np.concatenate(errs)
-    assert err.max() < 0.03 and err.mean() < 0.006, (err.max(), err.mean())
+    assert err.max() < 0.02 and err.mean() < 0.003, (err.max(), err.mean())
     # the test has power: without the reflection term (r = 0) the prediction is far off
     errs0 = [np.abs(_paper_colour(v["scene"], dict(v["sphere"], strength=0.0), v["d"], v["n"], env) - v["rgb"])
              for v in views]  # fmt: skip
@@ -257,7 +258,7 @@ def test_procedural_envmap_and_cube_lookup(tmp_path):
     views = _sphere_pixels(out, 20, 20)
     err = np.concatenate([np.abs(_paper_colour(v["scene"], v["sphere"], v["d"], v["n"], env) - v["rgb"]).ravel()
                           for v in views])  # fmt: skip
-    assert err.size > 30 and err.max() < 0.03 and err.mean() < 0.006
+    assert err.size > 30 and err.max() < 0.02 and err.mean() < 0.003
 
 
 def test_envmap_array_and_path(tmp_path):

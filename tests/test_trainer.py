@@ -156,12 +156,12 @@ def test_checkpoints_newest_corrupt_and_foreign(tmp_path, mirror_data):
 
 def test_presets_scale_every_boundary():
     full = preset("synthetic").schedule
-    q = preset("quick").schedule
-    assert q.total == 3000 and full.total == 61000
-    f = 3000 / 61000
-    assert q.bootstrap_until == round(full.bootstrap_until * f)
-    assert q.densify_until == round(full.densify_until * f)
+    assert full.total == 61000 and preset("quick").schedule.total == 3000
     n = preset("synthetic", iterations=6100).schedule
     assert n.total == 6100 and n.propagation_until == 2400 and n.opacity_reset_every == 300
+    assert n.bootstrap_until == 300 and n.densify_until == 3000
+    q = preset("quick", iterations=1500).schedule
+    assert q.total == 1500 and q.bootstrap_until == 150 and q.propagation_until == 1000
+    assert preset("synthetic", iterations=6100).lr.position_max_steps == 3000
     with pytest.raises(ValueError):
         preset("nope")

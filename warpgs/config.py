@@ -156,26 +156,33 @@ class TrainConfig:
         return TrainConfig(**kw)
 
 
-QUICK_ITERATIONS = 3_000  # [ours] the quick preset: the full phases scaled to 3k iterations
+def quick_schedule() -> Schedule:
+    """[ours] The quick preset: the same phases in 3k iterations for CPU runs and tests. Not a pure scaling of
+    the full schedule: reflection strength needs a minimum number of optimiser steps to grow from 1e-3 past
+    0.1 (about 800 at the reference's refl lr), so discovery keeps more of the run and its stall window does
+    not shrink below that."""
+    return Schedule(total=3_000, bootstrap_until=300, propagation_until=2_000, propagation_every=200,
+                    opacity_lr0_iterations=40, opacity_reset_every=600, opacity_reset_white_bg_at=100,
+                    densify_from=100, densify_until=2_400, densify_every=50, densify_every_during_propagation=100,
+                    sh_up_every=100, termination_window=800, termination_check_every=20, eval_every=500,
+                    checkpoint_every=1_000)  # fmt: skip
 
 
 def preset(name: str, iterations: int | None = None) -> TrainConfig:
-    """``synthetic`` (the full 61k schedule) or ``quick`` (the same phases scaled to 3k iterations, for CPU runs
-    and tests). ``iterations`` rescales either to that total."""
+    """``synthetic`` (the full 61k schedule) or ``quick`` (:func:`quick_schedule`, for CPU runs and tests).
+    ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally)."""
     if name == "synthetic":
         cfg = TrainConfig(preset=name)
     elif name == "quick":
-        cfg = TrainConfig(preset=name, schedule=Schedule().scaled(QUICK_ITERATIONS))
+        cfg = TrainConfig(preset=name, schedule=quick_schedule())
         cfg.init.random_points = 20_000  # [ours] fewer points for small CPU runs
+        cfg.lr.refl = 3 * LearningRates().refl  # [ours] discovery is 1/14 as long as the full schedule's
     else:
         raise ValueError(f"unknown preset {name!r}: synthetic or quick")
     if iterations is not None:
         if iterations <= 0:
             raise ValueError("--iterations must be positive")
-        cfg.schedule = Schedule().scaled(iterations)
-        cfg.lr.position_max_steps = max(1, int(round(LearningRates().position_max_steps * iterations
-                                                     / FULL_SCHEDULE_ITERATIONS)))  # fmt: skip
-    elif name == "quick":
-        cfg.lr.position_max_steps = max(1, int(round(LearningRates().position_max_steps * QUICK_ITERATIONS
-                                                     / FULL_SCHEDULE_ITERATIONS)))  # fmt: skip
+        cfg.schedule = cfg.schedule.scaled(iterations)
+    cfg.lr.position_max_steps = max(1, int(round(LearningRates().position_max_steps * cfg.schedule.total
+                                                 / FULL_SCHEDULE_ITERATIONS)))  # fmt: skip
     return cfg
