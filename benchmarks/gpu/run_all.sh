@@ -65,7 +65,7 @@ else
     t=$PYTEST_TIMEOUT; [ "$(left)" -lt "$t" ] && t=$(left)
     echo "=== [$(elapsed)s] pytest (timeout ${t}s)"
     set -o pipefail
-    timeout "$t" $PY -m pytest -q tests -p no:cacheprovider 2>&1 | tee "$OUT/pytest.txt"
+    timeout "$t" $PY -m pytest -q tests -p no:cacheprovider ${PYTEST_ARGS:-} 2>&1 | tee "$OUT/pytest.txt"
     STATUS[pytest]=$?
     set +o pipefail
     [ "${STATUS[pytest]}" = 124 ] && echo "pytest: TIMED OUT after ${t}s" | tee -a "$OUT/pytest.txt"
