@@ -70,3 +70,29 @@ def test_train_builtin_scene_end_to_end(tmp_path):
     assert any(r["event"] == "train" for r in lines) and any(r["event"] == "final_eval" for r in lines)
     assert sorted(os.listdir(out / "checkpoints"))[-1] == "ckpt_00000060.npz"
     assert "test PSNR/SSIM" in p.stdout
+
+
+def test_ctrl_c_saves_a_consistent_checkpoint(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"init": {"random_points": 500}, "reflection": {"envmap_resolution": 8}}))
+    args = [sys.executable, "-m", "warpgs.cli.main", "train", "--out", str(out), "--builtin-size", "24",
+            "--iterations", "100000", "--no-progress", "--device", "cpu", "--config", str(cfg)]  # fmt: skip
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    metrics = out / "metrics.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (metrics.exists() and metrics.read_text().count('"train"') >= 3):
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "interrupted; checkpoint saved" in err and "Traceback" not in err
+    saved = sorted(os.listdir(out / "checkpoints"))
+    assert saved, "Ctrl-C must leave a checkpoint"
+    it = int(saved[-1][5:13])
+    assert it >= 30
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["iterations"] == it

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import tempfile
+import threading
 import time
 
 from tqdm import tqdm
@@ -48,6 +50,27 @@ class RunLog:
         self.file.close()
 
 
+class _StopOnSigint:
+    """The first Ctrl-C asks the loop to stop after the current iteration (so the checkpoint is consistent);
+    a second one interrupts at once."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
 def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: str | None = None,
           progress: bool = True, stop_after: int | None = None) -> dict:  # fmt: skip
     """Train (or continue a run from ``resume``: a checkpoint file or a run directory) and return the summary.
@@ -55,19 +78,24 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
     interrupted-run experiments."""
     os.makedirs(out_dir, exist_ok=True)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
-    log = RunLog(out_dir)
-    trainer = Trainer(dataset, cfg, device, log=log)
+    meta = arrays = None
     if resume is not None:
         path = ckpt.resolve(resume)
         meta, arrays = ckpt.load(path)
+        if meta["dataset"] != dataset.fingerprint():
+            raise ckpt.CheckpointError(f"{path}: it was trained on another dataset ({meta.get('dataset_source')})")
+        cfg = TrainConfig.from_dict(meta["config"])  # a resumed run continues with the config it started with
+    log = RunLog(out_dir)
+    trainer = Trainer(dataset, cfg, device, log=log)
+    if meta is not None:
         trainer.load_state(meta, arrays, source=path)
         log(dict(event="resume", iteration=trainer.iteration, checkpoint=path))
     s = cfg.schedule
     end = s.total if stop_after is None else min(s.total, stop_after)
     bar = tqdm(total=s.total, initial=trainer.iteration, disable=not progress, dynamic_ncols=True, unit="it")
-    interrupted = False
+    stop = _StopOnSigint()
     try:
-        while trainer.iteration < end:
+        while trainer.iteration < end and not stop.requested:
             t0 = time.perf_counter()
             trainer.step()
             it = trainer.iteration
@@ -89,10 +117,10 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
                 log(dict(event="eval", iteration=it, elapsed=trainer.train_seconds, **ev))
             if s.checkpoint_every and it % s.checkpoint_every == 0:
                 trainer.save_checkpoint(ckpt_dir)
-    except KeyboardInterrupt:
-        interrupted = True
     finally:
+        stop.restore()
         bar.close()
+    interrupted = stop.requested
     path = trainer.save_checkpoint(ckpt_dir)
     summary = trainer.summary()
     summary.update(checkpoint=path, interrupted=interrupted, device=str(trainer.device), preset=cfg.preset,
