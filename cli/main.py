@@ -38,9 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("data", nargs="?", help="dataset folder (Blender / NeRF-synthetic format)")
     t.add_argument("--out", required=True, help="run directory (checkpoints, metrics.jsonl, summary.json)")
     t.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when available, else cpu")
-    t.add_argument("--preset", choices=("synthetic", "quick"), default=None,
-                   help="synthetic: the full 61k schedule; quick: the same phases scaled to 3k iterations "
-                        "(default: quick for the built-in scene, synthetic otherwise)")
+    t.add_argument("--preset", choices=("synthetic", "real", "quick"), default=None,
+                   help="synthetic: the full 61k schedule; real: the reference's real-scene schedule (97k, longer "
+                        "propagation); quick: the same phases in 3k iterations (default: quick for the built-in "
+                        "scene, synthetic otherwise)")
     t.add_argument("--iterations", type=int, help="total iterations; every phase boundary scales with it")
     t.add_argument("--reflection", choices=("auto", "on", "off"), default=None,
                    help="auto (default): drop reflection if discovery finds no reflective Gaussian; off: plain 3DGS")
@@ -49,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=None)
     t.add_argument("--background", choices=("white", "black"), default="white",
                    help="background the RGBA images are composited onto (Blender format: white)")
+    t.add_argument("--images", help="image folder of a real capture (e.g. images_4); default images")
+    t.add_argument("--resolution", type=int, help="downscale images by K on load (intrinsics scaled to match)")
+    t.add_argument("--mask-background", action="store_true",
+                   help="composite training images onto the background with their masks (when the dataset has masks)")
+    t.add_argument("--scope", help="sphere domain for real scenes: 'auto' or cx,cy,cz,r (Gaussians outside are kept "
+                                   "out of normal propagation and their reflection is penalised)")
     t.add_argument("--builtin-size", type=int, default=None, help="image size of the generated built-in scene")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -133,9 +140,22 @@ def cmd_train(args) -> int:
         args.data = data_dir
     if not os.path.isdir(args.data):
         raise UserError(f"{args.data}: no such dataset folder")
+    opts = {"background": args.background}
+    if args.images is not None:
+        opts["images"] = args.images
+    if args.resolution is not None:
+        if args.resolution < 1:
+            raise UserError("--resolution must be a positive integer")
+        opts["resolution"] = args.resolution
     try:
-        dataset = load_dataset(args.data, background=args.background)
-    except DatasetError as e:
+        dataset = load_dataset(args.data, **opts)
+        if args.mask_background:
+            dataset.composite_masks()
+        if args.scope is not None:
+            _apply_scope(args.scope, dataset, cfg)
+    except TypeError as e:  # an option the detected format does not take
+        raise UserError(f"{args.data}: {e}") from None
+    except (DatasetError, ValueError) as e:
         raise UserError(str(e)) from None
     os.makedirs(args.out, exist_ok=True)
     try:
@@ -147,6 +167,18 @@ def cmd_train(args) -> int:
         return 130
     _print_summary(summary)
     return 0
+
+
+def _apply_scope(text: str, dataset, cfg):
+    from warpgs.scope import estimate_scope, parse_scope, validate_scope
+
+    parsed = parse_scope(text)
+    center, radius = estimate_scope(dataset) if parsed is None else parsed
+    validate_scope(dataset, center, radius)
+    cfg.scope.center = [float(x) for x in center]
+    cfg.scope.radius = float(radius)
+    print(f"warpgs: scope centre {[round(x, 4) for x in cfg.scope.center]} radius {radius:.4g}"
+          + (" (estimated: --scope auto)" if parsed is None else ""), file=sys.stderr)  # fmt: skip
 
 
 def _print_summary(s: dict):

@@ -1,12 +1,15 @@
 """Dataset format detection and dispatch: ``load_dataset(path)`` picks the loader from the folder's contents.
 
-Formats, tried in order (later issues add COLMAP, LLFF and instant-ngp entries to ``_FORMATS``):
+Formats, tried in order:
 
-======== ================================ ==========================================
-format   recognised by                    loader
-======== ================================ ==========================================
-blender  ``transforms_train.json``        :func:`warpgs.data_tools.blender.load_blender`
-======== ================================ ==========================================
+======== ====================================================== ==========================================
+format   recognised by                                          loader
+======== ====================================================== ==========================================
+blender  ``transforms_train.json``                              :func:`warpgs.data_tools.blender.load_blender`
+colmap   ``sparse/0/cameras.{bin,txt}`` or ``sparse/cameras.*``  :func:`warpgs.data_tools.colmap.load_colmap`
+llff     ``poses_bounds.npy``                                   :func:`warpgs.data_tools.llff.load_llff`
+ingp     ``transforms.json``                                    :func:`warpgs.data_tools.ingp.load_ingp`
+======== ====================================================== ==========================================
 """
 
 from __future__ import annotations
@@ -22,9 +25,31 @@ def _load_blender(path, **opts) -> Dataset:
     return load_blender(path, **opts)
 
 
+def _load_colmap(path, **opts) -> Dataset:
+    from .colmap import load_colmap
+
+    return load_colmap(path, **opts)
+
+
+def _load_llff(path, **opts) -> Dataset:
+    from .llff import load_llff
+
+    return load_llff(path, **opts)
+
+
+def _load_ingp(path, **opts) -> Dataset:
+    from .ingp import load_ingp
+
+    return load_ingp(path, **opts)
+
+
 # (format name, files that identify it (any of them), loader)
 _FORMATS = [
     ("blender", ("transforms_train.json",), _load_blender),
+    ("colmap", ("sparse/0/cameras.bin", "sparse/0/cameras.txt", "sparse/cameras.bin", "sparse/cameras.txt"),
+     _load_colmap),
+    ("llff", ("poses_bounds.npy",), _load_llff),
+    ("ingp", ("transforms.json",), _load_ingp),
 ]
 
 

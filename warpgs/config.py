@@ -102,6 +102,16 @@ class Reflection:
 
 
 @dataclass
+class Scope:
+    """The sphere domain of real scenes (paper section 4; [ref] --use_env_scope): Gaussians whose centres lie
+    outside the sphere are left out of the propagation steps and pay a refl penalty."""
+
+    center: list | None = None  # [x, y, z]; None = no scope
+    radius: float = 0.0
+    refl_penalty: float = 0.4  # [ref] REFL_MSK_LOSS_W: weight of mean(sigmoid(refl)) over outside Gaussians
+
+
+@dataclass
 class Loss:
     ssim_weight: float = 0.2  # [paper]/[ref] lambda
 
@@ -125,6 +135,7 @@ class TrainConfig:
     reflection: Reflection = field(default_factory=Reflection)
     loss: Loss = field(default_factory=Loss)
     init: Init = field(default_factory=Init)
+    scope: Scope = field(default_factory=Scope)
     sh_degree: int = 3  # [ref] max SH degree
     seed: int = 0  # [ref] safe_state seeds with 0
     eval_views: int = 8  # [ours] test views used by the periodic evaluation
@@ -138,7 +149,7 @@ class TrainConfig:
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
         kinds = dict(schedule=Schedule, lr=LearningRates, densify=Densification, reflection=Reflection, loss=Loss,
-                     init=Init)  # fmt: skip
+                     init=Init, scope=Scope)  # fmt: skip
         known = {f.name for f in dataclasses.fields(TrainConfig)}
         unknown = set(d) - known
         if unknown:
@@ -173,16 +184,23 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
     ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally)."""
     if name == "synthetic":
         cfg = TrainConfig(preset=name)
+    elif name == "real":
+        # [ref] real scenes: --longer_prop_iter 36000 --use_env_scope: 97k in all, propagation to 60k,
+        # densification to 66k (the scope itself comes from --scope)
+        cfg = TrainConfig(preset=name, schedule=dataclasses.replace(Schedule(), total=97_000,
+                                                                    propagation_until=60_000, densify_until=66_000))
     elif name == "quick":
         cfg = TrainConfig(preset=name, schedule=quick_schedule())
         cfg.init.random_points = 20_000  # [ours] fewer points for small CPU runs
         cfg.lr.refl = 3 * LearningRates().refl  # [ours] discovery is 1/14 as long as the full schedule's
     else:
-        raise ValueError(f"unknown preset {name!r}: synthetic or quick")
+        raise ValueError(f"unknown preset {name!r}: synthetic, real or quick")
+    if name == "quick":  # the decay spans the same share of the run as in the full schedule
+        cfg.lr.position_max_steps = round(cfg.lr.position_max_steps * cfg.schedule.total / FULL_SCHEDULE_ITERATIONS)
     if iterations is not None:
         if iterations <= 0:
             raise ValueError("--iterations must be positive")
+        base_total = cfg.schedule.total
         cfg.schedule = cfg.schedule.scaled(iterations)
-    cfg.lr.position_max_steps = max(1, int(round(LearningRates().position_max_steps * cfg.schedule.total
-                                                 / FULL_SCHEDULE_ITERATIONS)))  # fmt: skip
+        cfg.lr.position_max_steps = max(1, round(cfg.lr.position_max_steps * iterations / base_total))
     return cfg

@@ -62,6 +62,15 @@ class Dataset:
             raise DatasetError(f"{self.source or 'dataset'}: no training views")
         self.background = np.asarray(self.background, np.float32).reshape(3)
 
+    def composite_masks(self):
+        """Composite every training image that has a mask (``View.alpha``) onto the background: what the mask
+        excludes becomes background, which the renderer reproduces with transparency."""
+        for v in self.train:
+            if v.alpha is not None:
+                a = v.alpha[..., None]
+                v.image = (v.image * a + self.background * (1.0 - a)).astype(np.float32)
+                v._device_images.clear()
+
     @property
     def scene_extent(self) -> float:
         """1.1 x the largest distance of a training camera from their mean centre (the reference's

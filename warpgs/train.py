@@ -36,6 +36,7 @@ from .model import PARAM_NAMES, SH_C0, Gaussians, logit
 from .optim import Adam, expon_lr
 from .rasterize import accumulate_densify_stats
 from .render import render
+from .kernels import scope as _scope
 
 
 class Phase(str, enum.Enum):
@@ -215,6 +216,8 @@ class Trainer:
             step_grads["refl_logits"] = None  # bootstrap / diffuse: refl frozen, costs nothing
         else:
             step_grads["envmap"] = grads.envmap
+            if self.cfg.scope.center is not None:
+                self._scope_penalty(grads.refl_logits)
         self.opt.step(step_grads)
         if it < self.schedule.densify_until:
             accumulate_densify_stats(grads.means2d_color, r.raster, self.grad2d_sum, self.visible_count,
@@ -239,6 +242,27 @@ class Trainer:
                 if count > self.best_reflective:
                     self.best_reflective, self.best_reflective_at = count, it
 
+    def _scope_penalty(self, v_refl_logits):
+        """[ref] 0.4 * mean(sigmoid(refl)) over Gaussians outside the sphere domain (kernels/scope.py)."""
+        sc = self.cfg.scope
+        n = self.gaussians.count
+        if n == 0:
+            return
+        c = wp.vec3(*[float(x) for x in sc.center])
+        count = wp.zeros(1, dtype=wp.int32, device=self.device)
+        wp.launch(_scope.count_outside, dim=n, inputs=[self.gaussians.means, c, sc.radius**2], outputs=[count],
+                  device=self.device)  # fmt: skip
+        wp.launch(_scope.add_outside_refl_penalty, dim=n,
+                  inputs=[self.gaussians.means, c, sc.radius**2, self.gaussians.refl_logits, sc.refl_penalty, count],
+                  outputs=[v_refl_logits], device=self.device)  # fmt: skip
+
+    def _inside_scope(self, means: np.ndarray) -> np.ndarray:
+        """Gaussians the propagation steps may touch: all, or those inside the sphere domain."""
+        sc = self.cfg.scope
+        if sc.center is None:
+            return np.ones(len(means), bool)
+        return ((means - np.asarray(sc.center, np.float64)) ** 2).sum(1) <= sc.radius**2
+
     # ------------------------------------------------------------------ periodic operations
     def _params_np(self) -> dict:
         return self.gaussians.to_numpy()
@@ -252,18 +276,23 @@ class Trainer:
         p = self._params_np()
         self._assign("opacity_logits", np.minimum(p["opacity_logits"], logit(0.01)))
         self.opt.reset_moments("opacity_logits")
-        self._assign("refl_logits", np.maximum(p["refl_logits"], logit(self.cfg.reflection.refl_floor)))
+        inside = self._inside_scope(p["means"])
+        floor = np.where(inside, np.maximum(p["refl_logits"], logit(self.cfg.reflection.refl_floor)), p["refl_logits"])
+        self._assign("refl_logits", floor)
         self.log(dict(event="opacity_reset", iteration=it))
 
     def normal_propagation(self, it: int):
         rc = self.cfg.reflection
         p = self._params_np()
         refl = 1.0 / (1.0 + np.exp(-p["refl_logits"].astype(np.float64)))
-        self._assign("opacity_logits", np.maximum(p["opacity_logits"], logit(rc.propagation_opacity)))
+        inside = self._inside_scope(p["means"])  # the sphere domain: outside Gaussians are left alone ([ref])
+        self._assign("opacity_logits", np.where(inside, np.maximum(p["opacity_logits"], logit(rc.propagation_opacity)),
+                                                p["opacity_logits"]))  # fmt: skip
         self.opt.reset_moments("opacity_logits")
-        self._assign("refl_logits", np.maximum(p["refl_logits"], logit(rc.refl_floor)))
+        self._assign("refl_logits", np.where(inside, np.maximum(p["refl_logits"], logit(rc.refl_floor)),
+                                             p["refl_logits"]))  # fmt: skip
         ls = p["log_scales"].copy()
-        enlarge = refl >= rc.enlarge_min_refl
+        enlarge = inside & (refl >= rc.enlarge_min_refl)
         keep_axis = np.argmin(ls, axis=1)
         bump = np.full(ls.shape, math.log(rc.enlarge_factor))
         bump[np.arange(len(ls)), keep_axis] = 0.0
@@ -271,10 +300,10 @@ class Trainer:
         self._assign("log_scales", ls)
         sh = p["sh"].copy()
         if rc.sabotage_mode == "paper":
-            victims = refl <= rc.paper_sabotage_max_refl
+            victims = inside & (refl <= rc.paper_sabotage_max_refl)
             noise = self.rng.uniform(-rc.paper_sabotage_fraction, rc.paper_sabotage_fraction, (len(sh), 3)) / SH_C0
         else:
-            victims = refl <= rc.sabotage_max_refl
+            victims = inside & (refl <= rc.sabotage_max_refl)
             noise = self.rng.uniform(-rc.sabotage_noise, rc.sabotage_noise, (len(sh), 3))
         sh[victims, 0] += noise[victims]
         self._assign("sh", sh)
