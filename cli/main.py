@@ -1,4 +1,4 @@
-"""``warpgs`` command line: ``warpgs train`` (``render``, ``eval`` and ``export`` come with later work).
+"""``warpgs`` command line: ``train``, ``render``, ``eval``, ``export``.
 
 User mistakes (missing folders, unreadable files, bad options) print one ``warpgs: error: ...`` line and exit
 with status 2; nothing half-written is left behind.
@@ -11,11 +11,8 @@ import json
 import os
 import sys
 
-EXIT_USAGE = 2
-
-
-class UserError(Exception):
-    """A problem with the user's input: reported as one line, exit status 2."""
+from . import scene_cmds
+from .errors import EXIT_USAGE, UserError
 
 
 def _fail(msg: str) -> int:
@@ -58,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "out of normal propagation and their reflection is penalised)")
     t.add_argument("--builtin-size", type=int, default=None, help="image size of the generated built-in scene")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--init-ply", help="start from the Gaussians of a 3DGS PLY (ours or another tool's)")
+    scene_cmds.add_parsers(sub)
     return p
 
 
@@ -157,9 +156,18 @@ def cmd_train(args) -> int:
         raise UserError(f"{args.data}: {e}") from None
     except (DatasetError, ValueError) as e:
         raise UserError(str(e)) from None
+    init_params = None
+    if args.init_ply:
+        from warpgs.data_tools.ply import PlyError, read_ply
+
+        try:
+            init_params, _env, _act = read_ply(args.init_ply)
+        except (PlyError, OSError) as e:
+            raise UserError(f"{args.init_ply}: {e}") from None
     os.makedirs(args.out, exist_ok=True)
     try:
-        summary = train(dataset, cfg, args.out, device, resume=args.resume, progress=not args.no_progress)
+        summary = train(dataset, cfg, args.out, device, resume=args.resume, progress=not args.no_progress,
+                        init_params=init_params)  # fmt: skip
     except CheckpointError as e:
         raise UserError(str(e)) from None
     except KeyboardInterrupt:
@@ -195,7 +203,7 @@ def _print_summary(s: dict):
     print("\n".join(lines))
 
 
-COMMANDS = {"train": cmd_train}
+COMMANDS = {"train": cmd_train, **scene_cmds.COMMANDS}
 
 
 def main(argv=None) -> int:

@@ -72,10 +72,10 @@ class _StopOnSigint:
 
 
 def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: str | None = None,
-          progress: bool = True, stop_after: int | None = None) -> dict:  # fmt: skip
+          progress: bool = True, stop_after: int | None = None, init_params: dict | None = None) -> dict:  # fmt: skip
     """Train (or continue a run from ``resume``: a checkpoint file or a run directory) and return the summary.
     ``stop_after`` ends the run after that many iterations in total (a checkpoint is written), for tests and
-    interrupted-run experiments."""
+    interrupted-run experiments. ``init_params`` (raw parameters, e.g. from a PLY) replaces the initialisation."""
     os.makedirs(out_dir, exist_ok=True)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     meta = arrays = None
@@ -86,7 +86,7 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
             raise ckpt.CheckpointError(f"{path}: it was trained on another dataset ({meta.get('dataset_source')})")
         cfg = TrainConfig.from_dict(meta["config"])  # a resumed run continues with the config it started with
     log = RunLog(out_dir)
-    trainer = Trainer(dataset, cfg, device, log=log)
+    trainer = Trainer(dataset, cfg, device, log=log, init_params=init_params if meta is None else None)
     if meta is not None:
         trainer.load_state(meta, arrays, source=path)
         log(dict(event="resume", iteration=trainer.iteration, checkpoint=path))

@@ -57,7 +57,7 @@ def _quat_to_rotmat_np(q: np.ndarray) -> np.ndarray:
 
 
 class Trainer:
-    def __init__(self, dataset: Dataset, cfg: TrainConfig, device, log=None):
+    def __init__(self, dataset: Dataset, cfg: TrainConfig, device, log=None, init_params: dict | None = None):
         self.data = dataset
         self.cfg = cfg
         self.device = wp.get_device(device)
@@ -78,7 +78,13 @@ class Trainer:
         self.view_pos = 0
         self.last_loss = float("nan")
         self.last_psnr = float("nan")
-        if dataset.points is not None and len(dataset.points) > 0:
+        if init_params is not None:  # e.g. a PLY: SH bands beyond its degree start at zero
+            k = (cfg.sh_degree + 1) ** 2
+            sh = np.zeros((len(init_params["means"]), k, 3), np.float32)
+            k_in = min(k, init_params["sh"].shape[1])
+            sh[:, :k_in] = init_params["sh"][:, :k_in]
+            self.gaussians = Gaussians.from_numpy(dict(init_params, sh=sh), device=self.device)
+        elif dataset.points is not None and len(dataset.points) > 0:
             colors = dataset.point_colors if dataset.point_colors is not None else np.full_like(dataset.points, 0.5)
             self.gaussians = points_init(dataset.points, colors, cfg, self.device)
         else:
@@ -405,7 +411,8 @@ class Trainer:
             config=self.cfg.to_dict(), dataset=self.data.fingerprint(), dataset_source=self.data.source,
             dataset_format=self.data.format, optimizer=dict(betas=opt_state["betas"], eps=opt_state["eps"],
                                                             groups=groups),
-            extent=self.extent, num_gaussians=self.gaussians.count,
+            extent=self.extent, num_gaussians=self.gaussians.count, background=self.data.background.tolist(),
+            render_mode=self.render_mode(),
             envmap_activation=None if self.envmap is None else self.envmap.activation,
         )  # fmt: skip
         return meta, arrays
