@@ -113,6 +113,7 @@ def cmd_train(args) -> int:
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.dataset import DatasetError
     from warpgs.runner import train
+    from warpgs.train import TrainingDiverged
 
     builtin = args.data is None
     if args.preset is None:
@@ -163,7 +164,7 @@ def cmd_train(args) -> int:
         try:
             init_params, _env, _act = read_ply(args.init_ply)
         except (PlyError, OSError) as e:
-            raise UserError(f"{args.init_ply}: {e}") from None
+            raise UserError(str(e)) from None
     os.makedirs(args.out, exist_ok=True)
     try:
         summary = train(dataset, cfg, args.out, device, resume=args.resume, progress=not args.no_progress,
@@ -173,6 +174,9 @@ def cmd_train(args) -> int:
     except KeyboardInterrupt:
         print(f"warpgs: interrupted; checkpoint saved in {os.path.join(args.out, 'checkpoints')}", file=sys.stderr)
         return 130
+    except TrainingDiverged as e:
+        print(f"warpgs: error: {e} (in {os.path.join(args.out, 'checkpoints')})", file=sys.stderr)
+        return 1
     _print_summary(summary)
     return 0
 

@@ -47,7 +47,7 @@ Conventions:
   the image size). Masks get the same undistortion and resize.
 * Split: names sorted; ``test_list.txt`` in the scene folder when present, else every ``test_every``-th
   (sorted index % test_every == 0; ``test_every=0``: no test views), the reference's ``llffhold = 8``.
-* Points: ``points3D`` xyz (float32) and RGB / 255 into :attr:`Dataset.points` / ``point_colors``; None when
+* Points: ``points3D`` (sorted by id) xyz (float32) and RGB / 255 into :attr:`Dataset.points` / ``point_colors``; None when
   the model has no points (the trainer then initialises randomly).
 * Background: default black (real photos have no alpha). It is used where something is composited: RGBA
   image files (``rgb * a + bg * (1 - a)``, as for Blender scenes), ``mask_background=True`` (images
@@ -146,7 +146,7 @@ def read_model(sparse: str):
         raise DatasetError(f"{sparse}: incomplete COLMAP model, missing {', '.join(missing)}")
     try:
         rec = pycolmap.Reconstruction(sparse)
-    except (ValueError, RuntimeError, OSError) as e:
+    except Exception as e:  # noqa: BLE001 - pycolmap raises ValueError, RuntimeError, IndexError (truncated .bin)
         msg = " ".join(str(e).split()) or type(e).__name__
         cams = os.path.join(sparse, f"cameras.{ext}")
         if "camera model" in msg.lower():
@@ -427,7 +427,7 @@ def load_colmap(path, images: str = "images", resolution: int = 1, background="b
 
     points = colors = None
     if rec.num_points3D() > 0:
-        pts = list(rec.points3D.values())
+        pts = [p for _, p in sorted(rec.points3D.items())]  # by point3D_id: deterministic
         points = np.array([p.xyz for p in pts], np.float64).reshape(-1, 3).astype(np.float32)
         colors = (np.array([p.color for p in pts], np.float64).reshape(-1, 3) / 255.0).astype(np.float32)
         ok = np.all(np.isfinite(points), axis=1)

@@ -206,6 +206,9 @@ def load_ingp(path, resolution: int = 1, test_every: int | None = 8, masks: bool
         stems = [os.path.splitext(it["rel"])[0] for it in items]
     for it, s in zip(items, stems):
         it["name"] = s
+    for it in items:  # before looking for masks: a missing image is the clearer message
+        if not os.path.isfile(it["file"]):
+            raise DatasetError(f"{it['file']}: image not found ({it['where'].split(' (', 1)[1][:-1]})")
 
     if masks:
         for it in items:
@@ -236,8 +239,6 @@ def load_ingp(path, resolution: int = 1, test_every: int | None = 8, masks: bool
 
     def work(it):
         file = it["file"]
-        if not os.path.isfile(file):
-            raise DatasetError(f"{file}: image not found (frame of {jfile})")
         rgb, alpha = im.read_rgb(file, bg)
         Hi, Wi = rgb.shape[:2]
         if (it["w"] is not None and it["w"] != Wi) or (it["h"] is not None and it["h"] != Hi):

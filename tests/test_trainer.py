@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pytest
+import warp as wp
 
 import warpgs
 from warpgs import checkpoint as ckpt
@@ -165,3 +166,64 @@ def test_presets_scale_every_boundary():
     assert preset("synthetic", iterations=6100).lr.position_max_steps == 3000
     with pytest.raises(ValueError):
         preset("nope")
+
+
+class _PoisonOnce:
+    """Writes NaN into one mean right after iteration ``at`` (``times`` times), as a diverging update would."""
+
+    def __init__(self, trainer, at, times=1):
+        self.trainer, self.at, self.left = trainer, at, times
+        self._step = trainer.step
+        trainer.step = self
+
+    def __call__(self):
+        self._step()
+        t = self.trainer
+        if t.iteration == self.at and self.left > 0:
+            self.left -= 1
+            m = t.gaussians.means.numpy()
+            m[0] = np.nan
+            t.gaussians.means.assign(wp.array(m, dtype=wp.vec3, device=t.device))
+
+
+def test_nan_rolls_back_lowers_lr_and_finishes(tmp_path, mirror_data, monkeypatch):
+    import warpgs.runner as runner
+
+    cfg = _tiny_config(mode="on")
+    cfg.robustness.snapshot_every = 20
+    made = []
+    real = runner.Trainer
+
+    def make(*a, **k):
+        t = real(*a, **k)
+        made.append(_PoisonOnce(t, at=33))
+        return t
+
+    monkeypatch.setattr(runner, "Trainer", make)
+    s = train(mirror_data, cfg, str(tmp_path / "nan"), "cpu", progress=False)
+    events = [json.loads(x) for x in (tmp_path / "nan" / "metrics.jsonl").read_text().splitlines()]
+    rb = [e for e in events if e["event"] == "rollback"]
+    assert len(rb) == 1 and rb[0]["to"] == 20 and rb[0]["nonfinite"] == ["means"]
+    assert rb[0]["lowered"] == {"means": 0.5}
+    assert s["iterations"] == cfg.schedule.total
+    meta, arrays = ckpt.load(s["checkpoint"])
+    assert all(np.all(np.isfinite(a)) for k, a in arrays.items() if a.dtype.kind == "f")
+    assert meta["lr_scale"] == {"means": 0.5}
+
+
+def test_repeated_nan_gives_up_with_a_clear_message(tmp_path, mirror_data, monkeypatch):
+    import warpgs.runner as runner
+    from warpgs.train import TrainingDiverged
+
+    cfg = _tiny_config(mode="on")
+    cfg.robustness.snapshot_every = 20
+    real = runner.Trainer
+
+    def make(*a, **k):
+        t = real(*a, **k)
+        _PoisonOnce(t, at=33, times=100)
+        return t
+
+    monkeypatch.setattr(runner, "Trainer", make)
+    with pytest.raises(TrainingDiverged, match="non-finite means at iteration 40 after 5 rollbacks to iteration 20"):
+        train(mirror_data, cfg, str(tmp_path / "nan"), "cpu", progress=False)

@@ -117,6 +117,14 @@ class Loss:
 
 
 @dataclass
+class Robustness:
+    check_every: int = 10  # [ours] iterations between non-finite checks (loss and parameters; one tiny readback)
+    snapshot_every: int = 100  # [ours] iterations between in-memory last-good states
+    lr_backoff: float = 0.5  # [ours] learning-rate factor for the offending group after a rollback
+    max_rollbacks: int = 5  # [ours] consecutive rollbacks without passing the failure point before giving up
+
+
+@dataclass
 class Init:
     random_points: int = 100_000  # [ref] synthetic scenes without points
     random_extent: float = 1.3  # [ref] uniform in [-1.3, 1.3]^3 for NeRF-synthetic scenes, whose camera extent is
@@ -136,6 +144,7 @@ class TrainConfig:
     loss: Loss = field(default_factory=Loss)
     init: Init = field(default_factory=Init)
     scope: Scope = field(default_factory=Scope)
+    robustness: Robustness = field(default_factory=Robustness)
     sh_degree: int = 3  # [ref] max SH degree
     seed: int = 0  # [ref] safe_state seeds with 0
     eval_views: int = 8  # [ours] test views used by the periodic evaluation
@@ -149,7 +158,7 @@ class TrainConfig:
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
         kinds = dict(schedule=Schedule, lr=LearningRates, densify=Densification, reflection=Reflection, loss=Loss,
-                     init=Init, scope=Scope)  # fmt: skip
+                     init=Init, scope=Scope, robustness=Robustness)  # fmt: skip
         known = {f.name for f in dataclasses.fields(TrainConfig)}
         unknown = set(d) - known
         if unknown:

@@ -93,6 +93,8 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
     s = cfg.schedule
     end = s.total if stop_after is None else min(s.total, stop_after)
     bar = tqdm(total=s.total, initial=trainer.iteration, disable=not progress, dynamic_ncols=True, unit="it")
+    rb = cfg.robustness
+    trainer.snapshot()
     stop = _StopOnSigint()
     try:
         while trainer.iteration < end and not stop.requested:
@@ -101,6 +103,15 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
             it = trainer.iteration
             if trainer.phase == Phase.DONE:
                 break
+            if it % rb.check_every == 0 or it % rb.snapshot_every == 0:
+                bad = trainer.nonfinite()
+                if bad:
+                    trainer.rollback(bad)  # raises TrainingDiverged when it keeps failing
+                    bar.n = trainer.iteration
+                    continue
+                if it % rb.snapshot_every == 0:
+                    trainer.snapshot()
+                    trainer.passed_snapshot()
             if it % LOG_EVERY == 0 or it == end:
                 vals = trainer._last_values.numpy()  # the one host sync of a logged iteration
                 rec = dict(event="train", iteration=it, phase=trainer.phase.value, loss=float(vals[0]),

@@ -36,7 +36,12 @@ from .model import PARAM_NAMES, SH_C0, Gaussians, logit
 from .optim import Adam, expon_lr
 from .rasterize import accumulate_densify_stats
 from .render import render
+from .kernels import robust as _robust
 from .kernels import scope as _scope
+
+
+class TrainingDiverged(RuntimeError):
+    """Non-finite values kept coming back after rollbacks with lower learning rates."""
 
 
 class Phase(str, enum.Enum):
@@ -78,6 +83,7 @@ class Trainer:
         self.view_pos = 0
         self.last_loss = float("nan")
         self.last_psnr = float("nan")
+        self.lr_scale: dict[str, float] = {}  # NaN-safety learning-rate factors per group
         if init_params is not None:  # e.g. a PLY: SH bands beyond its degree start at zero
             k = (cfg.sh_degree + 1) ** 2
             sh = np.zeros((len(init_params["means"]), k, 3), np.float32)
@@ -199,11 +205,65 @@ class Trainer:
         self.view_pos += 1
         return v
 
-    def _update_lrs(self, it: int):
+    def _base_lrs(self, it: int) -> dict:
         lr = self.cfg.lr
-        self.opt.set_lr("means", expon_lr(it, lr.position_init * self.extent, lr.position_final * self.extent,
-                                          lr.position_max_steps))  # fmt: skip
-        self.opt.set_lr("opacity_logits", 0.0 if it <= self.opacity_frozen_until else lr.opacity)
+        return dict(
+            means=expon_lr(it, lr.position_init * self.extent, lr.position_final * self.extent, lr.position_max_steps),
+            quats=lr.rotation, log_scales=lr.scaling, sh=lr.sh_dc, refl_logits=lr.refl, envmap=lr.envmap,
+            opacity_logits=0.0 if it <= self.opacity_frozen_until else lr.opacity,
+        )  # fmt: skip
+
+    def _update_lrs(self, it: int):
+        for name, base in self._base_lrs(it).items():
+            if name in self.opt.groups:
+                self.opt.set_lr(name, base * self.lr_scale.get(name, 1.0))
+
+    # ------------------------------------------------------------------ NaN safety
+    def nonfinite(self) -> list[str]:
+        """Names of what went non-finite: "loss" and/or parameter groups (one small readback)."""
+        bad = []
+        vals = getattr(self, "_last_values", None)
+        if vals is not None and not np.all(np.isfinite(vals.numpy())):
+            bad.append("loss")
+        flags = wp.zeros(len(self.opt.groups), dtype=wp.int32, device=self.device)
+        names = list(self.opt.groups)
+        for i, name in enumerate(names):
+            flat = self.opt.groups[name].flat
+            if flat.shape[0] > 0:
+                wp.launch(_robust.flag_nonfinite, dim=flat.shape[0], inputs=[flat, i], outputs=[flags],
+                          device=self.device)  # fmt: skip
+        f = flags.numpy()
+        return bad + [n for n, x in zip(names, f) if x]
+
+    def snapshot(self):
+        """Remember the current state as the last good one (host memory)."""
+        self._good = self.state()
+        self._good_iteration = self.iteration
+
+    def rollback(self, bad: list[str]):
+        """Return to the last good state with the offending groups' learning rates lowered; give up (raise
+        :class:`TrainingDiverged`) after ``max_rollbacks`` rollbacks to the same state."""
+        rb = self.cfg.robustness
+        failed_at = self.iteration
+        self.rollbacks = getattr(self, "rollbacks", 0) + 1
+        if self.rollbacks > rb.max_rollbacks:
+            raise TrainingDiverged(f"training diverged: non-finite {', '.join(bad)} at iteration {failed_at} after "
+                                   f"{rb.max_rollbacks} rollbacks to iteration {self._good_iteration} with lower "
+                                   "learning rates; last good checkpoint kept")  # fmt: skip
+        groups = [b for b in bad if b in self.opt.groups] or list(self.opt.groups)
+        scale = dict(self.lr_scale)
+        for g in groups:
+            scale[g] = scale.get(g, 1.0) * rb.lr_backoff
+        meta, arrays = self._good
+        self.load_state(meta, arrays, source="last good state")
+        self.lr_scale = scale
+        self._last_values = None
+        self.log(dict(event="rollback", iteration=failed_at, to=self._good_iteration, nonfinite=bad,
+                      lowered={g: scale[g] for g in groups}, attempt=self.rollbacks))  # fmt: skip
+
+    def passed_snapshot(self):
+        """Called when a new good state is reached: the rollback counter starts again."""
+        self.rollbacks = 0
 
     def step(self):
         it = self.iteration + 1
@@ -412,7 +472,7 @@ class Trainer:
             dataset_format=self.data.format, optimizer=dict(betas=opt_state["betas"], eps=opt_state["eps"],
                                                             groups=groups),
             extent=self.extent, num_gaussians=self.gaussians.count, background=self.data.background.tolist(),
-            render_mode=self.render_mode(),
+            render_mode=self.render_mode(), lr_scale=self.lr_scale,
             envmap_activation=None if self.envmap is None else self.envmap.activation,
         )  # fmt: skip
         return meta, arrays
@@ -452,6 +512,7 @@ class Trainer:
         self.train_seconds = float(meta["train_seconds"])
         self.view_pos = int(meta["view_pos"])
         self.rng.bit_generator.state = meta["rng"]
+        self.lr_scale = dict(meta.get("lr_scale", {}))
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> dict:
