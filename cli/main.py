@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 
 from . import scene_cmds
@@ -136,7 +137,11 @@ def cmd_train(args) -> int:
         if not os.path.isfile(os.path.join(data_dir, "transforms_train.json")):
             size = args.builtin_size or 96
             print(f"warpgs: generating the built-in reflective scene ({size}x{size}) into {data_dir}", file=sys.stderr)
-            generate(data_dir, scene="reflective", width=size, height=size, seed=cfg.seed)
+            tmp_dir = f"{data_dir}.tmp-{os.getpid()}"  # generated aside, then renamed: never half a scene
+            shutil.rmtree(tmp_dir, ignore_errors=True)
+            generate(tmp_dir, scene="reflective", width=size, height=size, seed=cfg.seed)
+            shutil.rmtree(data_dir, ignore_errors=True)
+            os.replace(tmp_dir, data_dir)
         args.data = data_dir
     if not os.path.isdir(args.data):
         raise UserError(f"{args.data}: no such dataset folder")

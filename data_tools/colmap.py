@@ -47,8 +47,8 @@ Conventions:
   the image size). Masks get the same undistortion and resize.
 * Split: names sorted; ``test_list.txt`` in the scene folder when present, else every ``test_every``-th
   (sorted index % test_every == 0; ``test_every=0``: no test views), the reference's ``llffhold = 8``.
-* Points: ``points3D`` (sorted by id) xyz (float32) and RGB / 255 into :attr:`Dataset.points` / ``point_colors``; None when
-  the model has no points (the trainer then initialises randomly).
+* Points: ``points3D`` (sorted by id) xyz (float32) and RGB / 255 into :attr:`Dataset.points` /
+  ``point_colors``; None when the model has no points (the trainer then initialises randomly).
 * Background: default black (real photos have no alpha). It is used where something is composited: RGBA
   image files (``rgb * a + bg * (1 - a)``, as for Blender scenes), ``mask_background=True`` (images
   composited onto it through their masks), the no-data border of undistorted images, and the renderer's
@@ -138,7 +138,10 @@ def _diagnose_cameras(file: str) -> str | None:
 def read_model(sparse: str):
     """``pycolmap.Reconstruction(sparse)``; any failure becomes a one-line :class:`DatasetError` naming the
     model file (for an unknown camera model: the camera and the model name / id)."""
-    import pycolmap
+    try:
+        import pycolmap
+    except ImportError:
+        raise DatasetError(f"{sparse}: reading a COLMAP model needs pycolmap (pip install pycolmap)") from None
 
     ext = _model_ext(sparse)
     missing = [f"{b}.{ext}" for b in _MODEL_FILES if not os.path.isfile(os.path.join(sparse, f"{b}.{ext}"))]
@@ -155,7 +158,8 @@ def read_model(sparse: str):
         if "verifyparams" in msg.lower():
             raise DatasetError(f"{cams}: a camera has the wrong number of parameters for its model "
                                f"(pycolmap: {msg})") from None  # fmt: skip
-        raise DatasetError(f"{sparse}: cannot read the COLMAP model ({ext}): {msg}") from None
+        raise DatasetError(f"{sparse}: cannot read the COLMAP model ({ext} files corrupt, truncated or "
+                           f"inconsistent; pycolmap: {msg})") from None  # fmt: skip
     return rec
 
 
@@ -273,15 +277,16 @@ def _read_split_file(file: str) -> list[str]:
 # ---------------------------------------------------------------------------------------------- loading
 
 
-def load_colmap(path, images: str = "images", resolution: int = 1, background="black", test_every: int = 8,
-                masks: bool = True, *, mask_background: bool = False, num_workers: int | None = None) -> Dataset:  # fmt: skip
+def load_colmap(path, images: str = "images", resolution: int = 1, background=None, test_every: int = 8,
+                masks: bool = True, *, mask_background: bool = False,
+                num_workers: int | None = None) -> Dataset:  # fmt: skip
     """Load a COLMAP scene folder (layout and conventions: the module docstring).
 
     Args:
         path: the scene folder (holding ``sparse/``).
         images: the image folder under ``path`` (``"images"``, ``"images_4"``, ...).
         resolution: integer downscale factor K >= 1 applied on load (INTER_AREA, intrinsics scaled).
-        background: ``"black"`` (default), ``"white"`` or an (r, g, b) triple; ``None`` = black. Used only where
+        background: ``None`` / ``"black"`` (default: black), ``"white"`` or an (r, g, b) triple. Used only where
             something is composited (see the module docstring).
         test_every: every n-th image (sorted by name, index % n == 0) is a test view when there is no
             ``test_list.txt``; 0 / None: no test views.

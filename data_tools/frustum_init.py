@@ -23,9 +23,11 @@ The rule (:func:`frustum_init`):
 
 3. **Kept** when at least ``ceil(min_fraction x N)`` cameras (default: half, at least one) see it: it
    projects inside the image (``0 <= u < W``, ``0 <= v < H``, pixel centres at +0.5) at a depth in
-   ``[near_i, far_i]``. Candidates are drawn in rounds until ``n_points`` are kept; when fewer than 5% of
-   ``n_points`` are found after the rounds, ``min_fraction`` is halved (down to one camera) and sampling goes
-   on. Points come back in the order they were accepted, deterministic for a given ``seed``.
+   ``[near_i, far_i]``. With more than 64 cameras the vote is taken among 64 of them, evenly spaced in the
+   given order. Candidates are drawn in rounds (sized from the acceptance rate so far) until ``n_points`` are
+   kept; when fewer than 5% of ``n_points`` are found after 64 rounds, ``min_fraction`` is halved (down to one
+   camera) and sampling goes on. Points come back in the order they were accepted, deterministic for a given
+   ``seed``.
 
 Colours are grey, 0.5 (the reference's random init: ``SH2RGB(rand / 255)``, ~0.5).
 """
@@ -43,6 +45,7 @@ MIN_AXIS_SPREAD = 0.01  # smallest eigenvalue of mean(I - d d^T) for the focus p
 NEAR_FLOOR = 0.05  # near_i >= NEAR_FLOOR * D_i around the focus point
 BOX_MARGIN = 1.5  # the candidate box around the focus point is p* +- BOX_MARGIN * r
 MAX_ROUNDS = 64
+MAX_CAMERAS = 64  # the visibility vote uses at most this many cameras, evenly spaced in the given order
 
 
 def _centers_dirs(cameras: list[Camera]) -> tuple[np.ndarray, np.ndarray]:
@@ -108,15 +111,18 @@ def _frustum_corners(cam: Camera, near: float, far: float) -> np.ndarray:
 
 def visible_counts(points: np.ndarray, cameras: list[Camera], near: np.ndarray, far: np.ndarray) -> np.ndarray:
     """How many cameras see each point: inside the image at a depth in ``[near_i, far_i]``. [P] int."""
-    counts = np.zeros(len(points), np.int32)
+    pts = np.asarray(points)
+    counts = np.zeros(len(pts), np.int32)
     for cam, lo, hi in zip(cameras, near, far):
-        pc = points @ cam.viewmat[:3, :3].T + cam.viewmat[:3, 3]
+        R = cam.viewmat[:3, :3].astype(pts.dtype)
+        pc = pts @ R.T + cam.viewmat[:3, 3].astype(pts.dtype)
         z = pc[:, 2]
         ok = (z >= lo) & (z <= hi)
         zs = np.where(ok, z, 1.0)
-        u = cam.K[0, 0] * pc[:, 0] / zs + cam.K[0, 2]
-        v = cam.K[1, 1] * pc[:, 1] / zs + cam.K[1, 2]
-        ok &= (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        u = pc[:, 0] / zs * cam.K[0, 0] + cam.K[0, 2]
+        ok &= (u >= 0) & (u < cam.width)
+        v = pc[:, 1] / zs * cam.K[1, 1] + cam.K[1, 2]
+        ok &= (v >= 0) & (v < cam.height)
         counts += ok
     return counts
 
@@ -146,7 +152,8 @@ def frustum_init(cameras, n_points: int = DEFAULT_POINTS, bounds=None, min_fract
         raise ValueError(f"frustum_init: n_points must be >= 1, got {n_points}")
     if bounds is not None:
         b = np.asarray(bounds, np.float64)
-        if b.shape != (len(cams), 2) or not np.all(np.isfinite(b)) or np.any(b[:, 0] <= 0) or np.any(b[:, 1] <= b[:, 0]):
+        ok = b.shape == (len(cams), 2) and np.all(np.isfinite(b))
+        if not ok or np.any(b[:, 0] <= 0) or np.any(b[:, 1] <= b[:, 0]):
             raise ValueError(f"frustum_init: bounds must be [N, 2] finite with 0 < near < far, got shape {b.shape}")
     near, far, p, r = depth_ranges(cams, bounds)
     corners = np.concatenate([_frustum_corners(cam, lo, hi) for cam, lo, hi in zip(cams, near, far)])
@@ -155,15 +162,21 @@ def frustum_init(cameras, n_points: int = DEFAULT_POINTS, bounds=None, min_fract
         lo_f, hi_f = p - BOX_MARGIN * r, p + BOX_MARGIN * r
         if np.all(np.maximum(lo_box, lo_f) < np.minimum(hi_box, hi_f)):
             lo_box, hi_box = np.maximum(lo_box, lo_f), np.minimum(hi_box, hi_f)
+    if len(cams) > MAX_CAMERAS:  # the visibility vote on an evenly spaced subset (speed)
+        sel = np.linspace(0, len(cams) - 1, MAX_CAMERAS).round().astype(int)
+        cams, near, far = [cams[i] for i in sel], near[sel], far[sel]
     rng = np.random.default_rng(seed)
     need = max(1, math.ceil(min_fraction * len(cams)))
-    batch = int(min(max(4 * n_points, 4096), 2_000_000))
     kept: list[np.ndarray] = []
-    total = 0
+    total = drawn = accepted = 0
     rounds = 0
     while total < n_points:
-        cand = rng.uniform(lo_box, hi_box, (batch, 3))
+        rate = max(accepted / drawn, 0.01) if drawn else 0.25  # acceptance so far: size the next batch
+        batch = int(np.clip(1.2 * (n_points - total) / rate, 4096, 2_000_000))
+        cand = rng.uniform(lo_box, hi_box, (batch, 3)).astype(np.float32)
         ok = visible_counts(cand, cams, near, far) >= need
+        drawn += batch
+        accepted += int(ok.sum())
         if ok.any():
             kept.append(cand[ok])
             total += int(ok.sum())
@@ -171,7 +184,7 @@ def frustum_init(cameras, n_points: int = DEFAULT_POINTS, bounds=None, min_fract
         if rounds >= MAX_ROUNDS:
             if total >= max(1, n_points // 20) or need == 1:
                 break
-            need, rounds = max(1, need // 2), 0  # relax: fewer cameras must agree
+            need, rounds, drawn, accepted = max(1, need // 2), 0, 0, 0  # relax: fewer cameras must agree
     if total == 0:
         raise ValueError("frustum_init: no point of the cameras' frusta is seen by any camera")
     pts = np.concatenate(kept)[:n_points].astype(np.float32)

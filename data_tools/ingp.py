@@ -138,7 +138,8 @@ def _parse_frame(i: int, fr, meta: dict, root: str, jfile: str) -> dict:
             raise DatasetError(f"{where}: 'mask_path' must be a non-empty string")
         mask = os.path.normpath(os.path.join(root, fr["mask_path"]))
     rel = os.path.relpath(file, root).replace(os.sep, "/")
-    return dict(file=file, rel=rel, viewmat=viewmat, w=w, h=h, vals=vals, mask=mask, where=where)
+    return dict(file=file, rel=rel, viewmat=viewmat, w=w, h=h, vals=vals, mask=mask, where=where,
+                frame=f"frame {i} of {jfile}")
 
 
 def _intrinsics(vals: dict, W: int, H: int) -> tuple[np.ndarray, tuple[float, ...]]:
@@ -208,7 +209,7 @@ def load_ingp(path, resolution: int = 1, test_every: int | None = 8, masks: bool
         it["name"] = s
     for it in items:  # before looking for masks: a missing image is the clearer message
         if not os.path.isfile(it["file"]):
-            raise DatasetError(f"{it['file']}: image not found ({it['where'].split(' (', 1)[1][:-1]})")
+            raise DatasetError(f"{it['file']}: image not found ({it['frame']})")
 
     if masks:
         for it in items:
@@ -282,6 +283,9 @@ def load_ingp(path, resolution: int = 1, test_every: int | None = 8, masks: bool
     if not train:
         raise DatasetError(f"{jfile}: {len(items)} frame(s), none left for training after the "
                            f"every-{test_every}th test split (pass test_every=0)")  # fmt: skip
-    pts, cols = frustum_init([v.camera for v in train], init_points, seed=seed)
+    try:
+        pts, cols = frustum_init([v.camera for v in train], init_points, seed=seed)
+    except ValueError as e:
+        raise DatasetError(f"{jfile}: random initial points: {e}") from None
     return Dataset(train=train, test=test, background=bg, source=root, format="ingp", points=pts,
                    point_colors=cols)  # fmt: skip

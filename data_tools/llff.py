@@ -81,6 +81,10 @@ def read_poses_bounds(file: str) -> tuple[np.ndarray, np.ndarray]:
     """``(poses [N, 3, 5], bounds [N, 2])`` from ``poses_bounds.npy``; :class:`DatasetError` (naming the file)
     for an unreadable file, a shape other than [N, 17] (N >= 1) or NaN/Inf values."""
     try:
+        with open(file, "rb") as f:
+            magic = f.read(6)
+        if magic != b"\x93NUMPY":
+            raise DatasetError(f"{file}: not a .npy file (no NUMPY header)")
         arr = np.load(file, allow_pickle=False)
     except FileNotFoundError:
         raise DatasetError(f"{file}: not found") from None
@@ -216,6 +220,9 @@ def load_llff(path, images: str = "images", resolution: int = 1, test_every: int
                            f"test split (pass test_every=0)")  # fmt: skip
     tb = bounds[[index[x] for x in train_names]]
     ok = np.all(np.isfinite(tb)) and np.all(tb[:, 0] > 0) and np.all(tb[:, 1] > tb[:, 0])
-    pts, cols = frustum_init([v.camera for v in train], init_points, bounds=tb if ok else None, seed=seed)
+    try:
+        pts, cols = frustum_init([v.camera for v in train], init_points, bounds=tb if ok else None, seed=seed)
+    except ValueError as e:
+        raise DatasetError(f"{pfile}: random initial points: {e}") from None
     return Dataset(train=train, test=test, background=bg, source=root, format="llff", points=pts,
                    point_colors=cols)  # fmt: skip

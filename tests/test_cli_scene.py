@@ -78,3 +78,19 @@ def test_bad_input_is_one_line_exit_2(trained, tmp_path, case):
         p, what = run("render", "--ckpt", str(trained), "--out", str(tmp_path / "o"), "--envmap",
                       str(tmp_path / "missing.exr")), "no such file"  # fmt: skip
     _one_line_error(p, what)
+
+
+def test_train_from_exported_ply(trained, tmp_path):
+    ply = tmp_path / "scene.ply"
+    assert run("export", "--ckpt", str(trained), "--ply", str(ply), "--device", "cpu").returncode == 0
+    out = tmp_path / "again"
+    p = run("train", str(trained / "scene"), "--out", str(out), "--init-ply", str(ply), "--iterations", "20",
+            "--preset", "quick", "--no-progress", "--device", "cpu")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    first = json.loads((out / "metrics.jsonl").read_text().splitlines()[0])
+    from warpgs.data_tools.ply import read_ply
+
+    n = len(read_ply(str(ply))[0]["means"])
+    assert first == {"event": "init", "source": "params", "gaussians": n}  # started from the PLY's Gaussians
+    p = run("train", str(trained / "scene"), "--out", str(tmp_path / "x"), "--init-ply", str(tmp_path / "no.ply"))
+    _one_line_error(p, "no.ply")

@@ -22,7 +22,6 @@ import struct
 
 import cv2
 import numpy as np
-import pycolmap
 import pytest
 
 from warpgs.data_tools import images as imgs
@@ -31,6 +30,8 @@ from warpgs.data_tools.colmap import generic_undistorter, load_colmap, undistort
 from warpgs.data_tools.loaders import detect_format, load_dataset
 from warpgs.data_tools.synthetic import generate
 from warpgs.dataset import DatasetError
+
+import pycolmap  # noqa: E402  (a dependency: a missing pycolmap is a failure, not a skip)
 
 W, H = 48, 40
 MARGIN = 3

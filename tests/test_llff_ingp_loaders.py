@@ -11,8 +11,9 @@ reference; its cameras and images are re-written as
 * ingp "pinhole": per-frame ``fl_x fl_y cx cy w h``, the original RGBA PNGs (the loader composites onto black);
 * ingp "angle": only a global ``camera_angle_x`` (no w/h, no fl_x): the fallback path;
 * ingp "distorted": global intrinsics with ``k1 k2 p1 p2``; the images (16-bit RGB) and masks are distorted
-  here with OpenCV's iterative ``undistortPoints(Iter)`` (to convergence) (checked against the Brown-Conrady formula in numpy)
-  and a bilinear remap, so the loader (which uses ``initUndistortRectifyMap``) has to invert it.
+  here: OpenCV's iterative ``undistortPoints(Iter)`` (run to convergence, checked against the Brown-Conrady
+  formula in numpy) gives each distorted pixel's source point, then a bilinear remap; the loader (which uses
+  ``initUndistortRectifyMap``, the forward model) has to invert it.
 
 Every view is named ``<split>_r_<i>`` (the Blender scene has ``train/r_0`` and ``test/r_0``); loaders sort by
 name and split every 8th, so views are compared by name.
@@ -21,7 +22,6 @@ name and split every 8th, so views are compared by name.
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 
@@ -40,13 +40,20 @@ from warpgs.dataset import DatasetError
 W, H = 48, 40
 POSE_TOL = 1e-5  # poses and intrinsics (the spec)
 Q8 = 0.5 / 255 + 1e-6  # one 8-bit re-quantisation
-DIST = (-0.30, 0.08, 0.004, -0.003)  # k1, k2, p1, p2: ~1.9 px at the corners of 48 x 40 (f = 66.5)
+DIST = (-0.50, 0.12, 0.004, -0.003)  # k1, k2, p1, p2: 3.3 px at the corners of 48 x 40 (f = 66.7), 2.1 inside
 MARGIN = 3  # px: the border excluded from the undistorted-image comparisons
-# undistorted scene images vs the originals in the interior (measured: mean 0.0046, p99 0.047, max 0.12; two
-# bilinear resamplings of 3x3-supersampled hard object edges) and vs the smooth pattern (measured max 6e-4)
-UNDIST_MEAN_TOL, UNDIST_P99_TOL, UNDIST_MAX_TOL = 0.01, 0.08, 0.2
-PATTERN_MAX_TOL = 3e-3
-BOUNDS = (2.8, 5.2)  # LLFF near/far written for every view: camera radius 4 +- 1.2 (the objects' extent)
+# Undistorted scene images vs the originals, interior, all views pooled. The fixture resamples twice (distort
+# here, undistort in the loader, both bilinear) a 48 x 40 image whose objects have 1-pixel hard edges, so
+# per-pixel errors at edges are large whatever the geometry. Measured: mean 0.014, p99 0.12, max 0.30 (not
+# undistorting at all: mean 0.016, p99 0.20). Blurred (Gaussian sigma 1.5 px, which removes resampling error
+# but keeps pixel misplacement): max 0.039 (not undistorting: 0.14). Alpha (masks): mean 0.028.
+UNDIST_MEAN_TOL, UNDIST_P99_TOL, UNDIST_MAX_TOL = 0.02, 0.16, 0.4
+UNDIST_BLUR_SIGMA, UNDIST_BLUR_MAX_TOL = 1.5, 0.06
+UNDIST_ALPHA_MEAN_TOL = 0.04
+# A smooth pattern distorted analytically, one bilinear remap in the loader: measured max 0.003 (a half-pixel
+# error in the principal point would give 0.020)
+PATTERN_MAX_TOL = 5e-3
+BOUNDS = (2.5, 6.0)  # LLFF near/far written for every view (the objects are at depths ~4 +- 1.2: loose, as LLFF's)
 SCENE_HALF = 1.2  # the objects lie in [-1.2, 1.2]^3
 FAST = dict(init_points=3000)  # fewer random points where the test is not about them
 
@@ -275,26 +282,33 @@ def _interior(a):
 def test_ingp_distorted_is_undistorted(fx):
     ds = load_ingp(fx["dis"], **FAST)
     assert_same_cameras(ds, fx["ref"], "ingp distorted")  # undistorted to the same pinhole K
-    errs, base_errs = [], []
+    blur = lambda a: cv2.GaussianBlur(a, (0, 0), UNDIST_BLUR_SIGMA)  # noqa: E731
+    err, base, err_blur, base_blur, err_alpha = [], [], [], [], []
     for n, v in _views(ds).items():
         r = fx["ref"][n]
-        errs.append(np.abs(_interior(v.image - r.image)))
-        base_errs.append(np.abs(_interior(distort(r.image, fx["maps"]) - r.image)))
-        assert np.abs(_interior(v.alpha - r.alpha)).mean() < UNDIST_MEAN_TOL, n
-    e, b = np.concatenate([x.ravel() for x in errs]), np.concatenate([x.ravel() for x in base_errs])
-    stats = f"mean {e.mean():.4f} p99 {np.percentile(e, 99):.4f} max {e.max():.4f} (distorted: mean {b.mean():.4f})"
+        d = distort(r.image, fx["maps"])  # what the loader read (before 16-bit quantisation)
+        err.append(np.abs(_interior(v.image - r.image)).ravel())
+        base.append(np.abs(_interior(d - r.image)).ravel())
+        err_blur.append(np.abs(_interior(blur(v.image) - blur(r.image))).ravel())
+        base_blur.append(np.abs(_interior(blur(d) - blur(r.image))).ravel())
+        err_alpha.append(np.abs(_interior(v.alpha - r.alpha)).ravel())
+    e, b, eb, bb, ea = (np.concatenate(x) for x in (err, base, err_blur, base_blur, err_alpha))
+    stats = (f"mean {e.mean():.4f} p99 {np.percentile(e, 99):.4f} max {e.max():.4f}, blurred max {eb.max():.4f}, "
+             f"alpha mean {ea.mean():.4f} (not undistorted: mean {b.mean():.4f} p99 {np.percentile(b, 99):.4f}, "
+             f"blurred max {bb.max():.4f})")  # fmt: skip
     assert e.mean() < UNDIST_MEAN_TOL and np.percentile(e, 99) < UNDIST_P99_TOL and e.max() < UNDIST_MAX_TOL, stats
-    assert e.mean() < 0.25 * b.mean(), f"undistortion barely helps: {stats}"
+    assert eb.max() < UNDIST_BLUR_MAX_TOL and eb.mean() < 0.5 * bb.mean(), stats
+    assert ea.mean() < UNDIST_ALPHA_MEAN_TOL, stats
 
 
 def test_ingp_undistortion_is_subpixel_exact(tmp_path, fx):
-    """A smooth 16-bit pattern, distorted analytically (no resampling): one bilinear remap in the loader must
-    give it back to 3e-3; a half-pixel error in the principal point would cost ~0.03."""
+    """A smooth 16-bit pattern, distorted analytically (no resampling): the loader's one bilinear remap must
+    give it back within PATTERN_MAX_TOL; a half-pixel error in the principal point would cost 0.020."""
     K = fx["K"]
 
     def pattern(u, v):  # u, v: warpgs pixel coordinates (+0.5 centres)
         ph = np.array([0.0, 1.0, 2.0])
-        return 0.5 + 0.2 * np.sin(2 * np.pi * u[..., None] / 23 + ph) * np.cos(2 * np.pi * v[..., None] / 19 + ph)
+        return 0.5 + 0.2 * np.sin(2 * np.pi * u[..., None] / 31 + ph) * np.cos(2 * np.pi * v[..., None] / 27 + ph)
 
     ux, uy = distort_maps(K, DIST, W, H)
     img = pattern(ux.astype(np.float64) + 0.5, uy.astype(np.float64) + 0.5)
@@ -395,6 +409,9 @@ def test_llff_bad_input(fx, tmp_path):
     os.remove(os.path.join(d3, "masks", fx["names"][1] + ".png"))
     _bad(lambda: load_llff(d3, **FAST), "masks", fx["names"][1])
     assert load_llff(d3, masks=False, **FAST).train[0].alpha is None
+    d4 = _copy(fx, "llff", tmp_path, "d4")
+    _write(os.path.join(d4, "images", fx["names"][2] + ".png"), np.zeros((H, W - 18, 3), np.uint8))
+    _bad(lambda: load_llff(d4, **FAST), fx["names"][2] + ".png", "30x40", "not a scaled copy of the 48x40")
     _bad(lambda: load_llff(tmp_path / "missing"), "no such folder")
 
 

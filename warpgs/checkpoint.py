@@ -84,3 +84,12 @@ def resolve(path: str) -> str:
         if names:
             return os.path.join(d, names[-1])
     raise CheckpointError(f"{path}: no checkpoint in this directory")
+
+
+def remove_stale_temps(directory: str) -> None:
+    """Delete temp files a killed process left mid-write (they never carry a checkpoint's final name)."""
+    for p in glob.glob(os.path.join(directory, ".ckpt_*.tmp")):
+        try:
+            os.remove(p)
+        except OSError:
+            pass

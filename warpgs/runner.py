@@ -78,6 +78,7 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
     interrupted-run experiments. ``init_params`` (raw parameters, e.g. from a PLY) replaces the initialisation."""
     os.makedirs(out_dir, exist_ok=True)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
+    ckpt.remove_stale_temps(ckpt_dir)
     meta = arrays = None
     if resume is not None:
         path = ckpt.resolve(resume)

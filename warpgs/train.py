@@ -95,6 +95,9 @@ class Trainer:
             self.gaussians = points_init(dataset.points, colors, cfg, self.device)
         else:
             self.gaussians = random_init(cfg, self.extent, self.rng, self.device)
+        init_kind = "params" if init_params is not None else ("points" if dataset.points is not None
+                                                                 and len(dataset.points) > 0 else "random")
+        self.log(dict(event="init", source=init_kind, gaussians=self.gaussians.count))
         self.envmap = None
         if self.reflection_active:
             self.envmap = EnvMap.random(cfg.reflection.envmap_resolution, seed=cfg.seed, device=self.device,

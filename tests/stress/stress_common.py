@@ -1,0 +1,279 @@
+"""Builders and the comparison harness of the numerical stress suite (``tests/stress``) and of the full sweep
+(``benchmarks/stress_sweep.py``).
+
+Adversarial scenes are built in *camera space* (pixel position, depth) and moved to world space through the
+camera, so every case says exactly where its Gaussians land on screen. Two cameras:
+
+* ``axis_camera``: identity rotation, zero translation (campos = 0), chosen focal lengths and principal point.
+  Camera-space z of a Gaussian is then bit-exactly its float32 world z (needed for "z == near exactly") and a
+  Gaussian on the optical axis projects bit-exactly onto the principal point (needed for "exactly at a pixel
+  centre" and for the cube-map edge / corner mirror).
+* ``rotated_camera``: the suite's usual rotated camera with fx != fy and an off-centre principal point
+  (``conftest.make_camera``), for everything that need not be exact.
+
+``compare`` runs ``warpgs.torch.rasterize`` (float32) and the dense float64 reference on the same float32 inputs,
+backpropagates the masked random cotangents of ``conftest.loss_weights`` (zero on pixels the reference flags as
+ambiguous) through both, and returns a :class:`Comparison` with the outputs, the gradients and the error
+metrics the tests assert on and the sweep prints:
+
+* images: ``abs`` = max |impl - ref| on unambiguous pixels, ``rel`` = abs / max|ref| on them, ``ratio`` = max of
+  |impl - ref| / (atol + rtol |ref|) with the tolerances of ``tests/tolerances.py`` (<= 1 passes);
+* gradients: ``abs`` = max |g - g_ref|, ``rel`` = abs / max|g_ref|, ``ratio`` = max of
+  |g - g_ref| / (GRAD_RTOL |g_ref| + GRAD_ATOL_FRAC[k] max|g_ref|);
+* ``nonfinite``: number of NaN/Inf in the implementation's output or gradient (anywhere, masks ignored).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+TESTS = os.path.dirname(HERE)
+if TESTS not in sys.path:
+    sys.path.insert(0, TESTS)
+
+import reference as ref  # noqa: E402
+import tolerances as tol  # noqa: E402
+from conftest import Scene, grads_of, loss_weights, make_camera, run_impl, run_ref, weighted_loss  # noqa: E402
+
+f64 = torch.float64
+f32 = torch.float32
+
+IMAGE_KEYS = ("color", "alpha", "depth", "extra", "normal")
+GRAD_KEYS = ("means", "quats", "scales", "opacities", "colors_or_sh", "extra", "background")
+IMAGE_TOL = {  # (atol, rtol), tests/tolerances.py
+    "color": (tol.COLOR_ATOL, 0.0),
+    "alpha": (tol.ALPHA_ATOL, 0.0),
+    "depth": (tol.DEPTH_ATOL, tol.DEPTH_RTOL),
+    "extra": (tol.EXTRA_ATOL, tol.EXTRA_RTOL),
+    "normal": (tol.NORMAL_ATOL, 0.0),
+}
+NEAR = 0.01  # the default near plane (conventions)
+
+
+# --------------------------------------------------------------------------- cameras and placement
+@dataclass
+class Cam:
+    viewmat: torch.Tensor  # [4, 4] float32
+    K: torch.Tensor  # [3, 3] float32
+    width: int
+    height: int
+
+
+def axis_camera(width, height, fx=None, fy=None, cx=None, cy=None) -> Cam:
+    """Identity viewmat; defaults fx = 1.1 max(W, H), fy = 0.95 fx, principal point at a pixel centre near the
+    middle (so that the optical axis hits a pixel centre exactly)."""
+    fx = 1.1 * max(width, height) if fx is None else fx
+    fy = 0.95 * fx if fy is None else fy
+    cx = math.floor(0.5 * width) + 0.5 if cx is None else cx
+    cy = math.floor(0.5 * height) + 0.5 if cy is None else cy
+    K = torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=f32)
+    return Cam(torch.eye(4, dtype=f32), K, width, height)
+
+
+def rotated_camera(width, height, seed=0, focal=None) -> Cam:
+    gen = torch.Generator().manual_seed(seed)
+    viewmat, K = make_camera(width, height, gen, focal=focal)
+    return Cam(viewmat.to(f32), K.to(f32), width, height)
+
+
+def pixel_to_cam(cam: Cam, u, v, z) -> torch.Tensor:
+    """Camera-space points [n, 3] (float64) that project to pixel coordinates (u, v) at depth z."""
+    K = cam.K.double()
+    u, v, z = (torch.as_tensor(a, dtype=f64) for a in (u, v, z))
+    u, v, z = torch.broadcast_tensors(u, v, z)
+    return torch.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], -1)
+
+
+def cam_to_world(cam: Cam, t: torch.Tensor) -> torch.Tensor:
+    """World points (float32) of camera-space points t [n, 3]: Rv^T (t - tv)."""
+    V = cam.viewmat.double()
+    return ((t.double() - V[:3, 3]) @ V[:3, :3]).to(f32)
+
+
+def campos(cam: Cam) -> torch.Tensor:
+    return ref.camera_center(cam.viewmat.double())
+
+
+def random_quats(n, gen, norm=(0.5, 1.5)) -> torch.Tensor:
+    q = torch.randn(n, 4, generator=gen, dtype=f64)
+    q = q / q.norm(dim=-1, keepdim=True)
+    lo, hi = norm
+    return (q * (lo + (hi - lo) * torch.rand(n, 1, generator=gen, dtype=f64))).to(f32)
+
+
+def quat_from_rotmat(R: np.ndarray) -> np.ndarray:
+    """wxyz unit quaternion of a rotation matrix (float64)."""
+    R = np.asarray(R, np.float64)
+    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    x = math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0
+    y = math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0
+    z = math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0
+    x = math.copysign(x, R[2, 1] - R[1, 2])
+    y = math.copysign(y, R[0, 2] - R[2, 0])
+    z = math.copysign(z, R[1, 0] - R[0, 1])
+    q = np.array([w, x, y, z])
+    return q / np.linalg.norm(q)
+
+
+def build_scene(cam: Cam, t_cam, quats, scales, opacities, colors, *, extra=None, background=None, normals=None,
+                sh_degree=None, **kw) -> Scene:  # fmt: skip
+    """A conftest.Scene from camera-space means t_cam [n, 3] and float32-castable per-Gaussian tensors."""
+    as32 = lambda x: None if x is None else torch.as_tensor(x).to(f32)  # noqa: E731
+    kwargs = dict(kw)
+    if normals is not None:
+        kwargs["normals"] = normals
+    return Scene(cam_to_world(cam, torch.as_tensor(t_cam)), as32(quats), as32(scales), as32(opacities),
+                 as32(colors), cam.viewmat, cam.K, cam.width, cam.height, sh_degree, as32(extra), as32(background),
+                 kwargs)  # fmt: skip
+
+
+def background_scene(cam: Cam, n, seed, *, log_scale=(math.log(0.02), math.log(0.2)), depth=(2.0, 6.0), margin=0.1,
+                     opacity=(0.1, 0.8), n_extra=1, normals="shortest_axis", background="rgb") -> Scene:  # fmt: skip
+    """Ordinary random Gaussians (stratified depths, no float32 depth ties) for the adversarial ones to mix
+    with, so that every case also checks that the adversarial Gaussians do not disturb their neighbours."""
+    gen = torch.Generator().manual_seed(seed)
+    strata = torch.randperm(n, generator=gen).to(f64)
+    z = depth[0] + (depth[1] - depth[0]) * (strata + 0.1 + 0.8 * torch.rand(n, generator=gen, dtype=f64)) / n
+    u = (-margin + (1 + 2 * margin) * torch.rand(n, generator=gen, dtype=f64)) * cam.width
+    v = (-margin + (1 + 2 * margin) * torch.rand(n, generator=gen, dtype=f64)) * cam.height
+    lo, hi = log_scale
+    sc = torch.exp(lo + (hi - lo) * torch.rand(n, 3, generator=gen, dtype=f64))
+    op = opacity[0] + (opacity[1] - opacity[0]) * torch.rand(n, generator=gen, dtype=f64)
+    col = torch.rand(n, 3, generator=gen, dtype=f64)
+    ex = torch.randn(n, n_extra, generator=gen, dtype=f64) if n_extra else None
+    bg = torch.rand(3, generator=gen, dtype=f64) if background == "rgb" else None
+    return build_scene(cam, pixel_to_cam(cam, u, v, z), random_quats(n, gen), sc, op, col, extra=ex, background=bg,
+                       normals=normals)  # fmt: skip
+
+
+def concat(base: Scene, **adv) -> Scene:
+    """base + adversarial Gaussians appended (adv: means (world), quats, scales, opacities, colors_or_sh[, extra])."""
+    n = adv["means"].shape[0]
+    gen = torch.Generator().manual_seed(n)
+    out = Scene(**{**base.__dict__})
+    out.kwargs = dict(base.kwargs)
+    for k in ("means", "quats", "scales", "opacities", "colors_or_sh"):
+        setattr(out, k, torch.cat([getattr(base, k), torch.as_tensor(adv[k]).to(f32)], 0))
+    if base.extra is not None:
+        ex = adv.get("extra")
+        if ex is None:
+            ex = torch.randn(n, base.extra.shape[1], generator=gen)
+        out.extra = torch.cat([base.extra, torch.as_tensor(ex).to(f32)], 0)
+    return out
+
+
+def adversarial(cam: Cam, t_cam, scales, *, quats=None, opacities=0.7, seed=0, extra_dim=1):
+    """dict of adversarial Gaussians for :func:`concat` (world means from camera-space t_cam)."""
+    t_cam = torch.as_tensor(t_cam, dtype=f64).reshape(-1, 3)
+    n = t_cam.shape[0]
+    gen = torch.Generator().manual_seed(1000 + seed)
+    sc = torch.as_tensor(scales, dtype=f64)
+    sc = sc.expand(n, 3) if sc.dim() <= 1 and sc.numel() in (1, 3) else sc.reshape(n, 3)
+    q = random_quats(n, gen) if quats is None else torch.as_tensor(quats, dtype=f32).expand(n, 4)
+    op = torch.as_tensor(opacities, dtype=f64).expand(n)
+    return dict(means=cam_to_world(cam, t_cam), quats=q, scales=sc.clone(), opacities=op.clone(),
+                colors_or_sh=torch.rand(n, 3, generator=gen, dtype=f64),
+                extra=torch.randn(n, extra_dim, generator=gen, dtype=f64))  # fmt: skip
+
+
+# --------------------------------------------------------------------------- comparison
+@dataclass
+class Comparison:
+    out: dict
+    ref: dict
+    g_impl: dict
+    g_ref: dict
+    metrics: dict = field(default_factory=dict)  # name -> dict(abs, rel, ratio, nonfinite)
+
+    @property
+    def ambiguous_fraction(self) -> float:
+        return float(self.ref["ambiguous"].double().mean())
+
+    def nonfinite(self) -> dict:
+        return {k: m["nonfinite"] for k, m in self.metrics.items() if m["nonfinite"]}
+
+
+def _nonfinite(t) -> int:
+    return int((~torch.isfinite(t.detach().cpu())).sum()) if t is not None and t.is_floating_point() else 0
+
+
+def image_metrics(out, r, keys):
+    amb = r["ambiguous"]
+    ok = ~amb
+    res = {}
+    for k in keys:
+        if k not in r:
+            continue
+        a = out[k].detach().cpu().to(f64)
+        e = r[k].detach().cpu().to(f64)
+        m = ok if a.dim() == 2 else ok[..., None].expand_as(a)
+        nf = _nonfinite(out[k])
+        if bool(m.any()):
+            err = (a - e).abs()[m]
+            atol, rtol = IMAGE_TOL[k]
+            scale = e.abs()[m].max().item()
+            res[k] = dict(abs=err.max().item(), rel=err.max().item() / max(scale, 1e-30),
+                          ratio=(err / (atol + rtol * e.abs()[m])).max().item(), nonfinite=nf)  # fmt: skip
+        else:
+            res[k] = dict(abs=0.0, rel=0.0, ratio=0.0, nonfinite=nf)
+    return res
+
+
+def grad_metrics(gi, gr, keys=None):
+    res = {}
+    for k in keys or gr.keys():
+        a, e = gi[k], gr[k]
+        nf = int((~torch.isfinite(a)).sum())
+        scale = e.abs().max().item() if e.numel() else 0.0
+        err = (a - e).abs()
+        err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf))
+        floor = tol.GRAD_ATOL_FRAC.get(k, 2e-4) * scale if scale > 0 else 1e-12
+        res[f"grad_{k}"] = dict(abs=err.max().item() if err.numel() else 0.0,
+                                rel=(err.max().item() / scale if scale > 0 else 0.0) if err.numel() else 0.0,
+                                ratio=(err / (tol.GRAD_RTOL * e.abs() + floor)).max().item() if err.numel() else 0.0,
+                                nonfinite=nf, scale=scale)  # fmt: skip
+    return res
+
+
+def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, grad=True, **extra_kw) -> Comparison:
+    """Implementation (float32) vs the dense float64 reference on the same inputs, forward and (masked-cotangent)
+    backward. ``bands`` goes to the reference only (e.g. ``dict(depth_rel=-1.0)`` for exact depth ties)."""
+    r, rl = run_ref(scene, grad=grad, bands=bands, **extra_kw)
+    out, lv = run_impl(scene, device, grad=grad, **extra_kw)
+    if grad:
+        W = loss_weights(r, seed=seed, keys=keys)
+        weighted_loss(out, W).backward()
+        weighted_loss(r, W).backward()
+        gi, gr = grads_of(lv), grads_of(rl)
+    else:
+        gi, gr = {}, {}
+    c = Comparison(out, r, gi, gr)
+    c.metrics.update(image_metrics(out, r, [k for k in keys if k in r]))
+    c.metrics.update(grad_metrics(gi, gr))
+    for k in ("means2d", "conics", "depths"):
+        c.metrics.setdefault(f"proj_{k}", dict(abs=0.0, rel=0.0, ratio=0.0, nonfinite=_nonfinite(out[k])))
+    return c
+
+
+def assert_finite(c: Comparison, note=""):
+    bad = c.nonfinite()
+    assert not bad, f"non-finite values in {bad} {note}"
+
+
+def assert_within(c: Comparison, skip=(), note=""):
+    """Every metric's tolerance ratio <= 1 (tests/tolerances.py), except the names in ``skip``."""
+    failed = {k: m for k, m in c.metrics.items() if k not in skip and m["ratio"] > 1.0}
+    assert not failed, "outside tolerance: " + "; ".join(
+        f"{k}: ratio {m['ratio']:.3g} (abs {m['abs']:.3g}, rel {m['rel']:.3g})" for k, m in failed.items()
+    ) + f" {note}"
+
+
+def visible(c: Comparison) -> torch.Tensor:
+    return (c.out["radii"].detach().cpu() > 0).all(-1)
