@@ -162,6 +162,9 @@ def cmd_train(args) -> int:
         raise UserError(f"{args.data}: {e}") from None
     except (DatasetError, ValueError) as e:
         raise UserError(str(e)) from None
+    if dataset.points is not None and len(dataset.points) > cfg.densify.max_gaussians:
+        raise UserError(f"{args.data}: the point cloud has {len(dataset.points)} points, more than the "
+                        f"{cfg.densify.max_gaussians} Gaussians allowed (densify.max_gaussians)")
     init_params = None
     if args.init_ply:
         from warpgs.data_tools.ply import PlyError, read_ply

@@ -48,7 +48,7 @@ Conventions:
 * Split: names sorted; ``test_list.txt`` in the scene folder when present, else every ``test_every``-th
   (sorted index % test_every == 0; ``test_every=0``: no test views), the reference's ``llffhold = 8``.
 * Points: ``points3D`` (sorted by id) xyz (float32) and RGB / 255 into :attr:`Dataset.points` /
-  ``point_colors``; None when the model has no points (the trainer then initialises randomly).
+  ``point_colors``; a model without points gets :func:`~warpgs.data_tools.frustum_init.frustum_init` points.
 * Background: default black (real photos have no alpha). It is used where something is composited: RGBA
   image files (``rgb * a + bg * (1 - a)``, as for Blender scenes), ``mask_background=True`` (images
   composited onto it through their masks), the no-data border of undistorted images, and the renderer's
@@ -437,5 +437,9 @@ def load_colmap(path, images: str = "images", resolution: int = 1, background=No
         colors = (np.array([p.color for p in pts], np.float64).reshape(-1, 3) / 255.0).astype(np.float32)
         ok = np.all(np.isfinite(points), axis=1)
         points, colors = points[ok], colors[ok]
+    if points is None or len(points) == 0:  # a model without points: sample the cameras' common view region
+        from .frustum_init import frustum_init
+
+        points, colors = frustum_init([v.camera for v in train])
     return Dataset(train=train, test=test, background=bg, source=root, format="colmap", points=points,
                    point_colors=colors)  # fmt: skip

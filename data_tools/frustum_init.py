@@ -18,8 +18,9 @@ The rule (:func:`frustum_init`):
      distance of a centre from the mean centre).
 
 2. **Candidates**: uniform in the axis-aligned bounding box of the truncated frustums (the 8 corners of
-   every camera's frustum between ``near_i`` and ``far_i``), intersected with the box ``p* +- 1.5 r`` when the
-   focus point is used.
+   every camera's frustum between ``near_i`` and ``far_i``), intersected with the box ``p* +- 1.5 r`` whenever
+   the focus point exists (with ``bounds`` too: loose LLFF bounds of a 360-degree capture then do not spread
+   the points far beyond what the cameras look at).
 
 3. **Kept** when at least ``ceil(min_fraction x N)`` cameras (default: half, at least one) see it: it
    projects inside the image (``0 <= u < W``, ``0 <= v < H``, pixel centres at +0.5) at a depth in

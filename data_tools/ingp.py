@@ -13,7 +13,7 @@ Layout::
 Conventions:
 
 * Intrinsics per frame: each of ``fl_x fl_y cx cy w h k1 k2 k3 p1 p2 camera_angle_x camera_angle_y`` is taken
-  from the frame when it has it, else from the top level. ``w``/``h`` missing: the image's size (given: it
+  from the frame when it has it, else from the top level (``null`` counts as absent). ``w``/``h`` missing: the image's size (given: it
   must match). ``fl_x`` missing: ``0.5 w / tan(0.5 camera_angle_x)``; ``fl_y`` missing:
   ``0.5 h / tan(0.5 camera_angle_y)``, else ``fl_x``. ``cx``/``cy`` missing: ``w / 2``, ``h / 2``. ``cx, cy``
   are read as pixel coordinates with pixel centres at +0.5 (instant-ngp and nerfstudio generate rays through
@@ -159,7 +159,8 @@ def _intrinsics(vals: dict, W: int, H: int) -> tuple[np.ndarray, tuple[float, ..
 
 
 def load_ingp(path, resolution: int = 1, test_every: int | None = 8, masks: bool = True, background=None, *,
-              init_points: int = DEFAULT_POINTS, seed: int = 0, num_workers: int | None = None) -> Dataset:  # fmt: skip
+              init_points: int = DEFAULT_POINTS, seed: int = 0, num_workers: int | None = None,
+              images: str | None = None) -> Dataset:  # fmt: skip
     """Load an instant-ngp-style scene folder (``transforms.json``; layout and conventions in the module
     docstring).
 
@@ -172,6 +173,8 @@ def load_ingp(path, resolution: int = 1, test_every: int | None = 8, masks: bool
         init_points, seed: the random initial points (:func:`~warpgs.data_tools.frustum_init.frustum_init`,
             in :attr:`Dataset.points`, grey colours).
         num_workers: threads decoding images (default ``min(8, cpu_count)``).
+        images: not supported (each frame names its image file): anything but None is a DatasetError; it is
+            accepted so that a generic ``load_dataset(path, images=...)`` fails with a clear message.
 
     ``Dataset.format == "ingp"``; train and test each sorted by file path.
 
@@ -190,6 +193,9 @@ def load_ingp(path, resolution: int = 1, test_every: int | None = 8, masks: bool
     jfile = os.path.join(root, TRANSFORMS)
     if not os.path.isfile(jfile):
         raise DatasetError(f"{jfile}: not found, not an instant-ngp scene folder")
+    if images is not None:
+        raise DatasetError(f"{jfile}: an image folder ({images!r}) cannot be chosen for an instant-ngp scene "
+                           f"(each frame's file_path names its image)")  # fmt: skip
     meta = _read_json(jfile)
     frames = meta.get("frames")
     if not isinstance(frames, list):

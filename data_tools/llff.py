@@ -83,13 +83,13 @@ def read_poses_bounds(file: str) -> tuple[np.ndarray, np.ndarray]:
     try:
         with open(file, "rb") as f:
             magic = f.read(6)
-        if magic != b"\x93NUMPY":
-            raise DatasetError(f"{file}: not a .npy file (no NUMPY header)")
-        arr = np.load(file, allow_pickle=False)
+        arr = np.load(file, allow_pickle=False) if magic == b"\x93NUMPY" else None
     except FileNotFoundError:
         raise DatasetError(f"{file}: not found") from None
     except (ValueError, OSError, EOFError) as e:
         raise DatasetError(f"{file}: not a readable .npy array ({str(e).splitlines()[0] if str(e) else e})") from None
+    if arr is None:
+        raise DatasetError(f"{file}: not a .npy file (no NUMPY header)")
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu":
         raise DatasetError(f"{file}: expected a numeric [N, 17] array, got dtype {getattr(arr, 'dtype', '?')}")
     if arr.ndim != 2 or arr.shape[1] != 17 or arr.shape[0] < 1:

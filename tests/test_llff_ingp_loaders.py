@@ -396,7 +396,7 @@ def test_llff_bad_input(fx, tmp_path):
     _bad(lambda: load_llff(d, **FAST), "row 2", "rigid")
     with open(pb, "wb") as f:
         f.write(b"not an npy file")
-    _bad(lambda: load_llff(d, **FAST), "poses_bounds.npy", "readable")
+    _bad(lambda: load_llff(d, **FAST), "poses_bounds.npy", "not a .npy file")
     np.save(pb, orig)
     os.remove(os.path.join(d, "images", fx["names"][3] + ".png"))  # missing image
     _bad(lambda: load_llff(d, **FAST), "images", "9 images", "10 poses")
@@ -459,5 +459,6 @@ def test_ingp_bad_input(fx, tmp_path):
     os.remove(os.path.join(d, "masks", fx["names"][6] + ".png"))
     _bad(lambda: load_ingp(d, **FAST), "masks", fx["names"][6])
     fresh()
+    _bad(lambda: load_dataset(d, images="images_2", **FAST), "transforms.json", "images_2")
     os.remove(tj)
     _bad(lambda: load_ingp(d, **FAST), "transforms.json", "not found")

@@ -62,7 +62,7 @@ class Schedule:
             v = getattr(self, fl.name)
             if fl.name in ("total", "min_period"):
                 continue
-            if fl.name.endswith("_every") or fl.name in ("opacity_lr0_iterations", "termination_window"):
+            if "_every" in fl.name or fl.name in ("opacity_lr0_iterations", "termination_window"):
                 out[fl.name] = max(self.min_period, int(round(v * f)))
             else:
                 out[fl.name] = int(round(v * f))

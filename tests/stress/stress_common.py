@@ -242,10 +242,69 @@ def grad_metrics(gi, gr, keys=None):
     return res
 
 
-def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, grad=True, **extra_kw) -> Comparison:
+def ill_conditioned(scene: Scene, r: dict, cond_max: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(pixels [H, W], Gaussians [N]): visible Gaussians whose projected covariance float32 cannot resolve, and
+    the pixels they may reach.
+
+    Why: float32 computes Sigma_2D = J Rv R S^2 R^T Rv^T J^T with an absolute error of ~1e-7 of its largest
+    *contributing* term, ``|J|^2 max(s)^2`` (the 3D covariance's big axis enters even when it points along the
+    ray), and the conic is its inverse; sigma then carries a relative error of about 1e-7 * cond_eff with
+    cond_eff = max(lambda_max(Sigma_2D), |J|_F^2 max(s)^2) / lambda_min(Sigma_2D) (eps2d included). Measured:
+    the implementation and the float32 run of the reference both show it (benchmarks/stress_sweep.py). Beyond
+    cond_eff ~1e3 that exceeds the image tolerances; there the float64 reference is not a meaningful target for a
+    float32 rasterizer and the pixels are treated like ambiguous ones. Reach: alpha_raw >= (1 - alpha_rel)/255
+    with sigma shrunk by 10x the measured conic error (3e-7 cond_eff), so the float32 ellipse cannot reach
+    further unnoticed."""
+    proj = r["proj"]
+    cv = proj["raw"]["cov2d"].detach()
+    tr = cv[:, 0] + cv[:, 2]
+    det = cv[:, 0] * cv[:, 2] - cv[:, 1] ** 2
+    disc = torch.sqrt(torch.clamp_min(0.25 * tr * tr - det, 0.0))
+    lmax = 0.5 * tr + disc
+    lmin = det / torch.where(lmax > 0, lmax, torch.ones_like(lmax))
+    V = scene.viewmat.double()
+    t = scene.means.double() @ V[:3, :3].T + V[:3, 3]
+    K = scene.K.double()
+    fx, fy = K[0, 0], K[1, 1]
+    z = torch.where(t[:, 2].abs() > 1e-30, t[:, 2], torch.ones_like(t[:, 2]))
+    jf2 = (fx * fx + fy * fy) / z**2 + ((fx * t[:, 0]) ** 2 + (fy * t[:, 1]) ** 2) / z**4
+    smax2 = scene.scales.double().abs().max(-1).values ** 2
+    cond = torch.maximum(lmax, jf2 * smax2) / torch.clamp_min(lmin, 1e-300)
+    bad_g = (proj["visible"] | proj["visible_ambiguous"]) & proj["candidate"] & ~(cond <= cond_max)
+    H, W = r["alpha"].shape
+    pix = torch.zeros(H, W, dtype=torch.bool)
+    if bool(bad_g.any()):
+        ia = torch.nonzero(bad_g, as_tuple=False)[:, 0]
+        jj = torch.arange(W, dtype=f64) + 0.5
+        ii = torch.arange(H, dtype=f64) + 0.5
+        py, px = torch.meshgrid(ii, jj, indexing="ij")
+        px, py = px.reshape(-1), py.reshape(-1)
+        m2 = proj["raw"]["means2d"].detach()[ia]
+        con = proj["raw"]["conics"].detach()[ia]
+        dx = m2[None, :, 0] - px[:, None]
+        dy = m2[None, :, 1] - py[:, None]
+        sig = 0.5 * (con[None, :, 0] * dx * dx + con[None, :, 2] * dy * dy) + con[None, :, 1] * dx * dy
+        # reach with sigma shrunk by the conic's float32 error (measured <= 3e-7 cond; 10x margin): pixels the
+        # float32 ellipse may reach although the float64 one does not
+        shrink = 1.0 - torch.clamp(3e-6 * cond[ia], max=0.999)
+        ar = proj["raw"]["opacities_eff"].detach()[ia][None, :] * torch.exp(-sig * shrink[None, :])
+        pix = (ar >= (1 - ref.BANDS["alpha_rel"]) / 255.0).any(1).reshape(H, W)
+    return pix, bad_g
+
+
+def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, grad=True, cond_max=1e3,
+            **extra_kw) -> Comparison:  # fmt: skip
     """Implementation (float32) vs the dense float64 reference on the same inputs, forward and (masked-cotangent)
-    backward. ``bands`` goes to the reference only (e.g. ``dict(depth_rel=-1.0)`` for exact depth ties)."""
+    backward. ``bands`` goes to the reference only (e.g. ``dict(depth_rel=-1.0)`` for exact depth ties).
+    ``cond_max``: pixels reached by a Gaussian with cond(Sigma2D) above it are added to the ambiguity mask
+    (:func:`ill_conditioned`; None: off); ``ref["ambiguous_reasons"]["ill_conditioned"]`` records them."""
     r, rl = run_ref(scene, grad=grad, bands=bands, **extra_kw)
+    if cond_max is not None:
+        pix, bad_g = ill_conditioned(scene, r, cond_max)
+        r["ambiguous_reasons"]["ill_conditioned"] = pix
+        r["ill_conditioned_gaussians"] = bad_g
+        r["ambiguous_reasons"]["ill_conditioned"] = pix
+        r["ambiguous"] = r["ambiguous"] | pix
     out, lv = run_impl(scene, device, grad=grad, **extra_kw)
     if grad:
         W = loss_weights(r, seed=seed, keys=keys)
