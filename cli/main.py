@@ -57,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--builtin-size", type=int, default=None, help="image size of the generated built-in scene")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--init-ply", help="start from the Gaussians of a 3DGS PLY (ours or another tool's)")
+    t.add_argument("--deterministic", action="store_true",
+                   help="CUDA: run-to-run deterministic atomics (slower; for reproducing a run). CPU is always")
     scene_cmds.add_parsers(sub)
     return p
 
@@ -113,7 +115,7 @@ def cmd_train(args) -> int:
     from warpgs.checkpoint import CheckpointError
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.dataset import DatasetError
-    from warpgs.runner import train
+    from warpgs.runner import CheckpointWriteError, train
     from warpgs.train import TrainingDiverged
 
     builtin = args.data is None
@@ -121,6 +123,10 @@ def cmd_train(args) -> int:
         args.preset = "quick" if builtin else "synthetic"
     cfg = _config(args)
     _check_writable(args.out)
+    if args.deterministic:
+        from warpgs._warp import set_deterministic
+
+        set_deterministic(True)
     if args.device == "cuda":
         import warp as wp
 
@@ -182,6 +188,9 @@ def cmd_train(args) -> int:
     except KeyboardInterrupt:
         print(f"warpgs: interrupted; checkpoint saved in {os.path.join(args.out, 'checkpoints')}", file=sys.stderr)
         return 130
+    except CheckpointWriteError as e:
+        print(f"warpgs: error: {e}", file=sys.stderr)
+        return 1
     except TrainingDiverged as e:
         print(f"warpgs: error: {e} (in {os.path.join(args.out, 'checkpoints')})", file=sys.stderr)
         return 1

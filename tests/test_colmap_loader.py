@@ -167,7 +167,8 @@ def test_sparse_without_0_and_old_layout(tmp_path, scene, fmt):
 def test_split_options(tmp_path, scene):
     write_colmap(tmp_path, scene, "PINHOLE", "bin", points=False)
     ds = load_colmap(tmp_path, test_every=0)
-    assert len(ds.train) == 10 and not ds.test and ds.points is None
+    assert len(ds.train) == 10 and not ds.test
+    assert ds.points is not None and len(ds.points) > 0  # no points3D: frustum-sampled initial points
     assert [v.name for v in load_colmap(tmp_path, test_every=3).test] == ["img_00", "img_03", "img_06", "img_09"]
     with open(os.path.join(tmp_path, "test_list.txt"), "w") as f:
         f.write("img_02.png\nimg_05\n")

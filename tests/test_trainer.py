@@ -227,3 +227,27 @@ def test_repeated_nan_gives_up_with_a_clear_message(tmp_path, mirror_data, monke
     monkeypatch.setattr(runner, "Trainer", make)
     with pytest.raises(TrainingDiverged, match="non-finite means at iteration 40 after 5 rollbacks to iteration 20"):
         train(mirror_data, cfg, str(tmp_path / "nan"), "cpu", progress=False)
+
+
+def test_disk_full_is_reported_and_the_last_checkpoint_kept(tmp_path, mirror_data, monkeypatch, capsys):
+    import errno
+
+    from warpgs import runner
+
+    cfg = _tiny_config(mode="on")
+    real_save = ckpt.save
+    calls = []
+
+    def flaky(path, meta, arrays):
+        calls.append(path)
+        if len(calls) == 2:  # the second periodic checkpoint hits a full disk
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_save(path, meta, arrays)
+
+    monkeypatch.setattr(ckpt, "save", flaky)
+    s = runner.train(mirror_data, cfg, str(tmp_path / "full"), "cpu", progress=False)
+    err = capsys.readouterr().err
+    assert "checkpoint at iteration 50 not written: No space left on device" in err
+    names = sorted(os.listdir(tmp_path / "full" / "checkpoints"))
+    assert names == ["ckpt_00000025.npz", "ckpt_00000075.npz", "ckpt_00000080.npz"], names
+    assert s["iterations"] == 80

@@ -29,3 +29,10 @@ def resolve_device(device=None):
     if device is None:
         return wp.get_device("cuda:0") if wp.is_cuda_available() else wp.get_device("cpu")
     return wp.get_device(device)
+
+
+def set_deterministic(enabled: bool = True):
+    """Run-to-run deterministic CUDA atomics (Warp's ``DeterministicMode.RUN_TO_RUN``): gradient sums no longer
+    depend on thread timing, at a cost in speed (measured in the notes). CPU runs are always deterministic
+    (Warp runs CPU launches serially). Must be set before the first kernel is compiled."""
+    wp.config.deterministic = wp.config.DeterministicMode.RUN_TO_RUN if enabled else wp.config.DeterministicMode.NOT_GUARANTEED

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -48,6 +49,24 @@ class RunLog:
 
     def close(self):
         self.file.close()
+
+
+class CheckpointWriteError(OSError):
+    """The final checkpoint could not be written (the previous complete one is kept)."""
+
+
+def _save_or_warn(trainer, ckpt_dir, log):
+    """Write a checkpoint; on a full or read-only disk report it and go on (the previous file is intact)."""
+    try:
+        return trainer.save_checkpoint(ckpt_dir)
+    except OSError as e:
+        msg = f"checkpoint at iteration {trainer.iteration} not written: {e.strerror or e}"
+        print(f"warpgs: warning: {msg}; the last complete checkpoint is kept", file=sys.stderr)
+        try:
+            log(dict(event="checkpoint_failed", iteration=trainer.iteration, error=str(e)))
+        except OSError:
+            pass
+        return None
 
 
 class _StopOnSigint:
@@ -128,12 +147,15 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
                 trainer.last_psnr = ev["psnr"]
                 log(dict(event="eval", iteration=it, elapsed=trainer.train_seconds, **ev))
             if s.checkpoint_every and it % s.checkpoint_every == 0:
-                trainer.save_checkpoint(ckpt_dir)
+                _save_or_warn(trainer, ckpt_dir, log)
     finally:
         stop.restore()
         bar.close()
     interrupted = stop.requested
-    path = trainer.save_checkpoint(ckpt_dir)
+    path = _save_or_warn(trainer, ckpt_dir, log)
+    if path is None:
+        raise CheckpointWriteError(f"could not write the final checkpoint to {ckpt_dir} (disk full or not "
+                                   f"writable); the last complete checkpoint there is kept")  # fmt: skip
     summary = trainer.summary()
     summary.update(checkpoint=path, interrupted=interrupted, device=str(trainer.device), preset=cfg.preset,
                    dataset=dataset.source)  # fmt: skip

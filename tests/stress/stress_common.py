@@ -226,11 +226,15 @@ def image_metrics(out, r, keys):
     return res
 
 
-def grad_metrics(gi, gr, keys=None):
+def grad_metrics(gi, gr, keys=None, rows=None):
+    """Gradient metrics; ``rows`` [N] bool selects the per-Gaussian rows compared (all by default; background is
+    never row-masked). Non-finite values are counted over every row."""
     res = {}
     for k in keys or gr.keys():
         a, e = gi[k], gr[k]
         nf = int((~torch.isfinite(a)).sum())
+        if rows is not None and k != "background" and a.shape[0] == rows.shape[0]:
+            a, e = a[rows], e[rows]
         scale = e.abs().max().item() if e.numel() else 0.0
         err = (a - e).abs()
         err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf))
@@ -244,18 +248,20 @@ def grad_metrics(gi, gr, keys=None):
 
 def ill_conditioned(scene: Scene, r: dict, cond_max: float) -> tuple[torch.Tensor, torch.Tensor]:
     """(pixels [H, W], Gaussians [N]): visible Gaussians whose projected covariance float32 cannot resolve, and
-    the pixels they may reach.
+    the pixels where that can show.
 
-    Why: float32 computes Sigma_2D = J Rv R S^2 R^T Rv^T J^T with an absolute error of ~1e-7 of its largest
-    *contributing* term, ``|J|^2 max(s)^2`` (the 3D covariance's big axis enters even when it points along the
-    ray), and the conic is its inverse; sigma then carries a relative error of about 1e-7 * cond_eff with
-    cond_eff = max(lambda_max(Sigma_2D), |J|_F^2 max(s)^2) / lambda_min(Sigma_2D) (eps2d included). Measured:
-    the implementation and the float32 run of the reference both show it (benchmarks/stress_sweep.py). Beyond
-    cond_eff ~1e3 that exceeds the image tolerances; there the float64 reference is not a meaningful target for a
-    float32 rasterizer and the pixels are treated like ambiguous ones. Reach: alpha_raw >= (1 - alpha_rel)/255
-    with sigma shrunk by 10x the measured conic error (3e-7 cond_eff), so the float32 ellipse cannot reach
-    further unnoticed."""
+    Why: float32 computes Sigma_2D = J Rv (R S^2 R^T) Rv^T J^T with an absolute error of ~1e-7 of its largest
+    *contributing* term, ``|J|_F^2 max(s)^2`` (the 3D covariance is formed first, so its big axis enters even when
+    it points along the ray), and the conic is its inverse: sigma carries a relative error of up to ~3e-7 cond_eff
+    (measured, both in the implementation and in the float32 run of the reference; benchmarks/stress_sweep.py),
+    cond_eff = max(lambda_max(Sigma_2D), |J|_F^2 max(s)^2) / lambda_min(Sigma_2D) (eps2d included). For
+    cond_eff > cond_max (1e3 by default) that can exceed the image tolerances: there the float64 reference is not a
+    meaningful target for a float32 rasterizer. With delta = min(1, 3e-6 cond_eff) (10x the measured error), a
+    pixel is flagged when such a Gaussian may reach it (o_eff exp(-sigma (1 - delta)) >= (1 - alpha_rel)/255) and
+    either does not reach it in float64 or its alpha may move by more than 2e-6 (alpha sigma delta > 2e-6, i.e.
+    a tenth of COLOR_ATOL). Huge faint Gaussians with sigma ~0 on every pixel stay compared."""
     proj = r["proj"]
+    H, W = r["alpha"].shape
     cv = proj["raw"]["cov2d"].detach()
     tr = cv[:, 0] + cv[:, 2]
     det = cv[:, 0] * cv[:, 2] - cv[:, 1] ** 2
@@ -266,12 +272,15 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float) -> tuple[torch.Tenso
     t = scene.means.double() @ V[:3, :3].T + V[:3, 3]
     K = scene.K.double()
     fx, fy = K[0, 0], K[1, 1]
+    cx, cy = K[0, 2], K[1, 2]
     z = torch.where(t[:, 2].abs() > 1e-30, t[:, 2], torch.ones_like(t[:, 2]))
-    jf2 = (fx * fx + fy * fy) / z**2 + ((fx * t[:, 0]) ** 2 + (fy * t[:, 1]) ** 2) / z**4
+    tfx, tfy = 0.5 * W / fx, 0.5 * H / fy  # the Jacobian's FOV clamp (conventions)
+    tx = z * torch.clamp(t[:, 0] / z, -(cx / fx + 0.3 * tfx), (W - cx) / fx + 0.3 * tfx)
+    ty = z * torch.clamp(t[:, 1] / z, -(cy / fy + 0.3 * tfy), (H - cy) / fy + 0.3 * tfy)
+    jf2 = (fx * fx + fy * fy) / z**2 + ((fx * tx) ** 2 + (fy * ty) ** 2) / z**4
     smax2 = scene.scales.double().abs().max(-1).values ** 2
     cond = torch.maximum(lmax, jf2 * smax2) / torch.clamp_min(lmin, 1e-300)
     bad_g = (proj["visible"] | proj["visible_ambiguous"]) & proj["candidate"] & ~(cond <= cond_max)
-    H, W = r["alpha"].shape
     pix = torch.zeros(H, W, dtype=torch.bool)
     if bool(bad_g.any()):
         ia = torch.nonzero(bad_g, as_tuple=False)[:, 0]
@@ -284,12 +293,45 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float) -> tuple[torch.Tenso
         dx = m2[None, :, 0] - px[:, None]
         dy = m2[None, :, 1] - py[:, None]
         sig = 0.5 * (con[None, :, 0] * dx * dx + con[None, :, 2] * dy * dy) + con[None, :, 1] * dx * dy
-        # reach with sigma shrunk by the conic's float32 error (measured <= 3e-7 cond; 10x margin): pixels the
-        # float32 ellipse may reach although the float64 one does not
-        shrink = 1.0 - torch.clamp(3e-6 * cond[ia], max=0.999)
-        ar = proj["raw"]["opacities_eff"].detach()[ia][None, :] * torch.exp(-sig * shrink[None, :])
-        pix = (ar >= (1 - ref.BANDS["alpha_rel"]) / 255.0).any(1).reshape(H, W)
+        oe = proj["raw"]["opacities_eff"].detach()[ia][None, :]
+        delta = torch.clamp(3e-6 * cond[ia], max=1.0)[None, :]
+        thr = (1 - ref.BANDS["alpha_rel"]) / 255.0
+        may_reach = oe * torch.exp(-sig * (1.0 - delta)) >= thr
+        a_raw = oe * torch.exp(-sig)
+        moves = (a_raw < 1.0 / 255.0) | (a_raw * sig.abs() * delta > 2e-6)
+        pix = (may_reach & moves).any(1).reshape(H, W)
     return pix, bad_g
+
+
+def culled_side_plane_pixels(scene: Scene, r: dict, near_plane=NEAR, far_plane=1e10, **kw) -> torch.Tensor:
+    """Pixels [H, W] reached by Gaussians the reference culls by the near/far test although their depth lies within
+    the reference's plane band (``visible_ambiguous`` and not ``candidate``): float32 may keep them (e.g. z ==
+    float32(0.01) passes the kernel's float32 test z >= float32(near) but fails the reference's float64 one).
+    The reference flags visibility ambiguity only for candidates (it has no footprint for the others), so the
+    footprint is recomputed here with the planes widened by 1e-5 relative."""
+    p = r["proj"]
+    sel = p["visible_ambiguous"] & ~p["candidate"]
+    H, W = r["alpha"].shape
+    if not bool(sel.any()):
+        return torch.zeros(H, W, dtype=torch.bool)
+    idx = torch.nonzero(sel, as_tuple=False)[:, 0]
+    kw = {k: v for k, v in kw.items() if k in ("eps2d", "antialiased")}
+    q = ref.project(scene.means[idx], scene.quats[idx], scene.scales[idx], scene.opacities[idx], scene.viewmat,
+                    scene.K, W, H, near_plane=near_plane * (1 - 1e-5), far_plane=far_plane * (1 + 1e-5), **kw)
+    cand = q["candidate"]
+    if not bool(cand.any()):
+        return torch.zeros(H, W, dtype=torch.bool)
+    jj = torch.arange(W, dtype=f64) + 0.5
+    ii = torch.arange(H, dtype=f64) + 0.5
+    py, px = torch.meshgrid(ii, jj, indexing="ij")
+    px, py = px.reshape(-1), py.reshape(-1)
+    m2 = q["raw"]["means2d"].detach()[cand]
+    con = q["raw"]["conics"].detach()[cand]
+    dx = m2[None, :, 0] - px[:, None]
+    dy = m2[None, :, 1] - py[:, None]
+    sig = 0.5 * (con[None, :, 0] * dx * dx + con[None, :, 2] * dy * dy) + con[None, :, 1] * dx * dy
+    ar = q["raw"]["opacities_eff"].detach()[cand][None, :] * torch.exp(-sig)
+    return (ar >= (1 - ref.BANDS["alpha_rel"]) / 255.0).any(1).reshape(H, W)
 
 
 def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, grad=True, cond_max=1e3,
@@ -297,13 +339,18 @@ def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, 
     """Implementation (float32) vs the dense float64 reference on the same inputs, forward and (masked-cotangent)
     backward. ``bands`` goes to the reference only (e.g. ``dict(depth_rel=-1.0)`` for exact depth ties).
     ``cond_max``: pixels reached by a Gaussian with cond(Sigma2D) above it are added to the ambiguity mask
-    (:func:`ill_conditioned`; None: off); ``ref["ambiguous_reasons"]["ill_conditioned"]`` records them."""
+    (:func:`ill_conditioned`; None: off); ``ref["ambiguous_reasons"]["ill_conditioned"]`` records them, and so are
+    the pixels of :func:`culled_side_plane_pixels` (``["plane_culled_side"]``)."""
     r, rl = run_ref(scene, grad=grad, bands=bands, **extra_kw)
+    kw = {**scene.kwargs, **extra_kw}
+    plane = culled_side_plane_pixels(scene, r, near_plane=kw.get("near_plane", NEAR),
+                                     far_plane=kw.get("far_plane", 1e10), **kw)  # fmt: skip
+    r["ambiguous_reasons"]["plane_culled_side"] = plane
+    r["ambiguous"] = r["ambiguous"] | plane
     if cond_max is not None:
         pix, bad_g = ill_conditioned(scene, r, cond_max)
         r["ambiguous_reasons"]["ill_conditioned"] = pix
         r["ill_conditioned_gaussians"] = bad_g
-        r["ambiguous_reasons"]["ill_conditioned"] = pix
         r["ambiguous"] = r["ambiguous"] | pix
     out, lv = run_impl(scene, device, grad=grad, **extra_kw)
     if grad:
@@ -315,7 +362,9 @@ def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, 
         gi, gr = {}, {}
     c = Comparison(out, r, gi, gr)
     c.metrics.update(image_metrics(out, r, [k for k in keys if k in r]))
-    c.metrics.update(grad_metrics(gi, gr))
+    rows = None if cond_max is None else ~r["ill_conditioned_gaussians"]
+    if grad:
+        c.metrics.update(grad_metrics(gi, gr, rows=rows))
     for k in ("means2d", "conics", "depths"):
         c.metrics.setdefault(f"proj_{k}", dict(abs=0.0, rel=0.0, ratio=0.0, nonfinite=_nonfinite(out[k])))
     return c

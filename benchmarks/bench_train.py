@@ -1,0 +1,107 @@
+"""Training throughput and quality on a built-in scene (or any dataset): iterations per second per phase, peak
+device memory, final test metrics, time to reach PSNR levels. Prints a table and writes JSON.
+
+    python benchmarks/bench_train.py --device cuda --size 800 --views 30 --iterations 6100
+    python benchmarks/bench_train.py --data path/to/scene --device cuda --preset synthetic
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", help="dataset folder (default: generate the built-in scene)")
+    ap.add_argument("--scene", default="reflective", choices=("reflective", "diffuse"))
+    ap.add_argument("--size", type=int, default=800)
+    ap.add_argument("--views", type=int, default=30, help="training views of the generated scene")
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--preset", default="synthetic")
+    ap.add_argument("--iterations", type=int, default=None)
+    ap.add_argument("--reflection", default="auto")
+    ap.add_argument("--deterministic", action="store_true")
+    ap.add_argument("--psnr-levels", default="20,25,30")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+
+    import warp as wp
+
+    from warpgs._warp import resolve_device, set_deterministic
+    from warpgs.config import preset
+    from warpgs.data_tools.loaders import load_dataset
+    from warpgs.runner import train
+
+    if args.deterministic:
+        set_deterministic(True)
+    device = resolve_device(args.device)
+    work = tempfile.mkdtemp(prefix="warpgs_bench_train_")
+    data = args.data
+    gen_s = None
+    if data is None:
+        from warpgs.data_tools.synthetic import generate
+
+        t = time.time()
+        data = generate(os.path.join(work, "scene"), args.scene, width=args.size, height=args.size,
+                        n_train=args.views, n_test=max(2, args.views // 8))  # fmt: skip
+        gen_s = time.time() - t
+    ds = load_dataset(data)
+    cfg = preset(args.preset, args.iterations)
+    cfg.reflection.mode = args.reflection
+    cfg.schedule.eval_every = max(1, cfg.schedule.total // 10)
+    out = os.path.join(work, "run")
+    if device.is_cuda:
+        wp.synchronize_device(device)
+    t0 = time.time()
+    summary = train(ds, cfg, out, device, progress=False)
+    wall = time.time() - t0
+    records = [json.loads(x) for x in open(os.path.join(out, "metrics.jsonl"))]
+    train_recs = [r for r in records if r["event"] == "train"]
+    per_phase = collections.defaultdict(lambda: [0, 0.0])
+    for a, b in zip(train_recs[:-1], train_recs[1:]):
+        per_phase[b["phase"]][0] += b["iteration"] - a["iteration"]
+        per_phase[b["phase"]][1] += b["elapsed"] - a["elapsed"]
+    evals = [r for r in records if r["event"] in ("eval", "final_eval")]
+    levels = [float(x) for x in args.psnr_levels.split(",") if x]
+    reach = {str(lv): next((dict(iteration=e["iteration"], seconds=e["elapsed"]) for e in evals if e["psnr"] >= lv), None)
+             for lv in levels}  # fmt: skip
+    mem = None
+    if device.is_cuda:
+        try:
+            mem = wp.get_mempool_used_mem_high(device) / 2**20
+        except Exception:
+            mem = None
+    res = dict(device=str(device), device_name=device.name, dataset=data, generated_seconds=gen_s,
+               iterations=summary["iterations"], train_seconds=summary["train_seconds"], wall_seconds=wall,
+               it_per_s=summary["iterations"] / max(summary["train_seconds"], 1e-9),
+               it_per_s_by_phase={k: v[0] / max(v[1], 1e-9) for k, v in per_phase.items()},
+               peak_mempool_mb=mem, test=summary.get("test"), gaussians=summary["num_gaussians"],
+               reflection_active=summary["reflection_active"], phase_history=summary["phase_history"],
+               psnr_reached=reach, deterministic=args.deterministic, preset=args.preset,
+               schedule_total=cfg.schedule.total, evals=evals)  # fmt: skip
+    print(f"device {res['device_name']}  iterations {res['iterations']}  train {res['train_seconds']:.1f} s  "
+          f"{res['it_per_s']:.1f} it/s  Gaussians {res['gaussians']}  reflection {res['reflection_active']}")
+    for k, v in res["it_per_s_by_phase"].items():
+        print(f"  {k:<11} {v:8.1f} it/s")
+    if res["test"]:
+        print(f"  test PSNR {res['test']['psnr']:.2f}  SSIM {res['test']['ssim']:.4f}")
+    for lv, r in reach.items():
+        print(f"  PSNR >= {lv}: " + (f"iteration {r['iteration']}, {r['seconds']:.1f} s" if r else "not reached"))
+    path = args.json or os.path.join(HERE, "results", f"bench_train_{str(device).replace(':', '')}.json")
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump(res, f, indent=2, default=str)
+    os.replace(path + ".tmp", path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
