@@ -122,6 +122,7 @@ def parse_args(argv=None):
     p.add_argument("--gsplat-channels", choices=("precompute", "skip"), default="precompute",
                    help="with extra channels: give gsplat colors [N,3+C] (default) or skip gsplat")
     p.add_argument("--no-memory", action="store_true", help="skip the peak-memory pass")
+    p.add_argument("--deterministic", action="store_true", help="Warp's run-to-run deterministic atomics")
     p.add_argument("--pipeline", action="store_true",
                    help="also time the training pipeline on Warp arrays (render + L1/SSIM loss + backward) in "
                         "'color' and 'deferred' mode: the cost of the deferred reflection pass + loss")
@@ -529,6 +530,10 @@ def main(argv=None):
         wp.config.quiet = True
     except Exception as e:
         _die_import("warp (warp-lang)", e)
+    if args.deterministic:
+        from warpgs._warp import set_deterministic
+
+        set_deterministic(True)
     try:
         import warpgs.torch as wgt
     except Exception as e:

@@ -46,8 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--config", help="JSON file overriding config fields, e.g. {\"schedule\": {\"eval_every\": 500}}")
     t.add_argument("--resume", help="continue from a checkpoint file or a run directory (its newest checkpoint)")
     t.add_argument("--seed", type=int, default=None)
-    t.add_argument("--background", choices=("white", "black"), default="white",
-                   help="background the RGBA images are composited onto (Blender format: white)")
+    t.add_argument("--background", choices=("white", "black"), default=None,
+                   help="background the images are composited onto (default: white for Blender-format "
+                        "datasets, black for real captures)")
     t.add_argument("--images", help="image folder of a real capture (e.g. images_4); default images")
     t.add_argument("--resolution", type=int, help="downscale images by K on load (intrinsics scaled to match)")
     t.add_argument("--mask-background", action="store_true",
@@ -151,7 +152,7 @@ def cmd_train(args) -> int:
         args.data = data_dir
     if not os.path.isdir(args.data):
         raise UserError(f"{args.data}: no such dataset folder")
-    opts = {"background": args.background}
+    opts = {} if args.background is None else {"background": args.background}
     if args.images is not None:
         opts["images"] = args.images
     if args.resolution is not None:

@@ -385,3 +385,142 @@ def assert_within(c: Comparison, skip=(), note=""):
 
 def visible(c: Comparison) -> torch.Tensor:
     return (c.out["radii"].detach().cpu() > 0).all(-1)
+
+
+# --------------------------------------------------------------------------- deferred pipeline
+def to_sh(colors: torch.Tensor, degree=0, seed=0, ac=0.1) -> torch.Tensor:
+    """[N, (degree+1)^2, 3] SH whose DC term gives ``colors`` (before the view-dependent bands, amplitude ac)."""
+    n = colors.shape[0]
+    k = (degree + 1) ** 2
+    gen = torch.Generator().manual_seed(seed)
+    sh = ac * torch.randn(n, k, 3, generator=gen, dtype=f64)
+    sh[:, 0] = (colors.double() - 0.5) / ref.SH_C0
+    return sh.to(f32)
+
+
+def random_tex(L, seed=0, lo=-3.0, hi=3.0) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    return (lo + (hi - lo) * torch.rand(6, L, L, 3, generator=gen, dtype=f64)).to(f32)
+
+
+@dataclass
+class DeferredCase:
+    scene: Scene  # colors_or_sh is SH [N, K, 3], sh_degree set
+    refl: torch.Tensor  # [N] activated strengths
+    tex: torch.Tensor  # [6, L, L, 3] raw texels
+    activation: str = "sigmoid"
+
+
+DEFERRED_INPUTS = ("means", "quats", "scales", "opacities", "sh", "refl", "envmap_raw")
+
+
+def deferred_reference(case: DeferredCase, bands=None, raw=False):
+    """Float64 reference of render_deferred on leaves (activated inputs, or raw ones with ``raw``: log_scales,
+    opacity_logits, refl_logits). Returns (leaves, image, raster_out, aux, ambiguous)."""
+    sc = case.scene
+    lv = dict(means=sc.means, quats=sc.quats, scales=sc.scales, opacities=sc.opacities, sh=sc.colors_or_sh,
+              refl=case.refl, envmap_raw=case.tex)  # fmt: skip
+    lv = {k: v.detach().to(f64).clone() for k, v in lv.items()}
+    if raw:
+        lv["scales"] = lv["scales"].log()
+        lv["opacities"] = torch.logit(lv["opacities"])
+        lv["refl"] = torch.logit(lv["refl"])
+    for v in lv.values():
+        v.requires_grad_(True)
+    scales, opac, refl = lv["scales"], lv["opacities"], lv["refl"]
+    if raw:
+        scales, opac, refl = scales.exp(), torch.sigmoid(opac), torch.sigmoid(refl)
+    vm, K = sc.viewmat.to(f64), sc.K.to(f64)
+    bg = None if sc.background is None else sc.background.to(f64)
+    out = ref.rasterize_dense(lv["means"], lv["quats"], scales, opac, lv["sh"], vm, K, sc.width, sc.height,
+                              sh_degree=sc.sh_degree, extra=refl[:, None], background=bg, normals="shortest_axis",
+                              bands=bands, **{k: v for k, v in sc.kwargs.items() if k != "normals"})  # fmt: skip
+    import reference_envmap as ref_env
+
+    image, aux = ref_env.deferred_ref(out["color"], out["normal"], out["extra"][..., 0], out["alpha"], vm, K,
+                                      lv["envmap_raw"], case.activation, return_aux=True)  # fmt: skip
+    amb = out["ambiguous"] | aux["ambiguous"]
+    return lv, image, out, aux, amb
+
+
+def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=None, cond_max=1e3,
+                     normal_min=None, cube_mask=True) -> Comparison:  # fmt: skip
+    """warpgs.torch.render_deferred (float32) vs the float64 reference chain, with random cotangents on the final
+    image zeroed on ambiguous pixels (rasterizer bands, the reference's cube-map line/edge bands, ill-conditioned
+    covariances, plus ``mask`` and, with ``normal_min``, pixels whose splatted normal is shorter than it: there
+    the float32 normal's absolute error ~1e-7 makes N/|N| meaningless to compare). ``cube_mask=False`` drops the
+    reference's cube-map band (for constructions whose reflected rays sit *exactly* on edges in float32 and a
+    hair inside the same face in float64, where both pick the same face and cell by construction)."""
+    import warpgs.torch as wgt
+
+    sc = case.scene
+    lv, image, rout, aux, amb = deferred_reference(case, bands=bands)
+    reasons = dict(rout["ambiguous_reasons"], cube=aux["ambiguous"])
+    if not cube_mask:
+        amb = rout["ambiguous"].clone()
+        reasons.pop("cube")
+    if cond_max is not None:
+        pix, bad_g = ill_conditioned(sc, rout, cond_max)
+        reasons["ill_conditioned"] = pix
+        amb = amb | pix
+    else:
+        bad_g = torch.zeros(sc.n, dtype=torch.bool)
+    if normal_min is not None:
+        short = rout["normal"].detach().norm(dim=-1) < normal_min
+        reasons["short_normal"] = short
+        amb = amb | short
+    if mask is not None:
+        reasons["extra_mask"] = mask
+        amb = amb | mask
+    gen = torch.Generator().manual_seed(seed)
+    Wt = torch.randn(image.shape, generator=gen, dtype=f64) * (~amb)[..., None]
+    (image * Wt).sum().backward()
+    dev = torch.device(device)
+    ins = {k: v.detach().to(f32).to(dev).requires_grad_(True) for k, v in lv.items()}
+    bg = None if sc.background is None else sc.background.to(dev)
+    out = wgt.render_deferred(ins["means"], ins["quats"], ins["scales"], ins["opacities"], ins["sh"], ins["refl"],
+                              ins["envmap_raw"], sc.viewmat.to(dev), sc.K.to(dev), sc.width, sc.height,
+                              sh_degree=sc.sh_degree, background=bg, activation=case.activation,
+                              **{k: v for k, v in sc.kwargs.items() if k != "normals"})  # fmt: skip
+    (out["image"] * Wt.to(f32).to(dev)).sum().backward()
+    gi = {k: (torch.zeros_like(v) if v.grad is None else v.grad).detach().cpu().to(f64) for k, v in ins.items()}
+    gr = {k: v.grad.detach().clone() for k, v in lv.items()}
+    r = dict(image=image.detach(), reflection=aux["refl_color"].detach(), color=rout["color"].detach(),
+             normal=rout["normal"].detach(), alpha=rout["alpha"].detach(), ambiguous=amb, ambiguous_reasons=reasons,
+             raster=rout, ill_conditioned_gaussians=bad_g)  # fmt: skip
+    c = Comparison(out, r, gi, gr)
+    ok = ~amb
+    for k, (atol, rtol) in (("image", (2e-5, 2e-5)), ("reflection", (2e-5, 2e-5)), ("normal", IMAGE_TOL["normal"]),
+                            ("color", IMAGE_TOL["color"]), ("alpha", IMAGE_TOL["alpha"])):  # fmt: skip
+        a = out[k].detach().cpu().to(f64)
+        e = r[k].to(f64)
+        m = ok if a.dim() == 2 else ok[..., None].expand_as(a)
+        nf = _nonfinite(out[k])
+        if bool(m.any()):
+            err = (a - e).abs()[m]
+            c.metrics[k] = dict(abs=err.max().item(), rel=err.max().item() / max(e.abs()[m].max().item(), 1e-30),
+                                ratio=(err / (atol + rtol * e.abs()[m])).max().item(), nonfinite=nf)  # fmt: skip
+        else:
+            c.metrics[k] = dict(abs=0.0, rel=0.0, ratio=0.0, nonfinite=nf)
+    names = dict(sh="colors_or_sh", refl="extra", envmap_raw="background")  # tolerance classes of the same kind
+    rows = ~bad_g
+    for k in DEFERRED_INPUTS:
+        a, e = gi[k], gr[k]
+        nf = int((~torch.isfinite(a)).sum())
+        if k != "envmap_raw":
+            a, e = a[rows], e[rows]
+        scale = e.abs().max().item() if e.numel() else 0.0
+        err = (a - e).abs()
+        err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf))
+        atol_frac = tol.GRAD_ATOL_FRAC.get(names.get(k, k), 2e-4)
+        atol_frac = max(atol_frac, DEFERRED_GRAD_ATOL_FRAC)
+        floor = atol_frac * scale if scale > 0 else 1e-12
+        c.metrics[f"grad_{k}"] = dict(abs=err.max().item() if err.numel() else 0.0,
+                                      rel=err.max().item() / scale if scale > 0 and err.numel() else 0.0,
+                                      ratio=(err / (tol.GRAD_RTOL * e.abs() + floor)).max().item() if err.numel()
+                                      else 0.0, nonfinite=nf, scale=scale)  # fmt: skip
+    return c
+
+
+# the end-to-end tests' floor for every gradient of the deferred chain (tests/test_end_to_end.py)
+DEFERRED_GRAD_ATOL_FRAC = 2e-4
