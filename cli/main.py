@@ -15,6 +15,8 @@ import sys
 from . import scene_cmds
 from .errors import EXIT_USAGE, UserError
 
+FRUSTUM_INIT_FORMATS = ("llff", "ingp")  # loaders that sample initial points themselves
+
 
 def _fail(msg: str) -> int:
     print(f"warpgs: error: {msg}", file=sys.stderr)
@@ -114,7 +116,7 @@ def _check_writable(out: str):
 def cmd_train(args) -> int:
     from warpgs._warp import resolve_device
     from warpgs.checkpoint import CheckpointError
-    from warpgs.data_tools.loaders import load_dataset
+    from warpgs.data_tools.loaders import detect_format, load_dataset
     from warpgs.dataset import DatasetError
     from warpgs.runner import CheckpointWriteError, train
     from warpgs.train import TrainingDiverged
@@ -160,6 +162,8 @@ def cmd_train(args) -> int:
             raise UserError("--resolution must be a positive integer")
         opts["resolution"] = args.resolution
     try:
+        if detect_format(args.data) in FRUSTUM_INIT_FORMATS:
+            opts["init_points"] = cfg.init.random_points  # formats without points: sample this many
         dataset = load_dataset(args.data, **opts)
         if args.mask_background:
             dataset.composite_masks()

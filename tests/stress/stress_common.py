@@ -25,6 +25,8 @@ metrics the tests assert on and the sweep prints:
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import os
 import sys
@@ -55,6 +57,27 @@ IMAGE_TOL = {  # (atol, rtol), tests/tolerances.py
     "normal": (tol.NORMAL_ATOL, 0.0),
 }
 NEAR = 0.01  # the default near plane (conventions)
+
+
+@contextlib.contextmanager
+def torch_single_thread():
+    """The dense references are many small torch ops: on a loaded CI box intra-op threads cost more than they
+    bring (measured 10 ms vs 60 us per 58k-element op on 2 busy cores). Restores the previous setting."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+def single_threaded(fn):
+    @functools.wraps(fn)
+    def wrapper(*a, **kw):
+        with torch_single_thread():
+            return fn(*a, **kw)
+
+    return wrapper
 
 
 # --------------------------------------------------------------------------- cameras and placement
@@ -334,6 +357,7 @@ def culled_side_plane_pixels(scene: Scene, r: dict, near_plane=NEAR, far_plane=1
     return (ar >= (1 - ref.BANDS["alpha_rel"]) / 255.0).any(1).reshape(H, W)
 
 
+@single_threaded
 def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, grad=True, cond_max=1e3,
             **extra_kw) -> Comparison:  # fmt: skip
     """Implementation (float32) vs the dense float64 reference on the same inputs, forward and (masked-cotangent)
@@ -344,7 +368,8 @@ def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, 
     r, rl = run_ref(scene, grad=grad, bands=bands, **extra_kw)
     kw = {**scene.kwargs, **extra_kw}
     plane = culled_side_plane_pixels(scene, r, near_plane=kw.get("near_plane", NEAR),
-                                     far_plane=kw.get("far_plane", 1e10), **kw)  # fmt: skip
+                                     far_plane=kw.get("far_plane", 1e10),
+                                     **{k: v for k, v in kw.items() if k in ("eps2d", "antialiased")})  # fmt: skip
     r["ambiguous_reasons"]["plane_culled_side"] = plane
     r["ambiguous"] = r["ambiguous"] | plane
     if cond_max is not None:
@@ -443,6 +468,7 @@ def deferred_reference(case: DeferredCase, bands=None, raw=False):
     return lv, image, out, aux, amb
 
 
+@single_threaded
 def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=None, cond_max=1e3,
                      normal_min=None, cube_mask=True) -> Comparison:  # fmt: skip
     """warpgs.torch.render_deferred (float32) vs the float64 reference chain, with random cotangents on the final
@@ -524,3 +550,90 @@ def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=
 
 # the end-to-end tests' floor for every gradient of the deferred chain (tests/test_end_to_end.py)
 DEFERRED_GRAD_ATOL_FRAC = 2e-4
+
+
+# --------------------------------------------------------------------------- Warp-level pipeline
+def _wp_vec3(a, device):
+    import warp as wp
+
+    return wp.array(np.ascontiguousarray(np.asarray(a, np.float32)), dtype=wp.vec3, device=device)
+
+
+@single_threaded
+def warp_pipeline(case: DeferredCase, target: torch.Tensor, device="cpu", seed=7, cond_max=1e3, bands=None):
+    """``warpgs.render`` (deferred) -> ``warpgs.losses.image_loss`` -> ``Render.backward`` on raw parameters
+    (log scales, logits), twice: with the loss gradient itself (everything must be finite) and with the loss
+    gradient zeroed on ambiguous pixels, compared with the float64 reference chain backpropagating the same
+    cotangent (the SSIM window spreads a pixel's cotangent over its neighbours, so ambiguous pixels cannot be
+    masked out of the loss itself, only out of the cotangent). Returns a dict with the raw outputs and metrics."""
+    import warp as wp
+
+    import reference_loss as ref_loss
+    import warpgs
+    from warpgs.losses import image_loss
+
+    sc = case.scene
+    lv, image, rout, aux, amb = deferred_reference(case, bands=bands, raw=True)
+    if cond_max is not None:
+        pix, bad_g = ill_conditioned(sc, rout, cond_max)
+        amb = amb | pix
+    else:
+        bad_g = torch.zeros(sc.n, dtype=torch.bool)
+    L_ref, l1_ref, ssim_ref = ref_loss.image_loss(image, target.to(f64))
+    (v_image_ref,) = torch.autograd.grad(L_ref, image, retain_graph=True)
+
+    params = dict(means=lv["means"], quats=lv["quats"], log_scales=lv["scales"], opacity_logits=lv["opacities"],
+                  sh=lv["sh"], refl_logits=lv["refl"])  # fmt: skip
+    g = warpgs.Gaussians.from_numpy({k: v.detach().numpy() for k, v in params.items()}, device=device)
+    cam = warpgs.Camera(sc.viewmat.numpy(), sc.K.numpy(), sc.width, sc.height)
+    env = warpgs.EnvMap(_wp_vec3(case.tex.numpy(), device), case.activation)
+    bg = (0.0, 0.0, 0.0) if sc.background is None else sc.background.numpy()
+    kw = {k: v for k, v in sc.kwargs.items() if k in ("antialiased", "near_plane", "far_plane")}
+    r = warpgs.render(g, cam, env, mode="deferred", sh_degree=sc.sh_degree, background=bg, **kw)
+    y = _wp_vec3(target.numpy(), device)
+    values, v_image = image_loss(r.image, y)
+    v_full = v_image.numpy().copy()
+    grads_full = {k: (None if v is None else v.numpy().copy()) for k, v in r.backward(v_image).as_dict().items()}
+    maps = r.maps()
+
+    v_masked = v_full * (~amb).numpy()[..., None]
+    grads = r.backward(wp.array(v_masked.astype(np.float32), dtype=wp.vec3, device=device)).as_dict()
+    names = dict(means="means", quats="quats", log_scales="scales", opacity_logits="opacities", sh="sh",
+                 refl_logits="refl", envmap="envmap_raw")  # fmt: skip
+    gr = torch.autograd.grad(image, [lv[names[k]] for k in names], grad_outputs=torch.from_numpy(v_masked).to(f64),
+                             allow_unused=True)  # fmt: skip
+    res = dict(values=values, ref_values=(L_ref.item(), l1_ref.item(), ssim_ref.item()), image=maps["final"],
+               ref_image=image.detach().numpy(), ambiguous=amb.numpy(), v_image=v_full,
+               v_image_ref=v_image_ref.detach().numpy(), grads_full=grads_full, metrics={})  # fmt: skip
+    nf = lambda a: 0 if a is None else int((~np.isfinite(a)).sum())  # noqa: E731
+    m = res["metrics"]
+    ok = ~res["ambiguous"]
+    err = np.abs(res["image"] - res["ref_image"])[ok]
+    m["image"] = dict(abs=float(err.max()) if err.size else 0.0, rel=float(err.max() / np.abs(res["ref_image"]).max())
+                      if err.size else 0.0, ratio=float((err / (2e-5 + 2e-5 * np.abs(res["ref_image"][ok]))).max())
+                      if err.size else 0.0, nonfinite=nf(res["image"]))  # fmt: skip
+    m["loss"] = dict(abs=abs(values["loss"] - L_ref.item()), rel=abs(values["loss"] - L_ref.item()) / max(L_ref.item(),
+                     1e-30), ratio=abs(values["loss"] - L_ref.item()) / 1e-5,
+                     nonfinite=int(not all(math.isfinite(v) for v in values.values())))  # fmt: skip
+    vi, vr = res["v_image"], res["v_image_ref"]
+    scale = np.abs(vr).max()
+    e = np.abs(vi - vr)
+    # dL/dimage is evaluated at the float32 image (vs the float64 one), so it carries the image error through
+    # the SSIM Hessian: the loss tests' smooth-image bound (4e-4 max|e|) with 1e-3 relative
+    m["grad_image"] = dict(abs=float(e.max()), rel=float(e.max() / scale), ratio=float((e / (1e-3 * np.abs(vr) +
+                           4e-4 * scale)).max()), nonfinite=nf(vi))  # fmt: skip
+    rows = (~bad_g).numpy()
+    for (k, name), t in zip(names.items(), gr):
+        a = grads[k].numpy().astype(np.float64).reshape(tuple(lv[name].shape))
+        e_ = np.zeros_like(a) if t is None else t.detach().numpy()
+        if k != "envmap":
+            a, e_ = a[rows], e_[rows]
+        sc_ = np.abs(e_).max() if e_.size else 0.0
+        err = np.abs(a - e_)
+        err = np.where(np.isfinite(err), err, np.inf)
+        floor = DEFERRED_GRAD_ATOL_FRAC * sc_ if sc_ > 0 else 1e-12
+        m[f"grad_{k}"] = dict(abs=float(err.max()) if err.size else 0.0,
+                              rel=float(err.max() / sc_) if sc_ > 0 and err.size else 0.0,
+                              ratio=float((err / (tol.GRAD_RTOL * np.abs(e_) + floor)).max()) if err.size else 0.0,
+                              nonfinite=nf(grads_full[k]) + nf(grads[k].numpy()), scale=float(sc_))  # fmt: skip
+    return res
