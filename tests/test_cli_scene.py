@@ -59,7 +59,8 @@ def test_export_ply(trained, tmp_path):
     assert ply.read_bytes().startswith(b"ply\n")
 
 
-@pytest.mark.parametrize("case", ["missing_ckpt", "corrupt_ckpt", "dataset_mismatch", "bad_outputs", "bad_envmap"])
+@pytest.mark.parametrize("case", ["missing_ckpt", "corrupt_ckpt", "dataset_mismatch", "bad_outputs", "bad_envmap",
+                                  "unwritable_json", "unwritable_ply"])
 def test_bad_input_is_one_line_exit_2(trained, tmp_path, case):
     if case == "missing_ckpt":
         p, what = run("eval", "--ckpt", str(tmp_path / "nope")), "no such checkpoint"
@@ -74,9 +75,13 @@ def test_bad_input_is_one_line_exit_2(trained, tmp_path, case):
         p, what = run("eval", "--ckpt", str(trained), "--data", other), "not the dataset this checkpoint"
     elif case == "bad_outputs":
         p, what = run("render", "--ckpt", str(trained), "--out", str(tmp_path / "o"), "--outputs", "final,foo"), "foo"
-    else:
+    elif case == "bad_envmap":
         p, what = run("render", "--ckpt", str(trained), "--out", str(tmp_path / "o"), "--envmap",
                       str(tmp_path / "missing.exr")), "no such file"  # fmt: skip
+    elif case == "unwritable_json":
+        p, what = run("eval", "--ckpt", str(trained), "--json", str(tmp_path / "no" / "dir" / "e.json")), "cannot write"
+    else:
+        p, what = run("export", "--ckpt", str(trained), "--ply", str(tmp_path / "no" / "x.ply")), "cannot write"
     _one_line_error(p, what)
 
 
