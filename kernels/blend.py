@@ -1,7 +1,9 @@
 """Front-to-back alpha blending of colour and any number of extra channels, forward and adjoint.
 
 One thread per pixel; threads are numbered tile-major (``tid = tile * tile_size^2 + local``), so on CUDA a
-block of 256 threads is one 16x16 tile and walks the same depth-sorted list. Pixel (row i, col j) has its
+block of 256 threads is one 16x16 tile and walks the same depth-sorted list. On CPU (where one Warp launch runs
+on one core) the host splits the tiles into chunks launched from several threads (``tid_offset``); the adjoint
+then accumulates into one gradient buffer per thread, summed afterwards in a fixed order. Pixel (row i, col j) has its
 centre at ``(j + 0.5, i + 0.5)``; ``d = mean2d - centre``.
 
 Forward, per pixel, over the tile's Gaussians in increasing depth::
@@ -84,6 +86,7 @@ def blend_kernels(num_extra: int):
         height: int,
         tile_size: int,
         tiles_x: int,
+        tid_offset: int,  # first pixel-thread of this launch (CPU launches split into chunks)
         # outputs
         out_color: wp.array2d(dtype=wp.vec3),
         out_extra: wp.array3d(dtype=float),  # [H, W, E]
@@ -92,7 +95,7 @@ def blend_kernels(num_extra: int):
         out_T: wp.array2d(dtype=float),
         out_last: wp.array2d(dtype=wp.int32),
     ):
-        tp = _pixel_of(wp.tid(), tile_size, tiles_x)
+        tp = _pixel_of(wp.tid() + tid_offset, tile_size, tiles_x)
         px = tp[1]
         py = tp[2]
         if px >= width or py >= height:
@@ -152,6 +155,7 @@ def blend_kernels(num_extra: int):
         height: int,
         tile_size: int,
         tiles_x: int,
+        tid_offset: int,
         out_alpha: wp.array2d(dtype=float),
         out_depth: wp.array2d(dtype=float),
         out_T: wp.array2d(dtype=float),
@@ -171,7 +175,7 @@ def blend_kernels(num_extra: int):
         v_means2d_color: wp.array(dtype=wp.vec2),  # colour-only statistic (written only when E > 0)
         v_background: wp.array2d(dtype=wp.vec3),  # per pixel: T_final dL/dcolor
     ):
-        tp = _pixel_of(wp.tid(), tile_size, tiles_x)
+        tp = _pixel_of(wp.tid() + tid_offset, tile_size, tiles_x)
         px = tp[1]
         py = tp[2]
         if px >= width or py >= height:
@@ -310,3 +314,10 @@ def unpack_extras_grad(
         off = 3
     for c in range(num_user):
         v_user_extra[g, c] = v_packed[g, off + c]
+
+
+@wp.kernel(enable_backward=False)
+def add_into(dst: wp.array(dtype=float), src: wp.array(dtype=float)):
+    """dst += src (flat float views): the fixed-order reduction of per-thread CPU gradient buffers."""
+    i = wp.tid()
+    dst[i] = dst[i] + src[i]

@@ -7,6 +7,8 @@ wraps this in an autograd function). Conventions: ``docs/conventions.md`` and th
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +19,7 @@ from .kernels import binning as _binning
 from .kernels import blend as _blend
 from .kernels import projection as _projection
 from .kernels import sh as _sh
+from .optim import flat_f32
 
 TILE_SIZE = 16
 
@@ -51,6 +54,54 @@ class RasterGradients:
     background: wp.array  # [1] vec3 (summed) or [H, W] vec3, matching the input background
     means2d: wp.array  # pixel units, all channels
     means2d_color: wp.array  # pixel units, colour channels only (the densification statistic)
+
+
+CHUNKS_PER_THREAD = 4  # [ours] tile chunks per CPU thread, assigned round-robin (balances empty image regions)
+
+
+def cpu_threads() -> int:
+    """Threads for CPU blend launches: ``WARPGS_CPU_THREADS`` or the core count. Results are deterministic for
+    a given count (fixed partition and reduction order), not across counts."""
+    env = os.environ.get("WARPGS_CPU_THREADS")
+    return max(1, int(env)) if env else max(1, os.cpu_count() or 1)
+
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _pool(n: int) -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None or _POOL._max_workers < n:
+        _POOL = ThreadPoolExecutor(max_workers=n, thread_name_prefix="warpgs-cpu")
+    return _POOL
+
+
+def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread) -> int:
+    """Launch a per-pixel kernel over all tiles. On CUDA one launch; on CPU the tiles are cut into chunks
+    assigned round-robin to ``cpu_threads()`` threads (a Warp CPU launch releases the GIL and runs on one
+    core). ``inputs_for_thread(t)`` / ``outputs_for_thread(t)`` give the argument lists of thread ``t``, the
+    first input list ending just before ``tid_offset``. Returns the number of threads used."""
+    px_per_tile = settings.tile_size * settings.tile_size
+    n_tiles = settings.tiles_x * settings.tiles_y
+    threads = 1 if device.is_cuda else min(cpu_threads(), n_tiles)
+    if threads <= 1:
+        wp.launch(kernel, dim=n_tiles * px_per_tile, inputs=[*inputs_for_thread(0), 0], outputs=outputs_for_thread(0),
+                  device=device)  # fmt: skip
+        return 1
+    n_chunks = min(n_tiles, threads * CHUNKS_PER_THREAD)
+    bounds = np.linspace(0, n_tiles, n_chunks + 1).astype(int)
+
+    def work(t):
+        ins, outs = inputs_for_thread(t), outputs_for_thread(t)
+        for c in range(t, n_chunks, threads):
+            a, b = bounds[c], bounds[c + 1]
+            if b > a:
+                wp.launch(kernel, dim=(b - a) * px_per_tile, inputs=[*ins, a * px_per_tile], outputs=outs,
+                          device=device)  # fmt: skip
+
+    for f in [_pool(threads).submit(work, t) for t in range(threads)]:
+        f.result()
+    return threads
 
 
 def _intrinsics(K) -> wp.vec4:
@@ -105,19 +156,31 @@ class Rasterization:
         v_bg_image = wp.empty((H, W), dtype=wp.vec3, device=dev)
 
         _, blend_bwd = _blend.blend_kernels(num_e)
-        wp.launch(
-            blend_bwd,
-            dim=s.tiles_x * s.tiles_y * s.tile_size * s.tile_size,
-            inputs=[
-                self.means2d, self.conics, self.opac_eff, self.colors, self.packed_extra, self.depths,
-                self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel),
-                W, H, s.tile_size, s.tiles_x,
-                self.alpha, self.depth, self.final_T, self.last_contributor,
-                v_color, v_extra, v_alpha, v_depth,
-            ],
-            outputs=[v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths, v_means2d_color, v_bg_image],
-            device=dev,
-        )  # fmt: skip
+        bwd_head = [self.means2d, self.conics, self.opac_eff, self.colors, self.packed_extra, self.depths,
+                    self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel), W, H,
+                    s.tile_size, s.tiles_x]  # fmt: skip
+        bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
+        # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
+        sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]
+        if num_e > 0:
+            sums.append(v_means2d_color)
+        per_thread = {0: sums}
+
+        def outputs_for(t):
+            if t not in per_thread:
+                per_thread[t] = [wp.zeros_like(a) for a in sums]
+            bufs = per_thread[t]
+            color_stat = bufs[6] if num_e > 0 else bufs[0]
+            return [*bwd_tail, *bufs[:6], color_stat, v_bg_image]  # tail inputs follow tid_offset
+
+        for t in range(1 if dev.is_cuda else min(cpu_threads(), s.tiles_x * s.tiles_y)):
+            outputs_for(t)  # allocate before the threads start
+        threads = _launch_tiles(blend_bwd, s, dev, lambda t: bwd_head, outputs_for)
+
+        for t in range(1, threads):
+            for dst, src in zip(sums, per_thread[t]):
+                flat_dst, flat_src = flat_f32(dst), flat_f32(src)
+                wp.launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dev)
 
         if self.bg_per_pixel:
             v_background = v_bg_image
@@ -287,15 +350,10 @@ def rasterize(
     r.final_T = wp.empty((H, W), dtype=float, device=device)
     r.last_contributor = wp.empty((H, W), dtype=wp.int32, device=device)
     blend_fwd, _ = _blend.blend_kernels(r.num_extra)
-    wp.launch(
-        blend_fwd,
-        dim=settings.tiles_x * settings.tiles_y * settings.tile_size * settings.tile_size,
-        inputs=[r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
-                r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
-                settings.tiles_x],
-        outputs=[r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor],
-        device=device,
-    )  # fmt: skip
+    fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
+                  r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size, settings.tiles_x]
+    fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
+    _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs)
     return r
 
 

@@ -269,20 +269,27 @@ def grad_metrics(gi, gr, keys=None, rows=None):
     return res
 
 
-def ill_conditioned(scene: Scene, r: dict, cond_max: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """(pixels [H, W], Gaussians [N]): visible Gaussians whose projected covariance float32 cannot resolve, and
-    the pixels where that can show.
+def ill_conditioned(scene: Scene, r: dict, cond_max: float, pos_max: float = 1e-3):
+    """(pixels [H, W], Gaussians [N]): visible Gaussians whose footprint float32 cannot resolve, and the pixels
+    where that can show. Two input-conditioning limits of any float32 rasterizer (the implementation and the
+    float32 run of the reference show the same errors, benchmarks/stress_sweep.py), estimated with 10x margin:
 
-    Why: float32 computes Sigma_2D = J Rv (R S^2 R^T) Rv^T J^T with an absolute error of ~1e-7 of its largest
-    *contributing* term, ``|J|_F^2 max(s)^2`` (the 3D covariance is formed first, so its big axis enters even when
-    it points along the ray), and the conic is its inverse: sigma carries a relative error of up to ~3e-7 cond_eff
-    (measured, both in the implementation and in the float32 run of the reference; benchmarks/stress_sweep.py),
-    cond_eff = max(lambda_max(Sigma_2D), |J|_F^2 max(s)^2) / lambda_min(Sigma_2D) (eps2d included). For
-    cond_eff > cond_max (1e3 by default) that can exceed the image tolerances: there the float64 reference is not a
-    meaningful target for a float32 rasterizer. With delta = min(1, 3e-6 cond_eff) (10x the measured error), a
-    pixel is flagged when such a Gaussian may reach it (o_eff exp(-sigma (1 - delta)) >= (1 - alpha_rel)/255) and
-    either does not reach it in float64 or its alpha may move by more than 2e-6 (alpha sigma delta > 2e-6, i.e.
-    a tenth of COLOR_ATOL). Huge faint Gaussians with sigma ~0 on every pixel stay compared."""
+    * the conic. Sigma_2D = J Rv (R S^2 R^T) Rv^T J^T carries an absolute error of ~1e-7 of its largest
+      *contributing* term |J|_F^2 max(s)^2 (the 3D covariance is formed first, so its big axis enters even when it
+      points along the ray), and the conic is its inverse: sigma is off by up to ~3e-7 cond_eff relative (measured),
+      cond_eff = max(lambda_max(Sigma_2D), |J|_F^2 max(s)^2) / lambda_min(Sigma_2D) (eps2d included). Flagged
+      when cond_eff > cond_max; then delta_cov = 3e-6 cond_eff (plus the depth term below, capped at 1).
+    * the position. t = Rv mean + tv cancels when the camera-space depth is small next to the terms it sums (a
+      Gaussian near the near plane seen from a camera away from the origin): with S_k = sum_j |Rv_kj mean_j| +
+      |tv_k|, camera coordinate k is off by ~1e-7 S_k (here 1e-6 S_k), so mean2d by up to dmu = (f / z) 1e-6
+      (max(S_x, S_y) + max(|x/z|, |y/z|) S_z) + 1e-6 |mean2d| px and the conic by 2e-6 S_z / z relative.
+      Flagged when dmu > pos_max px (ordinary Gaussians of these scenes: ~1e-4 px).
+
+    For a flagged Gaussian, with dsigma = delta_cov sigma + |grad sigma| dmu, a pixel is flagged when it may be
+    reached (o_eff exp(-(sigma - dsigma)) >= (1 - alpha_rel)/255) and either is not reached in float64 or its
+    alpha may move by more than 2e-6 (alpha dsigma > 2e-6, a tenth of COLOR_ATOL). Huge faint Gaussians with
+    sigma ~0 on every pixel stay compared. The returned Gaussians (rows left out of gradient comparisons) are the
+    ill-conditioned ones and the position-limited ones that flag at least one pixel."""
     proj = r["proj"]
     H, W = r["alpha"].shape
     cv = proj["raw"]["cov2d"].detach()
@@ -292,7 +299,8 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float) -> tuple[torch.Tenso
     lmax = 0.5 * tr + disc
     lmin = det / torch.where(lmax > 0, lmax, torch.ones_like(lmax))
     V = scene.viewmat.double()
-    t = scene.means.double() @ V[:3, :3].T + V[:3, 3]
+    m = scene.means.double()
+    t = m @ V[:3, :3].T + V[:3, 3]
     K = scene.K.double()
     fx, fy = K[0, 0], K[1, 1]
     cx, cy = K[0, 2], K[1, 2]
@@ -303,7 +311,15 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float) -> tuple[torch.Tenso
     jf2 = (fx * fx + fy * fy) / z**2 + ((fx * tx) ** 2 + (fy * ty) ** 2) / z**4
     smax2 = scene.scales.double().abs().max(-1).values ** 2
     cond = torch.maximum(lmax, jf2 * smax2) / torch.clamp_min(lmin, 1e-300)
-    bad_g = (proj["visible"] | proj["visible_ambiguous"]) & proj["candidate"] & ~(cond <= cond_max)
+    mag = m.abs() @ V[:3, :3].abs().T + V[:3, 3].abs()  # [N, 3]: the sums float32 rounds, per camera axis
+    dz_rel = 1e-6 * mag[:, 2] / z.abs()
+    dmu = (max(fx, fy) / z.abs()) * 1e-6 * (mag[:, :2].max(-1).values + (t[:, :2] / z[:, None]).abs().max(-1).values
+                                            * mag[:, 2])  # fmt: skip
+    dmu = dmu + 1e-6 * proj["raw"]["means2d"].detach().abs().max(-1).values
+    cond_bad = ~(cond <= cond_max)
+    delta = torch.clamp(torch.where(cond_bad, 3e-6 * cond, torch.zeros_like(cond)) + 2.0 * dz_rel, max=1.0)
+    limited = cond_bad | ~(dmu <= pos_max)
+    bad_g = (proj["visible"] | proj["visible_ambiguous"]) & proj["candidate"] & limited
     pix = torch.zeros(H, W, dtype=torch.bool)
     if bool(bad_g.any()):
         ia = torch.nonzero(bad_g, as_tuple=False)[:, 0]
@@ -315,14 +331,22 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float) -> tuple[torch.Tenso
         con = proj["raw"]["conics"].detach()[ia]
         dx = m2[None, :, 0] - px[:, None]
         dy = m2[None, :, 1] - py[:, None]
-        sig = 0.5 * (con[None, :, 0] * dx * dx + con[None, :, 2] * dy * dy) + con[None, :, 1] * dx * dy
+        a_, b_, c_ = con[None, :, 0], con[None, :, 1], con[None, :, 2]
+        sig = 0.5 * (a_ * dx * dx + c_ * dy * dy) + b_ * dx * dy
+        grad = torch.sqrt((a_ * dx + b_ * dy) ** 2 + (b_ * dx + c_ * dy) ** 2)
+        dsig = delta[ia][None, :] * sig.abs() + grad * dmu[ia][None, :]
         oe = proj["raw"]["opacities_eff"].detach()[ia][None, :]
-        delta = torch.clamp(3e-6 * cond[ia], max=1.0)[None, :]
         thr = (1 - ref.BANDS["alpha_rel"]) / 255.0
-        may_reach = oe * torch.exp(-sig * (1.0 - delta)) >= thr
+        may_reach = oe * torch.exp(-(sig - dsig)) >= thr
         a_raw = oe * torch.exp(-sig)
-        moves = (a_raw < 1.0 / 255.0) | (a_raw * sig.abs() * delta > 2e-6)
-        pix = (may_reach & moves).any(1).reshape(H, W)
+        moves = (a_raw < 1.0 / 255.0) | (a_raw * dsig > 2e-6)
+        hit = may_reach & moves
+        pix = hit.any(1).reshape(H, W)
+        # rows left out of gradient comparisons: ill-conditioned conics, and position-limited Gaussians that
+        # flag a pixel (a Gaussian whose position error cannot show on any pixel keeps its gradient compared)
+        rows = bad_g.clone()
+        rows[ia] = cond_bad[ia] | hit.any(0)
+        bad_g = rows
     return pix, bad_g
 
 
@@ -473,8 +497,10 @@ def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=
                      normal_min=None, cube_mask=True) -> Comparison:  # fmt: skip
     """warpgs.torch.render_deferred (float32) vs the float64 reference chain, with random cotangents on the final
     image zeroed on ambiguous pixels (rasterizer bands, the reference's cube-map line/edge bands, ill-conditioned
-    covariances, plus ``mask`` and, with ``normal_min``, pixels whose splatted normal is shorter than it: there
-    the float32 normal's absolute error ~1e-7 makes N/|N| meaningless to compare). ``cube_mask=False`` drops the
+    covariances, plus ``mask``; with ``normal_min``, the cotangent is also zeroed where the splatted normal is
+    shorter than it: there the float32 normal's absolute error ~1e-7 makes dL/dN ~ 1/|N| meaningless to compare).
+    The forward image and reflection are compared on every unambiguous pixel with their tolerance widened by
+    twice the float64 stage's own response to the float32 maps' error (|stage(maps32) - stage(maps64)|). ``cube_mask=False`` drops the
     reference's cube-map band (for constructions whose reflected rays sit *exactly* on edges in float32 and a
     hair inside the same face in float64, where both pick the same face and cell by construction)."""
     import warpgs.torch as wgt
@@ -491,15 +517,16 @@ def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=
         amb = amb | pix
     else:
         bad_g = torch.zeros(sc.n, dtype=torch.bool)
-    if normal_min is not None:
-        short = rout["normal"].detach().norm(dim=-1) < normal_min
-        reasons["short_normal"] = short
-        amb = amb | short
     if mask is not None:
         reasons["extra_mask"] = mask
         amb = amb | mask
+    cot_mask = amb
+    if normal_min is not None:  # backward only: the forward tolerance already absorbs the maps' error
+        short = rout["normal"].detach().norm(dim=-1) < normal_min
+        reasons["short_normal"] = short
+        cot_mask = amb | short
     gen = torch.Generator().manual_seed(seed)
-    Wt = torch.randn(image.shape, generator=gen, dtype=f64) * (~amb)[..., None]
+    Wt = torch.randn(image.shape, generator=gen, dtype=f64) * (~cot_mask)[..., None]
     (image * Wt).sum().backward()
     dev = torch.device(device)
     ins = {k: v.detach().to(f32).to(dev).requires_grad_(True) for k, v in lv.items()}
@@ -512,22 +539,42 @@ def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=
     gi = {k: (torch.zeros_like(v) if v.grad is None else v.grad).detach().cpu().to(f64) for k, v in ins.items()}
     gr = {k: v.grad.detach().clone() for k, v in lv.items()}
     r = dict(image=image.detach(), reflection=aux["refl_color"].detach(), color=rout["color"].detach(),
-             normal=rout["normal"].detach(), alpha=rout["alpha"].detach(), ambiguous=amb, ambiguous_reasons=reasons,
+             normal=rout["normal"].detach(), alpha=rout["alpha"].detach(), ambiguous=amb, cotangent_mask=cot_mask,
+             ambiguous_reasons=reasons,
              raster=rout, ill_conditioned_gaussians=bad_g)  # fmt: skip
+    # the deferred stage in float64 on the implementation's own (float32) maps: its distance to the full float64
+    # chain is the exact stage's response to the maps' float32 error (which the map metrics bound); the final
+    # image and the reflection are allowed that, twice, on top of the stage's own float32 tolerance
+    import reference_envmap as ref_env
+
+    with torch.no_grad():
+        o64 = {k: out[k].detach().cpu().to(f64) for k in ("color", "normal", "strength", "alpha")}
+        st_img, st_aux = ref_env.deferred_ref(o64["color"], o64["normal"], o64["strength"], o64["alpha"],
+                                              sc.viewmat.to(f64), sc.K.to(f64), case.tex.to(f64), case.activation,
+                                              return_aux=True)  # fmt: skip
+    r["image_stage"], r["reflection_stage"] = st_img, st_aux["refl_color"]
     c = Comparison(out, r, gi, gr)
     ok = ~amb
-    for k, (atol, rtol) in (("image", (2e-5, 2e-5)), ("reflection", (2e-5, 2e-5)), ("normal", IMAGE_TOL["normal"]),
-                            ("color", IMAGE_TOL["color"]), ("alpha", IMAGE_TOL["alpha"])):  # fmt: skip
+    stage_ok = ok & ~st_aux["ambiguous"]
+    specs = [("image", "image", (2e-5, 2e-5), "image_stage", ok), ("reflection", "reflection", (2e-5, 2e-5),
+             "reflection_stage", ok), ("image_stage", "image", (2e-5, 2e-5), None, stage_ok),
+             ("reflection_stage", "reflection", (2e-5, 2e-5), None, stage_ok),
+             ("normal", "normal", IMAGE_TOL["normal"], None, ok), ("color", "color", IMAGE_TOL["color"], None, ok),
+             ("alpha", "alpha", IMAGE_TOL["alpha"], None, ok)]  # fmt: skip
+    for name, k, (atol, rtol), prop, mk in specs:
         a = out[k].detach().cpu().to(f64)
-        e = r[k].to(f64)
-        m = ok if a.dim() == 2 else ok[..., None].expand_as(a)
+        e = r[name if name.endswith("_stage") else k].to(f64)
+        lim = atol + rtol * e.abs()
+        if prop is not None:
+            lim = lim + 2.0 * (r[prop] - e).abs()
+        m = mk if a.dim() == 2 else mk[..., None].expand_as(a)
         nf = _nonfinite(out[k])
         if bool(m.any()):
             err = (a - e).abs()[m]
-            c.metrics[k] = dict(abs=err.max().item(), rel=err.max().item() / max(e.abs()[m].max().item(), 1e-30),
-                                ratio=(err / (atol + rtol * e.abs()[m])).max().item(), nonfinite=nf)  # fmt: skip
+            c.metrics[name] = dict(abs=err.max().item(), rel=err.max().item() / max(e.abs()[m].max().item(), 1e-30),
+                                   ratio=(err / lim[m]).max().item(), nonfinite=nf)  # fmt: skip
         else:
-            c.metrics[k] = dict(abs=0.0, rel=0.0, ratio=0.0, nonfinite=nf)
+            c.metrics[name] = dict(abs=0.0, rel=0.0, ratio=0.0, nonfinite=nf)
     names = dict(sh="colors_or_sh", refl="extra", envmap_raw="background")  # tolerance classes of the same kind
     rows = ~bad_g
     for k in DEFERRED_INPUTS:

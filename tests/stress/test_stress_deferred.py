@@ -105,43 +105,55 @@ def test_mirror_texel_lines_masked():
 
 
 # --------------------------------------------------------------------------- normals of length ~0
-def _cancel_case(theta=0.0, L=8, seed=0):
-    """Pairs of Gaussians with the same mean and covariance whose shortest axes are +-x (theta = 0:
-    perpendicular to the ray, so the camera-facing flip leaves them alone) or (+-cos t, 0, -sin t) (grazing):
-    the splatted normal N = w_A n_A + w_B n_B cancels. Pair 1 at the pixel centre (10.5, 7.5) with o = (1/4, 1/3):
-    w_A = w_B = 1/4 there, N = 0 exactly; pair 2 with o = (0.3, 0.4) cancels on a ring (exp(-sigma) = 5/6);
-    pair 3 grazing. Ordinary Gaussians further back."""
+CANCEL_VARIANTS = {  # opacities of the pair, tilt theta of the normals out of the image plane
+    "exact": ((0.25, 1.0 / 3.0), 0.0),
+    "ring": ((0.3, 0.4), 0.0),
+    "grazing": ((0.25, 1.0 / 3.0), 1e-3),
+}
+
+
+def _cancel_case(variant, L=8, seed=0):
+    """A pair of Gaussians with the same mean (on the optical axis, projecting onto the centre (10.5, 7.5) of
+    pixel (7, 10)) and the same covariance whose shortest axes are +-x (theta = 0: perpendicular to the ray, so the
+    camera-facing flip leaves both alone, exactly) or (+-cos theta, 0, -sin theta) (grazing): the splatted normal
+    N = w_A n_A + w_B n_B cancels. "exact": o = (1/4, 1/3), w_A = w_B = 1/4 at the centre, N = 0 exactly; "ring":
+    o = (0.3, 0.4), N_x = 0 on the ring exp(-sigma) = 5/6; "grazing": N = (0, 0, -sin theta / 2) at the centre.
+    Uncovered pixels (alpha = 0) pass the background through."""
+    (oa, ob), theta = CANCEL_VARIANTS[variant]
     cam = axis_camera(21, 15, fx=20.0, fy=20.0, cx=10.5, cy=7.5)
-    t = torch.tensor([[0.0, 0.0, 3.0], [-0.9, 0.3, 3.0], [0.9, -0.2, 3.0]], dtype=f64).repeat_interleave(2, 0)
+    t = torch.tensor([[0.0, 0.0, 3.0], [0.0, 0.0, 3.0]], dtype=f64)
 
     def q_y(phi):  # rotation about y by phi: first column (cos phi, 0, -sin phi)
         return [math.cos(phi / 2), 0.0, math.sin(phi / 2), 0.0]
 
-    th = theta if theta else 1e-3
-    quats = torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 1.0], [1.0, 0, 0, 0], [0, 0, 0, 1.0], q_y(th),
-                          q_y(math.pi - th)])  # fmt: skip
-    sc = torch.tensor([[0.3, 0.5, 0.5]]).expand(6, 3)
-    op = torch.tensor([0.25, 1.0 / 3.0, 0.3, 0.4, 0.25, 1.0 / 3.0])
+    if theta:
+        quats = torch.tensor([q_y(theta), q_y(math.pi - theta)])
+    else:
+        quats = torch.tensor([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])  # R = I and diag(-1, -1, 1)
+    sc = torch.tensor([[0.3, 0.5, 0.5]]).expand(2, 3)
     gen = torch.Generator().manual_seed(seed)
-    col = torch.rand(6, 3, generator=gen, dtype=f64)
-    s = build_scene(cam, t, quats, sc, op, col, background=torch.tensor([0.2, 0.3, 0.1]), normals="shortest_axis")
-    base = background_scene(cam, 30, seed=3, depth=(6.0, 9.0), opacity=(0.1, 0.5), n_extra=0)
-    base.background = s.background
-    both = concat(s, means=base.means, quats=base.quats, scales=base.scales, opacities=base.opacities,
-                  colors_or_sh=base.colors_or_sh)  # fmt: skip
-    both.colors_or_sh = to_sh(both.colors_or_sh, 1, seed=seed, ac=0.05)
-    both.sh_degree = 1
-    refl = torch.cat([torch.tensor([0.9, 0.8, 0.85, 0.9, 0.7, 0.95]), 0.05 + 0.3 * torch.rand(30, generator=gen)])
-    return DeferredCase(both, refl.float(), random_tex(L, seed=seed), "sigmoid")
+    col = torch.rand(2, 3, generator=gen, dtype=f64)
+    s = build_scene(cam, t, quats, sc, torch.tensor([oa, ob]), col, background=torch.tensor([0.2, 0.3, 0.1]),
+                    normals="shortest_axis")  # fmt: skip
+    s.colors_or_sh = to_sh(s.colors_or_sh, 1, seed=seed, ac=0.05)
+    s.sh_degree = 1
+    return DeferredCase(s, torch.tensor([0.9, 0.8]), random_tex(L, seed=seed), "sigmoid")
 
 
-def test_cancelling_normals_full_chain():
-    case = _cancel_case()
-    c = deferred_compare(case, bands=EXACT, normal_min=0.1)
-    _check(c, "cancelling normals", min_compared=0.6)
+@pytest.mark.parametrize("variant", list(CANCEL_VARIANTS))
+def test_cancelling_normals_full_chain(variant):
+    """Full chain. Forward: every pixel, with the image / reflection tolerance widened by the float64 stage's
+    own response to the float32 maps' error (stress_common.deferred_compare). Backward: the cotangent is zeroed
+    where |N| < 0.02 (the whole pair for "exact", whose |N| <= 1/48): there the float32 normal's ~1e-7 absolute
+    error makes dL/dN ~ 1/|N| meaningless to compare with float64 (the stage test below covers those pixels)."""
+    case = _cancel_case(variant)
+    c = deferred_compare(case, bands=EXACT, normal_min=0.02)
+    _check(c, f"cancelling normals ({variant})", min_compared=0.99)
     n = c.out["normal"].detach().norm(dim=-1)
-    assert float(n[7, 10]) == 0.0, f"the centre pixel's normal should cancel exactly, |N| = {float(n[7, 10]):.3g}"
-    assert int((n < 1e-3).sum()) >= 3
+    if variant == "exact":
+        assert float(n[7, 10]) == 0.0, f"the centre pixel's normal should cancel exactly, |N| = {float(n[7, 10]):.3g}"
+    elif variant == "grazing":
+        assert 0.0 < float(n[7, 10]) < 1e-3
 
 
 def _stage(color, normal, strength, alpha, tex, cam, act="sigmoid", seed=5):
@@ -180,13 +192,14 @@ def _close(name, got, exp, atol, rtol=0.0, mask=None):
                            f"{np.abs(got - exp)[bad].max():.3g}")  # fmt: skip
 
 
-def test_short_normals_deferred_stage_on_float32_maps():
+@pytest.mark.parametrize("variant", list(CANCEL_VARIANTS))
+def test_short_normals_deferred_stage_on_float32_maps(variant):
     """The cancelling-normal maps the rasterizer produced (|N| from 0 to ~1e-8 and up), fed to the deferred stage
     alone against the float64 stage on the same float32 values: the short-normal pixels are compared too (the
     dL/dN there is ~1/|N| large and finite; N == 0 gives r = d and, by the safe normalisation, dL/dN = v_n / 1e-6)."""
     import warpgs.torch as wgt
 
-    case = _cancel_case()
+    case = _cancel_case(variant)
     sc = case.scene
     with torch_single_thread():
         out = wgt.render_deferred(sc.means, sc.quats, sc.scales, sc.opacities, sc.colors_or_sh, case.refl,
@@ -195,7 +208,8 @@ def test_short_normals_deferred_stage_on_float32_maps():
     cam = axis_camera(21, 15, fx=20.0, fy=20.0, cx=10.5, cy=7.5)
     N = out["normal"].detach()
     nn = N.norm(dim=-1)
-    assert float(nn.min()) == 0.0 and int((nn < 1e-3).sum()) >= 3
+    cov = out["alpha"].detach() > 0
+    assert float(nn[cov].min()) < 2e-3, f"no short normal on a covered pixel: min |N| {float(nn[cov].min()):.3g}"
     got, exp, gg, ge, amb = _stage(out["color"].detach(), N, out["strength"].detach(), out["alpha"].detach(),
                                    case.tex, cam)  # fmt: skip
     assert amb.double().mean() < 0.05
@@ -207,8 +221,14 @@ def test_short_normals_deferred_stage_on_float32_maps():
     nrm = np.linalg.norm(eN, axis=-1, keepdims=True)
     atol = 1e-4 * (nrm + np.median(nrm)) + 1e-30
     _close("dL/dN", vN, eN, atol, 1e-4, mask=~amb.numpy())
-    short = (nn.numpy() < 1e-3) & ~amb.numpy()
-    assert np.median(np.linalg.norm(eN[short], axis=-1)) > 1e2, "short normals should carry large gradients"
+    short = (nn.numpy() < 2e-3) & (nn.numpy() > 0) & cov.numpy() & ~amb.numpy()
+    zero = (nn.numpy() == 0) & cov.numpy()
+    if variant == "exact":
+        assert zero[7, 10]
+    else:
+        assert short.any()  # compared above, like every pixel off the cube band
+    # N == 0: r = d, and reflect's derivative in n vanishes at n = 0 (r is quadratic in n): exactly zero
+    assert np.all(vN[zero] == 0.0) and np.all(eN[zero] == 0.0)
     E = ref_env.deferred_ref(out["color"].detach().to(f64), N.to(f64), out["strength"].detach().to(f64),
                              out["alpha"].detach().to(f64), cam.viewmat.to(f64), cam.K.to(f64), case.tex.to(f64),
                              return_aux=True)[1]["refl_color"]  # fmt: skip
@@ -227,10 +247,10 @@ def _adversarial_deferred_case(seed=0, L=8):
     base = background_scene(cam, 40, seed=4)
     gen = torch.Generator().manual_seed(seed)
 
-    def place(n, s):
+    def place(n, s):  # distinct depths across parts (no depth ties)
         g = torch.Generator().manual_seed(s)
         return pixel_to_cam(cam, torch.rand(n, generator=g, dtype=f64) * 26, torch.rand(n, generator=g, dtype=f64)
-                            * 19, 2.0 + 4.0 * (torch.arange(n, dtype=f64) + 0.5) / n)  # fmt: skip
+                            * 19, 2.0 + 4.0 * (torch.arange(n, dtype=f64) + 0.5) / n + 0.037 * s)  # fmt: skip
 
     parts = [adversarial(cam, place(3, 1), torch.tensor([1e-7, 2e-7, 1.5e-7]), opacities=0.9),
              adversarial(cam, place(2, 2), torch.tensor([1e4, 0.8e4, 0.6e4]), opacities=0.02),
@@ -258,7 +278,7 @@ def _adversarial_deferred_case(seed=0, L=8):
 
 
 def test_adversarial_gaussians_torch_render_deferred():
-    c = deferred_compare(_adversarial_deferred_case(), normal_min=0.1)
+    c = deferred_compare(_adversarial_deferred_case(), normal_min=0.02)
     _check(c, "adversarial deferred", min_compared=0.5)
 
 
