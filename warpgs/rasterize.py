@@ -165,12 +165,15 @@ class Rasterization:
         if num_e > 0:
             sums.append(v_means2d_color)
         per_thread = {0: sums}
+        no_stat = wp.zeros(1, dtype=wp.vec2, device=dev)
 
         def outputs_for(t):
             if t not in per_thread:
                 per_thread[t] = [wp.zeros_like(a) for a in sums]
             bufs = per_thread[t]
-            color_stat = bufs[6] if num_e > 0 else bufs[0]
+            # with no extra channels the kernel never writes the colour-only statistic (it equals v_means2d):
+            # a 1-element stand-in keeps the two arguments from aliasing (Warp's deterministic mode refuses that)
+            color_stat = bufs[6] if num_e > 0 else no_stat
             return [*bwd_tail, *bufs[:6], color_stat, v_bg_image]  # tail inputs follow tid_offset
 
         for t in range(1 if dev.is_cuda else min(cpu_threads(), s.tiles_x * s.tiles_y)):

@@ -24,10 +24,12 @@ Properties and tolerances (float32 kernels; float64 references on the same float
   (``stress_common.ill_conditioned``'s measure). Beyond, float32 can and does produce visible Gaussians with
   a c - b^2 <= 0 (see benchmarks/stress_sweep.py): no NaN (sigma < 0 is skipped) but not an ellipse.
 * loss (``warpgs.losses.image_loss``), images in [0, 1] of 1x1..23x29 (random, constant, binary, a hair apart):
-  L >= 0, L1 in [0, 1], SSIM in [-1, 1] (1e-6), L == (1 - lam) L1 + lam (1 - SSIM) (1e-6), L1 == 0 and SSIM == 1
+  L >= 0 and SSIM in [-1, 1] up to 2e-5 (float32 E[x^2] - mu^2 cancellation on flat images; the loss tests'
+  bound), L1 in [0, 1], L == (1 - lam) L1 + lam (1 - SSIM) (1e-6), L1 == 0 and SSIM == 1
   (1e-6) and the gradient zero up to the noise floor 1e-6 lam / (3 H W C2) for identical images, gradient finite,
-  values within 2e-5 and gradient within 4e-4 max|ref| + that floor of ``reference_loss`` (the loss tests'
-  low-variance bounds; the floor matters for images a hair apart, whose true gradient is ~0).
+  L1 within 1e-6, SSIM within 1e-4 (the per-pixel cancellation bound; measured 2.0e-5 in 300 examples, on
+  images 0.5 + 1e-4 U(0, 1)) and gradient within 4e-4 max|ref| + that floor of ``reference_loss`` (the loss
+  tests' low-variance bounds; the floor matters for images a hair apart, whose true gradient is ~0).
 """
 
 from __future__ import annotations
@@ -175,9 +177,11 @@ def test_cube_lookup_continuity(d, L, seed, log_rel, u, act):
 
 
 @SETTINGS
-@given(d=directions(), L=st.integers(1, 9), seed=st.integers(0, 2**16), log_s=st.floats(-30, 30, **finite),
+@given(d=directions(), L=st.integers(1, 9), seed=st.integers(0, 2**16), log_s=st.floats(-28, 30, **finite),
        act=st.sampled_from(list(kenv.ACTIVATIONS)))
 def test_cube_lookup_scale_invariance_finiteness_and_reference(d, L, seed, log_s, act):
+    """|s d| >= 1e-28 (below, the kernel's 1e-30 clamp of the major component distorts the lookup: see
+    test_cube_lookup_tiny_direction_magnitude)."""
     raw = _tex(L, seed, -2.0, 2.0)
     d64 = d.astype(np.float64)
     n = np.linalg.norm(d64)
@@ -199,6 +203,22 @@ def test_cube_lookup_scale_invariance_finiteness_and_reference(d, L, seed, log_s
     err = np.abs(val[:2] - val_ref.numpy())
     lim = 1e-5 + 1e-5 * np.abs(val_ref.numpy())
     assert np.all((err <= lim)[ok]), f"lookup vs reference: |diff| {err.max():.3g}"
+
+
+# Kernel bug (kernels/envmap.py cube_lookup and cube_lookup_adjoint, `ma = wp.max(wp.abs(d[face // 2]), 1.0e-30)`):
+# the guard against a zero direction also clamps *nonzero* major components below 1e-30, so a direction shorter
+# than ~1e-30 is looked up at (sc / 1e-30, tc / 1e-30) instead of (sc / ma, tc / ma): not scale invariant
+# although the docstring says directions "need not be unit". Found by hypothesis: d = (0, -1, -1) / sqrt(2) *
+# 1.33e-30, L = 1, sigmoid, texels U(-2, 2) seed 0: (0.5764, 0.7946, 0.2743) vs (0.5551, 0.7954, 0.2867) for the
+# unit direction. Harmless in the renderer (reflected rays are unit vectors), wrong for the batch lookup tool.
+# Fix: clamp only the exact zero (e.g. ma = |d[m]|, and the face centre when ma == 0).
+@pytest.mark.xfail(strict=True, reason="kernel bug: 1e-30 clamp of |d[major]| in envmap.py cube_lookup (see comment)")
+def test_cube_lookup_tiny_direction_magnitude():
+    raw = _tex(1, 0, -2.0, 2.0)
+    u = np.array([0.0, -1.0, -1.0]) / math.sqrt(2.0)
+    d = np.stack([u, u * 1.33e-30]).astype(np.float32)
+    v = _lookup(raw, d, "sigmoid")
+    assert np.abs(v[1] - v[0]).max() <= 1e-5, v
 
 
 def test_cube_lookup_zero_direction():
@@ -371,7 +391,9 @@ def _loss_properties(x, y, lam):
     g = g.numpy().astype(np.float64)
     L, l1, ssim = vals["loss"], vals["l1"], vals["ssim"]
     assert all(math.isfinite(v) for v in (L, l1, ssim)) and np.isfinite(g).all()
-    assert L >= -1e-7 and 0.0 <= l1 <= 1.0 and -1.0 - 1e-6 <= ssim <= 1.0 + 1e-6, vals
+    # SSIM's float32 E[x^2] - mu^2 cancellation (relative to C2) costs ~1e-5 on flat images: the range
+    # allows the loss tests' 2e-5 (e.g. a constant 0.375 image against itself +- 1e-6 gives SSIM 1 + 1.2e-6)
+    assert L >= -2e-5 * lam and 0.0 <= l1 <= 1.0 and -1.0 - 2e-5 <= ssim <= 1.0 + 2e-5, vals
     assert abs(L - ((1 - lam) * l1 + lam * (1 - ssim))) <= 1e-6
     # float32 noise floor of the SSIM adjoint: its terms are O(lam / (N C2)) and cancel to the O(1) result
     noise = 1e-6 * lam / (x.size * ref_loss.C2)
@@ -379,7 +401,9 @@ def _loss_properties(x, y, lam):
         assert l1 == 0.0 and abs(ssim - 1.0) <= 1e-6 and abs(L) <= 1e-6, vals
         assert np.abs(g).max() <= noise, np.abs(g).max()  # the SSIM maximum: zero up to rounding
     (Lr, l1r, sr), gr = ref_loss.loss_and_grad(torch.from_numpy(x), torch.from_numpy(y), lam)
-    for got, exp in ((L, Lr), (l1, l1r), (ssim, sr)):
-        assert abs(got - exp) <= 2e-5, (vals, (Lr, l1r, sr))
+    # SSIM: the per-pixel float32 error of E[x^2] - mu^2 is ~ulp(x^2) / C2 ~ 1e-4 of S for images near 0.5
+    # with a tiny variance (measured 2.0e-5 on the mean in 300 examples; the loss tests allow 2e-5 on theirs)
+    for got, exp, bound in ((L, Lr, 1e-4 * lam + 1e-6), (l1, l1r, 1e-6), (ssim, sr, 1e-4)):
+        assert abs(got - exp) <= bound, (vals, (Lr, l1r, sr))
     gr = gr.numpy()
     assert np.abs(g - gr).max() <= 4e-4 * np.abs(gr).max() + noise + 1e-12, np.abs(g - gr).max()
