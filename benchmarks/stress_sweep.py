@@ -321,6 +321,44 @@ def print_table(title, records, quantities, key):
         print(f"{r['group'] + ' ' + r['name']:<{w}} {vals} {100 * r['compared']:5.1f} {nf:6d}")
 
 
+def known_bug(group, name):
+    """Configurations that exercise the kernel bugs tests/stress documents (xfail there)."""
+    if group == "qnorm":
+        q = float(name.split("=")[1].split()[0])
+        return q == 0.0 or q <= 1e-21 or q >= 1e20
+    return name.startswith("radius > 1e9")
+
+
+def group_table(records, quantities, title):
+    """One row per group (known-bug configurations in their own rows): max over its configurations."""
+    groups = {}
+    for r in records:
+        if "metrics" not in r:
+            continue
+        key = r["group"] + (" (known bug)" if known_bug(r["group"], r["name"].split(" #")[0]) else "")
+        if r["group"] == "near":
+            key = f"near {r['name'].split()[0]}" + key[4:]
+        groups.setdefault(key, []).append(r)
+    cols = [SHORT.get(q, q) for q in quantities]
+    print(f"\n{title}")
+    head = f"{'group':<22} {'n':>4} {'stat':>5} " + " ".join(f"{c:>8}" for c in cols) + f" {'cmp%':>5} {'nonfin':>6}"
+    print(head)
+    print("-" * len(head))
+    out = {}
+    for key, rs in groups.items():
+        agg = {}
+        for stat in ("abs", "rel", "ratio"):
+            vals = [max((r["metrics"][q][stat] for r in rs if q in r["metrics"]), default=None) for q in quantities]
+            nf = sum(int(m["nonfinite"]) for r in rs for m in r["metrics"].values())
+            cmp_ = min(r["compared"] for r in rs)
+            print(f"{key if stat == 'abs' else '':<22} {len(rs) if stat == 'abs' else '':>4} {stat:>5} "
+                  + " ".join(f"{_fmt(v):>8}" for v in vals) + (f" {100 * cmp_:5.1f} {nf:6d}" if stat == "abs" else ""))
+            agg[stat] = dict(zip(quantities, vals))
+        agg.update(configs=len(rs), nonfinite=nf, min_compared=cmp_)
+        out[key] = agg
+    return out
+
+
 def summarize(records, quantities):
     out = {}
     for q in quantities:
@@ -393,10 +431,12 @@ def main(argv=None):
                   f"{_fmt(r.get('color_masked_f32ref')):>9}")
     print_table("deferred: max |impl - ref64|", deferred, DEFERRED_Q, "abs")
     print_table("deferred: tolerance ratio", deferred, DEFERRED_Q, "ratio")
-    s_r = summarize(raster, RASTER_Q)
+    g_r = group_table(raster, RASTER_Q, "rasterizer, per group: max over its configurations (min compared %)")
+    g_d = group_table(deferred, DEFERRED_Q, "deferred, per group")
+    s_r = summarize([r for r in raster if not known_bug(r["group"], r["name"].split(" #")[0])], RASTER_Q)
     s_d = summarize(deferred, DEFERRED_Q)
-    print("\nsummary over all configurations (ratio > 1 only in the known-bug rows: qnorm <= 1e-21 or >= 1e20, "
-          "radius > 1e9 px)")
+    print("\nsummary over all configurations except the known-bug ones (|q| == 0, <= 1e-21 or >= 1e20; radius > 1e9 "
+          "px)")
     print(f"{'quantity':<22} {'max abs':>9} {'max rel':>9} {'max ratio':>9} {'nonfinite':>9}  worst")
     for title, summ in (("raster", s_r), ("deferred", s_d)):
         for q, m in summ.items():
@@ -418,7 +458,8 @@ def main(argv=None):
         masks="reference ambiguity bands + stress_common.ill_conditioned (cond_eff > 1e3 or mean2d error "
               "estimate > 1e-3 px) + stress_common.culled_side_plane_pixels; deferred: + the cube-map band "
               "(except the odd-L mirrors) and, for the cotangent only, |N| < 0.02",
-        raster=raster, deferred=deferred, summary=dict(raster=s_r, deferred=s_d), conic_census=census,
+        raster=raster, deferred=deferred, groups=dict(raster=g_r, deferred=g_d),
+        summary=dict(raster_without_known_bugs=s_r, deferred=s_d), conic_census=census,
     )  # fmt: skip
     os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
     tmp = a.json + ".tmp"

@@ -1,0 +1,84 @@
+"""CPU scaling of the blend forward and backward over threads (Warp runs one CPU launch on one core; warpgs
+splits the tiles over ``WARPGS_CPU_THREADS`` threads). Times the blend kernels alone, on the scene of
+bench_raster.py, for 1..N threads; prints a table and writes JSON.
+
+    python benchmarks/bench_cpu_threads.py --size 256 --gaussians 20000 --threads 1,2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--gaussians", type=int, default=20000)
+    ap.add_argument("--threads", default="1,2")
+    ap.add_argument("--iters", type=int, default=5)
+    ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_cpu_threads.json"))
+    args = ap.parse_args(argv)
+
+    import numpy as np
+    import warp as wp
+
+    import warpgs
+    from warpgs.kernels import blend as _blend
+    import importlib
+
+    R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
+
+    rng = np.random.default_rng(0)
+    n, W = args.gaussians, args.size
+    means = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+    scales = np.exp(rng.uniform(-5, -3.5, (n, 3))).astype(np.float32)
+    quats = rng.normal(size=(n, 4)).astype(np.float32)
+    opac = (1 / (1 + np.exp(-rng.normal(size=n)))).astype(np.float32)
+    sh = (rng.normal(size=(n, 16, 3)) * 0.5).astype(np.float32)
+    viewmat = np.eye(4, dtype=np.float32)
+    viewmat[2, 3] = 3.5
+    f = (W / 2) / np.tan(0.345)
+    K = np.array([[f, 0, W / 2], [0, f, W / 2], [0, 0, 1]], np.float32)
+    a = lambda x, t: wp.array(x, dtype=t)  # noqa: E731
+    r = warpgs.rasterize(a(means, wp.vec3), a(quats, wp.vec4), a(scales, wp.vec3), a(opac, float),
+                         a(sh, wp.vec3), viewmat, K, W, W, sh_degree=3)  # fmt: skip
+    v_color = a(rng.uniform(size=(W, W, 3)).astype(np.float32), wp.vec3)
+    rows = []
+    base = None
+    for t in [int(x) for x in args.threads.split(",")]:
+        os.environ["WARPGS_CPU_THREADS"] = str(t)
+        fwd, _ = _blend.blend_kernels(0)
+        ins = [r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
+               r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, W, 16, r.settings.tiles_x]
+        outs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]
+        R._launch_tiles(fwd, r.settings, r.device, lambda k: ins, lambda k: outs)  # warm
+        t0 = time.perf_counter()
+        for _ in range(args.iters):
+            R._launch_tiles(fwd, r.settings, r.device, lambda k: ins, lambda k: outs)
+        t_fwd = (time.perf_counter() - t0) / args.iters * 1e3
+        r.backward(v_color=v_color)  # warm
+        t0 = time.perf_counter()
+        for _ in range(args.iters):
+            r.backward(v_color=v_color)
+        t_bwd = (time.perf_counter() - t0) / args.iters * 1e3
+        if base is None:
+            base = (t_fwd, t_bwd)
+        rows.append(dict(threads=t, blend_fwd_ms=t_fwd, backward_ms=t_bwd, speedup_fwd=base[0] / t_fwd,
+                         speedup_bwd=base[1] / t_bwd))  # fmt: skip
+        print(f"threads {t}: blend forward {t_fwd:8.1f} ms (x{base[0] / t_fwd:.2f})   backward (blend + SH + "
+              f"projection) {t_bwd:8.1f} ms (x{base[1] / t_bwd:.2f})", flush=True)  # fmt: skip
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    with open(args.json + ".tmp", "w") as fh:
+        json.dump(dict(rows=rows, args=vars(args), cores=os.cpu_count()), fh, indent=2)
+    os.replace(args.json + ".tmp", args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
