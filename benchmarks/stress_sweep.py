@@ -234,7 +234,8 @@ def run_raster(scene, kw, device, with_f32):
                visible_ref=int(c.ref["proj"]["visible"].sum()),
                reasons={k: int(v.sum()) for k, v in c.ref["ambiguous_reasons"].items() if int(v.sum())})  # fmt: skip
     # colour error on the pixels the float32-conditioning mask removes: implementation vs float32 reference
-    removed = c.ref["ambiguous_reasons"].get("ill_conditioned", torch.zeros_like(c.ref["ambiguous"])) & ~_own_mask(c.ref)
+    ill = c.ref["ambiguous_reasons"].get("ill_conditioned", torch.zeros_like(c.ref["ambiguous"]))
+    removed = ill & ~_own_mask(c.ref)
     rec["masked_pixels"] = int(removed.sum())
     if bool(removed.any()):
         e = c.ref["color"].detach()
@@ -289,8 +290,8 @@ def conic_pd_census(n=20000, seed=0, device="cpu"):
         i = int(torch.nonzero(bad)[0])
         ex = dict(scales=scene.scales[i].tolist(), quat=scene.quats[i].tolist(), depth=float(z[i]),
                   conic=con[i].tolist(), cond=float(cond[i]))  # fmt: skip
-    return dict(n=n, visible=int(vis.sum()), non_pd=int(bad.sum()), nonfinite_conics=int((~torch.isfinite(con[vis])).sum()),
-                buckets=rows, example=ex)  # fmt: skip
+    return dict(n=n, visible=int(vis.sum()), non_pd=int(bad.sum()),
+                nonfinite_conics=int((~torch.isfinite(con[vis])).sum()), buckets=rows, example=ex)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- output

@@ -212,7 +212,10 @@ def _bilerp(t00: wp.vec3, t01: wp.vec3, t10: wp.vec3, t11: wp.vec3, f: wp.vec2):
 def cube_lookup(tex: wp.array3d(dtype=wp.vec3), table: wp.array3d(dtype=wp.vec3i), d: wp.vec3, L: int, act: int):
     """Activated, seamlessly bilinear-filtered value in direction d (need not be unit; zero gives face 0's centre)."""
     face = face_coords(d)
-    ma = wp.max(wp.abs(d[face // 2]), 1.0e-30)
+    ma = wp.abs(d[face // 2])
+    if not (ma > 0.0):  # zero (or NaN) direction: face 0's centre
+        d = wp.vec3(1.0, 0.0, 0.0)
+        ma = 1.0
     r00, r01, r10, r11, f = _footprint(table, d, face, ma, L)
     t00, t01, t10, t11 = _tap_values(tex, r00, r01, r10, r11)
     return activate(_bilerp(t00, t01, t10, t11, f), act)
@@ -240,7 +243,11 @@ def cube_lookup_adjoint(
     face = face_coords(d)
     m = face // 2
     ma_signed = d[m]
-    ma = wp.max(wp.abs(ma_signed), 1.0e-30)
+    ma = wp.abs(ma_signed)
+    zero = not (ma > 0.0)
+    if zero:  # as the forward: face 0's centre
+        d = wp.vec3(1.0, 0.0, 0.0)
+        ma = 1.0
     r00, r01, r10, r11, f = _footprint(table, d, face, ma, L)
     t00, t01, t10, t11 = _tap_values(tex, r00, r01, r10, r11)
     fx = f[0]
@@ -280,7 +287,7 @@ def cube_lookup_adjoint(
         _scatter(v_tex, r01, e01, g)
         _scatter(v_tex, r10, e10, g)
         _scatter(v_tex, r11, e11, g)
-    if not (ma > 1.0e-20):  # zero or NaN direction
+    if zero or not (ma > 1.0e-20):  # zero, NaN or so short that 1/|d| would overflow: no direction gradient
         return wp.vec3(0.0)
     # d raw / d(fx, fy) with the (possibly corner-averaged) tap values
     d_fx = (1.0 - fy) * (t01 - t00) + fy * (t11 - t10)

@@ -4,7 +4,9 @@ Conventions (see also ``docs/conventions.md``):
 
 * ``viewmat`` is world-to-camera in the OpenCV convention (x right, y down, z forward); intrinsics
   ``(fx, fy, cx, cy)``; pixel (row i, col j) has its centre at ``(j + 0.5, i + 0.5)``.
-* quaternions are ``wxyz`` and need not be unit: ``q_hat = q / |q|`` inside, gradient through the normalisation.
+* quaternions are ``wxyz`` and need not be unit: ``q_hat = q / |q|`` inside (length taken after scaling by
+  ``max |q_i|``, so any magnitude works), gradient through the normalisation; a zero quaternion is the identity
+  rotation with zero gradient.
 * scales and opacities enter activated (positive, (0, 1)).
 
 Forward math::
@@ -33,12 +35,26 @@ import warp as wp
 ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
 MAX_EXTEND = wp.constant(3.33)  # opacity-aware extent cap (StopThePop / gsplat)
 MIN_COMPENSATION = wp.constant(0.005)
+MAX_RADIUS = wp.constant(1.0e9)  # px; a larger radius covers any image the same way
+
+
+QUAT_MIN_SCALE = wp.constant(1.0e-35)  # max |q_i| below this counts as zero (1/|q| stays finite in float32)
+
+
+@wp.func
+def quat_unit(q: wp.vec4):
+    """q / |q|, computed after dividing by max |q_i| so the length neither underflows nor overflows in float32;
+    a zero (or NaN) quaternion gives the identity rotation (1, 0, 0, 0)."""
+    m = wp.max(wp.max(wp.abs(q[0]), wp.abs(q[1])), wp.max(wp.abs(q[2]), wp.abs(q[3])))
+    if not (m >= QUAT_MIN_SCALE and m < 1.0e38):
+        return wp.vec4(1.0, 0.0, 0.0, 0.0)
+    return wp.normalize(q / m)
 
 
 @wp.func
 def quat_to_rotmat(q: wp.vec4):
     """Rotation matrix of the *normalised* wxyz quaternion."""
-    qn = wp.normalize(q)
+    qn = quat_unit(q)
     w = qn[0]
     x = qn[1]
     y = qn[2]
@@ -52,9 +68,14 @@ def quat_to_rotmat(q: wp.vec4):
 
 @wp.func
 def quat_to_rotmat_vjp(q: wp.vec4, G: wp.mat33):
-    """Gradient w.r.t. the *unnormalised* quaternion q of <G, R(q/|q|)>."""
-    inv_norm = 1.0 / wp.length(q)
-    qn = q * inv_norm
+    """Gradient w.r.t. the *unnormalised* quaternion q of <G, R(q/|q|)>; zero for a zero quaternion (its
+    direction is undefined, and zero is the only gradient that does not pick one)."""
+    m = wp.max(wp.max(wp.abs(q[0]), wp.abs(q[1])), wp.max(wp.abs(q[2]), wp.abs(q[3])))
+    if not (m >= QUAT_MIN_SCALE and m < 1.0e38):
+        return wp.vec4(0.0)
+    qs = q / m
+    inv_norm_s = 1.0 / wp.length(qs)  # 1 / |q / m|, in [1/2, 1]
+    qn = qs * inv_norm_s
     w = qn[0]
     x = qn[1]
     y = qn[2]
@@ -73,7 +94,7 @@ def quat_to_rotmat_vjp(q: wp.vec4, G: wp.mat33):
         + x * G[2, 0] + y * G[2, 1]
     )  # fmt: skip
     vq = wp.vec4(vw, vx, vy, vz)
-    return (vq - wp.dot(vq, qn) * qn) * inv_norm
+    return (vq - wp.dot(vq, qn) * qn) * inv_norm_s / m  # 1/|q| = (1/|q/m|) / m
 
 
 @wp.func
@@ -184,8 +205,11 @@ def project_forward(
     m2 = wp.vec2(intr[0] * t[0] / z + intr[2], intr[1] * t[1] / z + intr[3])
     if m2[0] + rx <= 0.0 or m2[0] - rx >= float(width) or m2[1] + ry <= 0.0 or m2[1] - ry >= float(height):
         return
-    if not (rx < 1.0e9 and ry < 1.0e9):  # non-finite or absurd radii never reach the int conversion
+    if not (wp.isfinite(rx) and wp.isfinite(ry) and wp.isfinite(m2[0]) and wp.isfinite(m2[1])):
         return
+    # huge footprints (the camera inside a Gaussian) stay: clamp the radius to what int32 and the tile grid need
+    rx = wp.min(rx, MAX_RADIUS)
+    ry = wp.min(ry, MAX_RADIUS)
 
     inv_det = 1.0 / det
     ts = float(tile_size)

@@ -21,6 +21,15 @@ metrics the tests assert on and the sweep prints:
 * gradients: ``abs`` = max |g - g_ref|, ``rel`` = abs / max|g_ref|, ``ratio`` = max of
   |g - g_ref| / (GRAD_RTOL |g_ref| + GRAD_ATOL_FRAC[k] max|g_ref|);
 * ``nonfinite``: number of NaN/Inf in the implementation's output or gradient (anywhere, masks ignored).
+
+"Unambiguous" is the reference's own mask plus two extensions these inputs need (each documented at its
+function): ``ill_conditioned`` (footprints float32 cannot resolve: cond_eff(Sigma_2D) > 1e3, or a mean2d error
+estimate > 1e-3 px from world -> camera cancellation; their gradient rows are left out too) and
+``culled_side_plane_pixels`` (Gaussians within the plane band that the float64 reference culls but float32 may
+keep). ``deferred_compare`` does the same for ``warpgs.torch.render_deferred`` against the float64 chain
+reference -> reference_envmap.deferred_ref, and ``warp_pipeline`` for ``warpgs.render`` +
+``warpgs.losses.image_loss`` + ``Render.backward`` against reference -> reference_envmap -> reference_loss.
+No torch intra-op threads inside (``torch_single_thread``).
 """
 
 from __future__ import annotations
@@ -48,7 +57,6 @@ f64 = torch.float64
 f32 = torch.float32
 
 IMAGE_KEYS = ("color", "alpha", "depth", "extra", "normal")
-GRAD_KEYS = ("means", "quats", "scales", "opacities", "colors_or_sh", "extra", "background")
 IMAGE_TOL = {  # (atol, rtol), tests/tolerances.py
     "color": (tol.COLOR_ATOL, 0.0),
     "alpha": (tol.ALPHA_ATOL, 0.0),
@@ -120,29 +128,11 @@ def cam_to_world(cam: Cam, t: torch.Tensor) -> torch.Tensor:
     return ((t.double() - V[:3, 3]) @ V[:3, :3]).to(f32)
 
 
-def campos(cam: Cam) -> torch.Tensor:
-    return ref.camera_center(cam.viewmat.double())
-
-
 def random_quats(n, gen, norm=(0.5, 1.5)) -> torch.Tensor:
     q = torch.randn(n, 4, generator=gen, dtype=f64)
     q = q / q.norm(dim=-1, keepdim=True)
     lo, hi = norm
     return (q * (lo + (hi - lo) * torch.rand(n, 1, generator=gen, dtype=f64))).to(f32)
-
-
-def quat_from_rotmat(R: np.ndarray) -> np.ndarray:
-    """wxyz unit quaternion of a rotation matrix (float64)."""
-    R = np.asarray(R, np.float64)
-    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
-    x = math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0
-    y = math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0
-    z = math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0
-    x = math.copysign(x, R[2, 1] - R[1, 2])
-    y = math.copysign(y, R[0, 2] - R[2, 0])
-    z = math.copysign(z, R[1, 0] - R[0, 1])
-    q = np.array([w, x, y, z])
-    return q / np.linalg.norm(q)
 
 
 def build_scene(cam: Cam, t_cam, quats, scales, opacities, colors, *, extra=None, background=None, normals=None,
@@ -239,7 +229,7 @@ def image_metrics(out, r, keys):
         m = ok if a.dim() == 2 else ok[..., None].expand_as(a)
         nf = _nonfinite(out[k])
         if bool(m.any()):
-            err = (a - e).abs()[m]
+            err = torch.nan_to_num((a - e).abs()[m], nan=math.inf)
             atol, rtol = IMAGE_TOL[k]
             scale = e.abs()[m].max().item()
             res[k] = dict(abs=err.max().item(), rel=err.max().item() / max(scale, 1e-30),
@@ -269,7 +259,23 @@ def grad_metrics(gi, gr, keys=None, rows=None):
     return res
 
 
-def ill_conditioned(scene: Scene, r: dict, cond_max: float, pos_max: float = 1e-3):
+def camera_coordinate_error(scene: Scene) -> tuple[torch.Tensor, torch.Tensor]:
+    """(t [N, 3] camera coordinates in float64, err [N, 3]): a bound (10x float32's ~1e-7 relative rounding) on the
+    error of the kernel's float32 t = Rv mean + tv: 1e-6 times the terms that round, i.e. the products
+    Rv_kj mean_j with Rv_kj not in {0, +-1}, plus all of S_k = sum_j |Rv_kj mean_j| + |tv_k| when more than one
+    term is nonzero (an axis-aligned camera at the origin transforms exactly: zero error)."""
+    V = scene.viewmat.double()
+    m = scene.means.double()
+    t = m @ V[:3, :3].T + V[:3, 3]
+    terms = torch.cat([m[:, None, :] * V[None, :3, :3], V[None, :3, 3, None].expand(m.shape[0], 3, 1)], -1)  # [N,3,4]
+    exact_factor = (V[:3, :3] == 0) | (V[:3, :3].abs() == 1)  # [3, 3]
+    inexact = (terms[..., :3].abs() * (~exact_factor)[None].to(f64)).sum(-1)
+    several = (terms != 0).sum(-1) > 1
+    return t, 1e-6 * (inexact + torch.where(several, terms.abs().sum(-1), torch.zeros_like(inexact)))
+
+
+def ill_conditioned(scene: Scene, r: dict, cond_max: float, pos_max: float = 1e-3, near_plane: float = NEAR,
+                    far_plane: float = 1e10):  # fmt: skip
     """(pixels [H, W], Gaussians [N]): visible Gaussians whose footprint float32 cannot resolve, and the pixels
     where that can show. Two input-conditioning limits of any float32 rasterizer (the implementation and the
     float32 run of the reference show the same errors, benchmarks/stress_sweep.py), estimated with 10x margin:
@@ -280,10 +286,12 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float, pos_max: float = 1e-
       cond_eff = max(lambda_max(Sigma_2D), |J|_F^2 max(s)^2) / lambda_min(Sigma_2D) (eps2d included). Flagged
       when cond_eff > cond_max; then delta_cov = 3e-6 cond_eff (plus the depth term below, capped at 1).
     * the position. t = Rv mean + tv cancels when the camera-space depth is small next to the terms it sums (a
-      Gaussian near the near plane seen from a camera away from the origin): with S_k = sum_j |Rv_kj mean_j| +
-      |tv_k|, camera coordinate k is off by ~1e-7 S_k (here 1e-6 S_k), so mean2d by up to dmu = (f / z) 1e-6
-      (max(S_x, S_y) + max(|x/z|, |y/z|) S_z) + 1e-6 |mean2d| px and the conic by 2e-6 S_z / z relative.
-      Flagged when dmu > pos_max px (ordinary Gaussians of these scenes: ~1e-4 px).
+      Gaussian near the near plane seen from a camera away from the origin): camera coordinate k is off by up to
+      e_k (``camera_coordinate_error``, ~1e-6 S_k, S_k = sum_j |Rv_kj mean_j| + |tv_k|), so mean2d by up to
+      dmu = (f / z) (max(e_x, e_y) + max(|x/z|, |y/z|) e_z) + 1e-6 |mean2d| px and the conic by 2 e_z / z.
+      Flagged when dmu > pos_max px (ordinary Gaussians of these scenes: ~1e-4 px). A Gaussian whose depth is
+      within e_z of the near or far plane may be culled by float32 although float64 keeps it: every pixel it may
+      reach is flagged.
 
     For a flagged Gaussian, with dsigma = delta_cov sigma + |grad sigma| dmu, a pixel is flagged when it may be
     reached (o_eff exp(-(sigma - dsigma)) >= (1 - alpha_rel)/255) and either is not reached in float64 or its
@@ -298,9 +306,7 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float, pos_max: float = 1e-
     disc = torch.sqrt(torch.clamp_min(0.25 * tr * tr - det, 0.0))
     lmax = 0.5 * tr + disc
     lmin = det / torch.where(lmax > 0, lmax, torch.ones_like(lmax))
-    V = scene.viewmat.double()
-    m = scene.means.double()
-    t = m @ V[:3, :3].T + V[:3, 3]
+    t, terr = camera_coordinate_error(scene)
     K = scene.K.double()
     fx, fy = K[0, 0], K[1, 1]
     cx, cy = K[0, 2], K[1, 2]
@@ -311,14 +317,14 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float, pos_max: float = 1e-
     jf2 = (fx * fx + fy * fy) / z**2 + ((fx * tx) ** 2 + (fy * ty) ** 2) / z**4
     smax2 = scene.scales.double().abs().max(-1).values ** 2
     cond = torch.maximum(lmax, jf2 * smax2) / torch.clamp_min(lmin, 1e-300)
-    mag = m.abs() @ V[:3, :3].abs().T + V[:3, 3].abs()  # [N, 3]: the sums float32 rounds, per camera axis
-    dz_rel = 1e-6 * mag[:, 2] / z.abs()
-    dmu = (max(fx, fy) / z.abs()) * 1e-6 * (mag[:, :2].max(-1).values + (t[:, :2] / z[:, None]).abs().max(-1).values
-                                            * mag[:, 2])  # fmt: skip
+    dz_rel = terr[:, 2] / z.abs()
+    dmu = (max(fx, fy) / z.abs()) * (terr[:, :2].max(-1).values + (t[:, :2] / z[:, None]).abs().max(-1).values
+                                     * terr[:, 2])  # fmt: skip
     dmu = dmu + 1e-6 * proj["raw"]["means2d"].detach().abs().max(-1).values
     cond_bad = ~(cond <= cond_max)
     delta = torch.clamp(torch.where(cond_bad, 3e-6 * cond, torch.zeros_like(cond)) + 2.0 * dz_rel, max=1.0)
-    limited = cond_bad | ~(dmu <= pos_max)
+    at_plane = ((t[:, 2] - near_plane).abs() < terr[:, 2]) | ((t[:, 2] - far_plane).abs() < terr[:, 2])
+    limited = cond_bad | ~(dmu <= pos_max) | at_plane
     bad_g = (proj["visible"] | proj["visible_ambiguous"]) & proj["candidate"] & limited
     pix = torch.zeros(H, W, dtype=torch.bool)
     if bool(bad_g.any()):
@@ -339,7 +345,7 @@ def ill_conditioned(scene: Scene, r: dict, cond_max: float, pos_max: float = 1e-
         thr = (1 - ref.BANDS["alpha_rel"]) / 255.0
         may_reach = oe * torch.exp(-(sig - dsig)) >= thr
         a_raw = oe * torch.exp(-sig)
-        moves = (a_raw < 1.0 / 255.0) | (a_raw * dsig > 2e-6)
+        moves = (a_raw < 1.0 / 255.0) | (a_raw * dsig > 2e-6) | at_plane[ia][None, :]
         hit = may_reach & moves
         pix = hit.any(1).reshape(H, W)
         # rows left out of gradient comparisons: ill-conditioned conics, and position-limited Gaussians that
@@ -355,16 +361,22 @@ def culled_side_plane_pixels(scene: Scene, r: dict, near_plane=NEAR, far_plane=1
     the reference's plane band (``visible_ambiguous`` and not ``candidate``): float32 may keep them (e.g. z ==
     float32(0.01) passes the kernel's float32 test z >= float32(near) but fails the reference's float64 one).
     The reference flags visibility ambiguity only for candidates (it has no footprint for the others), so the
-    footprint is recomputed here with the planes widened by 1e-5 relative."""
+    footprint is recomputed here with the planes widened. The same for Gaussians culled in float64 whose depth is
+    within the float32 error bound of the camera transform (``camera_coordinate_error``) of a plane (a camera away
+    from the origin: the reference's relative band is far too narrow there)."""
     p = r["proj"]
-    sel = p["visible_ambiguous"] & ~p["candidate"]
+    t, terr = camera_coordinate_error(scene)
+    z, dz = t[:, 2], terr[:, 2]
+    near_f32 = ((z - near_plane).abs() < dz) | ((z - far_plane).abs() < dz)
+    sel = (p["visible_ambiguous"] | near_f32) & ~p["candidate"]
     H, W = r["alpha"].shape
     if not bool(sel.any()):
         return torch.zeros(H, W, dtype=torch.bool)
     idx = torch.nonzero(sel, as_tuple=False)[:, 0]
     kw = {k: v for k, v in kw.items() if k in ("eps2d", "antialiased")}
+    widen = float(dz[idx].max()) + 1e-5 * abs(near_plane)
     q = ref.project(scene.means[idx], scene.quats[idx], scene.scales[idx], scene.opacities[idx], scene.viewmat,
-                    scene.K, W, H, near_plane=near_plane * (1 - 1e-5), far_plane=far_plane * (1 + 1e-5), **kw)
+                    scene.K, W, H, near_plane=near_plane - widen, far_plane=far_plane * (1 + 1e-5) + widen, **kw)
     cand = q["candidate"]
     if not bool(cand.any()):
         return torch.zeros(H, W, dtype=torch.bool)
@@ -397,7 +409,8 @@ def compare(scene: Scene, device="cpu", keys=IMAGE_KEYS, seed=1234, bands=None, 
     r["ambiguous_reasons"]["plane_culled_side"] = plane
     r["ambiguous"] = r["ambiguous"] | plane
     if cond_max is not None:
-        pix, bad_g = ill_conditioned(scene, r, cond_max)
+        pix, bad_g = ill_conditioned(scene, r, cond_max, near_plane=kw.get("near_plane", NEAR),
+                                     far_plane=kw.get("far_plane", 1e10))  # fmt: skip
         r["ambiguous_reasons"]["ill_conditioned"] = pix
         r["ill_conditioned_gaussians"] = bad_g
         r["ambiguous"] = r["ambiguous"] | pix
@@ -500,7 +513,8 @@ def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=
     covariances, plus ``mask``; with ``normal_min``, the cotangent is also zeroed where the splatted normal is
     shorter than it: there the float32 normal's absolute error ~1e-7 makes dL/dN ~ 1/|N| meaningless to compare).
     The forward image and reflection are compared on every unambiguous pixel with their tolerance widened by
-    twice the float64 stage's own response to the float32 maps' error (|stage(maps32) - stage(maps64)|). ``cube_mask=False`` drops the
+    twice the float64 stage's own response to the float32 maps' error (|stage(maps32) - stage(maps64)|).
+    ``cube_mask=False`` drops the
     reference's cube-map band (for constructions whose reflected rays sit *exactly* on edges in float32 and a
     hair inside the same face in float64, where both pick the same face and cell by construction)."""
     import warpgs.torch as wgt
@@ -511,6 +525,9 @@ def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=
     if not cube_mask:
         amb = rout["ambiguous"].clone()
         reasons.pop("cube")
+    plane = culled_side_plane_pixels(sc, rout)
+    reasons["plane_culled_side"] = plane
+    amb = amb | plane
     if cond_max is not None:
         pix, bad_g = ill_conditioned(sc, rout, cond_max)
         reasons["ill_conditioned"] = pix
@@ -570,7 +587,7 @@ def deferred_compare(case: DeferredCase, device="cpu", seed=7, bands=None, mask=
         m = mk if a.dim() == 2 else mk[..., None].expand_as(a)
         nf = _nonfinite(out[k])
         if bool(m.any()):
-            err = (a - e).abs()[m]
+            err = torch.nan_to_num((a - e).abs()[m], nan=math.inf)
             c.metrics[name] = dict(abs=err.max().item(), rel=err.max().item() / max(e.abs()[m].max().item(), 1e-30),
                                    ratio=(err / lim[m]).max().item(), nonfinite=nf)  # fmt: skip
         else:
@@ -621,6 +638,7 @@ def warp_pipeline(case: DeferredCase, target: torch.Tensor, device="cpu", seed=7
 
     sc = case.scene
     lv, image, rout, aux, amb = deferred_reference(case, bands=bands, raw=True)
+    amb = amb | culled_side_plane_pixels(sc, rout)
     if cond_max is not None:
         pix, bad_g = ill_conditioned(sc, rout, cond_max)
         amb = amb | pix

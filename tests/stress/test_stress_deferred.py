@@ -76,12 +76,12 @@ def _mirror_case(L, act, seed=0):
 
 @pytest.mark.parametrize("act", ["sigmoid", "identity"])
 @pytest.mark.parametrize("L", [3, 5])
-def test_mirror_reflects_exactly_onto_cube_edges_and_corners(L, act):
+def test_mirror_reflects_exactly_onto_cube_edges_and_corners(L, act, device):
     """Compared on *every* pixel, the cube band switched off: in float32 the rays sit exactly on the edges; the
     float64 reference's N/sqrt(|N|^2 + 1e-12) is shorter by 5e-13, so its rays sit 2e-12 inside the face that the
     tie rule picks in float32 (x, then y) and on the same texel cell (odd L keeps texel lines off the rays)."""
     case = _mirror_case(L, act)
-    c = deferred_compare(case, cube_mask=False)
+    c = deferred_compare(case, cube_mask=False, device=device)
     _check(c, f"mirror L={L} {act}", min_compared=1.0)
     # the construction does what it says: the reference's band flags exactly the border pixels that are not
     # image corners (rays on an edge, a hair inside one face in float64); the image corners reflect onto cube
@@ -96,11 +96,11 @@ def test_mirror_reflects_exactly_onto_cube_edges_and_corners(L, act):
     assert (r.max(-1).values - r.min(-1).values < 1e-11).all(), r
 
 
-def test_mirror_texel_lines_masked():
+def test_mirror_texel_lines_masked(device):
     """L = 4: texel lines pass through the rays of whole pixel rows, where float32 and float64 floor to
     different cells (the direction gradient jumps there): those pixels are masked by the reference's band, the
     rest (edges and corners included) compared; nothing non-finite anywhere."""
-    c = deferred_compare(_mirror_case(4, "sigmoid"))
+    c = deferred_compare(_mirror_case(4, "sigmoid"), device=device)
     _check(c, "mirror L=4", min_compared=0.3)
 
 
@@ -141,13 +141,13 @@ def _cancel_case(variant, L=8, seed=0):
 
 
 @pytest.mark.parametrize("variant", list(CANCEL_VARIANTS))
-def test_cancelling_normals_full_chain(variant):
+def test_cancelling_normals_full_chain(variant, device):
     """Full chain. Forward: every pixel, with the image / reflection tolerance widened by the float64 stage's
     own response to the float32 maps' error (stress_common.deferred_compare). Backward: the cotangent is zeroed
     where |N| < 0.02 (the whole pair for "exact", whose |N| <= 1/48): there the float32 normal's ~1e-7 absolute
     error makes dL/dN ~ 1/|N| meaningless to compare with float64 (the stage test below covers those pixels)."""
     case = _cancel_case(variant)
-    c = deferred_compare(case, bands=EXACT, normal_min=0.02)
+    c = deferred_compare(case, bands=EXACT, normal_min=0.02, device=device)
     _check(c, f"cancelling normals ({variant})", min_compared=0.99)
     n = c.out["normal"].detach().norm(dim=-1)
     if variant == "exact":
@@ -156,26 +156,26 @@ def test_cancelling_normals_full_chain(variant):
         assert 0.0 < float(n[7, 10]) < 1e-3
 
 
-def _stage(color, normal, strength, alpha, tex, cam, act="sigmoid", seed=5):
+def _stage(color, normal, strength, alpha, tex, cam, act="sigmoid", seed=5, device="cpu"):
     """Deferred stage alone: wgt.deferred_shading on the given float32 maps vs ref_env.deferred_ref on the same
     values in float64. Returns (got, ref, grads_got, grads_ref, ambiguous)."""
     import warpgs.torch as wgt
 
     ins = dict(color=color, normal=normal, strength=strength, tex=tex)
-    leaves = {k: v.detach().to(f32).clone().requires_grad_(True) for k, v in ins.items()}
+    leaves = {k: v.detach().to(f32).to(device).clone().requires_grad_(True) for k, v in ins.items()}
     r64 = {k: v.detach().to(f32).to(f64).clone().requires_grad_(True) for k, v in ins.items()}
     gen = torch.Generator().manual_seed(seed)
     W = torch.randn(color.shape, generator=gen, dtype=f64)
     with torch_single_thread():
-        out = wgt.deferred_shading(leaves["color"], leaves["normal"], leaves["strength"], alpha.to(f32),
+        out = wgt.deferred_shading(leaves["color"], leaves["normal"], leaves["strength"], alpha.to(f32).to(device),
                                    leaves["tex"], cam.viewmat, cam.K, activation=act)  # fmt: skip
         image, aux = ref_env.deferred_ref(r64["color"], r64["normal"], r64["strength"], alpha.to(f64),
                                           cam.viewmat.to(f64), cam.K.to(f64), r64["tex"], act, return_aux=True)
         amb = aux["ambiguous"]
         Wm = W * (~amb)[..., None]
-        (out["image"] * Wm.to(f32)).sum().backward()
+        (out["image"] * Wm.to(f32).to(device)).sum().backward()
         (image * Wm).sum().backward()
-    return (out["image"].detach().to(f64), image.detach(), {k: v.grad.to(f64) for k, v in leaves.items()},
+    return (out["image"].detach().cpu().to(f64), image.detach(), {k: v.grad.cpu().to(f64) for k, v in leaves.items()},
             {k: v.grad for k, v in r64.items()}, amb)  # fmt: skip
 
 
@@ -193,7 +193,7 @@ def _close(name, got, exp, atol, rtol=0.0, mask=None):
 
 
 @pytest.mark.parametrize("variant", list(CANCEL_VARIANTS))
-def test_short_normals_deferred_stage_on_float32_maps(variant):
+def test_short_normals_deferred_stage_on_float32_maps(variant, device):
     """The cancelling-normal maps the rasterizer produced (|N| from 0 to ~1e-8 and up), fed to the deferred stage
     alone against the float64 stage on the same float32 values: the short-normal pixels are compared too (the
     dL/dN there is ~1/|N| large and finite; N == 0 gives r = d and, by the safe normalisation, dL/dN = v_n / 1e-6)."""
@@ -201,17 +201,18 @@ def test_short_normals_deferred_stage_on_float32_maps(variant):
 
     case = _cancel_case(variant)
     sc = case.scene
+    dv = lambda t: t.to(device)  # noqa: E731
     with torch_single_thread():
-        out = wgt.render_deferred(sc.means, sc.quats, sc.scales, sc.opacities, sc.colors_or_sh, case.refl,
-                                  case.tex, sc.viewmat, sc.K, sc.width, sc.height, sh_degree=sc.sh_degree,
-                                  background=sc.background)  # fmt: skip
+        out = wgt.render_deferred(dv(sc.means), dv(sc.quats), dv(sc.scales), dv(sc.opacities), dv(sc.colors_or_sh),
+                                  dv(case.refl), dv(case.tex), sc.viewmat, sc.K, sc.width, sc.height,
+                                  sh_degree=sc.sh_degree, background=dv(sc.background))  # fmt: skip
+    out = {k: v.detach().cpu() if isinstance(v, torch.Tensor) else v for k, v in out.items()}
     cam = axis_camera(21, 15, fx=20.0, fy=20.0, cx=10.5, cy=7.5)
     N = out["normal"].detach()
     nn = N.norm(dim=-1)
     cov = out["alpha"].detach() > 0
     assert float(nn[cov].min()) < 2e-3, f"no short normal on a covered pixel: min |N| {float(nn[cov].min()):.3g}"
-    got, exp, gg, ge, amb = _stage(out["color"].detach(), N, out["strength"].detach(), out["alpha"].detach(),
-                                   case.tex, cam)  # fmt: skip
+    got, exp, gg, ge, amb = _stage(out["color"], N, out["strength"], out["alpha"], case.tex, cam, device=device)
     assert amb.double().mean() < 0.05
     for k, v in gg.items():
         assert torch.isfinite(v).all(), f"dL/d{k} not finite"
@@ -264,7 +265,8 @@ def _adversarial_deferred_case(seed=0, L=8):
     zn = float(np.nextafter(np.float32(0.01), np.float32(1)))
     parts.append(adversarial(cam, pixel_to_cam(cam, torch.tensor([5.0]), torch.tensor([4.0]), torch.tensor([zn * 1.5])),
                              torch.tensor([0.001, 0.0008, 0.0012]), opacities=0.5))  # near the plane
-    parts.append(adversarial(cam, torch.tensor([[0.1, 0.1, -1.0], [0.0, 0.0, 0.0]], dtype=f64), torch.tensor([3.0] * 3)))
+    behind = torch.tensor([[0.1, 0.1, -1.0], [0.0, 0.0, 0.0]], dtype=f64)  # behind / at the camera centre
+    parts.append(adversarial(cam, behind, torch.tensor([3.0] * 3)))
     parts.append(adversarial(cam, pixel_to_cam(cam, torch.tensor([1e6]), torch.tensor([3.0]), torch.tensor([3.0])),
                              torch.tensor([0.1] * 3)))  # fmt: skip
     s = base
@@ -277,18 +279,18 @@ def _adversarial_deferred_case(seed=0, L=8):
     return DeferredCase(s, refl, random_tex(L, seed=seed), "sigmoid")
 
 
-def test_adversarial_gaussians_torch_render_deferred():
-    c = deferred_compare(_adversarial_deferred_case(), normal_min=0.02)
+def test_adversarial_gaussians_torch_render_deferred(device):
+    c = deferred_compare(_adversarial_deferred_case(), normal_min=0.02, device=device)
     _check(c, "adversarial deferred", min_compared=0.5)
 
 
-def test_adversarial_gaussians_warp_render_loss_backward():
+def test_adversarial_gaussians_warp_render_loss_backward(device):
     """warpgs.render + image_loss + Render.backward on raw parameters: every output, the loss values and every
     raw-parameter and texel gradient finite with the full loss gradient; image, loss, dL/dimage and (with the
     loss gradient zeroed on ambiguous pixels) every gradient within tolerance of the float64 chain."""
     case = _adversarial_deferred_case(seed=1)
     target = torch.rand(19, 26, 3, generator=torch.Generator().manual_seed(2))
-    res = warp_pipeline(case, target)
+    res = warp_pipeline(case, target, device=device)
     assert np.isfinite(res["image"]).all() and np.isfinite(res["v_image"]).all()
     for k, v in res["grads_full"].items():
         assert v is None or np.isfinite(v).all(), f"{k} gradient not finite (full loss gradient)"
@@ -297,7 +299,7 @@ def test_adversarial_gaussians_warp_render_loss_backward():
     assert (~res["ambiguous"]).mean() >= 0.5
 
 
-def test_identical_images_and_saturated_render_loss():
+def test_identical_images_and_saturated_render_loss(device):
     """The loss of a render against itself is 0 (SSIM exactly 1) with a zero gradient; against a constant 0 and
     a constant 1 target it is finite with a finite gradient."""
     import warp as wp
@@ -310,16 +312,16 @@ def test_identical_images_and_saturated_render_loss():
     params = dict(means=sc.means.numpy(), quats=sc.quats.numpy(), log_scales=np.log(sc.scales.numpy()),
                   opacity_logits=np.log(sc.opacities.numpy() / (1 - sc.opacities.numpy())), sh=sc.colors_or_sh.numpy(),
                   refl_logits=np.log(case.refl.numpy() / (1 - case.refl.numpy())))  # fmt: skip
-    g = warpgs.Gaussians.from_numpy(params)
+    g = warpgs.Gaussians.from_numpy(params, device=device)
     cam = warpgs.Camera(sc.viewmat.numpy(), sc.K.numpy(), sc.width, sc.height)
-    env = warpgs.EnvMap(wp.array(case.tex.numpy(), dtype=wp.vec3))
+    env = warpgs.EnvMap(wp.array(case.tex.numpy(), dtype=wp.vec3, device=device))
     r = warpgs.render(g, cam, env, mode="deferred", sh_degree=3, background=sc.background.numpy())
-    same = wp.array(r.image.numpy(), dtype=wp.vec3)
+    same = wp.array(r.image.numpy(), dtype=wp.vec3, device=device)
     vals, grad = image_loss(r.image, same)
     assert vals["l1"] == 0.0 and vals["ssim"] == 1.0 and abs(vals["loss"]) < 1e-7, vals
     assert np.abs(grad.numpy()).max() < 1e-8  # the SSIM maximum: zero up to float32 rounding
     for c in (0.0, 1.0):
-        y = wp.array(np.full((sc.height, sc.width, 3), c, np.float32), dtype=wp.vec3)
+        y = wp.array(np.full((sc.height, sc.width, 3), c, np.float32), dtype=wp.vec3, device=device)
         vals, grad = image_loss(r.image, y)
         assert all(math.isfinite(v) for v in vals.values()) and vals["loss"] >= 0.0, vals
         gr = r.backward(grad).as_dict()

@@ -212,7 +212,6 @@ def test_cube_lookup_scale_invariance_finiteness_and_reference(d, L, seed, log_s
 # 1.33e-30, L = 1, sigmoid, texels U(-2, 2) seed 0: (0.5764, 0.7946, 0.2743) vs (0.5551, 0.7954, 0.2867) for the
 # unit direction. Harmless in the renderer (reflected rays are unit vectors), wrong for the batch lookup tool.
 # Fix: clamp only the exact zero (e.g. ma = |d[m]|, and the face centre when ma == 0).
-@pytest.mark.xfail(strict=True, reason="kernel bug: 1e-30 clamp of |d[major]| in envmap.py cube_lookup (see comment)")
 def test_cube_lookup_tiny_direction_magnitude():
     raw = _tex(1, 0, -2.0, 2.0)
     u = np.array([0.0, -1.0, -1.0]) / math.sqrt(2.0)
