@@ -72,6 +72,34 @@ def c2w_blender_to_viewmat(c2w) -> np.ndarray:
     return np.linalg.inv(m)
 
 
+def frame_viewmat(fr: dict, where: str) -> np.ndarray:
+    """World-to-camera (OpenCV) viewmat of a NeRF-style frame's ``transform_matrix`` (camera-to-world, OpenGL
+    axes; 3x4 or 4x4), validated: numeric, finite, invertible, rigid. ``where`` names the frame in errors."""
+    try:
+        c2w = np.array(fr["transform_matrix"], np.float64)
+    except KeyError:
+        raise DatasetError(f"{where}: missing 'transform_matrix'") from None
+    except (TypeError, ValueError):
+        raise DatasetError(f"{where}: 'transform_matrix' is not a numeric matrix") from None
+    if c2w.shape == (3, 4):
+        c2w = np.vstack([c2w, [0.0, 0.0, 0.0, 1.0]])
+    if c2w.shape != (4, 4):
+        raise DatasetError(f"{where}: 'transform_matrix' must be 4x4, got shape {c2w.shape}")
+    if not np.all(np.isfinite(c2w)):
+        raise DatasetError(f"{where}: 'transform_matrix' contains NaN or Inf")
+    if np.abs(c2w[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-4:
+        raise DatasetError(f"{where}: 'transform_matrix' last row is {c2w[3].tolist()}, expected [0, 0, 0, 1]")
+    try:
+        viewmat = c2w_blender_to_viewmat(c2w)
+    except np.linalg.LinAlgError:
+        raise DatasetError(f"{where}: 'transform_matrix' is singular") from None
+    R = viewmat[:3, :3]  # the test Camera applies, before any image is decoded
+    if abs(np.linalg.det(R) - 1.0) > 1e-3 or np.abs(R @ R.T - np.eye(3)).max() > 1e-3:
+        raise DatasetError(f"{where}: 'transform_matrix' is not a rigid transform (its 3x3 part is scaled, "
+                           f"sheared or mirrored: det {np.linalg.det(c2w[:3, :3]):.4g})")  # fmt: skip
+    return viewmat
+
+
 def read_image(file: str) -> np.ndarray:
     """Decode an 8/16-bit (or float) image once with OpenCV: float32 [H, W, 3] RGB or [H, W, 4] RGBA in [0, 1].
     Raises :class:`DatasetError` naming the file when it is missing, empty, truncated or not an image."""
@@ -240,28 +268,7 @@ def _load_split(root: str, split: str, bg: np.ndarray, resolution: int, workers:
             angle = _angle(meta["camera_angle_x"], jfile)
         else:
             raise DatasetError(f"{jfile}: missing 'camera_angle_x' (needed by frame {i}, {file})")
-        try:
-            c2w = np.array(fr["transform_matrix"], np.float64)
-        except KeyError:
-            raise DatasetError(f"{where}: missing 'transform_matrix'") from None
-        except (TypeError, ValueError):
-            raise DatasetError(f"{where}: 'transform_matrix' is not a numeric matrix") from None
-        if c2w.shape == (3, 4):
-            c2w = np.vstack([c2w, [0.0, 0.0, 0.0, 1.0]])
-        if c2w.shape != (4, 4):
-            raise DatasetError(f"{where}: 'transform_matrix' must be 4x4, got shape {c2w.shape}")
-        if not np.all(np.isfinite(c2w)):
-            raise DatasetError(f"{where}: 'transform_matrix' contains NaN or Inf")
-        if np.abs(c2w[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-4:
-            raise DatasetError(f"{where}: 'transform_matrix' last row is {c2w[3].tolist()}, expected [0, 0, 0, 1]")
-        try:
-            viewmat = c2w_blender_to_viewmat(c2w)
-        except np.linalg.LinAlgError:
-            raise DatasetError(f"{where}: 'transform_matrix' is singular") from None
-        R = viewmat[:3, :3]  # the test Camera applies, before any image is decoded
-        if abs(np.linalg.det(R) - 1.0) > 1e-3 or np.abs(R @ R.T - np.eye(3)).max() > 1e-3:
-            raise DatasetError(f"{where}: 'transform_matrix' is not a rigid transform (its 3x3 part is scaled, "
-                               f"sheared or mirrored: det {np.linalg.det(c2w[:3, :3]):.4g})")  # fmt: skip
+        viewmat = frame_viewmat(fr, where)
         items.append((file, viewmat, angle))
 
     def work(item):

@@ -51,7 +51,7 @@ from warpgs.camera import Camera
 from warpgs.dataset import Dataset, DatasetError, View
 
 from . import images as im
-from .blender import _parse_background, _read_json, _resolve_image, c2w_blender_to_viewmat
+from .blender import _parse_background, _read_json, _resolve_image, frame_viewmat
 from .frustum_init import DEFAULT_POINTS, frustum_init
 
 TRANSFORMS = "transforms.json"
@@ -110,28 +110,7 @@ def _parse_frame(i: int, fr, meta: dict, root: str, jfile: str) -> dict:
     for key in ("fl_x", "fl_y"):
         if vals[key] is not None and vals[key] <= 0:
             raise DatasetError(f"{where}: '{key}' must be positive, got {vals[key]!r}")
-    try:
-        c2w = np.array(fr["transform_matrix"], np.float64)
-    except KeyError:
-        raise DatasetError(f"{where}: missing 'transform_matrix'") from None
-    except (TypeError, ValueError):
-        raise DatasetError(f"{where}: 'transform_matrix' is not a numeric matrix") from None
-    if c2w.shape == (3, 4):
-        c2w = np.vstack([c2w, [0.0, 0.0, 0.0, 1.0]])
-    if c2w.shape != (4, 4):
-        raise DatasetError(f"{where}: 'transform_matrix' must be 4x4, got shape {c2w.shape}")
-    if not np.all(np.isfinite(c2w)):
-        raise DatasetError(f"{where}: 'transform_matrix' contains NaN or Inf")
-    if np.abs(c2w[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-4:
-        raise DatasetError(f"{where}: 'transform_matrix' last row is {c2w[3].tolist()}, expected [0, 0, 0, 1]")
-    try:
-        viewmat = c2w_blender_to_viewmat(c2w)
-    except np.linalg.LinAlgError:
-        raise DatasetError(f"{where}: 'transform_matrix' is singular") from None
-    R = viewmat[:3, :3]
-    if abs(np.linalg.det(R) - 1.0) > 1e-3 or np.abs(R @ R.T - np.eye(3)).max() > 1e-3:
-        raise DatasetError(f"{where}: 'transform_matrix' is not a rigid transform (its 3x3 part is scaled, "
-                           f"sheared or mirrored: det {np.linalg.det(c2w[:3, :3]):.4g})")  # fmt: skip
+    viewmat = frame_viewmat(fr, where)
     mask = None
     if fr.get("mask_path") is not None:
         if not isinstance(fr["mask_path"], str) or not fr["mask_path"]:

@@ -98,6 +98,17 @@ def quat_to_rotmat_vjp(q: wp.vec4, G: wp.mat33):
 
 
 @wp.func
+def split_viewmat(viewmat: wp.mat44):
+    """(rotation Rv, translation tv) of a world-to-camera matrix."""
+    Rv = wp.mat33(
+        viewmat[0, 0], viewmat[0, 1], viewmat[0, 2],
+        viewmat[1, 0], viewmat[1, 1], viewmat[1, 2],
+        viewmat[2, 0], viewmat[2, 1], viewmat[2, 2],
+    )  # fmt: skip
+    return Rv, wp.vec3(viewmat[0, 3], viewmat[1, 3], viewmat[2, 3])
+
+
+@wp.func
 def shortest_axis(s: wp.vec3):
     """Index of the smallest scale (first minimum on ties)."""
     k = int(0)
@@ -171,12 +182,7 @@ def project_forward(
     normals[i] = wp.vec3(0.0)
     tile_rect[i] = wp.vec4i(0, 0, 0, 0)
 
-    Rv = wp.mat33(
-        viewmat[0, 0], viewmat[0, 1], viewmat[0, 2],
-        viewmat[1, 0], viewmat[1, 1], viewmat[1, 2],
-        viewmat[2, 0], viewmat[2, 1], viewmat[2, 2],
-    )  # fmt: skip
-    tv = wp.vec3(viewmat[0, 3], viewmat[1, 3], viewmat[2, 3])
+    Rv, tv = split_viewmat(viewmat)
     mean = means[i]
     t = Rv * mean + tv
     z = t[2]
@@ -269,12 +275,7 @@ def project_backward(
         return
     fx = intr[0]
     fy = intr[1]
-    Rv = wp.mat33(
-        viewmat[0, 0], viewmat[0, 1], viewmat[0, 2],
-        viewmat[1, 0], viewmat[1, 1], viewmat[1, 2],
-        viewmat[2, 0], viewmat[2, 1], viewmat[2, 2],
-    )  # fmt: skip
-    tv = wp.vec3(viewmat[0, 3], viewmat[1, 3], viewmat[2, 3])
+    Rv, tv = split_viewmat(viewmat)
     t = Rv * means[i] + tv
     z = t[2]
     q = quats[i]
