@@ -3,9 +3,9 @@ split, seed and quick schedule): test PSNR should agree within 0.5 dB. Prints a 
 
     python benchmarks/formats_equivalence.py --size 64 --iterations 3000
 
-Differences the loaders cannot avoid: 8-bit PNG re-encoding of the images (the Blender form is already 8-bit,
-so none here) and the initial points (Blender: the reference's random cube; COLMAP: the points we write, the
-same random cube, so the three runs start alike; instant-ngp: frustum-sampled points).
+The Blender and COLMAP runs start from the same points (the reference's random cube, grey) and so from the same
+state; the instant-ngp form has no points and starts from frustum-sampled ones (the loader's rule), so it
+differs by its initialisation as well.
 """
 
 from __future__ import annotations
@@ -48,12 +48,15 @@ def main(argv=None):
     rng = np.random.default_rng(cfg.seed)
     half = cfg.init.random_extent * ds_b.scene_extent / cfg.init.reference_scene_extent
     cube = rng.uniform(-half, half, (cfg.init.random_points, 3)).astype(np.float32)
-    forms = {"blender": blender, "colmap": to_colmap(ds_b, os.path.join(work, "colmap"), points=cube),
+    grey = np.full_like(cube, 0.5)
+    forms = {"blender": blender, "colmap": to_colmap(ds_b, os.path.join(work, "colmap"), points=cube, colors=grey),
              "ingp": to_ingp(ds_b, os.path.join(work, "ingp"))}  # fmt: skip
     rows = []
     for name, path in forms.items():
         extra = {"init_points": cfg.init.random_points} if name == "ingp" else {}
         ds = load_dataset(path, background="white", **extra)
+        if name == "blender":  # start from the same points as the COLMAP form (and the same RNG use)
+            ds.points, ds.point_colors = cube, grey
         assert sorted(re.sub(r"^\d{4}_", "", v.name) for v in ds.test) == sorted(v.name for v in ds_b.test), name
         t = time.time()
         s = train(ds, preset("quick", args.iterations), os.path.join(work, f"run_{name}"), args.device,

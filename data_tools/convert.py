@@ -3,7 +3,8 @@ camera sets with other tools, and for checking that every loader sees the same s
 
 Views are written in an order where every 8th one (sorted by file name) is a test view, so the loaders'
 default every-8th split recovers the original train/test split whenever ``n_test == ceil(n / 8)``; COLMAP
-also gets a ``test_list.txt``. Images are RGBA PNGs (the ground-truth alpha when the view has one).
+also gets a ``test_list.txt``. Images are written as they are in the dataset (composited onto its background),
+as opaque PNGs; load them with the same background.
 """
 
 from __future__ import annotations
@@ -30,7 +31,9 @@ def _ordered(ds: Dataset):
 
 
 def _write_rgba(path: str, view) -> None:
-    a = view.alpha if view.alpha is not None else np.ones(view.image.shape[:2], np.float32)
+    # the view's image is already composited onto the dataset background: write it opaque, so a loader that
+    # composites RGBA onto its background does not do it twice
+    a = np.ones(view.image.shape[:2], np.float32)
     rgba = np.concatenate([view.image, a[..., None]], -1)
     img = (np.clip(rgba, 0, 1) * 255 + 0.5).astype(np.uint8)
     if not cv2.imwrite(path, img[..., [2, 1, 0, 3]]):
