@@ -51,7 +51,26 @@ def compare(a, b) -> list[str]:
     return diffs
 
 
-def run_kills(kills: int, iterations: int, seed: int, min_delay: float, max_delay: float, workdir: str) -> dict:
+def _logged_iteration(out) -> int:
+    path = os.path.join(out, "metrics.jsonl")
+    if not os.path.exists(path):
+        return 0
+    last = 0
+    with open(path) as f:
+        for line in f:
+            try:
+                rec = json.loads(line)
+            except ValueError:  # a line being written
+                continue
+            if rec.get("event") == "train":
+                last = rec["iteration"]
+    return last
+
+
+def run_kills(kills: int, iterations: int, seed: int, min_delay: float, max_delay: float, workdir: str,
+              kill_at: list | None = None) -> dict:  # fmt: skip
+    """SIGKILL after a random delay in [min_delay, max_delay] s, or (``kill_at``, for tests that must not race
+    the machine's speed) as soon as the run has logged that iteration; resume after each kill."""
     from warpgs.data_tools.synthetic import generate
 
     rng = random.Random(seed)
@@ -71,13 +90,23 @@ def run_kills(kills: int, iterations: int, seed: int, min_delay: float, max_dela
         p = subprocess.Popen(train_cmd(out, data, iterations, cfg_path, resume), stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE)  # fmt: skip
         delay = rng.uniform(min_delay, max_delay)
-        try:
-            p.wait(timeout=delay)
-            finished = True
-        except subprocess.TimeoutExpired:
-            p.send_signal(signal.SIGKILL)
-            p.wait()
-            finished = False
+        finished = False
+        if kill_at is not None:
+            t_start = time.time()
+            while p.poll() is None and _logged_iteration(out) < kill_at[k]:
+                time.sleep(0.02)
+            delay = time.time() - t_start
+            finished = p.poll() is not None
+            if not finished:
+                p.send_signal(signal.SIGKILL)
+                p.wait()
+        else:
+            try:
+                p.wait(timeout=delay)
+                finished = True
+            except subprocess.TimeoutExpired:
+                p.send_signal(signal.SIGKILL)
+                p.wait()
         ck = newest(out)
         log.append(dict(kill=k, delay_s=round(delay, 3), finished_before_kill=finished, rc=p.returncode,
                         newest=os.path.basename(ck) if ck else None))  # fmt: skip
