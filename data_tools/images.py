@@ -43,6 +43,18 @@ IMAGE_EXTS = _IMAGE_EXTS  # lower-case extensions recognised as images (".png", 
 # ---------------------------------------------------------------------------------------------- folders
 
 
+def scene_file(path, name: str, kind: str) -> tuple[str, str]:
+    """(root, root/name) of a scene folder that must hold ``name``; one-line DatasetError otherwise
+    (``kind``, e.g. "an LLFF", names the format in the message)."""
+    root = os.fspath(path)
+    if not os.path.isdir(root):
+        raise DatasetError(f"{root}: no such folder" if not os.path.exists(root) else f"{root}: not a folder")
+    file = os.path.join(root, name)
+    if not os.path.isfile(file):
+        raise DatasetError(f"{file}: not found, not {kind} scene folder")
+    return root, file
+
+
 def list_images(folder: str) -> list[str]:
     """File names (not paths) of the images directly in ``folder`` (extension in :data:`IMAGE_EXTS`, any
     case; hidden files skipped), sorted. Raises :class:`DatasetError` when the folder does not exist."""

@@ -164,14 +164,9 @@ def load_ingp(path, resolution: int = 1, test_every: int | None = 8, masks: bool
             unreadable image, an image whose size differs from ``w``/``h``, a missing or mis-sized mask, a
             frame listed twice, no training view after the split.
     """
-    root = os.fspath(path)
     resolution = im.check_resolution(resolution)
     bg = np.zeros(3, np.float32) if background is None else _parse_background(background)
-    if not os.path.isdir(root):
-        raise DatasetError(f"{root}: no such folder" if not os.path.exists(root) else f"{root}: not a folder")
-    jfile = os.path.join(root, TRANSFORMS)
-    if not os.path.isfile(jfile):
-        raise DatasetError(f"{jfile}: not found, not an instant-ngp scene folder")
+    root, jfile = im.scene_file(path, TRANSFORMS, "an instant-ngp")
     if images is not None:
         raise DatasetError(f"{jfile}: an image folder ({images!r}) cannot be chosen for an instant-ngp scene "
                            f"(each frame's file_path names its image)")  # fmt: skip

@@ -130,14 +130,9 @@ def load_llff(path, images: str = "images", resolution: int = 1, test_every: int
             with NaN/Inf poses; a non-rigid pose; an unreadable image, an image whose size disagrees with the
             file's H, W; a missing or mis-sized mask; no training view left after the split.
     """
-    root = os.fspath(path)
     resolution = im.check_resolution(resolution)
     bg = np.zeros(3, np.float32) if background is None else _parse_background(background)
-    if not os.path.isdir(root):
-        raise DatasetError(f"{root}: no such folder" if not os.path.exists(root) else f"{root}: not a folder")
-    pfile = os.path.join(root, POSES_FILE)
-    if not os.path.isfile(pfile):
-        raise DatasetError(f"{pfile}: not found, not an LLFF scene folder")
+    root, pfile = im.scene_file(path, POSES_FILE, "an LLFF")
     poses, bounds = read_poses_bounds(pfile)
     n = len(poses)
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from ._warp import init_warp, resolve_device
+from ._warp import init_warp
 from .kernels import binning as _binning
 from .kernels import blend as _blend
 from .kernels import projection as _projection

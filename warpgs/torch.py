@@ -180,7 +180,6 @@ class _DeferredShade(torch.autograd.Function):
     @staticmethod
     def backward(ctx, v_image, _v_refl_color):
         color, extra, alpha, env_raw = ctx.keep
-        env = ctx.args[-1]
         v_tex = torch.zeros_like(env_raw, dtype=torch.float32)
         with _stream_scope(color.device):
             v_color, v_extra = deferred_shade_backward(*ctx.args, _wp(v_image.contiguous(), wp.vec3),
