@@ -201,7 +201,17 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
     elif name == "quick":
         cfg = TrainConfig(preset=name, schedule=quick_schedule())
         cfg.init.random_points = 20_000  # [ours] fewer points for small CPU runs
-        cfg.lr.refl = 3 * LearningRates().refl  # [ours] discovery is 1/14 as long as the full schedule's
+        # [ours] CPU-scale discovery (benchmarks/quality_builtin.py, built-in reflective scene at 96 px, 3k its):
+        # refl must cross 0.1 within a few hundred steps (Adam moves ~lr per step in logit space: 0.15 -> ~30
+        # steps from 1e-3; the reference's 0.006 needs ~800), normals must turn by tens of degrees in the ~1700
+        # steps of discovery (rotation lr 5x), and a 16-texel cube map (6 x 16^2 texels, still finer than what a
+        # 96 px mirror sphere resolves) is learnt from far fewer samples than the reference's 128: together the
+        # reflective-object normal error falls from ~38 to ~10 degrees. A higher densification threshold keeps
+        # the 64-96 px scenes at ~12k instead of 40-57k Gaussians (about 3x faster).
+        cfg.lr.refl = 25 * LearningRates().refl
+        cfg.lr.rotation = 5 * LearningRates().rotation
+        cfg.reflection.envmap_resolution = 16
+        cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold
     else:
         raise ValueError(f"unknown preset {name!r}: synthetic, real or quick")
     if name == "quick":  # the decay spans the same share of the run as in the full schedule
