@@ -15,8 +15,8 @@ Protocol (fixed once; every number in the table comes from it):
   into ``<work>/scenes/<scene>_<size>`` (reused when already there; ``--work`` defaults to
   ``$TMPDIR/warpgs_quality_builtin``, runs go to ``<work>/runs/``); loaded with ``load_dataset`` (white
   background, the Blender convention).
-* Training: ``warpgs.runner.train(dataset, cfg, run_dir, "cpu", progress=False)`` with
-  ``cfg = warpgs.config.preset("quick", iterations=--iterations)`` (default: the preset's own total),
+* Training: ``warpgs.runner.train(dataset, cfg, run_dir, --device, progress=False)`` (default cpu) with
+  ``cfg = warpgs.config.preset(--preset, iterations=--iterations)`` (default: quick, its own total),
   ``cfg.seed = --seed`` and ``cfg.reflection.mode`` = auto / off; nothing else changes (``--override`` merges a
   JSON object into the config for experiments, and the run is then tagged as such in the JSON).
 * PSNR / SSIM: the summary's final evaluation (every test view, the trainer's own ``evaluate``).
@@ -208,10 +208,10 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def make_cfg(mode: str, iterations, seed: int, override: dict | None):
+def make_cfg(mode: str, iterations, seed: int, override: dict | None, preset_name: str = "quick"):
     from warpgs.config import TrainConfig, preset
 
-    cfg = preset("quick", iterations=iterations)
+    cfg = preset(preset_name, iterations=iterations)
     if override:
         cfg = TrainConfig.from_dict(_merge(cfg.to_dict(), override))
     cfg.seed = seed
@@ -226,20 +226,21 @@ def one_run(job: dict) -> dict:
 
     init_warp()
     ds = load_dataset(job["scene_dir"])
-    cfg = make_cfg(job["mode"], job["iterations"], job["seed"], job["override"])
+    cfg = make_cfg(job["mode"], job["iterations"], job["seed"], job["override"], job["preset"])
+    device = job["device"]
     run_dir = job["run_dir"]
     if os.path.isdir(run_dir):
         import shutil
 
         shutil.rmtree(run_dir)
     t0 = time.perf_counter()
-    summary = train(ds, cfg, run_dir, "cpu", progress=False)
+    summary = train(ds, cfg, run_dir, device, progress=False)
     wall = time.perf_counter() - t0
-    ev = evaluate_run(run_dir, ds)
+    ev = evaluate_run(run_dir, ds, device)
     test = summary.get("test") or {}
     phases = {p["phase"]: p["start"] for p in summary["phase_history"]}
     return dict(
-        scene=job["scene"], mode=job["mode"], size=job["size"], iterations=summary["iterations"],
+        scene=job["scene"], mode=job["mode"], size=job["size"], iterations=summary["iterations"], device=device,
         psnr=test.get("psnr"), ssim=test.get("ssim"), train_seconds=summary["train_seconds"], wall_seconds=wall,
         gaussians=summary["num_gaussians"], reflection_active=summary["reflection_active"],
         reflection_switched_off=job["mode"] == "auto" and not summary["reflection_active"],
@@ -305,7 +306,10 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--size", type=int, default=96, help="image width = height of the generated scenes (96: the "
                    "size `warpgs train` generates the built-in scene at)")
-    p.add_argument("--iterations", type=int, default=None, help="default: the quick preset's total")
+    p.add_argument("--iterations", type=int, default=None, help="default: the preset's own total")
+    p.add_argument("--preset", default="quick", help="training preset (quick: the CPU protocol; synthetic: the "
+                   "full schedule, scaled by --iterations)")
+    p.add_argument("--device", default="cpu", help="cpu (the protocol's timings) or cuda")
     p.add_argument("--seed", type=int, default=0, help="scene generation and training seed")
     p.add_argument("--scenes", default="reflective,diffuse")
     p.add_argument("--modes", default="auto,off")
@@ -336,7 +340,7 @@ def main(argv=None) -> int:
         d = scene_dir(a.work, s, a.size, a.train_views, a.test_views, a.seed, a.envmap)
         for m in modes:
             jobs.append(dict(scene=s, mode=m, size=a.size, scene_dir=d, iterations=a.iterations, seed=a.seed,
-                             override=override, run_dir=os.path.join(a.work, "runs", f"{name}_{s}_{a.size}_{m}")))  # fmt: skip
+                             override=override, preset=a.preset, device=a.device, run_dir=os.path.join(a.work, "runs", f"{name}_{s}_{a.size}_{m}")))  # fmt: skip
     t0 = time.perf_counter()
     if a.jobs > 1:
         import multiprocessing as mp
@@ -344,7 +348,11 @@ def main(argv=None) -> int:
         with mp.get_context("spawn").Pool(min(a.jobs, len(jobs))) as pool:
             rows = pool.map(_run_safe, jobs, chunksize=1)
     else:
-        rows = [_run_safe(j) for j in jobs]
+        rows = []
+        for j in jobs:  # one line per finished run, so a run cut short still reports what finished
+            rows.append(_run_safe(j))
+            print("RUN " + json.dumps({k: v for k, v in rows[-1].items() if k != "phase_history"}, default=float),
+                  flush=True)  # fmt: skip
     print(table(rows))
     v = verdict(rows)
     print("\nbar:", json.dumps(v, indent=None, default=float))
@@ -356,7 +364,7 @@ def main(argv=None) -> int:
         cpu_count=os.cpu_count(), python=platform.python_version(),
         command=" ".join([os.path.relpath(sys.argv[0])] + (argv if argv is not None else sys.argv[1:])),
         size=a.size, seed=a.seed, envmap=a.envmap, jobs=a.jobs, override=override,
-        config=make_cfg("auto", a.iterations, a.seed, override).to_dict(),
+        preset=a.preset, device=a.device, config=make_cfg("auto", a.iterations, a.seed, override, a.preset).to_dict(),
         total_wall_seconds=time.perf_counter() - t0, rows=rows, bar=v,
         columns=dict(PSNR="test PSNR dB (summary final eval)", SSIM="test SSIM", n_err="mean normal angle error "
                      "deg, reflective-object pixels (GT alpha > 0.5, GT strength > 0)", n_fg="same, all foreground",

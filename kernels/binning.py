@@ -9,7 +9,8 @@ tiles by default) and its area ``tiles_touched``. Then:
    its rectangle. ``key = tile_id << 32 | bits(depth)`` where ``bits`` is the float32 bit pattern of the
    camera depth: depths are > 0 after near culling, so the bit pattern orders like the float.
    ``value = g``.
-3. a stable LSD radix sort of (key, value) pairs: entries end up by tile, then by depth, ties by index.
+3. a stable LSD radix sort of (key, value) pairs over the bits a key uses (32 + ceil(log2(tiles))): entries
+   end up by tile, then by depth, ties by index.
 4. ``tile_ranges``: ``ranges[tile] = (start, end)`` into the sorted list; empty tiles keep (0, 0).
 
 Zero intersections is a normal case: the sort is skipped and every range is empty.
@@ -100,10 +101,9 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     values = wp.empty(2 * count, dtype=wp.int32, device=device)
     wp.launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x], outputs=[keys, values],
               device=device)  # fmt: skip
-    if sort_end_bit is None:
-        wp.utils.radix_sort_pairs(keys, values, count)
-    else:
-        wp.utils.radix_sort_pairs(keys, values, count, end_bit=sort_end_bit)
+    # only the bits a key uses: 32 depth bits + the tile id (fewer radix passes than the full 64)
+    end_bit = sort_key_end_bit(tiles_x, tiles_y) if sort_end_bit is None else sort_end_bit
+    wp.utils.radix_sort_pairs(keys, values, count, end_bit=end_bit)
     wp.launch(tile_ranges, dim=count, inputs=[keys, count], outputs=[ranges], device=device)
     return Binning(keys[:count], values[:count], ranges, count)
 

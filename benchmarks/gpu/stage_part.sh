@@ -7,7 +7,7 @@
 #
 #   run(command="bash benchmarks/gpu/stage_part.sh 0", carry=[".whl/warp.part00"])
 #   run(command="bash benchmarks/gpu/stage_part.sh 1", carry=[".whl/warp.part01"])
-#   run(command="bash benchmarks/gpu/stage_part.sh 2 && bash benchmarks/gpu/run_all.sh",
+#   run(command="bash benchmarks/gpu/stage_part.sh 2 && bash benchmarks/gpu/measure.sh",
 #       carry=[".whl/warp.part02", ".whl/gsplat-1.5.3-py3-none-any.whl"])
 #
 # The pieces land in /root/wp/, which survives only while the machine stays warm

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# GPU job for the speed work, in one device call after stage_part.sh 0/1/2 (see stage_part.sh): CUDA kernel
-# tests, rasterizer vs gsplat with the per-stage table, training throughput at 800x800, deterministic-mode
-# cost, a small CUDA run-time-vs-error sweep. Everything lands under $OUT; each step is capped by what is left
-# of DEADLINE seconds (default 540), so a slow step cannot eat the whole call.
+# GPU measurements in one device call after stage_part.sh 0/1/2 (see stage_part.sh): CUDA kernel tests,
+# host-vs-device profile of a training step, rasterizer vs gsplat with the per-stage table, deterministic-mode
+# cost, auto-vs-off quality at GPU scale, training throughput at 800x800, a CUDA run-time-vs-error sweep.
+# Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
+# slow step cannot eat the whole call.
 #
-#   STEPS="tests raster train det rte" bash benchmarks/gpu/session3.sh
+#   STEPS="tests profile raster det quality train rte" bash benchmarks/gpu/measure.sh
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -37,7 +38,13 @@ if has tests; then
     say "pytest cuda (kernels)"
     timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda tests/test_rasterize.py \
         tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py tests/test_projection.py \
-        tests/test_coarse_to_fine.py > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
+        tests/test_coarse_to_fine.py tests/test_fixed_order_adjoint.py > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
+fi
+if has profile; then
+    say "profile a training step (host vs device)"
+    timeout "$(cap ${PROFILE_CAP:-150})" python benchmarks/profile_train.py --device cuda --size ${PROFILE_SIZE:-800} \
+        --views ${VIEWS:-100} --steps 100 --json "$OUT/profile_train_cuda.json" > "$OUT/profile.txt" 2>&1
+    grep "^==\|^ *[0-9.]* ms \|^periodic" "$OUT/profile.txt" | head -50
 fi
 if has raster; then
     [ -n "$GS_PID" ] && { say "waiting for gsplat build"; wait "$GS_PID"; tail -1 "$OUT/gsplat_build.txt"; }
@@ -59,6 +66,13 @@ if has det; then
     say "raster default vs deterministic"
     timeout "$(cap 45)" python benchmarks/bench_raster.py $B --json "$OUT/raster_default.json" 2>&1 | quiet | tail -2
     timeout "$(cap 60)" python benchmarks/bench_raster.py $B --deterministic --json "$OUT/raster_det.json" 2>&1 | quiet | tail -2
+fi
+if has quality; then
+    say "quality auto vs off at GPU scale"
+    timeout "$(cap ${QUALITY_CAP:-240})" python benchmarks/quality_builtin.py --device cuda ${QUALITY_ARGS:---size 400 \
+        --preset synthetic --iterations 12000 --train-views 100 --scenes reflective} --out "$OUT" --tag cuda \
+        --work /tmp/qb > "$OUT/quality.txt" 2>&1
+    grep "^RUN\|^reflective\|^diffuse\|^bar" "$OUT/quality.txt" | cut -c1-600
 fi
 if has rte; then
     say "run time vs error"
