@@ -61,7 +61,13 @@ def main(argv=None):
     if device.is_cuda:
         wp.synchronize_device(device)
     t0 = time.time()
-    summary = train(ds, cfg, out, device, progress=False)
+    interrupted = False
+    try:
+        summary = train(ds, cfg, out, device, progress=False)
+    except KeyboardInterrupt:  # e.g. `timeout -s INT`: the runner saved a checkpoint and its summary
+        interrupted = True
+        with open(os.path.join(out, "summary.json")) as f:
+            summary = json.load(f)
     wall = time.time() - t0
     records = [json.loads(x) for x in open(os.path.join(out, "metrics.jsonl"))]
     train_recs = [r for r in records if r["event"] == "train"]
@@ -86,8 +92,9 @@ def main(argv=None):
                peak_mempool_mb=mem, test=summary.get("test"), gaussians=summary["num_gaussians"],
                reflection_active=summary["reflection_active"], phase_history=summary["phase_history"],
                psnr_reached=reach, deterministic=args.deterministic, preset=args.preset,
-               schedule_total=cfg.schedule.total, evals=evals)  # fmt: skip
-    print(f"device {res['device_name']}  iterations {res['iterations']}  train {res['train_seconds']:.1f} s  "
+               schedule_total=cfg.schedule.total, interrupted=interrupted, evals=evals)  # fmt: skip
+    print(("INTERRUPTED  " if interrupted else "")
+          + f"device {res['device_name']}  iterations {res['iterations']}  train {res['train_seconds']:.1f} s  "
           f"{res['it_per_s']:.1f} it/s  Gaussians {res['gaussians']}  reflection {res['reflection_active']}")
     for k, v in res["it_per_s_by_phase"].items():
         print(f"  {k:<11} {v:8.1f} it/s")

@@ -136,6 +136,7 @@ def main(argv=None):
     periodic = {}
     for name, fn in (("nonfinite_check", trainer.nonfinite), ("snapshot", trainer.snapshot),
                      ("densify_and_prune", lambda: trainer.densify_and_prune(trainer.iteration, True))):
+        fn()  # the first call may compile or load a module
         sync()
         t = time.perf_counter()
         fn()

@@ -168,6 +168,19 @@ def test_presets_scale_every_boundary():
         preset("nope")
 
 
+def test_scaled_discovery_windows_keep_the_steps_reflection_needs():
+    """Scaling shortens phases, not the optimiser steps refl needs to reach 0.1: the windows keep a floor."""
+    from warpgs.config import discovery_window_floor, refl_growth_steps
+
+    cfg = preset("synthetic", iterations=9000)
+    assert refl_growth_steps(cfg) == 785  # (logit(0.1) - logit(1e-3)) / 0.006
+    assert cfg.schedule.diffuse_window == cfg.schedule.termination_window == discovery_window_floor(cfg) == 1570
+    full = preset("synthetic").schedule  # unscaled: the paper's 3000 is above the floor
+    assert full.diffuse_window == full.termination_window == 3000
+    q = preset("quick", iterations=1000).schedule  # quick's fast refl lr: proportional scaling is above the floor
+    assert q.diffuse_window == 133 and q.termination_window == 267
+
+
 class _PoisonOnce:
     """Writes NaN into one mean right after iteration ``at`` (``times`` times), as a diverging update would."""
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 
 FULL_SCHEDULE_ITERATIONS = 61_000  # [ref] train.sh: --iterations 61000
@@ -194,7 +195,8 @@ def quick_schedule() -> Schedule:
 
 def preset(name: str, iterations: int | None = None) -> TrainConfig:
     """``synthetic`` (the full 61k schedule) or ``quick`` (:func:`quick_schedule`, for CPU runs and tests).
-    ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally)."""
+    ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally),
+    except that the termination and diffuse windows keep at least :func:`discovery_window_floor` iterations."""
     if name == "synthetic":
         cfg = TrainConfig(preset=name)
     elif name == "real":
@@ -231,4 +233,25 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         base_total = cfg.schedule.total
         cfg.schedule = cfg.schedule.scaled(iterations)
         cfg.lr.position_max_steps = max(1, round(cfg.lr.position_max_steps * iterations / base_total))
+        # the discovery windows count optimiser steps, which a shorter run does not make fewer: never let them
+        # shrink below the steps reflection strength needs to reach the threshold at all (else a scaled-down
+        # schedule calls a reflective scene diffuse: synthetic preset at 9000 its, 400 px, measured on an H100)
+        floor = discovery_window_floor(cfg)
+        cfg.schedule.termination_window = max(cfg.schedule.termination_window, floor)
+        cfg.schedule.diffuse_window = max(cfg.schedule.diffuse_window, floor)
     return cfg
+
+
+DISCOVERY_WINDOW_MARGIN = 2.0  # [ours] discovery windows >= this x the steps refl needs from init to the threshold
+
+
+def refl_growth_steps(cfg: TrainConfig) -> int:
+    """Adam moves a logit by about ``lr`` per step: the steps reflection strength needs to grow from its
+    initial value past the reflective threshold (reference lr 0.006: 785; quick preset: 32)."""
+    rc = cfg.reflection
+    logit = lambda p: math.log(p / (1.0 - p))  # noqa: E731
+    return math.ceil((logit(rc.reflective_threshold) - logit(rc.init_refl)) / cfg.lr.refl)
+
+
+def discovery_window_floor(cfg: TrainConfig) -> int:
+    return math.ceil(DISCOVERY_WINDOW_MARGIN * refl_growth_steps(cfg))

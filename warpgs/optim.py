@@ -299,14 +299,18 @@ class Adam:
         return {g.name: self.extend(g.name, new_rows[g.name]) for g in gs}
 
     # ------------------------------------------------------------------ checkpoints
-    def state_dict(self) -> dict:
+    def state_dict(self, on_device: bool = False) -> dict:
         """Everything as numpy/Python values: hyper-parameters and, per group, param, exp_avg, exp_avg_sq (shaped
-        like ``param.numpy()``), step, lr, per_gaussian."""
+        like ``param.numpy()``), step, lr, per_gaussian. ``on_device``: the arrays are device-side clones
+        instead (no host copy; :func:`host_state` turns them into numpy later)."""
         groups = {}
         for k, g in self.groups.items():
-            p = g.param.numpy().copy()  # state_dict is for checkpoints: one readback per array
-            groups[k] = dict(param=p, exp_avg=g.m.numpy().reshape(p.shape).copy(),
-                             exp_avg_sq=g.v.numpy().reshape(p.shape).copy(), step=int(g.step), lr=float(g.lr),
+            if on_device:
+                p, m, v = wp.clone(g.param), wp.clone(g.m), wp.clone(g.v)
+            else:
+                p = g.param.numpy().copy()  # state_dict is for checkpoints: one readback per array
+                m, v = g.m.numpy().reshape(p.shape).copy(), g.v.numpy().reshape(p.shape).copy()
+            groups[k] = dict(param=p, exp_avg=m, exp_avg_sq=v, step=int(g.step), lr=float(g.lr),
                              per_gaussian=bool(g.per_gaussian))  # fmt: skip
         return dict(betas=(self.beta1, self.beta2), eps=self.eps, groups=groups)
 
@@ -321,6 +325,7 @@ class Adam:
         self.eps = float(state["eps"])
         for k, s in sg.items():
             g = self.groups[k]
+            s = {key: (val.numpy() if isinstance(val, wp.array) else val) for key, val in s.items()}
             p_np = np.ascontiguousarray(s["param"], dtype=np.float32)
             if p_np.shape == _np_shape(g.param):
                 p = g.param

@@ -52,7 +52,7 @@ class RasterGradients:
     opacities: wp.array
     colors_or_sh: wp.array  # same shape as the input colours ([N] vec3) or SH ([N, K] vec3)
     extra: wp.array | None  # [N, C] user extra channels
-    background: wp.array  # [1] vec3 (summed) or [H, W] vec3, matching the input background
+    background: wp.array | None  # [1] vec3 (summed) or [H, W] vec3, matching the input; None if not requested
     means2d: wp.array  # pixel units, all channels
     means2d_color: wp.array  # pixel units, colour channels only (the densification statistic)
 
@@ -164,11 +164,14 @@ class Rasterization:
         wp.launch(kernel, dim=n, inputs=[seg_start, seg_end, order, partials, slots],
                   outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
 
-    def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None) -> RasterGradients:
+    def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
+                 background_grad: bool = True) -> RasterGradients:
         """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
         ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
         v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
-        colours and may add to ``v_means`` and ``v_normals``."""
+        colours and may add to ``v_means`` and ``v_normals``. ``background_grad=False``: the background is a
+        constant (the trainer's case), its gradient is not reduced and ``RasterGradients.background`` is None
+        for a uniform background."""
         s = self.settings
         dev = self.device
         H, W = s.height, s.width
@@ -236,9 +239,11 @@ class Rasterization:
         profiling.end(tok, "blend_backward")
         if self.bg_per_pixel:
             v_background = v_bg_image
-        else:
+        elif background_grad:
             v_background = wp.zeros(1, dtype=wp.vec3, device=dev)
-            wp.launch(_blend.sum_background_grad, dim=(H, W), inputs=[v_bg_image], outputs=[v_background], device=dev)
+            wp.launch(_blend.sum_background_grad, dim=H, inputs=[v_bg_image, W], outputs=[v_background], device=dev)
+        else:
+            v_background = None
 
         v_normals = wp.zeros(n, dtype=wp.vec3, device=dev)
         v_user_extra = None

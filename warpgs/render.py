@@ -124,7 +124,7 @@ class Render:
                 )  # fmt: skip
                 return v_base
 
-        grads = r.backward(v_color=v_color, v_extra=v_extra, shade_adjoint=shade_adjoint)
+        grads = r.backward(v_color=v_color, v_extra=v_extra, shade_adjoint=shade_adjoint, background_grad=False)
         if self.mode == "deferred" and grads.extra is not None:
             v_refl = grads.extra.flatten()
         elif self.mode == "forward" and grads.extra is not None:

@@ -86,6 +86,7 @@ class _Rasterize(torch.autograd.Function):
                 v_extra=_wp(v_extra) if v_extra is not None else None,
                 v_alpha=_wp(v_alpha) if v_alpha is not None else None,
                 v_depth=_wp(v_depth) if v_depth is not None else None,
+                background_grad=ctx.bg_shape is not None,
             )
         grads = [_torch(g.means), _torch(g.quats), _torch(g.scales), _torch(g.opacities), _torch(g.colors_or_sh)]
         grads.append(_torch(g.extra)[:, : r.num_user_extra] if g.extra is not None else None)

@@ -262,8 +262,9 @@ class Trainer:
         return bad + [n for n, x in zip(names, f) if x]
 
     def snapshot(self):
-        """Remember the current state as the last good one (host memory)."""
-        self._good = self.state()
+        """Remember the current state as the last good one, as clones on the training device (a host copy of
+        every parameter and moment each snapshot costs ~40 ms at 100k Gaussians on an H100, measured)."""
+        self._good = self.state(on_device=True)
         self._good_iteration = self.iteration
 
     def rollback(self, bad: list[str]):
@@ -479,8 +480,10 @@ class Trainer:
         return dict(psnr=float(np.mean(ps)), ssim=float(np.mean(ss)), views=len(views))
 
     # ------------------------------------------------------------------ checkpoints
-    def state(self) -> tuple[dict, dict]:
-        opt_state = self.opt.state_dict()
+    def state(self, on_device: bool = False) -> tuple[dict, dict]:
+        """(meta, arrays) of everything a checkpoint holds. ``on_device``: the optimizer's arrays are device
+        clones (the in-memory last-good state; ``load_state`` takes either)."""
+        opt_state = self.opt.state_dict(on_device=on_device)
         arrays, groups = {}, {}
         for name, gstate in opt_state["groups"].items():
             for key in ("param", "exp_avg", "exp_avg_sq"):

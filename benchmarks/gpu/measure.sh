@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="tests profile raster det quality train rte" bash benchmarks/gpu/measure.sh
+#   STEPS="tests profile det quality raster rte train" bash benchmarks/gpu/measure.sh   (run in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -20,7 +20,10 @@ quiet() { grep -v "^Warp\|^ *Devices\|^ *\"cu\|^ *\"cpu\|Kernel cache\|CUDA Tool
 
 bash benchmarks/gpu/setup.sh > "$OUT/setup.txt" 2>&1 || { tail -20 "$OUT/setup.txt"; exit 1; }
 . /root/wp/env.sh
-pip install -q --no-deps --no-index .whl/openexr-*.whl >> "$OUT/setup.txt" 2>&1
+# the image's pip reports openexr as installed but has no OpenEXR module: a private target dir works
+[ -f /root/wp/exr/Imath.py ] || pip install -q --no-deps --no-index --target /root/wp/exr .whl/openexr-*.whl \
+    >> "$OUT/setup.txt" 2>&1
+export PYTHONPATH=/root/wp/exr${PYTHONPATH:+:$PYTHONPATH}
 export WARP_CACHE_PATH=/root/.cache/warp PYTHONUNBUFFERED=1 TORCH_CUDA_ARCH_LIST=9.0 MAX_JOBS=12
 nvidia-smi -L | tee "$OUT/gpu.txt"
 say "setup done"
@@ -46,21 +49,6 @@ if has profile; then
         --views ${VIEWS:-100} --steps 100 --json "$OUT/profile_train_cuda.json" > "$OUT/profile.txt" 2>&1
     grep "^==\|^ *[0-9.]* ms \|^periodic" "$OUT/profile.txt" | head -50
 fi
-if has raster; then
-    [ -n "$GS_PID" ] && { say "waiting for gsplat build"; wait "$GS_PID"; tail -1 "$OUT/gsplat_build.txt"; }
-    GS=""; grep -q GSPLAT_BUILD_OK "$OUT/gsplat_build.txt" 2>/dev/null && GS=--gsplat
-    say "raster $GS + stages"
-    timeout "$(cap 120)" python benchmarks/bench_raster.py --device cuda --sizes 800x800 \
-        --gaussians ${RASTER_N:-300000} --channels 0,4 $GS --pipeline --warmup 10 --iters 50 --time-budget 5 \
-        --json "$OUT/bench_raster_cuda.json" > "$OUT/raster.txt" 2>&1
-    quiet < "$OUT/raster.txt" | tail -30
-fi
-if has train; then
-    say "train 800x800"
-    timeout "$(cap 160)" python benchmarks/bench_train.py --device cuda --size 800 --views ${VIEWS:-100} \
-        --iterations ${TRAIN_ITERS:-3000} --json "$OUT/bench_train_cuda.json" > "$OUT/train.txt" 2>&1
-    quiet < "$OUT/train.txt" | tail -12
-fi
 if has det; then
     B="--device cuda --sizes 800x800 --gaussians 300000 --channels 0 --warmup 5 --iters 20 --no-memory --time-budget 5"
     say "raster default vs deterministic"
@@ -74,10 +62,29 @@ if has quality; then
         --work /tmp/qb > "$OUT/quality.txt" 2>&1
     grep "^RUN\|^reflective\|^diffuse\|^bar" "$OUT/quality.txt" | cut -c1-600
 fi
+if has raster; then
+    [ -n "$GS_PID" ] && { say "waiting for gsplat build"; wait "$GS_PID"; tail -1 "$OUT/gsplat_build.txt"; }
+    GS=""; grep -q GSPLAT_BUILD_OK "$OUT/gsplat_build.txt" 2>/dev/null && GS=--gsplat
+    say "raster $GS + stages"
+    timeout "$(cap 120)" python benchmarks/bench_raster.py --device cuda --sizes 800x800 \
+        --gaussians ${RASTER_N:-300000} --channels 0,4 $GS --pipeline --warmup 10 --iters 50 --time-budget 5 \
+        --json "$OUT/bench_raster_cuda.json" > "$OUT/raster.txt" 2>&1
+    quiet < "$OUT/raster.txt" | tail -30
+fi
 if has rte; then
     say "run time vs error"
     timeout "$(cap 150)" python benchmarks/run_time_vs_error.py --device cuda ${RTE_ARGS:---sizes 200 --iterations 1000,3000} \
         --views 60 --json "$OUT/run_time_vs_error_cuda.json" > "$OUT/rte.txt" 2>&1
     quiet < "$OUT/rte.txt" | tail -8
 fi
+if has train; then
+    say "train 800x800"
+    # SIGINT at the cap: the runner checkpoints and bench_train reports the iterations done so far
+    timeout -s INT -k 30 "$(cap ${TRAIN_CAP:-160})" python benchmarks/bench_train.py --device cuda --size 800 \
+        --views ${VIEWS:-100} ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} --json "$OUT/bench_train_cuda.json" \
+        > "$OUT/train.txt" 2>&1
+    quiet < "$OUT/train.txt" | tail -12
+fi
 say "done"
+# the device tool returns at most a few files: pack everything into one archive
+tar czf /tmp/results.tgz -C "$OUT" . && rm -rf "${OUT:?}"/* && mv /tmp/results.tgz "$OUT/results.tgz"
