@@ -13,6 +13,7 @@ from warpgs import checkpoint as ckpt
 from warpgs.config import Schedule, TrainConfig, preset
 from warpgs.dataset import Dataset, View
 from warpgs.runner import train
+from warpgs.model import logit
 from warpgs.train import Phase, Trainer
 
 from test_optimisation import _mirror_sphere, _smooth_env_values
@@ -97,6 +98,24 @@ def test_reflection_off_is_plain_3dgs(mirror_data):
         assert t.render_mode() == "color"
     assert t.opt.step_count("refl_logits") == 0
     assert [p["phase"] for p in t.phase_history] == ["bootstrap", "refinement"]
+
+
+def test_diffuse_check_needs_visible_reflection(mirror_data):
+    """The auto diffuse check counts rendered pixels, not Gaussians: one Gaussian above r > 0.1 that barely shows
+    is no evidence; strong reflection everywhere is."""
+    t = Trainer(mirror_data, _tiny_config(mode="auto"), "cpu", log=lambda e: None)
+    n = t.gaussians.count
+    refl = np.full(n, logit(1e-3), np.float32)
+    refl[0] = logit(0.2)
+    t.gaussians.refl_logits.assign(refl)
+    t.best_reflective = t.count_reflective()
+    assert t.best_reflective == 1
+    assert t.reflective_pixel_fraction() < t.cfg.reflection.diffuse_min_pixel_fraction
+    assert t._looks_diffuse(t.iteration + 1)
+    t.gaussians.refl_logits.assign(np.full(n, logit(0.9), np.float32))
+    t.best_reflective = t.count_reflective()
+    assert t.reflective_pixel_fraction() > 0.9
+    assert not t._looks_diffuse(t.iteration + 1)
 
 
 def test_auto_drops_reflection_on_a_diffuse_result(mirror_data):

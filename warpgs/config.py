@@ -51,7 +51,7 @@ class Schedule:
     densify_every_during_propagation: int = 500  # [ref] densification_interval_when_prop
     sh_up_every: int = 1_000  # [paper]/[ref] one SH band per 1000 iterations, after termination
     termination_window: int = 3_000  # [paper] r>0.1 count not increased for this long -> stop discovery
-    diffuse_window: int = 3_000  # [ours] auto: no r>0.1 Gaussian at all for this long -> diffuse, stop discovery
+    diffuse_window: int = 3_000  # [ours] auto: this many iterations into discovery the diffuse check runs once
     termination_check_every: int = 100  # [ours] how often the r>0.1 count is taken
     eval_every: int = 5_000  # [ours] periodic test PSNR
     checkpoint_every: int = 5_000  # [ours]
@@ -98,6 +98,13 @@ class Reflection:
     paper_sabotage_max_refl: float = 0.1  # [paper]
     paper_sabotage_fraction: float = 0.1  # [paper] +-10% colour noise
     reflective_threshold: float = 0.1  # [paper] a Gaussian counts as reflective above this
+    # [ours] auto: diffuse_window iterations into discovery the rendered strength decides (a few Gaussians above
+    # 0.1 are not evidence: sabotage and SH degree 0 make any scene grow some). Reflective when at least this
+    # share of foreground pixels (alpha > 0.5) of a fixed sample of training views renders strength above
+    # diffuse_pixel_strength. Measured (quick preset, 96 px, 1000 and 3000 its): reflective scene 19-45 % of
+    # pixels above 0.5, diffuse scene 0.00-0.06 % (benchmarks/quality_builtin.py, closing note of issue 4).
+    diffuse_pixel_strength: float = 0.5
+    diffuse_min_pixel_fraction: float = 0.01
     termination: str = "adaptive"  # [paper] "adaptive" (stop when the count stalls) | "fixed" ([ref] at 24k)
     envmap_resolution: int = 128  # [ref] face size during discovery
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)

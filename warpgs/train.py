@@ -5,7 +5,9 @@ Phases and their transitions (all in :meth:`Trainer._advance_phase`; constants i
     BOOTSTRAP  --(it > bootstrap_until; reflection on/auto)------------------> DISCOVERY
     BOOTSTRAP  --(it > bootstrap_until; reflection off)----------------------> REFINEMENT
     DISCOVERY  --(r>0.1 count stalled for termination_window, or it > propagation_until)--> REFINEMENT
-                 (auto: no Gaussian with r > 0.1 -> the scene is diffuse: drop the env map, plain 3DGS on)
+                 (auto: diffuse_window iterations into discovery, rendered strength > 0.5 on < 1 % of the
+                  foreground of sample training views, or no Gaussian with r > 0.1 at all, and at the end no
+                  Gaussian with r > 0.1 -> the scene is diffuse: drop the env map, plain 3DGS on)
     REFINEMENT --(it > total)------------------------------------------------> DONE
 
 * BOOTSTRAP: view-independent: SH degree 0, colour-only render, no env map, refl frozen at its init value.
@@ -165,10 +167,10 @@ class Trainer:
             self._enter(Phase.DISCOVERY if self.reflection_active else Phase.REFINEMENT, it)
         elif self.phase == Phase.DISCOVERY:
             stalled = rc.termination == "adaptive" and it - self.best_reflective_at > s.termination_window
-            # auto: no Gaussian has become reflective within diffuse_window iterations of discovery -> diffuse
-            diffuse = rc.mode == "auto" and self.best_reflective == 0 and it - self.best_reflective_at > s.diffuse_window
+            # auto: diffuse_window iterations into discovery, no visible reflection in the renders -> diffuse
+            diffuse = rc.mode == "auto" and it == self._discovery_start() + s.diffuse_window and self._looks_diffuse(it)
             if stalled or diffuse or it > s.propagation_until:
-                if rc.mode == "auto" and self.count_reflective() == 0:
+                if rc.mode == "auto" and (diffuse or self.count_reflective() == 0):
                     self._drop_reflection(it)
                 reason = "no_reflection" if diffuse else ("stalled" if stalled else "propagation_until")
                 self._enter(Phase.REFINEMENT, it, reason=reason)
@@ -208,8 +210,36 @@ class Trainer:
         self.reflection_active = False
         self.envmap = None
         del self.opt.groups["envmap"]
-        self.log(dict(event="reflection_off", iteration=it, reason="no Gaussian with r > "
-                      f"{self.cfg.reflection.reflective_threshold} after discovery: the scene is diffuse"))  # fmt: skip
+        rc = self.cfg.reflection
+        self.log(dict(event="reflection_off", iteration=it, reason=f"no visible reflection (rendered strength > "
+                      f"{rc.diffuse_pixel_strength} on < {rc.diffuse_min_pixel_fraction:.1%} of the foreground) or "
+                      f"no Gaussian with r > {rc.reflective_threshold}: the scene is diffuse"))  # fmt: skip
+
+    def _discovery_start(self) -> int:
+        return next((p["start"] for p in self.phase_history if p["phase"] == Phase.DISCOVERY.value), -1)
+
+    def reflective_pixel_fraction(self) -> float:
+        """Share of foreground pixels (alpha > 0.5) of a fixed sample of training views whose rendered
+        reflection strength exceeds ``reflection.diffuse_pixel_strength``."""
+        rc = self.cfg.reflection
+        views = self.data.train[:: max(1, len(self.data.train) // self.cfg.eval_views)][: self.cfg.eval_views]
+        above = total = 0
+        for v in views:
+            r = render(self.gaussians, v.camera, self.envmap, mode="deferred", sh_degree=self.sh_degree,
+                       background=self.data.background)  # fmt: skip
+            m = r.maps()
+            fg = m["alpha"] > 0.5
+            above += int((m["strength"][fg] > rc.diffuse_pixel_strength).sum())
+            total += int(fg.sum())
+        return above / max(total, 1)
+
+    def _looks_diffuse(self, it: int) -> bool:
+        if self.best_reflective == 0:  # no Gaussian above the threshold at all: nothing to render
+            return True
+        frac = self.reflective_pixel_fraction()
+        self.log(dict(event="diffuse_check", iteration=it, reflective_pixel_fraction=frac,
+                      min_fraction=self.cfg.reflection.diffuse_min_pixel_fraction))  # fmt: skip
+        return frac < self.cfg.reflection.diffuse_min_pixel_fraction
 
     def count_reflective(self) -> int:
         thr = logit(self.cfg.reflection.reflective_threshold)
