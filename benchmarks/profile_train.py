@@ -67,7 +67,7 @@ def main(argv=None):
     sync = (lambda: wp.synchronize_device(device)) if device.is_cuda else (lambda: None)
 
     counts = collections.Counter()
-    real_launch, real_empty = wp.launch, wp.empty
+    real_launch = wp.launch
 
     def counting_launch(*a, **k):
         counts["launch"] += 1
