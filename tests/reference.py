@@ -368,7 +368,6 @@ def rasterize_dense(
         t.to(dtype) for t in (means, quats, scales, opacities, colors_or_sh, viewmat, K)
     )
     dev = means.device
-    N = means.shape[0]
     proj = project(
         means, quats, scales, opacities, viewmat, K, W_, H_,
         near_plane=near_plane, far_plane=far_plane, eps2d=eps2d, antialiased=antialiased,

@@ -17,7 +17,6 @@ itself is off by > 2x that mean). OpenCV maps vs pycolmap's projection: < 2e-3 p
 from __future__ import annotations
 
 import os
-import shutil
 import struct
 
 import cv2

@@ -58,7 +58,6 @@ def _targets(g, cams, env):
 
 
 def _shortest_axes(quats, log_scales):
-    from warpgs.kernels.projection import shortest_axis  # noqa: F401  (same rule: argmin scale)
 
     q = quats / np.linalg.norm(quats, axis=1, keepdims=True)
     w, x, y, z = q.T

@@ -101,8 +101,9 @@ class Reflection:
     # [ours] auto: diffuse_window iterations into discovery the rendered strength decides (a few Gaussians above
     # 0.1 are not evidence: sabotage and SH degree 0 make any scene grow some). Reflective when at least this
     # share of foreground pixels (alpha > 0.5) of a fixed sample of training views renders strength above
-    # diffuse_pixel_strength. Measured (quick preset, 96 px, 1000 and 3000 its): reflective scene 19-45 % of
-    # pixels above 0.5, diffuse scene 0.00-0.06 % (benchmarks/quality_builtin.py, closing note of issue 4).
+    # diffuse_pixel_strength. Measured (benchmarks/diffuse_evidence.py on quality_builtin runs, quick preset,
+    # 96 px, checkpoints at 1000-3000 its): reflective scene 19-45 % of pixels above 0.5, diffuse scene
+    # (reflection kept on) 0.00-0.06 %.
     diffuse_pixel_strength: float = 0.5
     diffuse_min_pixel_fraction: float = 0.01
     termination: str = "adaptive"  # [paper] "adaptive" (stop when the count stalls) | "fixed" ([ref] at 24k)

@@ -113,7 +113,7 @@ class Render:
             v_color = v_image
         if self.mode == "forward":
 
-            def shade_adjoint(raster, v_shaded, v_means, v_normals):
+            def forward_shade_adjoint(raster, v_shaded, v_means, v_normals):
                 v_base = wp.empty(n, dtype=wp.vec3, device=dev)
                 wp.launch(
                     _deferred.forward_shading_backward, dim=n,
@@ -123,6 +123,8 @@ class Render:
                     outputs=[v_base, v_normals, v_refl, v_means, dummy_tex], device=dev,
                 )  # fmt: skip
                 return v_base
+
+            shade_adjoint = forward_shade_adjoint
 
         grads = r.backward(v_color=v_color, v_extra=v_extra, shade_adjoint=shade_adjoint, background_grad=False)
         if self.mode == "deferred" and grads.extra is not None:
@@ -191,7 +193,7 @@ def render(
     shade = None
     if mode == "forward":
 
-        def shade(raster):
+        def forward_shade(raster):
             shaded = wp.empty(n, dtype=wp.vec3, device=dev)
             wp.launch(
                 _deferred.forward_shading_forward, dim=n,
@@ -201,6 +203,8 @@ def render(
                 outputs=[shaded], device=dev,
             )  # fmt: skip
             return shaded
+
+        shade = forward_shade
 
     raster = rasterize(
         gaussians.means, gaussians.quats, scales, opacities, gaussians.sh, camera.viewmat, camera.K, camera.width,

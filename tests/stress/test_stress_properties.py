@@ -39,7 +39,6 @@ import os
 import tempfile
 
 import numpy as np
-import pytest
 import torch
 import warp as wp
 from hypothesis import HealthCheck, assume, given, settings
