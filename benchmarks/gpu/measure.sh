@@ -9,7 +9,10 @@
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
+# the device tool returns only a few files: steps write under $OUT/r, packed into $OUT/results.tgz after each
+# step (a call cut short still returns what finished)
+FINAL=${OUT:-/tmp/out}; OUT=$FINAL/r; mkdir -p "$OUT"
+pack() { tar czf "$FINAL/.results.tgz" -C "$OUT" . && mv -f "$FINAL/.results.tgz" "$FINAL/results.tgz"; }
 STEPS=${STEPS:-tests raster train det rte}
 DEADLINE=${DEADLINE:-420}
 left() { echo $(( DEADLINE - ($(date +%s) - T0) )); }
@@ -37,24 +40,28 @@ assert _C is not None
 print('GSPLAT_BUILD_OK', round(time.time() - t, 1), 's')" ) > "$OUT/gsplat_build.txt" 2>&1 &
     GS_PID=$!
 fi
+pack
 if has tests; then
     say "pytest cuda (kernels)"
     timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda tests/test_rasterize.py \
         tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py tests/test_projection.py \
         tests/test_coarse_to_fine.py tests/test_fixed_order_adjoint.py > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
 fi
+pack
 if has profile; then
     say "profile a training step (host vs device)"
     timeout "$(cap ${PROFILE_CAP:-150})" python benchmarks/profile_train.py --device cuda --size ${PROFILE_SIZE:-800} \
         --views ${VIEWS:-100} --steps 100 --json "$OUT/profile_train_cuda.json" > "$OUT/profile.txt" 2>&1
     grep "^==\|^ *[0-9.]* ms \|^periodic" "$OUT/profile.txt" | head -50
 fi
+pack
 if has det; then
     B="--device cuda --sizes 800x800 --gaussians 300000 --channels 0 --warmup 5 --iters 20 --no-memory --time-budget 5"
     say "raster default vs deterministic"
-    timeout "$(cap 45)" python benchmarks/bench_raster.py $B --json "$OUT/raster_default.json" 2>&1 | quiet | tail -2
-    timeout "$(cap 60)" python benchmarks/bench_raster.py $B --deterministic --json "$OUT/raster_det.json" 2>&1 | quiet | tail -2
+    timeout "$(cap 45)" python benchmarks/bench_raster.py $B --json "$OUT/raster_default.json" 2>&1 | quiet | grep -A3 "^device" | tail -4
+    timeout "$(cap 60)" python benchmarks/bench_raster.py $B --deterministic --json "$OUT/raster_det.json" 2>&1 | quiet | grep -A3 "^device" | tail -4
 fi
+pack
 if has quality; then
     say "quality auto vs off at GPU scale"
     timeout "$(cap ${QUALITY_CAP:-240})" python benchmarks/quality_builtin.py --device cuda ${QUALITY_ARGS:---size 400 \
@@ -62,6 +69,7 @@ if has quality; then
         --work /tmp/qb > "$OUT/quality.txt" 2>&1
     grep "^RUN\|^reflective\|^diffuse\|^bar" "$OUT/quality.txt" | cut -c1-600
 fi
+pack
 if has raster; then
     [ -n "$GS_PID" ] && { say "waiting for gsplat build"; wait "$GS_PID"; tail -1 "$OUT/gsplat_build.txt"; }
     GS=""; grep -q GSPLAT_BUILD_OK "$OUT/gsplat_build.txt" 2>/dev/null && GS=--gsplat
@@ -71,12 +79,14 @@ if has raster; then
         --json "$OUT/bench_raster_cuda.json" > "$OUT/raster.txt" 2>&1
     quiet < "$OUT/raster.txt" | tail -30
 fi
+pack
 if has rte; then
     say "run time vs error"
     timeout "$(cap 150)" python benchmarks/run_time_vs_error.py --device cuda ${RTE_ARGS:---sizes 200 --iterations 1000,3000} \
         --views 60 --json "$OUT/run_time_vs_error_cuda.json" > "$OUT/rte.txt" 2>&1
     quiet < "$OUT/rte.txt" | tail -8
 fi
+pack
 if has train; then
     say "train 800x800"
     # SIGINT at the cap: the runner checkpoints and bench_train reports the iterations done so far
@@ -85,6 +95,6 @@ if has train; then
         > "$OUT/train.txt" 2>&1
     quiet < "$OUT/train.txt" | tail -12
 fi
+pack
 say "done"
-# the device tool returns at most a few files: pack everything into one archive
-tar czf /tmp/results.tgz -C "$OUT" . && rm -rf "${OUT:?}"/* && mv /tmp/results.tgz "$OUT/results.tgz"
+pack
