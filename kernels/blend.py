@@ -401,6 +401,12 @@ def accumulate_grad2d_stats(
 
 
 @wp.kernel(enable_backward=False)
+def iota(out: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    out[i] = i
+
+
+@wp.kernel(enable_backward=False)
 def sum_background_grad(v_background: wp.array2d(dtype=wp.vec3), width: int, out: wp.array(dtype=wp.vec3)):
     # one thread per image row, one atomic per row: a per-pixel atomic on the single output serialises
     # (3.4 ms at 800x800 on an H100, measured)

@@ -156,7 +156,8 @@ class Rasterization:
         n = self.inputs["means"].shape[0]
         keys = wp.empty(2 * count, dtype=wp.int32, device=dev)  # radix sort: second half is scratch
         wp.copy(keys, self.binning.gaussian_ids, count=count)
-        order = wp.array(np.arange(2 * count, dtype=np.int32), dtype=wp.int32, device=dev)
+        order = wp.empty(2 * count, dtype=wp.int32, device=dev)
+        wp.launch(_blend.iota, dim=count, outputs=[order], device=dev)  # filled on the device, not uploaded
         wp.utils.radix_sort_pairs(keys, order, count)  # stable: ties keep (tile, depth) order
         seg_start = wp.zeros(n, dtype=wp.int32, device=dev)
         seg_end = wp.zeros(n, dtype=wp.int32, device=dev)

@@ -155,6 +155,18 @@ def _add_flat(src: wp.array(dtype=float), dst: wp.array(dtype=float)):
     dst[i] = dst[i] + src[i]
 
 
+_BACKGROUNDS: dict = {}
+
+
+def _uniform_background(rgb: np.ndarray, device) -> wp.array:
+    """The [1] vec3 array of an RGB background, uploaded once per colour and device: a host-to-device copy
+    from pageable memory in every training step would be a hidden synchronisation point on CUDA."""
+    key = (str(device), rgb.tobytes())
+    if key not in _BACKGROUNDS:
+        _BACKGROUNDS[key] = wp.array(rgb.reshape(1, 3), dtype=wp.vec3, device=device)
+    return _BACKGROUNDS[key]
+
+
 def render(
     gaussians: Gaussians,
     camera: Camera,
@@ -184,7 +196,7 @@ def render(
                   gaussians.refl_logits], outputs=[scales, opacities, refl], device=dev)  # fmt: skip
     bg = np.asarray(background, np.float32)
     if bg.shape == (3,):
-        bg_arr = wp.array(bg.reshape(1, 3), dtype=wp.vec3, device=dev)
+        bg_arr = _uniform_background(bg, dev)
     elif bg.shape == (camera.height, camera.width, 3):
         bg_arr = wp.array(bg, dtype=wp.vec3, device=dev)
     else:
