@@ -9,9 +9,9 @@
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
-# the device tool returns only a few files: steps write under $OUT/r, packed into $OUT/results.tgz after each
-# step (a call cut short still returns what finished)
-FINAL=${OUT:-/tmp/out}; OUT=$FINAL/r; mkdir -p "$OUT"
+# the device tool returns only a few files: steps write under /tmp/measure (outside $OUT), packed into
+# $OUT/results.tgz after each step, so a call cut short still returns what finished, as the only file
+FINAL=${OUT:-/tmp/out}; OUT=/tmp/measure; rm -rf "$OUT"; mkdir -p "$OUT" "$FINAL"
 pack() { tar czf "$FINAL/.results.tgz" -C "$OUT" . && mv -f "$FINAL/.results.tgz" "$FINAL/results.tgz"; }
 STEPS=${STEPS:-tests raster train det rte}
 DEADLINE=${DEADLINE:-420}
