@@ -3,6 +3,14 @@
 For every visible Gaussian the projection stage gives a tile rectangle ``[x0, x1) x [y0, y1)`` (16x16-pixel
 tiles by default) and its area ``tiles_touched``. Then:
 
+0. (with the footprint, as the rasterizer always passes it) ``count_tiles``: only the tiles of the rectangle
+   the ellipse actually reaches count: tile ``t`` is kept iff the minimum of
+   ``sigma(d) = 0.5 (a dx^2 + c dy^2) + b dx dy`` over the rectangle spanned by its pixel centres is at most
+   ``tau = 0.5 extend^2`` (the level the projection's box is cut at, ``extend = min(3.33, sqrt(2 ln(255 o)))``;
+   a relative margin of 1e-4 absorbs float32 rounding). A convex quadratic's minimum over a box is 0 when
+   the centre lies inside, else on an edge, where it is a 1-D quadratic minimised in closed form: exact, so
+   every pixel the blend would give alpha >= 1/255 keeps its tile, and the corners of the box around a
+   thin, tilted ellipse are dropped (fewer pairs to sort and to blend).
 1. ``offsets = inclusive_scan(tiles_touched)`` in int64 (so an overflow is detected, not wrapped);
    the total is read back to the host once (the only host sync of a render).
 2. ``emit_keys``: Gaussian ``g`` writes its entries at ``offsets[g] - tiles_touched[g]``, tiles row-major in
@@ -26,6 +34,71 @@ class IntersectionOverflowError(RuntimeError):
     """The number of (Gaussian, tile) pairs does not fit the int32 indices the sort uses."""
 
 
+MAX_EXTEND = wp.constant(3.33)  # as kernels/projection.py
+ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
+TILE_MARGIN = wp.constant(1.0e-4)
+
+
+@wp.func
+def _sigma_at(a: float, b: float, c: float, dx: float, dy: float):
+    return 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
+
+
+@wp.func
+def tile_reached(m: wp.vec2, con: wp.vec3, tau: float, tx: int, ty: int, tile_size: int, width: int, height: int):
+    """True iff some point of the rectangle spanned by tile (tx, ty)'s pixel centres has sigma <= tau."""
+    x_lo = float(tx * tile_size) + 0.5
+    x_hi = float(wp.min((tx + 1) * tile_size, width) - 1) + 0.5
+    y_lo = float(ty * tile_size) + 0.5
+    y_hi = float(wp.min((ty + 1) * tile_size, height) - 1) + 0.5
+    dx0 = m[0] - x_hi  # d = mean - pixel centre ranges over [dx0, dx1] x [dy0, dy1]
+    dx1 = m[0] - x_lo
+    dy0 = m[1] - y_hi
+    dy1 = m[1] - y_lo
+    if dx0 <= 0.0 and dx1 >= 0.0 and dy0 <= 0.0 and dy1 >= 0.0:
+        return True
+    a = con[0]
+    b = con[1]
+    c = con[2]
+    best = _sigma_at(a, b, c, dx0, wp.clamp(-b * dx0 / c, dy0, dy1))
+    best = wp.min(best, _sigma_at(a, b, c, dx1, wp.clamp(-b * dx1 / c, dy0, dy1)))
+    best = wp.min(best, _sigma_at(a, b, c, wp.clamp(-b * dy0 / a, dx0, dx1), dy0))
+    best = wp.min(best, _sigma_at(a, b, c, wp.clamp(-b * dy1 / a, dx0, dx1), dy1))
+    return best <= tau * (1.0 + TILE_MARGIN) + TILE_MARGIN
+
+
+@wp.func
+def cut_level(o: float):
+    """tau = 0.5 extend^2: sigma where the projection's opacity-aware box is cut."""
+    e = wp.min(MAX_EXTEND, wp.sqrt(2.0 * wp.log(o / ALPHA_THRESHOLD)))
+    return 0.5 * e * e
+
+
+@wp.kernel(enable_backward=False)
+def count_tiles(
+    tile_rect: wp.array(dtype=wp.vec4i),
+    means2d: wp.array(dtype=wp.vec2),
+    conics: wp.array(dtype=wp.vec3),
+    opacities: wp.array(dtype=float),  # effective (after any antialiasing compensation)
+    tile_size: int,
+    width: int,
+    height: int,
+    tiles_touched: wp.array(dtype=wp.int64),  # out
+):
+    g = wp.tid()
+    rect = tile_rect[g]
+    count = wp.int64(0)
+    if rect[2] > rect[0] and rect[3] > rect[1]:
+        m = means2d[g]
+        con = conics[g]
+        tau = cut_level(opacities[g])
+        for ty in range(rect[1], rect[3]):
+            for tx in range(rect[0], rect[2]):
+                if tile_reached(m, con, tau, tx, ty, tile_size, width, height):
+                    count += wp.int64(1)
+    tiles_touched[g] = count
+
+
 @wp.kernel(enable_backward=False)
 def emit_keys(
     tile_rect: wp.array(dtype=wp.vec4i),
@@ -33,6 +106,13 @@ def emit_keys(
     offsets: wp.array(dtype=wp.int64),  # inclusive scan of tiles_touched
     depths: wp.array(dtype=float),
     tiles_x: int,
+    tight: int,  # 1: only the tiles count_tiles counted (same test); 0: the whole rectangle
+    means2d: wp.array(dtype=wp.vec2),
+    conics: wp.array(dtype=wp.vec3),
+    opacities: wp.array(dtype=float),
+    tile_size: int,
+    width: int,
+    height: int,
     keys: wp.array(dtype=wp.int64),
     values: wp.array(dtype=wp.int32),
 ):
@@ -43,12 +123,20 @@ def emit_keys(
     pos = int(offsets[g] - count)
     rect = tile_rect[g]
     depth_bits = wp.int64(wp.cast(depths[g], wp.int32))
+    m = wp.vec2(0.0)
+    con = wp.vec3(0.0)
+    tau = float(0.0)
+    if tight != 0:
+        m = means2d[g]
+        con = conics[g]
+        tau = cut_level(opacities[g])
     for ty in range(rect[1], rect[3]):
         for tx in range(rect[0], rect[2]):
-            tile = wp.int64(ty * tiles_x + tx)
-            keys[pos] = (tile << wp.int64(32)) | depth_bits
-            values[pos] = g
-            pos += 1
+            if tight == 0 or tile_reached(m, con, tau, tx, ty, tile_size, width, height):
+                tile = wp.int64(ty * tiles_x + tx)
+                keys[pos] = (tile << wp.int64(32)) | depth_bits
+                values[pos] = g
+                pos += 1
 
 
 @wp.kernel(enable_backward=False)
@@ -77,12 +165,23 @@ class Binning:
         self.count = count
 
 
-def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, device, sort_end_bit=None) -> Binning:
-    """Build the per-tile depth-sorted lists (see the module docstring). Returns a :class:`Binning`."""
+def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, device, sort_end_bit=None,
+                  footprint=None) -> Binning:  # fmt: skip
+    """Build the per-tile depth-sorted lists (see the module docstring). Returns a :class:`Binning`.
+    ``footprint = (means2d, conics, opacities, tile_size, width, height)`` keeps only the tiles the ellipse
+    reaches (step 0); without it every tile of the rectangle counts (``tiles_touched`` as given)."""
     n = tiles_touched.shape[0]
     num_tiles = tiles_x * tiles_y
     ranges = wp.zeros((num_tiles, 2), dtype=wp.int32, device=device)
     count = 0
+    tight = footprint is not None
+    if tight and n > 0:
+        tiles_touched = wp.empty(n, dtype=wp.int64, device=device)
+        wp.launch(count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[tiles_touched], device=device)
+    if not tight:
+        means2d = wp.zeros(1, dtype=wp.vec2, device=device)
+        footprint = (means2d, wp.zeros(1, dtype=wp.vec3, device=device), wp.zeros(1, dtype=float, device=device),
+                     1, 1, 1)  # fmt: skip
     if n > 0:
         offsets = wp.empty(n, dtype=wp.int64, device=device)
         wp.utils.array_scan(tiles_touched, offsets, inclusive=True)
@@ -99,8 +198,8 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     # radix_sort_pairs needs 2x storage (the second half is scratch)
     keys = wp.empty(2 * count, dtype=wp.int64, device=device)
     values = wp.empty(2 * count, dtype=wp.int32, device=device)
-    wp.launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x], outputs=[keys, values],
-              device=device)  # fmt: skip
+    wp.launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x, int(tight), *footprint],
+              outputs=[keys, values], device=device)  # fmt: skip
     # only the bits a key uses: 32 depth bits + the tile id (fewer radix passes than the full 64)
     end_bit = sort_key_end_bit(tiles_x, tiles_y) if sort_end_bit is None else sort_end_bit
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=end_bit)

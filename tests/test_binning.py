@@ -9,6 +9,13 @@ entries generated Gaussian by Gaussian in index order, tiles row-major
 inside the rect, then stable-sorted by key.  tile_ranges[t] = (start, end)
 of tile t's run; for an empty tile only start == end is required (the spec
 does not fix its value).
+
+Tight binning (kernels/binning.py step 0): of the rect, a tile is kept only if
+the minimum over the rectangle spanned by its pixel centres of
+sigma = 0.5 (a dx^2 + c dy^2) + b dx dy, d = mean - centre, is at most
+tau (1 + 1e-4) + 1e-4 with tau = 0.5 min(3.33, sqrt(2 ln(255 o_eff)))^2;
+rebuilt here in float64 (centre-inside test, then the closed-form minimum on
+each edge).
 """
 
 from __future__ import annotations
@@ -22,7 +29,26 @@ import torch
 from conftest import make_scene, run_impl, run_ref
 
 
-def rebuild_bins(means2d, radii, depths, width, height, tile_size=16):
+def _tile_min_sigma(m, con, x_lo, x_hi, y_lo, y_hi):
+    """min of sigma over the box of d = m - p, p in [x_lo, x_hi] x [y_lo, y_hi] (float64)."""
+    a, b, c = (float(v) for v in con)
+    dx0, dx1, dy0, dy1 = m[0] - x_hi, m[0] - x_lo, m[1] - y_hi, m[1] - y_lo
+    if dx0 <= 0 <= dx1 and dy0 <= 0 <= dy1:
+        return 0.0
+    q = lambda x, y: 0.5 * (a * x * x + c * y * y) + b * x * y  # noqa: E731
+    cands = [q(X, np.clip(-b * X / c, dy0, dy1)) for X in (dx0, dx1)]
+    cands += [q(np.clip(-b * Y / a, dx0, dx1), Y) for Y in (dy0, dy1)]
+    return min(cands)
+
+
+def _tile_kept(m, con, o, tx, ty, tile_size, width, height):
+    tau = 0.5 * min(3.33, np.sqrt(2.0 * np.log(o * 255.0))) ** 2
+    x_lo, y_lo = tx * tile_size + 0.5, ty * tile_size + 0.5
+    x_hi, y_hi = min((tx + 1) * tile_size, width) - 0.5, min((ty + 1) * tile_size, height) - 0.5
+    return _tile_min_sigma(m.astype(np.float64), con, x_lo, x_hi, y_lo, y_hi) <= tau * (1 + 1e-4) + 1e-4
+
+
+def rebuild_bins(means2d, radii, depths, width, height, tile_size=16, conics=None, opacities=None):
     m = means2d.astype(np.float32)
     r = radii.astype(np.int64)
     z = depths.astype(np.float32)
@@ -41,6 +67,9 @@ def rebuild_bins(means2d, radii, depths, width, height, tile_size=16):
         dbits = int(np.array([z[g]], dtype=np.float32).view(np.uint32)[0])
         for ty in range(y0, y1):
             for tx in range(x0, x1):
+                if conics is not None and not _tile_kept(m[g], conics[g], opacities[g], tx, ty, tile_size, width,
+                                                         height):  # fmt: skip
+                    continue
                 keys.append(((ty * tiles_x + tx) << 32) | dbits)
                 ids.append(g)
     keys = np.array(keys, dtype=np.int64)
@@ -75,7 +104,11 @@ def test_binning_exact(case, device):
     meta = out["meta"]
     W, H = scene.width, scene.height
     assert meta["tile_size"] == 16
-    keys, ids, ranges, tx, ty = rebuild_bins(_np(out["means2d"]), _np(out["radii"]), _np(out["depths"]), W, H)
+    opac = meta["rasterization"].opac_eff.numpy()
+    keys, ids, ranges, tx, ty = rebuild_bins(_np(out["means2d"]), _np(out["radii"]), _np(out["depths"]), W, H,
+                                             conics=_np(out["conics"]), opacities=opac)  # fmt: skip
+    rect_keys = rebuild_bins(_np(out["means2d"]), _np(out["radii"]), _np(out["depths"]), W, H)[0]
+    assert keys.shape[0] < rect_keys.shape[0], "tight binning kept every tile of every rect"
     assert (int(meta["tiles_x"]), int(meta["tiles_y"])) == (tx, ty), (meta["tiles_x"], meta["tiles_y"], tx, ty)
     ik, ii, ir = meta["isect_keys"], meta["isect_ids"], meta["tile_ranges"]
     assert ik.dtype == torch.int64 and ii.dtype == torch.int32 and ir.dtype == torch.int32, (ik.dtype, ii.dtype, ir.dtype)
@@ -125,3 +158,32 @@ def test_bins_cover_every_contributing_pair():
         for t in tiles:
             s, e = ranges[t]
             assert g in set(ids[s:e].tolist()), f"Gaussian {g} contributes to tile {t} but is not binned there"
+
+
+@pytest.mark.parametrize("case", [c[1] for c in CASES], ids=[c[0] for c in CASES])
+def test_tight_binning_changes_nothing_but_the_pair_count(case, monkeypatch):
+    """Dropping the tiles the ellipse does not reach leaves every image and gradient bit-identical (the dropped
+    pairs have alpha < 1/255 at every pixel of their tile, so the blend skipped them anyway)."""
+    import warpgs.kernels.binning as binning
+
+    scene = make_scene(**case)
+    gen = torch.Generator().manual_seed(7)
+    weights = {k: torch.rand(scene.height, scene.width, *((3,) if k == "color" else ()), generator=gen)
+               for k in ("color", "alpha", "depth")}  # fmt: skip
+
+    def run():
+        out, leaves = run_impl(scene, "cpu", grad=True, return_meta=True)
+        sum((out[k] * w).sum() for k, w in weights.items()).backward()
+        grads = {k: v.grad.clone() for k, v in leaves.items() if isinstance(v, torch.Tensor) and v.grad is not None}
+        return out, grads
+
+    tight, g_tight = run()
+    full = binning.bin_gaussians
+    monkeypatch.setattr(binning, "bin_gaussians", lambda *a, footprint=None, **k: full(*a, **k))
+    rect, g_rect = run()
+    assert tight["meta"]["isect_ids"].shape[0] < rect["meta"]["isect_ids"].shape[0]
+    for k in weights:
+        assert torch.equal(tight[k], rect[k]), k
+    assert {"means", "quats", "scales", "opacities"} <= set(g_tight), sorted(g_tight)
+    for k, g in g_tight.items():
+        assert torch.equal(g, g_rect[k]), (k, float((g - g_rect[k]).abs().max()))

@@ -401,8 +401,9 @@ def rasterize(
     profiling.end(tok, "projection_sh")
     tok = profiling.begin(device)
     # binning and sort
+    footprint = (r.means2d, r.conics, r.opac_eff, settings.tile_size, settings.width, settings.height)
     r.binning = _binning.bin_gaussians(tile_rect, tiles_touched, r.depths, settings.tiles_x, settings.tiles_y,
-                                       device)  # fmt: skip
+                                       device, footprint=footprint)  # fmt: skip
 
     profiling.end(tok, "binning_sort")
     tok = profiling.begin(device)
