@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="tests profile det quality raster rte train" bash benchmarks/gpu/measure.sh   (run in this order)
+#   STEPS="tests profile det quality raster tight rte train" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -78,6 +78,13 @@ if has raster; then
         --gaussians ${RASTER_N:-300000} --channels 0,4 $GS --pipeline --warmup 10 --iters 50 --time-budget 5 \
         --json "$OUT/bench_raster_cuda.json" > "$OUT/raster.txt" 2>&1
     quiet < "$OUT/raster.txt" | tail -30
+fi
+pack
+if has tight; then
+    say "tight vs whole-rectangle binning"
+    timeout "$(cap 90)" python benchmarks/bench_tight_binning.py --device cuda --size 800 --gaussians 300000 \
+        --repeats 10 --json "$OUT/bench_tight_binning_cuda.json" > "$OUT/tight.txt" 2>&1
+    quiet < "$OUT/tight.txt" | tail -12
 fi
 pack
 if has rte; then
