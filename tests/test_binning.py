@@ -1,9 +1,10 @@
 """Tile binning metadata (return_meta=True) rebuilt in numpy from the
 implementation's own radii / means2d / depths and compared exactly.
 
-Spec (from the lead): tile_size 16, tiles_x = ceil(W/16), tiles_y = ceil(H/16);
-tile rect of a visible Gaussian: x in [clamp(floor((mx-rx)/16), 0, tiles_x),
-clamp(ceil((mx+rx)/16), 0, tiles_x)), same for y (float32 arithmetic);
+Spec (from the lead): tile_size T (default 16 on CUDA, 8 on CPU; also forced to
+16 and 8 here), tiles_x = ceil(W/T), tiles_y = ceil(H/T);
+tile rect of a visible Gaussian: x in [clamp(floor((mx-rx)/T), 0, tiles_x),
+clamp(ceil((mx+rx)/T), 0, tiles_x)), same for y (float32 arithmetic);
 tile_id = ty*tiles_x + tx; key = tile_id << 32 | float32 bits of depth;
 entries generated Gaussian by Gaussian in index order, tiles row-major
 inside the rect, then stable-sorted by key.  tile_ranges[t] = (start, end)
@@ -96,18 +97,22 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("tile", [None, 16, 8], ids=["default_tile", "tile16", "tile8"])
 @pytest.mark.parametrize("case", [c[1] for c in CASES], ids=[c[0] for c in CASES])
-def test_binning_exact(case, device):
+def test_binning_exact(case, device, tile):
+    from warpgs.rasterize import default_tile_size
+
     scene = make_scene(**case)
-    out, _ = run_impl(scene, device, grad=False, return_meta=True)
+    out, _ = run_impl(scene, device, grad=False, return_meta=True, **({} if tile is None else {"tile_size": tile}))
     assert "meta" in out, "return_meta=True must add out['meta']"
     meta = out["meta"]
     W, H = scene.width, scene.height
-    assert meta["tile_size"] == 16
+    ts = int(meta["tile_size"])
+    assert ts == (default_tile_size(device) if tile is None else tile)
     opac = meta["rasterization"].opac_eff.numpy()
-    keys, ids, ranges, tx, ty = rebuild_bins(_np(out["means2d"]), _np(out["radii"]), _np(out["depths"]), W, H,
+    keys, ids, ranges, tx, ty = rebuild_bins(_np(out["means2d"]), _np(out["radii"]), _np(out["depths"]), W, H, ts,
                                              conics=_np(out["conics"]), opacities=opac)  # fmt: skip
-    rect_keys = rebuild_bins(_np(out["means2d"]), _np(out["radii"]), _np(out["depths"]), W, H)[0]
+    rect_keys = rebuild_bins(_np(out["means2d"]), _np(out["radii"]), _np(out["depths"]), W, H, ts)[0]
     assert keys.shape[0] < rect_keys.shape[0], "tight binning kept every tile of every rect"
     assert (int(meta["tiles_x"]), int(meta["tiles_y"])) == (tx, ty), (meta["tiles_x"], meta["tiles_y"], tx, ty)
     ik, ii, ir = meta["isect_keys"], meta["isect_ids"], meta["tile_ranges"]
@@ -139,7 +144,7 @@ def test_bins_cover_every_contributing_pair():
     out, _ = run_impl(scene, "cpu", grad=False, return_meta=True)
     r, _ = run_ref(scene, grad=False)
     meta = out["meta"]
-    tx = int(meta["tiles_x"])
+    tx, ts = int(meta["tiles_x"]), int(meta["tile_size"])
     ids = _np(meta["isect_ids"])
     ranges = _np(meta["tile_ranges"])
     m2 = r["proj"]["raw"]["means2d"].detach()
@@ -154,7 +159,7 @@ def test_bins_cover_every_contributing_pair():
         a, b, c = con[g].tolist()
         alpha = oe[g].item() * np.exp(-(0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy))
         pix = np.argwhere(alpha >= (1 / 255) * (1 + 1e-4))
-        tiles = set((pix[:, 0] // 16 * tx + pix[:, 1] // 16).tolist())
+        tiles = set((pix[:, 0] // ts * tx + pix[:, 1] // ts).tolist())
         for t in tiles:
             s, e = ranges[t]
             assert g in set(ids[s:e].tolist()), f"Gaussian {g} contributes to tile {t} but is not binned there"

@@ -22,7 +22,15 @@ from .kernels import sh as _sh
 from .optim import flat_f32
 from . import profiling
 
-TILE_SIZE = 16
+TILE_SIZE = 16  # CUDA: one 16x16 tile per thread block (gsplat, Inria)
+# [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations. Deferred render +
+# loss + backward of the trained 96 px built-in scene, per view, 2 threads: 16 -> 92-95 ms, 8 -> 45-47 ms,
+# 4 -> 40-42 ms (images bit-identical; 4 quadruples the pairs to sort), benchmarks/bench_tight_binning.py
+CPU_TILE_SIZE = 8
+
+
+def default_tile_size(device) -> int:
+    return TILE_SIZE if wp.get_device(device).is_cuda else CPU_TILE_SIZE
 
 
 @dataclass(frozen=True)
@@ -310,7 +318,7 @@ def rasterize(
     far_plane: float = 1e10,
     eps2d: float = 0.3,
     antialiased: bool = False,
-    tile_size: int = TILE_SIZE,
+    tile_size: int | None = None,
     shade=None,
 ) -> Rasterization:
     """Render N Gaussians into a ``height x width`` image.
@@ -321,13 +329,17 @@ def rasterize(
     ``background``: None (black), [1] vec3, or [H, W] vec3. ``normals=True`` also blends the shortest-axis
     normal (3 channels, before the user's extras). ``viewmat`` 4x4 world-to-camera (OpenCV), ``K`` 3x3.
     ``shade(r)``, if given, maps the evaluated colours to the colours that get blended (see
-    ``Rasterization.backward``'s ``shade_adjoint``).
+    ``Rasterization.backward``'s ``shade_adjoint``). ``tile_size``: None = :func:`default_tile_size`; on
+    CUDA its square must be a multiple of 32 (the adjoint is warp-uniform per tile).
     """
     init_warp()
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
     device = means.device
     n = means.shape[0]
+    tile_size = default_tile_size(device) if tile_size is None else int(tile_size)
+    if tile_size <= 0 or (device.is_cuda and (tile_size * tile_size) % 32 != 0):
+        raise ValueError(f"tile_size {tile_size}: must be positive, and on CUDA its square a multiple of 32")
     settings = RasterSettings(int(width), int(height), float(near_plane), float(far_plane), float(eps2d),
                               bool(antialiased), int(tile_size))  # fmt: skip
     viewmat = np.asarray(viewmat, dtype=np.float32).reshape(4, 4)

@@ -116,7 +116,7 @@ def rasterize(
     far_plane: float = 1e10,
     eps2d: float = 0.3,
     antialiased: bool = False,
-    tile_size: int = 16,
+    tile_size: int | None = None,  # None: 16 on CUDA, 8 on CPU (warpgs.rasterize.default_tile_size)
     return_meta: bool = False,
 ) -> dict:
     """Differentiable render of N Gaussians (see ``docs/conventions.md``).
