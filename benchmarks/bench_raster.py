@@ -369,6 +369,22 @@ def _finite(out, params):
 
 
 # ----------------------------------------------------------------------------- pipeline (Warp API)
+def scene_gaussians(n, width, height, sh_degree, seed, device):
+    """The random scene of :func:`make_scene` as raw ``warpgs.Gaussians`` (refl logits ~ N(-2, 1)) and its camera."""
+    import numpy as np
+
+    import warpgs
+
+    s = make_scene(n, width, height, 0, sh_degree, seed, "cpu")
+    rng = np.random.default_rng(seed)
+    o = s["opacities"].detach().numpy()
+    params = dict(means=s["means"].detach().numpy(), quats=s["quats"].detach().numpy(),
+                  log_scales=np.log(s["scales"].detach().numpy()), opacity_logits=np.log(o / (1 - o)),
+                  sh=s["colors"].detach().numpy(), refl_logits=rng.normal(-2.0, 1.0, n).astype(np.float32))  # fmt: skip
+    g = warpgs.Gaussians.from_numpy(params, device=device)
+    return g, warpgs.Camera(s["viewmat"].numpy(), s["K"].numpy(), width, height)
+
+
 def bench_pipeline(device, width, height, n, args):
     """render(mode) -> fused L1+SSIM loss -> backward -> Adam, on Warp arrays (what the trainer runs per
     iteration). Rows: mode 'color' (3-channel blend, no env map) and 'deferred' (normal + strength channels, the
@@ -383,14 +399,8 @@ def bench_pipeline(device, width, height, n, args):
     from warpgs.model import PARAM_NAMES
     from warpgs.optim import Adam
 
-    s = make_scene(n, width, height, 0, max(args.sh_degree, 0), args.seed, "cpu")
+    g, cam = scene_gaussians(n, width, height, max(args.sh_degree, 0), args.seed, device)
     rng = np.random.default_rng(args.seed)
-    params = dict(means=s["means"].detach().numpy(), quats=s["quats"].detach().numpy(),
-                  log_scales=np.log(s["scales"].detach().numpy()),
-                  opacity_logits=np.log(s["opacities"].detach().numpy() / (1 - s["opacities"].detach().numpy())),
-                  sh=s["colors"].detach().numpy(), refl_logits=rng.normal(-2.0, 1.0, n).astype(np.float32))
-    g = warpgs.Gaussians.from_numpy(params, device=device)
-    cam = warpgs.Camera(s["viewmat"].numpy(), s["K"].numpy(), width, height)
     env = warpgs.EnvMap.random(128, seed=args.seed, device=device)
     target = wp.array(rng.uniform(0, 1, (height, width, 3)).astype(np.float32), dtype=wp.vec3, device=device)
     opt = Adam()

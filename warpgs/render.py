@@ -178,10 +178,11 @@ def render(
     antialiased: bool = False,
     near_plane: float = 0.01,
     far_plane: float = 1e10,
+    tile_size: int | None = None,
 ) -> Render:
     """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
-    the active SH degree (default: all the model has). Returns a :class:`Render` (``.image`` is the final
-    image; ``.backward(v_image)`` the adjoint)."""
+    the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU. Returns a
+    :class:`Render` (``.image`` is the final image; ``.backward(v_image)`` the adjoint)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if mode != "color" and envmap is None:
@@ -222,7 +223,7 @@ def render(
         gaussians.means, gaussians.quats, scales, opacities, gaussians.sh, camera.viewmat, camera.K, camera.width,
         camera.height, sh_degree=degree, extra=refl.reshape((n, 1)) if mode != "color" else None,
         background=bg_arr, normals=mode != "color", near_plane=near_plane, far_plane=far_plane,
-        antialiased=antialiased, shade=shade,
+        antialiased=antialiased, shade=shade, tile_size=tile_size,
     )  # fmt: skip
     out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl))
     if mode == "deferred":

@@ -82,8 +82,8 @@ fi
 pack
 if has tight; then
     say "tight vs whole-rectangle binning"
-    timeout "$(cap 90)" python benchmarks/bench_tight_binning.py --device cuda --size 800 --gaussians 300000 \
-        --repeats 10 --json "$OUT/bench_tight_binning_cuda.json" > "$OUT/tight.txt" 2>&1
+    timeout "$(cap 90)" python benchmarks/bench_binning.py --device cuda --size 800 --gaussians 300000 --tile-sizes 16,8 \
+        --repeats 10 --json "$OUT/bench_binning_cuda.json" > "$OUT/tight.txt" 2>&1
     quiet < "$OUT/tight.txt" | tail -12
 fi
 pack

@@ -1,12 +1,15 @@
 #!/usr/bin/env python
-"""Tight tile binning (kernels/binning.py step 0) against whole-rectangle binning: pairs and time per stage.
+"""Binning choices side by side: tight vs whole-rectangle tile lists, and tile sizes. Pairs and time per stage.
 
-    python benchmarks/bench_tight_binning.py --device cpu [--run RUN_DIR] [--size 256 --gaussians 20000]
+    python benchmarks/bench_binning.py --device cpu [--run RUN_DIR] [--size 256 --gaussians 20000] \
+        [--tile-sizes 16,8,4]
 
 Scenes: the random scene of bench_raster.py (``--size``, ``--gaussians``), and with ``--run`` every test view
-of a trained run (a quality_builtin run directory; its scene is found from the name). For each: the number of
-(Gaussian, tile) pairs and the per-stage times of render + loss + backward (``warpgs.profiling``, each stage
-synchronised), tight vs whole rectangle, and whether the images are bit-identical. Writes JSON.
+of a trained run (a quality_builtin run directory; its scene is found from the name). Variants: whole-rectangle
+and tight binning (kernels/binning.py step 0) at the first tile size, then tight binning at each further tile
+size. For each: the number of (Gaussian, tile) pairs, the per-stage times of deferred render + loss + backward
+per view (``warpgs.profiling``, each stage synchronised; median of ``--repeats`` after one warm-up pass), and
+whether the images equal the first variant's bit for bit. Writes JSON.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ def main(argv=None) -> int:
     ap.add_argument("--gaussians", type=int, default=20000)
     ap.add_argument("--run", default=None)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_tight_binning.json"))
+    ap.add_argument("--tile-sizes", default=None, help="comma list; default: the device's default tile size")
+    ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_binning.json"))
     args = ap.parse_args(argv)
     sys.path.insert(0, HERE)
     import numpy as np
@@ -39,22 +43,19 @@ def main(argv=None) -> int:
     from warpgs import profiling
     from warpgs.losses import image_loss
 
+    from warpgs.rasterize import default_tile_size
+
     full = binning.bin_gaussians
     rect_only = lambda *a, footprint=None, **k: full(*a, **k)  # noqa: E731
+    tiles = [int(t) for t in args.tile_sizes.split(",")] if args.tile_sizes else [default_tile_size(args.device)]
+    variants = [(f"rect/{tiles[0]}", rect_only, tiles[0])] + [(f"tight/{t}", full, t) for t in tiles]
 
     cases = []
     if args.gaussians:
-        from bench_raster import make_scene
+        from bench_raster import scene_gaussians
 
-        s = make_scene(args.gaussians, args.size, args.size, 0, 3, 0, "cpu")
-        n = s["n"]
-        rng = np.random.default_rng(0)
-        params = dict(means=s["means"].detach().numpy(), quats=s["quats"].detach().numpy(),
-                      log_scales=np.log(s["scales"].detach().numpy()),
-                      opacity_logits=np.log(s["opacities"].detach().numpy() / (1 - s["opacities"].detach().numpy())),
-                      sh=s["colors"].detach().numpy(), refl_logits=rng.normal(-2.0, 1.0, n).astype(np.float32))  # fmt: skip
-        g = warpgs.Gaussians.from_numpy(params, device=args.device)
-        cam = warpgs.Camera(s["viewmat"].numpy(), s["K"].numpy(), args.size, args.size)
+        g, cam = scene_gaussians(args.gaussians, args.size, args.size, 3, 0, args.device)
+        n = g.count
         env = warpgs.EnvMap.random(64, seed=0, device=args.device)
         cases.append((f"random {args.size}px N={n}", g, [cam], env, 3, (0.0, 0.0, 0.0)))
     if args.run:
@@ -73,9 +74,9 @@ def main(argv=None) -> int:
     for name, g, cams, env, deg, bg in cases:
         targets = [wp.array(np.full((c.height, c.width, 3), 0.5, np.float32), dtype=wp.vec3, device=args.device)
                    for c in cams]  # fmt: skip
-        row = dict(case=name)
+        row = dict(case=name, variants={})
         images = {}
-        for label, fn in (("rect", rect_only), ("tight", full)):
+        for label, fn, ts in variants:
             binning.bin_gaussians = fn
             pairs, totals, stage_sum = 0, [], {}
             imgs = []
@@ -83,7 +84,7 @@ def main(argv=None) -> int:
                 with profiling.collect() as st:
                     t0 = time.perf_counter()
                     for c, tgt in zip(cams, targets):
-                        r = warpgs.render(g, c, env, mode="deferred", sh_degree=deg, background=bg)
+                        r = warpgs.render(g, c, env, mode="deferred", sh_degree=deg, background=bg, tile_size=ts)
                         _, grad = image_loss(r.image, tgt, sync=False)
                         r.backward(grad)
                         if rep == 0:
@@ -96,18 +97,23 @@ def main(argv=None) -> int:
                     for k, v in st.items():
                         stage_sum[k] = stage_sum.get(k, 0.0) + v
             images[label] = imgs
-            row[label] = dict(pairs=pairs, total_ms=1e3 * statistics.median(totals) / len(cams),
-                              stages_ms={k: 1e3 * v / (args.repeats * len(cams)) for k, v in stage_sum.items()})  # fmt: skip
+            first = variants[0][0]
+            row["variants"][label] = dict(
+                pairs=pairs, total_ms=1e3 * statistics.median(totals) / len(cams),
+                stages_ms={k: 1e3 * v / (args.repeats * len(cams)) for k, v in stage_sum.items()},
+                identical_images=all(np.array_equal(a, b) for a, b in zip(images[first], imgs)))  # fmt: skip
         binning.bin_gaussians = full
-        row["identical_images"] = all(np.array_equal(a, b) for a, b in zip(images["rect"], images["tight"]))
-        row["pair_ratio"] = row["tight"]["pairs"] / max(row["rect"]["pairs"], 1)
-        row["time_ratio"] = row["tight"]["total_ms"] / row["rect"]["total_ms"]
         rows.append(row)
-        print(f"{name}: pairs {row['rect']['pairs']} -> {row['tight']['pairs']} (x{row['pair_ratio']:.3f}); "
-              f"render+loss+backward {row['rect']['total_ms']:.1f} -> {row['tight']['total_ms']:.1f} ms per view "
-              f"(x{row['time_ratio']:.3f}); images identical: {row['identical_images']}")
-        for k in row["tight"]["stages_ms"]:
-            print(f"    {k:<24} {row['rect']['stages_ms'][k]:8.2f} -> {row['tight']['stages_ms'][k]:8.2f} ms")
+        base = row["variants"][variants[0][0]]
+        print(f"{name} (deferred render + loss + backward, ms per view):")
+        stages = list(base["stages_ms"])
+        print(f"  {'variant':<10} {'pairs':>9} {'total':>8} " + " ".join(f"{k[:14]:>14}" for k in stages)
+              + "  same image")
+        for label, v in row["variants"].items():
+            print(f"  {label:<10} {v['pairs']:>9} {v['total_ms']:8.1f} "
+                  + " ".join(f"{v['stages_ms'].get(k, 0.0):14.2f}" for k in stages)
+                  + f"  {v['identical_images']}  (x{v['total_ms'] / base['total_ms']:.3f} time, "
+                  f"x{v['pairs'] / max(base['pairs'], 1):.3f} pairs)")  # fmt: skip
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
     with open(args.json + ".tmp", "w") as f:
         json.dump(dict(command=" ".join(sys.argv), device=args.device, rows=rows), f, indent=2)
