@@ -24,8 +24,9 @@ from . import profiling
 
 TILE_SIZE = 16  # CUDA: one 16x16 tile per thread block (gsplat, Inria)
 # [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations. Deferred render +
-# loss + backward of the trained 96 px built-in scene, per view, 2 threads: 16 -> 92-95 ms, 8 -> 45-47 ms,
-# 4 -> 40-42 ms (images bit-identical; 4 quadruples the pairs to sort), benchmarks/bench_binning.py --tile-sizes 16,8,4
+# loss + backward per view of the trained 96 px built-in scene, 2 threads (benchmarks/bench_binning.py
+# --tile-sizes 16,8,4): 100.4 / 42.5 / 39.5 ms at tiles 16 / 8 / 4, images bit-identical; 4 doubles the pairs
+# to sort again for little more.
 CPU_TILE_SIZE = 8
 
 
