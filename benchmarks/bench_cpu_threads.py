@@ -30,6 +30,7 @@ def main(argv=None):
 
     import warpgs
     from warpgs.kernels import blend as _blend
+    from warpgs import profiling
     import importlib
 
     R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
@@ -55,7 +56,8 @@ def main(argv=None):
         os.environ["WARPGS_CPU_THREADS"] = str(t)
         fwd, _, _ = _blend.blend_kernels(0)
         ins = [r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
-               r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, W, 16, r.settings.tiles_x]
+               r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, W, r.settings.tile_size,
+               r.settings.tiles_x]  # fmt: skip
         outs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]
         R._launch_tiles(fwd, r.settings, r.device, lambda k: ins, lambda k: outs)  # warm
         t0 = time.perf_counter()
@@ -64,15 +66,19 @@ def main(argv=None):
         t_fwd = (time.perf_counter() - t0) / args.iters * 1e3
         r.backward(v_color=v_color)  # warm
         t0 = time.perf_counter()
-        for _ in range(args.iters):
-            r.backward(v_color=v_color)
+        with profiling.collect() as stages:
+            for _ in range(args.iters):
+                r.backward(v_color=v_color)
         t_bwd = (time.perf_counter() - t0) / args.iters * 1e3
+        t_blend_bwd = stages["blend_backward"] / args.iters * 1e3  # the threaded kernel + its fixed-order reduction
         if base is None:
-            base = (t_fwd, t_bwd)
-        rows.append(dict(threads=t, blend_fwd_ms=t_fwd, backward_ms=t_bwd, speedup_fwd=base[0] / t_fwd,
-                         speedup_bwd=base[1] / t_bwd))  # fmt: skip
-        print(f"threads {t}: blend forward {t_fwd:8.1f} ms (x{base[0] / t_fwd:.2f})   backward (blend + SH + "
-              f"projection) {t_bwd:8.1f} ms (x{base[1] / t_bwd:.2f})", flush=True)  # fmt: skip
+            base = (t_fwd, t_blend_bwd, t_bwd)
+        rows.append(dict(threads=t, tile_size=r.settings.tile_size, blend_fwd_ms=t_fwd, blend_bwd_ms=t_blend_bwd,
+                         backward_ms=t_bwd, speedup_fwd=base[0] / t_fwd, speedup_blend_bwd=base[1] / t_blend_bwd,
+                         speedup_bwd=base[2] / t_bwd))  # fmt: skip
+        print(f"threads {t}: blend forward {t_fwd:8.1f} ms (x{base[0] / t_fwd:.2f})   blend backward "
+              f"{t_blend_bwd:8.1f} ms (x{base[1] / t_blend_bwd:.2f})   whole backward (+ SH, projection, serial) "
+              f"{t_bwd:8.1f} ms (x{base[2] / t_bwd:.2f})", flush=True)  # fmt: skip
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
     with open(args.json + ".tmp", "w") as fh:
         json.dump(dict(rows=rows, args=vars(args), cores=os.cpu_count()), fh, indent=2)

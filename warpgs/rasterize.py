@@ -89,7 +89,9 @@ def _placeholder(role: str, shape, dtype, device) -> wp.array:
     return _PLACEHOLDERS[key]
 
 
-CHUNKS_PER_THREAD = 4  # [ours] tile chunks per CPU thread, assigned round-robin (balances empty image regions)
+# [ours] tile chunks per CPU thread, assigned round-robin so empty image regions balance out (4 was too
+# coarse for 8x8 tiles: 1.3-1.65x on 2 cores instead of 1.7-2.0x, benchmarks/bench_cpu_threads.py)
+CHUNKS_PER_THREAD = 16
 
 
 def cpu_threads() -> int:
