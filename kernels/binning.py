@@ -1,7 +1,7 @@
 """Tile binning: per-Gaussian tile lists, 64-bit keys, radix sort, per-tile ranges.
 
 For every visible Gaussian the projection stage gives a tile rectangle ``[x0, x1) x [y0, y1)`` (16x16-pixel
-tiles by default) and its area ``tiles_touched``. Then:
+tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
 
 0. (with the footprint, as the rasterizer always passes it) ``count_tiles``: only the tiles of the rectangle
    the ellipse actually reaches count: tile ``t`` is kept iff the minimum of

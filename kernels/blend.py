@@ -1,8 +1,9 @@
 """Front-to-back alpha blending of colour and any number of extra channels, forward and adjoint.
 
 One thread per pixel; threads are numbered tile-major (``tid = tile * tile_size^2 + local``), so on CUDA a
-block of 256 threads is one 16x16 tile and walks the same depth-sorted list. On CPU (where one Warp launch runs
-on one core) the host splits the tiles into chunks launched from several threads (``tid_offset``); the adjoint
+block of 256 threads is one 16x16 tile (the CUDA default) and walks the same depth-sorted list; any tile of a
+multiple of 32 pixels keeps every warp inside one tile, which the adjoint's lane sums need. On CPU (where one
+Warp launch runs on one core) the host splits the tiles into chunks launched from several threads (``tid_offset``); the adjoint
 then accumulates into one gradient buffer per thread, summed afterwards in a fixed order. Pixel (row i, col j) has its
 centre at ``(j + 0.5, i + 0.5)``; ``d = mean2d - centre``.
 
