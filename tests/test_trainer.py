@@ -187,17 +187,15 @@ def test_presets_scale_every_boundary():
         preset("nope")
 
 
-def test_scaled_discovery_windows_keep_the_steps_reflection_needs():
-    """Scaling shortens phases, not the optimiser steps refl needs to reach 0.1: the windows keep a floor."""
-    from warpgs.config import discovery_window_floor, refl_growth_steps
-
-    cfg = preset("synthetic", iterations=9000)
-    assert refl_growth_steps(cfg) == 785  # (logit(0.1) - logit(1e-3)) / 0.006
-    assert cfg.schedule.diffuse_window == cfg.schedule.termination_window == discovery_window_floor(cfg) == 1570
-    full = preset("synthetic").schedule  # unscaled: the paper's 3000 is above the floor
+def test_scaled_schedules_keep_the_discovery_windows():
+    """Scaling shortens phases, not the optimiser steps reflection needs to grow and show: the termination and
+    diffuse windows keep their length, capped at the (scaled) discovery span."""
+    cfg = preset("synthetic", iterations=9000).schedule
+    assert cfg.diffuse_window == cfg.termination_window == 3000  # span 443..3541
+    q = preset("quick", iterations=1000).schedule  # span 100..667
+    assert q.diffuse_window == 400 and q.termination_window == q.propagation_until - q.bootstrap_until == 567
+    full = preset("synthetic").schedule
     assert full.diffuse_window == full.termination_window == 3000
-    q = preset("quick", iterations=1000).schedule  # quick's fast refl lr: proportional scaling is above the floor
-    assert q.diffuse_window == 133 and q.termination_window == 267
 
 
 class _PoisonOnce:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 from dataclasses import dataclass, field
 
 FULL_SCHEDULE_ITERATIONS = 61_000  # [ref] train.sh: --iterations 61000
@@ -32,6 +31,9 @@ class LearningRates:
     refl: float = 0.006  # [ref] refl-strength logit
     envmap: float = 0.05  # [ref] cube-map texels
     envmap_final: float | None = None  # [ours] log-linear decay to this over the refinement phase (None: constant, [ref])
+
+
+DISCOVERY_WINDOWS = ("termination_window", "diffuse_window")
 
 
 @dataclass
@@ -65,10 +67,18 @@ class Schedule:
             v = getattr(self, fl.name)
             if fl.name in ("total", "min_period"):
                 continue
-            if "_every" in fl.name or fl.name in ("opacity_lr0_iterations", "termination_window", "diffuse_window"):
+            if fl.name in DISCOVERY_WINDOWS:
+                continue  # optimiser steps, not a share of the run (see below)
+            if "_every" in fl.name or fl.name == "opacity_lr0_iterations":
                 out[fl.name] = max(self.min_period, int(round(v * f)))
             else:
                 out[fl.name] = int(round(v * f))
+        # the discovery windows count the optimiser steps reflection needs to grow and show, which a shorter run
+        # does not make fewer: they keep their value, capped at the scaled discovery span (scaled down they
+        # called the reflective scene diffuse: synthetic preset at 9000 its, 400 px, on an H100; quick at 1000
+        # its, 64 px: 0.6 % reflective pixels 133 iterations into discovery; quick, 3000 its, 96 px: 23-39 % at 400)
+        span = max(self.min_period, out["propagation_until"] - out["bootstrap_until"])
+        out.update({name: min(getattr(self, name), span) for name in DISCOVERY_WINDOWS})
         return dataclasses.replace(self, total=int(total), **out)
 
 
@@ -203,8 +213,8 @@ def quick_schedule() -> Schedule:
 
 def preset(name: str, iterations: int | None = None) -> TrainConfig:
     """``synthetic`` (the full 61k schedule) or ``quick`` (:func:`quick_schedule`, for CPU runs and tests).
-    ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally),
-    except that the termination and diffuse windows keep at least :func:`discovery_window_floor` iterations."""
+    ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally;
+    the termination and diffuse windows keep their length, capped at the discovery span)."""
     if name == "synthetic":
         cfg = TrainConfig(preset=name)
     elif name == "real":
@@ -241,25 +251,5 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         base_total = cfg.schedule.total
         cfg.schedule = cfg.schedule.scaled(iterations)
         cfg.lr.position_max_steps = max(1, round(cfg.lr.position_max_steps * iterations / base_total))
-        # the discovery windows count optimiser steps, which a shorter run does not make fewer: never let them
-        # shrink below the steps reflection strength needs to reach the threshold at all (else a scaled-down
-        # schedule calls a reflective scene diffuse: synthetic preset at 9000 its, 400 px, measured on an H100)
-        floor = discovery_window_floor(cfg)
-        cfg.schedule.termination_window = max(cfg.schedule.termination_window, floor)
-        cfg.schedule.diffuse_window = max(cfg.schedule.diffuse_window, floor)
     return cfg
 
-
-DISCOVERY_WINDOW_MARGIN = 2.0  # [ours] discovery windows >= this x the steps refl needs from init to the threshold
-
-
-def refl_growth_steps(cfg: TrainConfig) -> int:
-    """Adam moves a logit by about ``lr`` per step: the steps reflection strength needs to grow from its
-    initial value past the reflective threshold (reference lr 0.006: 785; quick preset: 32)."""
-    rc = cfg.reflection
-    logit = lambda p: math.log(p / (1.0 - p))  # noqa: E731
-    return math.ceil((logit(rc.reflective_threshold) - logit(rc.init_refl)) / cfg.lr.refl)
-
-
-def discovery_window_floor(cfg: TrainConfig) -> int:
-    return math.ceil(DISCOVERY_WINDOW_MARGIN * refl_growth_steps(cfg))
