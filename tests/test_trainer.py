@@ -188,14 +188,18 @@ def test_presets_scale_every_boundary():
 
 
 def test_scaled_schedules_keep_the_discovery_windows():
-    """Scaling shortens phases, not the optimiser steps reflection needs to grow and show: the termination and
-    diffuse windows keep their length, capped at the (scaled) discovery span."""
+    """Scaling shortens phases, not the optimiser steps reflection needs to grow and show or colour needs to
+    recover: windows, propagation period and opacity freeze never shrink (windows capped at the span)."""
     cfg = preset("synthetic", iterations=9000).schedule
     assert cfg.diffuse_window == cfg.termination_window == 3000  # span 443..3541
+    assert cfg.propagation_every == 1000 and cfg.opacity_lr0_iterations == 200
     q = preset("quick", iterations=1000).schedule  # span 100..667
     assert q.diffuse_window == 400 and q.termination_window == q.propagation_until - q.bootstrap_until == 567
+    assert q.propagation_every == 200 and q.opacity_lr0_iterations == 40
     full = preset("synthetic").schedule
     assert full.diffuse_window == full.termination_window == 3000
+    longer = preset("quick", iterations=6000).schedule  # a longer run may grow them
+    assert longer.propagation_every == 400 and longer.diffuse_window == 800
 
 
 class _PoisonOnce:

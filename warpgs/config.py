@@ -34,6 +34,7 @@ class LearningRates:
 
 
 DISCOVERY_WINDOWS = ("termination_window", "diffuse_window")
+STEP_COUNTS = DISCOVERY_WINDOWS + ("propagation_every", "opacity_lr0_iterations")  # see Schedule.scaled
 
 
 @dataclass
@@ -67,18 +68,22 @@ class Schedule:
             v = getattr(self, fl.name)
             if fl.name in ("total", "min_period"):
                 continue
-            if fl.name in DISCOVERY_WINDOWS:
-                continue  # optimiser steps, not a share of the run (see below)
-            if "_every" in fl.name or fl.name == "opacity_lr0_iterations":
+            if "_every" in fl.name or fl.name in STEP_COUNTS:
                 out[fl.name] = max(self.min_period, int(round(v * f)))
             else:
                 out[fl.name] = int(round(v * f))
-        # the discovery windows count the optimiser steps reflection needs to grow and show, which a shorter run
-        # does not make fewer: they keep their value, capped at the scaled discovery span (scaled down they
-        # called the reflective scene diffuse: synthetic preset at 9000 its, 400 px, on an H100; quick at 1000
-        # its, 64 px: 0.6 % reflective pixels 133 iterations into discovery; quick, 3000 its, 96 px: 23-39 % at 400)
+        # These count the optimiser steps reflection needs to grow and show, or colour needs to recover from a
+        # sabotage, which a shorter run does not make fewer: they never shrink below the preset's value (the
+        # windows also stay within the scaled discovery span). Scaled down, the windows called the reflective
+        # scene diffuse (synthetic preset at 9000 its, 400 px, on an H100; quick at 1000 its, 64 px: 0.6 %
+        # reflective pixels 133 iterations into discovery, 23-39 % at 400 in the 3000-iteration runs), and a
+        # propagation every 67 iterations left no time to recover (quick at 1000 its, 64 px: 12.1 dB; every 200:
+        # 24.1 dB).
         span = max(self.min_period, out["propagation_until"] - out["bootstrap_until"])
-        out.update({name: min(getattr(self, name), span) for name in DISCOVERY_WINDOWS})
+        for name in STEP_COUNTS:
+            out[name] = max(out[name], getattr(self, name))
+        for name in DISCOVERY_WINDOWS:
+            out[name] = min(out[name], span)
         return dataclasses.replace(self, total=int(total), **out)
 
 
@@ -213,8 +218,9 @@ def quick_schedule() -> Schedule:
 
 def preset(name: str, iterations: int | None = None) -> TrainConfig:
     """``synthetic`` (the full 61k schedule) or ``quick`` (:func:`quick_schedule`, for CPU runs and tests).
-    ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally;
-    the termination and diffuse windows keep their length, capped at the discovery span)."""
+    ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally,
+    except that the discovery windows, the propagation period and the opacity freeze never shrink below the
+    preset's values, and the windows stay within the discovery span)."""
     if name == "synthetic":
         cfg = TrainConfig(preset=name)
     elif name == "real":
