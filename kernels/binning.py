@@ -27,6 +27,8 @@ Zero intersections is a normal case: the sort is skipped and every range is empt
 import warp as wp
 import numpy as np
 
+from .projection import opacity_extend
+
 INT32_MAX = 2**31 - 1
 
 
@@ -34,8 +36,6 @@ class IntersectionOverflowError(RuntimeError):
     """The number of (Gaussian, tile) pairs does not fit the int32 indices the sort uses."""
 
 
-MAX_EXTEND = wp.constant(3.33)  # as kernels/projection.py
-ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
 TILE_MARGIN = wp.constant(1.0e-4)
 
 
@@ -70,7 +70,7 @@ def tile_reached(m: wp.vec2, con: wp.vec3, tau: float, tx: int, ty: int, tile_si
 @wp.func
 def cut_level(o: float):
     """tau = 0.5 extend^2: sigma where the projection's opacity-aware box is cut."""
-    e = wp.min(MAX_EXTEND, wp.sqrt(2.0 * wp.log(o / ALPHA_THRESHOLD)))
+    e = opacity_extend(o)
     return 0.5 * e * e
 
 
@@ -178,10 +178,9 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     if tight and n > 0:
         tiles_touched = wp.empty(n, dtype=wp.int64, device=device)
         wp.launch(count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[tiles_touched], device=device)
-    if not tight:
-        means2d = wp.zeros(1, dtype=wp.vec2, device=device)
-        footprint = (means2d, wp.zeros(1, dtype=wp.vec3, device=device), wp.zeros(1, dtype=float, device=device),
-                     1, 1, 1)  # fmt: skip
+    if not tight:  # emit_keys never reads these
+        footprint = (wp.zeros(1, dtype=wp.vec2, device=device), wp.zeros(1, dtype=wp.vec3, device=device),
+                     wp.zeros(1, dtype=float, device=device), 1, 1, 1)  # fmt: skip
     if n > 0:
         offsets = wp.empty(n, dtype=wp.int64, device=device)
         wp.utils.array_scan(tiles_touched, offsets, inclusive=True)

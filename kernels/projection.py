@@ -38,6 +38,12 @@ MIN_COMPENSATION = wp.constant(0.005)
 MAX_RADIUS = wp.constant(1.0e9)  # px; a larger radius covers any image the same way
 
 
+@wp.func
+def opacity_extend(o: float):
+    """Mahalanobis extent of the opacity-aware box: alpha = o exp(-extend^2 / 2) reaches 1/255 there."""
+    return wp.min(MAX_EXTEND, wp.sqrt(2.0 * wp.log(o / ALPHA_THRESHOLD)))
+
+
 QUAT_MIN_SCALE = wp.constant(1.0e-35)  # max |q_i| below this counts as zero (1/|q| stays finite in float32)
 
 
@@ -205,7 +211,7 @@ def project_forward(
         o = o * wp.max(MIN_COMPENSATION, wp.sqrt(wp.max(det_orig / det, 0.0)))
     if not (o >= ALPHA_THRESHOLD):
         return
-    extend = wp.min(MAX_EXTEND, wp.sqrt(2.0 * wp.log(o / ALPHA_THRESHOLD)))
+    extend = opacity_extend(o)
     rx = wp.ceil(extend * wp.sqrt(S[0, 0]))
     ry = wp.ceil(extend * wp.sqrt(S[1, 1]))
     m2 = wp.vec2(intr[0] * t[0] / z + intr[2], intr[1] * t[1] / z + intr[3])
