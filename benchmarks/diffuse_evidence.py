@@ -35,15 +35,7 @@ def scene_for(run_dir: str) -> str:
 
 
 def evidence(trainer, dataset, every: int = 6) -> dict:
-    from warpgs import render
-
-    vals = []
-    for v in dataset.train[::every]:
-        r = render(trainer.gaussians, v.camera, trainer.envmap, mode="deferred", sh_degree=trainer.sh_degree,
-                   background=dataset.background)  # fmt: skip
-        m = r.maps()
-        vals.append(m["strength"][m["alpha"] > 0.5])
-    s = np.concatenate(vals)
+    s = trainer.foreground_strengths(dataset.train[::every])
     return dict(reflective_gaussians=trainer.count_reflective(), foreground_pixels=int(s.size),
                 above={str(t): float((s > t).mean()) for t in THRESHOLDS}, p99=float(np.percentile(s, 99)))
 

@@ -302,7 +302,7 @@ class Adam:
     def state_dict(self, on_device: bool = False) -> dict:
         """Everything as numpy/Python values: hyper-parameters and, per group, param, exp_avg, exp_avg_sq (shaped
         like ``param.numpy()``), step, lr, per_gaussian. ``on_device``: the arrays are device-side clones
-        instead (no host copy; :func:`host_state` turns them into numpy later)."""
+        instead (no host copy; :meth:`load_state_dict` takes either)."""
         groups = {}
         for k, g in self.groups.items():
             if on_device:

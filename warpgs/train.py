@@ -218,20 +218,21 @@ class Trainer:
     def _discovery_start(self) -> int:
         return next((p["start"] for p in self.phase_history if p["phase"] == Phase.DISCOVERY.value), -1)
 
-    def reflective_pixel_fraction(self) -> float:
-        """Share of foreground pixels (alpha > 0.5) of a fixed sample of training views whose rendered
-        reflection strength exceeds ``reflection.diffuse_pixel_strength``."""
-        rc = self.cfg.reflection
-        views = self.data.train[:: max(1, len(self.data.train) // self.cfg.eval_views)][: self.cfg.eval_views]
-        above = total = 0
+    def foreground_strengths(self, views) -> np.ndarray:
+        """Rendered reflection strength of every foreground pixel (alpha > 0.5) of ``views`` (deferred mode)."""
+        out = []
         for v in views:
-            r = render(self.gaussians, v.camera, self.envmap, mode="deferred", sh_degree=self.sh_degree,
-                       background=self.data.background)  # fmt: skip
-            m = r.maps()
-            fg = m["alpha"] > 0.5
-            above += int((m["strength"][fg] > rc.diffuse_pixel_strength).sum())
-            total += int(fg.sum())
-        return above / max(total, 1)
+            m = render(self.gaussians, v.camera, self.envmap, mode="deferred", sh_degree=self.sh_degree,
+                       background=self.data.background).maps()  # fmt: skip
+            out.append(m["strength"][m["alpha"] > 0.5])
+        return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+    def reflective_pixel_fraction(self) -> float:
+        """Share of foreground pixels of a fixed sample of training views whose rendered reflection strength
+        exceeds ``reflection.diffuse_pixel_strength``."""
+        views = self.data.train[:: max(1, len(self.data.train) // self.cfg.eval_views)][: self.cfg.eval_views]
+        s = self.foreground_strengths(views)
+        return float((s > self.cfg.reflection.diffuse_pixel_strength).sum()) / max(s.size, 1)
 
     def _looks_diffuse(self, it: int) -> bool:
         if self.best_reflective == 0:  # no Gaussian above the threshold at all: nothing to render
