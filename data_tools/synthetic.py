@@ -535,7 +535,7 @@ def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: i
         return {"file_path": f"./{split}/r_{i}", "transform_matrix": c2w.tolist()}
 
     jobs = [("train", i, c) for i, c in enumerate(train)] + [("test", i, c) for i, c in enumerate(test)]
-    workers = max(1, min(4, os.cpu_count() or 1))
+    workers = max(1, min(16, os.cpu_count() or 1))  # 800x800 views take ~5 s each on one core
     with ThreadPoolExecutor(workers) as ex:  # numpy and cv2 release the GIL; views are independent
         results = list(ex.map(one, jobs))
     frames = {"train": results[: len(train)], "test": results[len(train):]}

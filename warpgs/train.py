@@ -277,20 +277,21 @@ class Trainer:
 
     # ------------------------------------------------------------------ NaN safety
     def nonfinite(self) -> list[str]:
-        """Names of what went non-finite: "loss" and/or parameter groups (one small readback)."""
-        bad = []
-        vals = getattr(self, "_last_values", None)
-        if vals is not None and not np.all(np.isfinite(vals.numpy())):
-            bad.append("loss")
-        flags = wp.zeros(len(self.opt.groups), dtype=wp.int32, device=self.device)
+        """Names of what went non-finite: "loss" and/or parameter groups. One flag per group and one for the
+        loss values, set on the device into a reused buffer, then a single readback (the one sync)."""
         names = list(self.opt.groups)
-        for i, name in enumerate(names):
-            flat = self.opt.groups[name].flat
-            if flat.shape[0] > 0:
-                wp.launch(_robust.flag_nonfinite, dim=flat.shape[0], inputs=[flat, i], outputs=[flags],
+        flags = getattr(self, "_nonfinite_flags", None)
+        if flags is None or flags.shape[0] != len(names) + 1:
+            flags = self._nonfinite_flags = wp.zeros(len(names) + 1, dtype=wp.int32, device=self.device)
+        else:
+            flags.zero_()
+        vals = getattr(self, "_last_values", None)
+        for slot, arr in enumerate([self.opt.groups[n].flat for n in names] + [vals]):
+            if arr is not None and arr.shape[0] > 0:
+                wp.launch(_robust.flag_nonfinite, dim=arr.shape[0], inputs=[arr, slot], outputs=[flags],
                           device=self.device)  # fmt: skip
         f = flags.numpy()
-        return bad + [n for n, x in zip(names, f) if x]
+        return (["loss"] if f[-1] else []) + [n for n, x in zip(names, f) if x]
 
     def snapshot(self):
         """Remember the current state as the last good one, as clones on the training device (a host copy of

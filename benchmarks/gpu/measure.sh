@@ -40,6 +40,16 @@ assert _C is not None
 print('GSPLAT_BUILD_OK', round(time.time() - t, 1), 's')" ) > "$OUT/gsplat_build.txt" 2>&1 &
     GS_PID=$!
 fi
+# one built-in 800x800 scene for the profile and train steps (generating it takes ~30 s on 16 cores)
+SCENE=/root/wp/scene_${PROFILE_SIZE:-800}_${VIEWS:-100}
+if { has profile || has train; } && [ ! -f "$SCENE/transforms_train.json" ]; then
+    say "generating $SCENE"
+    timeout "$(cap 150)" python -c "
+import sys; from warpgs.data_tools.synthetic import generate
+generate(sys.argv[1] + '.tmp', 'reflective', width=int(sys.argv[2]), height=int(sys.argv[2]), n_train=int(sys.argv[3]))
+" "$SCENE" "${PROFILE_SIZE:-800}" "${VIEWS:-100}" > "$OUT/scene.txt" 2>&1 && rm -rf "$SCENE" && mv "$SCENE.tmp" "$SCENE"
+    say "scene: $(ls "$SCENE/train" 2>/dev/null | wc -l) files"
+fi
 pack
 if has tests; then
     say "pytest cuda (kernels)"
@@ -50,8 +60,7 @@ fi
 pack
 if has profile; then
     say "profile a training step (host vs device)"
-    timeout "$(cap ${PROFILE_CAP:-150})" python benchmarks/profile_train.py --device cuda --size ${PROFILE_SIZE:-800} \
-        --views ${VIEWS:-100} --steps 100 --json "$OUT/profile_train_cuda.json" > "$OUT/profile.txt" 2>&1
+    timeout "$(cap ${PROFILE_CAP:-150})" python benchmarks/profile_train.py --device cuda --data "$SCENE" --steps 100 --json "$OUT/profile_train_cuda.json" > "$OUT/profile.txt" 2>&1
     grep "^==\|^ *[0-9.]* ms \|^periodic" "$OUT/profile.txt" | head -50
 fi
 pack
@@ -97,8 +106,8 @@ pack
 if has train; then
     say "train 800x800"
     # SIGINT at the cap: the runner checkpoints and bench_train reports the iterations done so far
-    timeout -s INT -k 30 "$(cap ${TRAIN_CAP:-160})" python benchmarks/bench_train.py --device cuda --size 800 \
-        --views ${VIEWS:-100} ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} --json "$OUT/bench_train_cuda.json" \
+    timeout -s INT -k 30 "$(cap ${TRAIN_CAP:-160})" python benchmarks/bench_train.py --device cuda --data "$SCENE" \
+        ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} --json "$OUT/bench_train_cuda.json" \
         > "$OUT/train.txt" 2>&1
     quiet < "$OUT/train.txt" | tail -12
 fi
