@@ -16,8 +16,13 @@ tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
 2. ``emit_keys``: Gaussian ``g`` writes its entries at ``offsets[g] - tiles_touched[g]``, tiles row-major in
    its rectangle. ``key = tile_id << 32 | bits(depth)`` where ``bits`` is the float32 bit pattern of the
    camera depth: depths are > 0 after near culling, so the bit pattern orders like the float.
-   ``value = g``.
-3. a stable LSD radix sort of (key, value) pairs over the bits a key uses (32 + ceil(log2(tiles))): entries
+   ``value = g``. It re-runs step 0's test, and two compiled kernels need not round alike (on CUDA the
+   compiler may fuse multiply-adds differently in each), so a Gaussian never writes outside its own slots:
+   extra tiles are dropped, and missing ones are filled with the sentinel tile id ``num_tiles``, which sorts
+   after every real tile and which ``tile_ranges`` leaves out of every range. (Without this guard an
+   unwritten slot's garbage tile id made ``tile_ranges`` write out of bounds: a CUDA illegal address, seen
+   on an H200 in the first iterations of a 800x800 training run.)
+3. a stable LSD radix sort of (key, value) pairs over the bits a key uses (32 + ceil(log2(tiles + 1))): entries
    end up by tile, then by depth, ties by index.
 4. ``tile_ranges``: ``ranges[tile] = (start, end)`` into the sorted list; empty tiles keep (0, 0).
 
@@ -106,6 +111,7 @@ def emit_keys(
     offsets: wp.array(dtype=wp.int64),  # inclusive scan of tiles_touched
     depths: wp.array(dtype=float),
     tiles_x: int,
+    num_tiles: int,  # also the sentinel tile id of slots the re-run test left unfilled
     tight: int,  # 1: only the tiles count_tiles counted (same test); 0: the whole rectangle
     means2d: wp.array(dtype=wp.vec2),
     conics: wp.array(dtype=wp.vec3),
@@ -120,7 +126,8 @@ def emit_keys(
     count = tiles_touched[g]
     if count == wp.int64(0):
         return
-    pos = int(offsets[g] - count)
+    end = offsets[g]
+    pos = offsets[g] - count
     rect = tile_rect[g]
     depth_bits = wp.int64(wp.cast(depths[g], wp.int32))
     m = wp.vec2(0.0)
@@ -132,26 +139,34 @@ def emit_keys(
         tau = cut_level(opacities[g])
     for ty in range(rect[1], rect[3]):
         for tx in range(rect[0], rect[2]):
-            if tight == 0 or tile_reached(m, con, tau, tx, ty, tile_size, width, height):
+            if pos < end and (tight == 0 or tile_reached(m, con, tau, tx, ty, tile_size, width, height)):
                 tile = wp.int64(ty * tiles_x + tx)
                 keys[pos] = (tile << wp.int64(32)) | depth_bits
                 values[pos] = g
-                pos += 1
+                pos += wp.int64(1)
+    while pos < end:  # count_tiles counted a tile this run of the test did not reach
+        keys[pos] = (wp.int64(num_tiles) << wp.int64(32)) | depth_bits
+        values[pos] = g
+        pos += wp.int64(1)
 
 
 @wp.kernel(enable_backward=False)
-def tile_ranges(keys: wp.array(dtype=wp.int64), count: int, ranges: wp.array2d(dtype=wp.int32)):
-    # each (tile, start|end) scalar has exactly one writer: the entry where the tile id changes
+def tile_ranges(keys: wp.array(dtype=wp.int64), count: int, num_tiles: int, ranges: wp.array2d(dtype=wp.int32)):
+    # each (tile, start|end) scalar has exactly one writer: the entry where the tile id changes; sentinel
+    # entries (tile id num_tiles, sorted last) belong to no range
     k = wp.tid()
     tile = int(keys[k] >> wp.int64(32))
+    real = tile < num_tiles
     if k == 0:
-        ranges[tile, 0] = 0
+        if real:
+            ranges[tile, 0] = 0
     else:
         prev = int(keys[k - 1] >> wp.int64(32))
         if prev != tile:
-            ranges[prev, 1] = k
-            ranges[tile, 0] = k
-    if k == count - 1:
+            ranges[prev, 1] = k  # prev < tile <= num_tiles: prev is a real tile
+            if real:
+                ranges[tile, 0] = k
+    if k == count - 1 and real:
         ranges[tile, 1] = count
 
 
@@ -197,15 +212,16 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     # radix_sort_pairs needs 2x storage (the second half is scratch)
     keys = wp.empty(2 * count, dtype=wp.int64, device=device)
     values = wp.empty(2 * count, dtype=wp.int32, device=device)
-    wp.launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x, int(tight), *footprint],
+    wp.launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x, num_tiles, int(tight),
+                                        *footprint],
               outputs=[keys, values], device=device)  # fmt: skip
     # only the bits a key uses: 32 depth bits + the tile id (fewer radix passes than the full 64)
     end_bit = sort_key_end_bit(tiles_x, tiles_y) if sort_end_bit is None else sort_end_bit
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=end_bit)
-    wp.launch(tile_ranges, dim=count, inputs=[keys, count], outputs=[ranges], device=device)
+    wp.launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
     return Binning(keys[:count], values[:count], ranges, count)
 
 
 def sort_key_end_bit(tiles_x: int, tiles_y: int) -> int:
-    """Bits a key actually uses: 32 depth bits plus enough for the tile id."""
-    return 32 + max(1, int(np.ceil(np.log2(max(2, tiles_x * tiles_y)))))
+    """Bits a key actually uses: 32 depth bits plus enough for the tile ids 0 .. num_tiles (the sentinel)."""
+    return 32 + max(1, int(np.ceil(np.log2(tiles_x * tiles_y + 1))))

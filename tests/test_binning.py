@@ -192,3 +192,65 @@ def test_tight_binning_changes_nothing_but_the_pair_count(case, monkeypatch):
     assert {"means", "quats", "scales", "opacities"} <= set(g_tight), sorted(g_tight)
     for k, g in g_tight.items():
         assert torch.equal(g, g_rect[k]), (k, float((g - g_rect[k]).abs().max()))
+
+
+@pytest.mark.parametrize("change", [+1, -1], ids=["count_more", "count_fewer"])
+def test_emit_keys_stays_in_its_slots_when_the_counts_disagree(change):
+    """emit_keys re-runs count_tiles' test; if the two ever round differently (two compiled kernels, see
+    kernels/binning.py) a Gaussian must still write only its own slots: missing tiles become sentinel entries
+    (tile id = num_tiles, outside every range), extra ones are dropped. Here the counts are perturbed by hand."""
+    import warp as wp
+
+    from warpgs.kernels import binning as kb
+
+    wp.init()
+    dev = "cpu"
+    W = H = 40
+    ts = 8
+    tiles_x = tiles_y = W // ts
+    num_tiles = tiles_x * tiles_y
+    rng = np.random.default_rng(3)
+    n = 30
+    m = rng.uniform(0, W, (n, 2)).astype(np.float32)
+    sd = rng.uniform(2.0, 6.0, n)
+    conic = np.stack([1 / sd**2, np.zeros(n), 1 / sd**2], 1).astype(np.float32)
+    opa = np.full(n, 0.8, np.float32)
+    r = np.ceil(3.33 * sd)
+    rect = np.stack([np.clip(np.floor((m[:, 0] - r) / ts), 0, tiles_x), np.clip(np.floor((m[:, 1] - r) / ts), 0, tiles_y),
+                     np.clip(np.ceil((m[:, 0] + r) / ts), 0, tiles_x), np.clip(np.ceil((m[:, 1] + r) / ts), 0, tiles_y)],
+                    1).astype(np.int32)  # fmt: skip
+    depth = rng.uniform(1, 5, n).astype(np.float32)
+    a = lambda x, dt: wp.array(x, dtype=dt, device=dev)  # noqa: E731
+    fp = (a(m, wp.vec2), a(conic, wp.vec3), a(opa, float), ts, W, H)
+    counted = wp.empty(n, dtype=wp.int64, device=dev)
+    wp.launch(kb.count_tiles, dim=n, inputs=[a(rect, wp.vec4i), *fp], outputs=[counted], device=dev)
+    exact = counted.numpy()
+    perturbed = exact.copy()
+    hit = np.nonzero(exact > 0)[0][::3]
+    perturbed[hit] = np.maximum(perturbed[hit] + change, 0)
+    touched = a(perturbed, wp.int64)
+    offsets = wp.empty(n, dtype=wp.int64, device=dev)
+    wp.utils.array_scan(touched, offsets, inclusive=True)
+    count = int(perturbed.sum())
+    keys = wp.full(2 * count, -7, dtype=wp.int64, device=dev)  # -7: "never written"
+    values = wp.full(2 * count, -7, dtype=wp.int32, device=dev)
+    wp.launch(kb.emit_keys, dim=n, inputs=[a(rect, wp.vec4i), touched, offsets, a(depth, float), tiles_x, num_tiles, 1,
+                                           *fp], outputs=[keys, values], device=dev)  # fmt: skip
+    k = keys.numpy()[:count]
+    v = values.numpy()[:count]
+    assert not np.any(k == -7) and not np.any(v == -7), "a slot was left unwritten"
+    assert np.all(keys.numpy()[count:] == -7), "an entry was written past the end"
+    start = np.cumsum(perturbed) - perturbed
+    assert all(np.all(v[start[g]:start[g] + perturbed[g]] == g) for g in range(n)), "a Gaussian wrote outside its slots"
+    sentinels = int(np.count_nonzero((k >> 32) == num_tiles))
+    assert sentinels == (len(hit) if change > 0 else 0)
+    wp.utils.radix_sort_pairs(keys, values, count, end_bit=kb.sort_key_end_bit(tiles_x, tiles_y))
+    ranges = wp.zeros((num_tiles, 2), dtype=wp.int32, device=dev)
+    wp.launch(kb.tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=dev)
+    rg = ranges.numpy()
+    assert rg.max() <= count - sentinels, "a range reaches into the sentinel entries"
+    sk = keys.numpy()[:count]
+    for t in range(num_tiles):
+        s, e = rg[t]
+        assert np.all((sk[s:e] >> 32) == t)
+        assert np.count_nonzero((sk >> 32) == t) == e - s

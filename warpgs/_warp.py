@@ -10,7 +10,7 @@ _initialised = False
 def init_warp():
     """Initialise Warp once: a stable kernel cache (``WARPGS_KERNEL_CACHE`` or ``WARP_CACHE_PATH``, else
     Warp's per-user default) so repeated runs reuse compiled kernels, and no per-module load chatter unless
-    ``WARPGS_VERBOSE=1``."""
+    ``WARPGS_VERBOSE=1``; ``WARPGS_VERIFY_CUDA=1`` checks for a CUDA error after every launch."""
     global _initialised
     if _initialised:
         return
@@ -19,6 +19,8 @@ def init_warp():
         wp.config.kernel_cache_dir = cache
     if os.environ.get("WARPGS_VERBOSE", "0") != "1":
         wp.config.log_level = wp.LOG_WARNING
+    if os.environ.get("WARPGS_VERIFY_CUDA", "0") == "1":  # debugging: a CUDA fault names its kernel (slow)
+        wp.config.verify_cuda = True
     wp.init()
     _initialised = True
 

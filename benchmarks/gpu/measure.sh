@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="tests profile det quality raster tight rte train" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster tight rte train" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -42,13 +42,19 @@ print('GSPLAT_BUILD_OK', round(time.time() - t, 1), 's')" ) > "$OUT/gsplat_build
 fi
 # one built-in 800x800 scene for the profile and train steps (generating it takes ~30 s on 16 cores)
 SCENE=/root/wp/scene_${PROFILE_SIZE:-800}_${VIEWS:-100}
-if { has profile || has train; } && [ ! -f "$SCENE/transforms_train.json" ]; then
+if { has diag || has profile || has train; } && [ ! -f "$SCENE/transforms_train.json" ]; then
     say "generating $SCENE"
     timeout "$(cap 150)" python -c "
 import sys; from warpgs.data_tools.synthetic import generate
 generate(sys.argv[1] + '.tmp', 'reflective', width=int(sys.argv[2]), height=int(sys.argv[2]), n_train=int(sys.argv[3]))
 " "$SCENE" "${PROFILE_SIZE:-800}" "${VIEWS:-100}" > "$OUT/scene.txt" 2>&1 && rm -rf "$SCENE" && mv "$SCENE.tmp" "$SCENE"
     say "scene: $(ls "$SCENE/train" 2>/dev/null | wc -l) files"
+fi
+pack
+if has diag; then
+    say "binning diagnostic (Warp verifies every launch)"
+    WARPGS_VERIFY_CUDA=1 timeout "$(cap 120)" python benchmarks/gpu/diag_binning.py "$SCENE" --steps ${DIAG_STEPS:-30} \
+        > "$OUT/diag.txt" 2>&1; echo "rc $?"; quiet < "$OUT/diag.txt" | tail -6
 fi
 pack
 if has tests; then
