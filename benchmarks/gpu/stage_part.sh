@@ -17,9 +17,10 @@ set -u
 cd "$(dirname "$0")/../.."
 DEST=${WP_DIR:-/root/wp}
 mkdir -p "$DEST"
-[ $# -ge 1 ] || { echo "usage: $0 N [N...]   (N = 0, 1, 2 or 00, 01, 02)"; exit 2; }
+[ $# -ge 1 ] || { echo "usage: $0 N [N...]   (N = 0, 1, 2 or 00, 01, 02; 'scene' stages only .whl/scene_* dirs)"; exit 2; }
 rc=0
 for n in "$@"; do
+    [ "$n" = scene ] && continue
     p=$(printf 'warp.part%02d' "$((10#$n))")
     if [ -f ".whl/$p" ]; then
         cp -f ".whl/$p" "$DEST/$p.tmp" && mv -f "$DEST/$p.tmp" "$DEST/$p" \
@@ -27,6 +28,9 @@ for n in "$@"; do
     else
         echo "ERROR: .whl/$p not in the working tree (name it in carry)"; rc=1
     fi
+done
+for d in .whl/scene_*; do  # a pre-generated built-in scene (measure.sh uses /root/wp/scene_<size>_<views>)
+    [ -d "$d" ] && rm -rf "$DEST/$(basename "$d")" && cp -r "$d" "$DEST/" && echo "staged scene $(basename "$d")"
 done
 for w in .whl/gsplat-*.whl; do
     [ -f "$w" ] && cp -f "$w" "$DEST/" && echo "staged $(basename "$w")"
