@@ -297,7 +297,8 @@ def test_auto_ends_discovery_early_when_nothing_turns_reflective():
     while t.phase != Phase.REFINEMENT:
         t.step()
     start = cfg.schedule.bootstrap_until + 1
-    assert t.iteration <= start + 15 + 1 < cfg.schedule.propagation_until
+    # the check sees the end of the first iteration >= 15 into discovery that a propagation (every 10) ends
+    assert t.iteration == t.diffuse_check_iteration() == 40 < cfg.schedule.propagation_until
     assert t.phase_history[-1]["reason"] == "no_reflection"
     assert not t.reflection_active and t.envmap is None
     # the same schedule in mode "on" keeps discovering
@@ -306,3 +307,32 @@ def test_auto_ends_discovery_early_when_nothing_turns_reflective():
     while t_on.iteration < start + 20:
         t_on.step()
     assert t_on.phase == Phase.DISCOVERY
+
+
+def test_diffuse_check_sees_the_state_before_an_opacity_reset():
+    """The diffuse check must not look right after an opacity reset (every opacity <= 0.01: almost no pixel
+    renders strength > 0.5, so any scene looks diffuse). In the synthetic preset the window (3000 into
+    discovery, which starts at 3001) ends on the reset at 6000: the check runs at the end of iteration 6000,
+    before its reset. Here a tiny schedule with the same alignment (discovery from 21, window 10, reset at 30)."""
+    cfg = _tiny_config(mode="auto")
+    cfg.schedule = dataclasses.replace(cfg.schedule, diffuse_window=10)
+    t = Trainer(_dataset(refl=0.0, n_train=4, n_test=1), cfg, "cpu")
+    seen = []
+    looks_diffuse = t._looks_diffuse
+
+    def spy(it):
+        opac = 1.0 / (1.0 + np.exp(-t.gaussians.opacity_logits.numpy()))
+        seen.append((it, float(opac.max())))
+        return looks_diffuse(it)
+
+    t._looks_diffuse = spy
+    while t.phase != Phase.REFINEMENT:
+        t.step()
+    assert t.diffuse_check_iteration() == 30 and t._is_opacity_reset(30)
+    assert [it for it, _ in seen] == [30]
+    assert seen[0][1] > 0.011, "the check saw the opacities of a fresh reset"
+    # the full synthetic schedule: the check at 6000, the iteration of an opacity reset, before it
+    syn = preset("synthetic")
+    t.cfg.schedule = syn.schedule
+    t.phase_history = [dict(phase=Phase.BOOTSTRAP.value, start=1), dict(phase=Phase.DISCOVERY.value, start=3001)]
+    assert t.diffuse_check_iteration() == 6000 and t._is_opacity_reset(6000)

@@ -167,13 +167,11 @@ class Trainer:
             self._enter(Phase.DISCOVERY if self.reflection_active else Phase.REFINEMENT, it)
         elif self.phase == Phase.DISCOVERY:
             stalled = rc.termination == "adaptive" and it - self.best_reflective_at > s.termination_window
-            # auto: diffuse_window iterations into discovery, no visible reflection in the renders -> diffuse
-            diffuse = rc.mode == "auto" and it == self._discovery_start() + s.diffuse_window and self._looks_diffuse(it)
-            if stalled or diffuse or it > s.propagation_until:
-                if rc.mode == "auto" and (diffuse or self.count_reflective() == 0):
+            # (auto's diffuse check runs in _events, before that iteration's opacity reset or propagation)
+            if stalled or it > s.propagation_until:
+                if rc.mode == "auto" and self.count_reflective() == 0:
                     self._drop_reflection(it)
-                reason = "no_reflection" if diffuse else ("stalled" if stalled else "propagation_until")
-                self._enter(Phase.REFINEMENT, it, reason=reason)
+                self._enter(Phase.REFINEMENT, it, reason="stalled" if stalled else "propagation_until")
         if self.phase == Phase.REFINEMENT:
             steps = (it - self.refinement_start) // s.sh_up_every
             self.sh_degree = min(self.cfg.sh_degree, steps)
@@ -214,6 +212,25 @@ class Trainer:
         self.log(dict(event="reflection_off", iteration=it, reason=f"no visible reflection (rendered strength > "
                       f"{rc.diffuse_pixel_strength} on < {rc.diffuse_min_pixel_fraction:.1%} of the foreground) or "
                       f"no Gaussian with r > {rc.reflective_threshold}: the scene is diffuse"))  # fmt: skip
+
+    def _disturbs(self, it: int) -> bool:
+        """An opacity reset or a normal propagation ends iteration ``it`` (both rewrite opacities)."""
+        s = self.schedule
+        return self._is_opacity_reset(it) or (it % s.propagation_every == 0 and it < s.propagation_until)
+
+    def diffuse_check_iteration(self) -> int:
+        """auto: the iteration whose end (before its own events) the diffuse check sees: the first one at least
+        ``diffuse_window`` into discovery that an opacity reset or propagation ends, i.e. the most settled state
+        of that cycle. A check just after an opacity reset sees every opacity <= 0.01, hence almost no pixel of
+        rendered strength > 0.5, and calls any scene diffuse: in the synthetic preset the window ends exactly on
+        the reset at 6000, which dropped reflection on the reflective scene (800x800 on an H100, measured)."""
+        s = self.schedule
+        base = self._discovery_start() + s.diffuse_window - 1
+        cached = getattr(self, "_diffuse_check_cache", None)
+        if cached is None or cached[0] != base:
+            at = next((c for c in range(base, s.propagation_until + 1) if self._disturbs(c)), base)
+            self._diffuse_check_cache = cached = (base, at)
+        return cached[1]
 
     def _discovery_start(self) -> int:
         return next((p["start"] for p in self.phase_history if p["phase"] == Phase.DISCOVERY.value), -1)
@@ -356,6 +373,10 @@ class Trainer:
         densifying = it < s.densify_until
         if densifying and it > s.densify_from and it % self._densify_interval(it) == 0:
             self.densify_and_prune(it, use_screen_size=it > s.bootstrap_until)
+        if (self.phase == Phase.DISCOVERY and self.cfg.reflection.mode == "auto"
+                and it == self.diffuse_check_iteration() and self._looks_diffuse(it)):  # fmt: skip
+            self._drop_reflection(it + 1)
+            self._enter(Phase.REFINEMENT, it + 1, reason="no_reflection")
         reset = densifying and self._is_opacity_reset(it)
         if reset:
             self.opacity_reset(it)
