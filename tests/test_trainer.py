@@ -191,13 +191,13 @@ def test_scaled_schedules_keep_the_discovery_windows():
     """Scaling shortens phases, not the optimiser steps reflection needs to grow and show or colour needs to
     recover: windows, propagation period and opacity freeze never shrink (windows capped at the span)."""
     cfg = preset("synthetic", iterations=9000).schedule
-    assert cfg.diffuse_window == cfg.termination_window == 3000  # span 443..3541
+    assert cfg.termination_window == 3000 and cfg.diffuse_window == 3541 - 443  # span 443..3541 caps 6000
     assert cfg.propagation_every == 1000 and cfg.opacity_lr0_iterations == 200
     q = preset("quick", iterations=1000).schedule  # span 100..667
     assert q.diffuse_window == 400 and q.termination_window == q.propagation_until - q.bootstrap_until == 567
     assert q.propagation_every == 200 and q.opacity_lr0_iterations == 40
     full = preset("synthetic").schedule
-    assert full.diffuse_window == full.termination_window == 3000
+    assert full.termination_window == 3000 and full.diffuse_window == 6000
     longer = preset("quick", iterations=6000).schedule  # a longer run may grow them
     assert longer.propagation_every == 400 and longer.diffuse_window == 800
 
@@ -311,9 +311,9 @@ def test_auto_ends_discovery_early_when_nothing_turns_reflective():
 
 def test_diffuse_check_sees_the_state_before_an_opacity_reset():
     """The diffuse check must not look right after an opacity reset (every opacity <= 0.01: almost no pixel
-    renders strength > 0.5, so any scene looks diffuse). In the synthetic preset the window (3000 into
-    discovery, which starts at 3001) ends on the reset at 6000: the check runs at the end of iteration 6000,
-    before its reset. Here a tiny schedule with the same alignment (discovery from 21, window 10, reset at 30)."""
+    renders strength > 0.5, so any scene looks diffuse). In the synthetic preset the window (6000 into
+    discovery, which starts at 3001; 3000 before this session) ends on the reset at 9000: the check runs at the
+    end of iteration 9000, before its reset. Here a tiny schedule with the same alignment (discovery from 21, window 10, reset at 30)."""
     cfg = _tiny_config(mode="auto")
     cfg.schedule = dataclasses.replace(cfg.schedule, diffuse_window=10)
     t = Trainer(_dataset(refl=0.0, n_train=4, n_test=1), cfg, "cpu")
@@ -331,8 +331,8 @@ def test_diffuse_check_sees_the_state_before_an_opacity_reset():
     assert t.diffuse_check_iteration() == 30 and t._is_opacity_reset(30)
     assert [it for it, _ in seen] == [30]
     assert seen[0][1] > 0.011, "the check saw the opacities of a fresh reset"
-    # the full synthetic schedule: the check at 6000, the iteration of an opacity reset, before it
+    # the full synthetic schedule: the check at 9000, the iteration of an opacity reset, before it
     syn = preset("synthetic")
     t.cfg.schedule = syn.schedule
     t.phase_history = [dict(phase=Phase.BOOTSTRAP.value, start=1), dict(phase=Phase.DISCOVERY.value, start=3001)]
-    assert t.diffuse_check_iteration() == 6000 and t._is_opacity_reset(6000)
+    assert t.diffuse_check_iteration() == 9000 and t._is_opacity_reset(9000)

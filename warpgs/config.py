@@ -54,7 +54,11 @@ class Schedule:
     densify_every_during_propagation: int = 500  # [ref] densification_interval_when_prop
     sh_up_every: int = 1_000  # [paper]/[ref] one SH band per 1000 iterations, after termination
     termination_window: int = 3_000  # [paper] r>0.1 count not increased for this long -> stop discovery
-    diffuse_window: int = 3_000  # [ours] auto: this many iterations into discovery the diffuse check runs once
+    # [ours] auto: at least this many iterations into discovery the diffuse check runs once. At the reference's
+    # refl lr the built-in reflective scene (32 px, synthetic preset, reflection on) first renders strength
+    # > 0.1 on 1 % of its foreground ~2500 iterations into discovery and on 18 % at 6000, the diffuse scene on
+    # <= 0.3 % up to 8000 (benchmarks/diffuse_timeline.py); 3000 called the reflective scene diffuse.
+    diffuse_window: int = 6_000
     termination_check_every: int = 100  # [ours] how often the r>0.1 count is taken
     eval_every: int = 5_000  # [ours] periodic test PSNR
     checkpoint_every: int = 5_000  # [ours]
@@ -119,7 +123,9 @@ class Reflection:
     # diffuse_pixel_strength. Measured (benchmarks/diffuse_evidence.py on quality_builtin runs, quick preset,
     # 96 px, checkpoints at 1000-3000 its): reflective scene 19-45 % of pixels above 0.5, diffuse scene
     # (reflection kept on) 0.00-0.06 %.
-    diffuse_pixel_strength: float = 0.5
+    # The synthetic preset (the reference's refl lr, which needs ~1150 visible steps to carry a Gaussian from 1e-3 to
+    # 0.5) uses the paper's reflective threshold 0.1; quick (25x the lr) 0.5, as measured above.
+    diffuse_pixel_strength: float = 0.1
     diffuse_min_pixel_fraction: float = 0.01
     termination: str = "adaptive"  # [paper] "adaptive" (stop when the count stalls) | "fixed" ([ref] at 24k)
     envmap_resolution: int = 128  # [ref] face size during discovery
@@ -247,6 +253,7 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         cfg.reflection.envmap_refine_resolution = 32
         cfg.lr.envmap_final = 0.1 * LearningRates().envmap
         cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold
+        cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above
     else:
         raise ValueError(f"unknown preset {name!r}: synthetic, real or quick")
     if name == "quick":  # the decay spans the same share of the run as in the full schedule

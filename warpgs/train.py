@@ -222,8 +222,9 @@ class Trainer:
         """auto: the iteration whose end (before its own events) the diffuse check sees: the first one at least
         ``diffuse_window`` into discovery that an opacity reset or propagation ends, i.e. the most settled state
         of that cycle. A check just after an opacity reset sees every opacity <= 0.01, hence almost no pixel of
-        rendered strength > 0.5, and calls any scene diffuse: in the synthetic preset the window ends exactly on
-        the reset at 6000, which dropped reflection on the reflective scene (800x800 on an H100, measured)."""
+        rendered strength above the threshold, and calls any scene diffuse: in the synthetic preset the window
+        (then 3000) ended exactly on the reset at 6000, which is how reflection was dropped on the reflective
+        scene (800x800 on an H100)."""
         s = self.schedule
         base = self._discovery_start() + s.diffuse_window - 1
         cached = getattr(self, "_diffuse_check_cache", None)
