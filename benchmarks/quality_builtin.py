@@ -345,6 +345,11 @@ def main(argv=None) -> int:
     if a.jobs > 1:
         import multiprocessing as mp
 
+        import signal
+
+        # a SIGTERM to this process leaves the with-block, whose exit terminates the pool's workers (without
+        # the handler the interpreter dies at once and the training runs keep going)
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
         with mp.get_context("spawn").Pool(min(a.jobs, len(jobs))) as pool:
             rows = pool.map(_run_safe, jobs, chunksize=1)
     else:
