@@ -213,10 +213,14 @@ class Trainer:
                       f"{rc.diffuse_pixel_strength} on < {rc.diffuse_min_pixel_fraction:.1%} of the foreground) or "
                       f"no Gaussian with r > {rc.reflective_threshold}: the scene is diffuse"))  # fmt: skip
 
+    def _is_propagation(self, it: int) -> bool:
+        """A normal-propagation step ends discovery iteration ``it`` (never on an opacity reset's iteration)."""
+        s = self.schedule
+        return it % s.propagation_every == 0 and it < s.propagation_until and not self._is_opacity_reset(it)
+
     def _disturbs(self, it: int) -> bool:
         """An opacity reset or a normal propagation ends iteration ``it`` (both rewrite opacities)."""
-        s = self.schedule
-        return self._is_opacity_reset(it) or (it % s.propagation_every == 0 and it < s.propagation_until)
+        return self._is_opacity_reset(it) or self._is_propagation(it)
 
     def diffuse_check_iteration(self) -> int:
         """auto: the iteration whose end (before its own events) the diffuse check sees: the first one at least
@@ -296,13 +300,9 @@ class Trainer:
     # ------------------------------------------------------------------ NaN safety
     def nonfinite(self) -> list[str]:
         """Names of what went non-finite: "loss" and/or parameter groups. One flag per group and one for the
-        loss values, set on the device into a reused buffer, then a single readback (the one sync)."""
+        loss values, set on the device, then a single readback (the one sync)."""
         names = list(self.opt.groups)
-        flags = getattr(self, "_nonfinite_flags", None)
-        if flags is None or flags.shape[0] != len(names) + 1:
-            flags = self._nonfinite_flags = wp.zeros(len(names) + 1, dtype=wp.int32, device=self.device)
-        else:
-            flags.zero_()
+        flags = wp.zeros(len(names) + 1, dtype=wp.int32, device=self.device)
         vals = getattr(self, "_last_values", None)
         for slot, arr in enumerate([self.opt.groups[n].flat for n in names] + [vals]):
             if arr is not None and arr.shape[0] > 0:
@@ -378,11 +378,10 @@ class Trainer:
                 and it == self.diffuse_check_iteration() and self._looks_diffuse(it)):  # fmt: skip
             self._drop_reflection(it + 1)
             self._enter(Phase.REFINEMENT, it + 1, reason="no_reflection")
-        reset = densifying and self._is_opacity_reset(it)
-        if reset:
+        if self._is_opacity_reset(it):  # (none from densify_until on)
             self.opacity_reset(it)
         if self.phase == Phase.DISCOVERY:
-            if it % s.propagation_every == 0 and not reset and it < s.propagation_until:
+            if self._is_propagation(it):
                 self.normal_propagation(it)
             if it % s.termination_check_every == 0:
                 count = self.count_reflective()

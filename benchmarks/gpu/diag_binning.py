@@ -33,14 +33,14 @@ def main(argv=None):
     ds = load_dataset(args.data)
     trainer = Trainer(ds, preset("synthetic"), device)
     total = 0
-    for view in ds.train[: args.views]:
+    for i, view in enumerate(ds.train[: args.views]):
         r = render(trainer.gaussians, view.camera, None, mode="color", sh_degree=0, background=ds.background)
         b = r.raster.binning
         s = r.raster.settings
         keys = b.keys.numpy() if b.count else np.zeros(0, np.int64)
         sentinel = int(np.count_nonzero((keys >> 32) == s.tiles_x * s.tiles_y))
         total += sentinel
-        print(f"view {view.name if hasattr(view, 'name') else '?'}: {b.count} intersections, {sentinel} sentinel")
+        print(f"train view {i}: {b.count} intersections, {sentinel} sentinel")
     print(f"sentinel entries over {args.views} views: {total}")
     for _ in range(args.steps):
         trainer.step()
