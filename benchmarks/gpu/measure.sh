@@ -53,7 +53,7 @@ fi
 pack
 if has diag; then
     say "binning diagnostic (Warp verifies every launch)"
-    WARPGS_VERIFY_CUDA=1 timeout "$(cap 120)" python benchmarks/gpu/diag_binning.py "$SCENE" --steps ${DIAG_STEPS:-30} \
+    WARPGS_VERIFY_CUDA=1 timeout "$(cap 120)" python benchmarks/gpu/diag_binning.py "$SCENE" --steps ${DIAG_STEPS:-30} --json "$OUT/diag_binning.json" \
         > "$OUT/diag.txt" 2>&1; echo "rc $?"; quiet < "$OUT/diag.txt" | tail -6
 fi
 pack
