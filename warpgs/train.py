@@ -506,16 +506,19 @@ class Trainer:
             self._rebind(params)
         # prune: split originals, transparent, oversized (screen and world)
         opac = 1.0 / (1.0 + np.exp(-p["opacity_logits"].astype(np.float64)))
-        prune_old = split | (opac < d.min_opacity) | (max_scale > d.max_world_scale * self.extent)
-        if use_screen_size:
-            prune_old |= self.max_radius.numpy() > d.max_screen_radius
+        transparent = opac < d.min_opacity
+        too_big_world = max_scale > d.max_world_scale * self.extent
+        too_big_screen = (self.max_radius.numpy() > d.max_screen_radius) if use_screen_size else np.zeros(n, bool)
+        prune_old = split | transparent | too_big_world | too_big_screen
         new_opac = 1.0 / (1.0 + np.exp(-new["opacity_logits"].astype(np.float64))) if n_new else np.zeros(0)
         keep = np.concatenate([~prune_old, new_opac >= d.min_opacity])
         if not keep.all():
             self._rebind(self.opt.compact(keep))
         self._reset_stats()
         self.log(dict(event="densify", iteration=it, cloned=int(len(ci)), split=int(len(si)),
-                      pruned=int((~keep).sum()), count=self.gaussians.count))  # fmt: skip
+                      pruned=int((~keep).sum()), count=self.gaussians.count,
+                      pruned_by=dict(transparent=int(transparent.sum()), world_size=int(too_big_world.sum()),
+                                     screen_size=int(too_big_screen.sum()))))  # fmt: skip
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, views=None) -> dict:

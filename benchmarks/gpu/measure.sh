@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster tight rte train" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -42,7 +42,7 @@ print('GSPLAT_BUILD_OK', round(time.time() - t, 1), 's')" ) > "$OUT/gsplat_build
 fi
 # one built-in 800x800 scene for the profile and train steps (generating it takes ~30 s on 16 cores)
 SCENE=/root/wp/scene_${PROFILE_SIZE:-800}_${VIEWS:-100}
-if { has diag || has profile || has train; } && [ ! -f "$SCENE/transforms_train.json" ]; then
+if { has diag || has profile || has trace || has train; } && [ ! -f "$SCENE/transforms_train.json" ]; then
     say "generating $SCENE"
     timeout "$(cap 150)" python -c "
 import sys; from warpgs.data_tools.synthetic import generate
@@ -107,6 +107,14 @@ if has rte; then
     timeout "$(cap 150)" python benchmarks/run_time_vs_error.py --device cuda ${RTE_ARGS:---sizes 200 --iterations 1000,3000} \
         --views 60 --json "$OUT/run_time_vs_error_cuda.json" > "$OUT/rte.txt" 2>&1
     quiet < "$OUT/rte.txt" | tail -8
+fi
+pack
+if has trace; then
+    say "trace a training run"
+    timeout -k 10 "$(cap ${TRACE_CAP:-200})" python benchmarks/train_trace.py --device cuda --data "$SCENE" \
+        --out "$OUT/trace" ${TRACE_ARGS:---until 36000 --every 500 --snapshots 12000,18000,23500,24400,26000,30500,36000} \
+        > "$OUT/trace.txt" 2>&1
+    quiet < "$OUT/trace.txt" | cut -c1-260 | awk 'NR % 4 == 0' | tail -20
 fi
 pack
 if has train; then
