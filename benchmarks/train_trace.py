@@ -1,7 +1,8 @@
 """Trace a training run: every ``--every`` iterations the mean training L1 since the last record, the Gaussian
 count, opacity and reflection-strength statistics, and every ``--eval-every`` the test PSNR; renders of one test
 view (image, target, strength, normal) at the ``--snapshots`` iterations; every event the trainer logs
-(propagation, opacity reset, densify with its prune reasons, phase changes). For diagnosing what a schedule does
+(propagation, opacity reset, densify with its prune reasons, phase changes). Records are taken at iterations
+``k * every - 1``, just before the periodic events, so they show each cycle's settled state. For diagnosing what a schedule does
 to a scene, not for timing. Writes ``OUT/trace.jsonl`` and ``OUT/snap_<it>.png`` and prints one line per record.
 
     python benchmarks/train_trace.py --data /tmp/scene32 --device cpu --reflection on --until 12000 --out /tmp/tr
@@ -104,12 +105,14 @@ def main(argv=None):
         t.step()
         l1s.append(float(t._last_values.numpy()[1]))  # (a reused buffer: read it now)
         it = t.iteration
-        if it % args.every == 0:
+        # records at it = k * every - 1: the state before the events (propagation, reset, densify) that end
+        # iterations k * every, i.e. the settled state of each cycle, not the disturbed one
+        if (it + 1) % args.every == 0:
             l1 = float(np.mean(l1s)) if l1s else float("nan")
             l1s = []
             rec = dict(kind="trace", iteration=it, phase=t.phase.value, sh_degree=t.sh_degree, train_l1=l1,
                        seconds=time.time() - t0, **_stats(t))  # fmt: skip
-            if it % args.eval_every == 0:
+            if (it + 1) % args.eval_every == 0:
                 rec["test_psnr"] = t.evaluate(test)["psnr"]
             emit(rec)
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in rec.items()
