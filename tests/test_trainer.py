@@ -336,3 +336,25 @@ def test_diffuse_check_sees_the_state_before_an_opacity_reset():
     t.cfg.schedule = syn.schedule
     t.phase_history = [dict(phase=Phase.BOOTSTRAP.value, start=1), dict(phase=Phase.DISCOVERY.value, start=3001)]
     assert t.diffuse_check_iteration() == 9000 and t._is_opacity_reset(9000)
+
+
+@pytest.mark.parametrize("screen_size_prune", [False, True])
+def test_screen_size_prune_is_off_unless_asked_for(mirror_data, screen_size_prune):
+    """The reference's screen-size prune never fires (3DGS zeroes max_radii2D before reading it), so by default
+    a Gaussian that covered more than ``max_screen_radius`` pixels survives a densify after the bootstrap; with
+    ``screen_size_prune`` it is removed. Nothing else is pruned, cloned or split (small, half-opaque Gaussians,
+    zero gradient statistics)."""
+    cfg = _tiny_config(mode="on")
+    cfg.densify.screen_size_prune = screen_size_prune
+    t = Trainer(mirror_data, cfg, "cpu")
+    it = 2 * cfg.schedule.densify_every_during_propagation  # a discovery densify iteration
+    assert cfg.schedule.bootstrap_until < it < cfg.schedule.propagation_until
+    t.phase = Phase.DISCOVERY
+    n = t.gaussians.count
+    radius = np.zeros(n, np.float32)
+    radius[:7] = cfg.densify.max_screen_radius + 1.0
+    t.max_radius = wp.array(radius, dtype=float, device="cpu")
+    t.gaussians.opacity_logits.assign(np.full(n, logit(0.5), np.float32))
+    t.gaussians.log_scales.assign(np.full((n, 3), np.log(1e-3 * t.extent), np.float32))
+    t._events(it)
+    assert t.gaussians.count == (n - 7 if screen_size_prune else n)

@@ -98,7 +98,15 @@ class Densification:
     percent_dense: float = 0.01  # [3dgs] clone if max scale <= this x extent, else split
     split_count: int = 2  # [3dgs]
     split_scale_divisor: float = 1.6  # [3dgs] (0.8 * N)
-    max_screen_radius: float = 20.0  # [ref] size_thr (px) after the bootstrap
+    # Screen-size prune (Gaussians whose projected radius exceeded this many pixels since the last densify).
+    # [ref]/[3dgs] pass size_thr = 20 px after the bootstrap, but their densification_postfix zeroes max_radii2D
+    # before the prune reads it, so the prune never fires (the 3DGS authors confirm: graphdeco-inria/
+    # gaussian-splatting#544, #643; their published results depend on it staying off). Applied as written it
+    # removed ~80 % of the Gaussians at every densify on the built-in 800x800 scene (5400 of 7000 every 100
+    # iterations, test PSNR 28.4 -> 18.9 by 30k; benchmarks/results/trace_cuda_h200_screen_prune.json). Off by
+    # default; True applies it as the papers describe.
+    screen_size_prune: bool = False
+    max_screen_radius: float = 20.0  # [ref] size_thr (px) after the bootstrap, when screen_size_prune is on
     max_world_scale: float = 0.1  # [3dgs] prune if max scale > this x extent
     max_gaussians: int = 3_000_000  # [ours] growth cap so a run cannot exhaust memory
 

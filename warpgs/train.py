@@ -373,7 +373,7 @@ class Trainer:
         s = self.schedule
         densifying = it < s.densify_until
         if densifying and it > s.densify_from and it % self._densify_interval(it) == 0:
-            self.densify_and_prune(it, use_screen_size=it > s.bootstrap_until)
+            self.densify_and_prune(it, use_screen_size=self.cfg.densify.screen_size_prune and it > s.bootstrap_until)
         if (self.phase == Phase.DISCOVERY and self.cfg.reflection.mode == "auto"
                 and it == self.diffuse_check_iteration() and self._looks_diffuse(it)):  # fmt: skip
             self._drop_reflection(it + 1)
