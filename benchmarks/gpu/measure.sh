@@ -121,7 +121,7 @@ if has train; then
     say "train 800x800"
     # SIGINT at the cap: the runner checkpoints and bench_train reports the iterations done so far
     timeout -s INT -k 30 "$(cap ${TRAIN_CAP:-160})" python benchmarks/bench_train.py --device cuda --data "$SCENE" \
-        ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} --json "$OUT/bench_train_cuda.json" \
+        ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} ${TRAIN_ARGS:-} --json "$OUT/bench_train_cuda.json" \
         > "$OUT/train.txt" 2>&1
     quiet < "$OUT/train.txt" | tail -12
 fi
