@@ -51,6 +51,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import sys
 import tempfile
 import time
@@ -72,14 +73,39 @@ def scene_dir(out: str, scene: str, size: int, n_train, n_test, seed: int, envma
     tag = f"{scene}_{size}" + (f"_tr{n_train}" if n_train else "") + (f"_te{n_test}" if n_test else "") \
         + (f"_s{seed}" if seed else "") + (f"_{envmap}" if envmap != "sunrise" else "")  # fmt: skip
     d = os.path.join(out, "scenes", tag)
-    if not os.path.isfile(os.path.join(d, "scene.json")):
-        kw = {}
-        if n_train:
-            kw["n_train"] = n_train
-        if n_test:
-            kw["n_test"] = n_test
-        generate(d, scene=scene, width=size, height=size, seed=seed, envmap=envmap, **kw)
+    kw = {}
+    if n_train:
+        kw["n_train"] = n_train
+    if n_test:
+        kw["n_test"] = n_test
+    # a cached scene is reused only if the generator and its arguments are the ones that made it (a stale scene
+    # from an older generator once stood in for the current one)
+    stamp = _generator_stamp(dict(scene=scene, size=size, seed=seed, envmap=envmap, **kw))
+    stamp_file = os.path.join(d, "generator_stamp.txt")
+    if not (os.path.isfile(stamp_file) and open(stamp_file).read() == stamp):
+        tmp = d + ".tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        generate(tmp, scene=scene, width=size, height=size, seed=seed, envmap=envmap, **kw)
+        with open(os.path.join(tmp, "generator_stamp.txt"), "w") as f:
+            f.write(stamp)
+        shutil.rmtree(d, ignore_errors=True)
+        os.replace(tmp, d)
     return d
+
+
+def _generator_stamp(args: dict) -> str:
+    """Hash of the scene generator's source, its packaged assets and the generation arguments."""
+    import hashlib
+
+    from warpgs.data_tools import synthetic
+
+    h = hashlib.sha256(json.dumps(args, sort_keys=True).encode())
+    h.update(open(synthetic.__file__, "rb").read())
+    assets = os.path.join(os.path.dirname(synthetic.__file__), "assets")
+    for name in sorted(os.listdir(assets)) if os.path.isdir(assets) else []:
+        h.update(name.encode())
+        h.update(open(os.path.join(assets, name), "rb").read())
+    return h.hexdigest()
 
 
 def _c2w_blender(viewmat: np.ndarray) -> np.ndarray:

@@ -358,3 +358,10 @@ def test_screen_size_prune_is_off_unless_asked_for(mirror_data, screen_size_prun
     t.gaussians.log_scales.assign(np.full((n, 3), np.log(1e-3 * t.extent), np.float32))
     t._events(it)
     assert t.gaussians.count == (n - 7 if screen_size_prune else n)
+
+
+def test_no_preset_prunes_by_screen_size():
+    assert not preset("quick").densify.screen_size_prune
+    assert not preset("synthetic").densify.screen_size_prune
+    assert not preset("real").densify.screen_size_prune
+    assert not TrainConfig().densify.screen_size_prune

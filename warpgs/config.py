@@ -104,7 +104,8 @@ class Densification:
     # gaussian-splatting#544, #643; their published results depend on it staying off). Applied as written it
     # removed ~80 % of the Gaussians at every densify on the built-in 800x800 scene (5400 of 7000 every 100
     # iterations, test PSNR 28.4 -> 18.9 by 30k; benchmarks/results/trace_cuda_h200_screen_prune.json). Off by
-    # default; True applies it as the papers describe.
+    # default in every preset (quick too: built-in reflective scene, 96 px, quality_builtin: auto 29.04 / off 27.79
+    # dB without it, 28.70 / 27.88 with it); True applies it as the papers describe.
     screen_size_prune: bool = False
     max_screen_radius: float = 20.0  # [ref] size_thr (px) after the bootstrap, when screen_size_prune is on
     max_world_scale: float = 0.1  # [3dgs] prune if max scale > this x extent
