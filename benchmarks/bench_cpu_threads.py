@@ -21,7 +21,7 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--gaussians", type=int, default=20000)
     ap.add_argument("--threads", default="1,2")
-    ap.add_argument("--iters", type=int, default=5)
+    ap.add_argument("--iters", type=int, default=15, help="repetitions (each runs every thread count once)")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_cpu_threads.json"))
     args = ap.parse_args(argv)
 
@@ -50,35 +50,46 @@ def main(argv=None):
     r = warpgs.rasterize(a(means, wp.vec3), a(quats, wp.vec4), a(scales, wp.vec3), a(opac, float),
                          a(sh, wp.vec3), viewmat, K, W, W, sh_degree=3)  # fmt: skip
     v_color = a(rng.uniform(size=(W, W, 3)).astype(np.float32), wp.vec3)
-    rows = []
-    base = None
-    for t in [int(x) for x in args.threads.split(",")]:
+    counts = [int(x) for x in args.threads.split(",")]
+    fwd, _, _ = _blend.blend_kernels(0)
+    ins = [r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
+           r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, W, r.settings.tile_size,
+           r.settings.tiles_x]  # fmt: skip
+    outs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]
+
+    def time_once(t):
+        """(blend forward, blend backward incl. its reduction, whole backward) in ms, one run each."""
         os.environ["WARPGS_CPU_THREADS"] = str(t)
-        fwd, _, _ = _blend.blend_kernels(0)
-        ins = [r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
-               r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, W, r.settings.tile_size,
-               r.settings.tiles_x]  # fmt: skip
-        outs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]
-        R._launch_tiles(fwd, r.settings, r.device, lambda k: ins, lambda k: outs)  # warm
         t0 = time.perf_counter()
-        for _ in range(args.iters):
-            R._launch_tiles(fwd, r.settings, r.device, lambda k: ins, lambda k: outs)
-        t_fwd = (time.perf_counter() - t0) / args.iters * 1e3
-        r.backward(v_color=v_color)  # warm
+        R._launch_tiles(fwd, r.settings, r.device, lambda k: ins, lambda k: outs)
+        t_fwd = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         with profiling.collect() as stages:
-            for _ in range(args.iters):
-                r.backward(v_color=v_color)
-        t_bwd = (time.perf_counter() - t0) / args.iters * 1e3
-        t_blend_bwd = stages["blend_backward"] / args.iters * 1e3  # the threaded kernel + its fixed-order reduction
-        if base is None:
-            base = (t_fwd, t_blend_bwd, t_bwd)
+            r.backward(v_color=v_color)
+        return t_fwd, stages["blend_backward"] * 1e3, (time.perf_counter() - t0) * 1e3
+
+    for t in counts:  # warm (compile, thread pool)
+        time_once(t)
+    # the thread counts alternate within every repetition and the median is reported, so a shared or
+    # throttled VM's drift hits every count alike (one block per count gave 1.45x-1.88x on the same machine)
+    samples = {t: [] for t in counts}
+    for _ in range(args.iters):
+        for t in counts:
+            samples[t].append(time_once(t))
+    med = {t: np.median(np.array(samples[t]), axis=0) for t in counts}
+    base = med[counts[0]]
+    rows = []
+    for t in counts:
+        t_fwd, t_blend_bwd, t_bwd = (float(x) for x in med[t])
+        spread = np.array(samples[t])
         rows.append(dict(threads=t, tile_size=r.settings.tile_size, blend_fwd_ms=t_fwd, blend_bwd_ms=t_blend_bwd,
                          backward_ms=t_bwd, speedup_fwd=base[0] / t_fwd, speedup_blend_bwd=base[1] / t_blend_bwd,
-                         speedup_bwd=base[2] / t_bwd))  # fmt: skip
+                         speedup_bwd=base[2] / t_bwd, blend_fwd_ms_range=[float(spread[:, 0].min()),
+                                                                          float(spread[:, 0].max())]))  # fmt: skip
         print(f"threads {t}: blend forward {t_fwd:8.1f} ms (x{base[0] / t_fwd:.2f})   blend backward "
               f"{t_blend_bwd:8.1f} ms (x{base[1] / t_blend_bwd:.2f})   whole backward (+ SH, projection, serial) "
-              f"{t_bwd:8.1f} ms (x{base[2] / t_bwd:.2f})", flush=True)  # fmt: skip
+              f"{t_bwd:8.1f} ms (x{base[2] / t_bwd:.2f})   [median of {args.iters}, counts interleaved]",
+              flush=True)  # fmt: skip
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
     with open(args.json + ".tmp", "w") as fh:
         json.dump(dict(rows=rows, args=vars(args), cores=os.cpu_count()), fh, indent=2)

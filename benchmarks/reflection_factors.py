@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     sq = {}
     for v in ds.test:
         m = render(tr.gaussians, v.camera, tr.envmap, mode="deferred", sh_degree=tr.sh_degree,
-                   background=ds.background).maps()  # fmt: skip
+                   background=ds.background, deferred_blend=tr.cfg.reflection.deferred_blend).maps()  # fmt: skip
         H, W = v.camera.height, v.camera.width
         d = pixel_rays(_c2w_blender(v.camera.viewmat), W, H, 1).reshape(H, W, 3)
         n = m["normal"] / np.maximum(np.linalg.norm(m["normal"], axis=-1, keepdims=True), 1e-8)

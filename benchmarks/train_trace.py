@@ -40,7 +40,8 @@ def _snapshot(trainer, view, path: str):
     if mode == "color":
         mode = "deferred" if trainer.envmap is not None else "color"
     m = render(trainer.gaussians, view.camera, trainer.envmap if mode != "color" else None, mode=mode,
-               sh_degree=trainer.sh_degree, background=trainer.data.background).maps()  # fmt: skip
+               sh_degree=trainer.sh_degree, background=trainer.data.background,
+               deferred_blend=trainer.cfg.reflection.deferred_blend).maps()  # fmt: skip
     img = np.clip(m["final"], 0, 1)
     row = [img, np.clip(view.image, 0, 1), np.abs(img - np.clip(view.image, 0, 1)) * 4]
     if "strength" in m:

@@ -28,8 +28,8 @@ def test_version_and_help():
     assert p.returncode == 0 and "--reflection" in p.stdout and "--resume" in p.stdout
 
 
-@pytest.mark.parametrize("case", ["missing_data", "bad_config_json", "unknown_config_key", "out_is_file",
-                                  "bad_iterations", "not_a_dataset"])
+@pytest.mark.parametrize("case", ["missing_data", "bad_config_json", "unknown_config_key", "bad_config_choice",
+                                  "out_is_file", "bad_iterations", "not_a_dataset"])
 def test_bad_input_is_one_line_exit_2(tmp_path, case):
     out = str(tmp_path / "run")
     if case == "missing_data":
@@ -42,6 +42,11 @@ def test_bad_input_is_one_line_exit_2(tmp_path, case):
         cfg = tmp_path / "c.json"
         cfg.write_text(json.dumps({"schedule": {"totl": 5}}))
         p, what = run("train", str(tmp_path), "--out", out, "--config", str(cfg)), "unknown config key 'totl'"
+    elif case == "bad_config_choice":
+        cfg = tmp_path / "c.json"
+        cfg.write_text(json.dumps({"reflection": {"deferred_blend": "fancy"}}))
+        p = run("train", str(tmp_path), "--out", out, "--config", str(cfg))
+        what = "reflection.deferred_blend must be one of reference, coverage, got 'fancy'"
     elif case == "out_is_file":
         (tmp_path / "file").write_text("x")
         p, what = run("train", str(tmp_path), "--out", str(tmp_path / "file")), "not a directory"

@@ -365,3 +365,12 @@ def test_no_preset_prunes_by_screen_size():
     assert not preset("synthetic").densify.screen_size_prune
     assert not preset("real").densify.screen_size_prune
     assert not TrainConfig().densify.screen_size_prune
+
+
+def test_config_choices_are_checked_on_read():
+    for name in ("quick", "synthetic", "real"):  # every preset round-trips
+        assert TrainConfig.from_dict(preset(name).to_dict()) == preset(name)
+    d = preset("quick").to_dict()
+    d["reflection"]["termination"] = "never"
+    with pytest.raises(ValueError, match="reflection.termination must be one of adaptive, fixed"):
+        TrainConfig.from_dict(d)

@@ -141,6 +141,11 @@ class Reflection:
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
     envmap_activation: str = "sigmoid"  # [ref] LDR
     render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
+    # how the deferred pass shades partly covered pixels (kernels/deferred.py): "reference" ([paper]/[ref]:
+    # (1 - R) C + R E on the colour with the background already in it) | "coverage" ([ours]: the covered part
+    # only, the background passes through). Built-in reflective scene, quick, 96 px (benchmarks/quality_builtin.py):
+    # reference 29.04 dB, coverage 28.67 (silhouette band 20.2 vs 19.8 dB on the sphere): no gain, so the paper's.
+    deferred_blend: str = "reference"
 
 
 @dataclass
@@ -215,7 +220,23 @@ class TrainConfig:
                 kw[k] = kinds[k](**v)
             else:
                 kw[k] = v
-        return TrainConfig(**kw)
+        cfg = TrainConfig(**kw)
+        for (group, name), allowed in CHOICES.items():
+            value = getattr(getattr(cfg, group), name)
+            if value not in allowed:
+                raise ValueError(f"{group}.{name} must be one of {', '.join(allowed)}, got {value!r}")
+        return cfg
+
+
+# the string-valued settings and their values (checked when a config is read, not hours into a run)
+CHOICES = {
+    ("reflection", "mode"): ("auto", "on", "off"),
+    ("reflection", "sabotage_mode"): ("reference", "paper"),
+    ("reflection", "termination"): ("adaptive", "fixed"),
+    ("reflection", "envmap_activation"): ("sigmoid", "exp", "softplus", "identity"),
+    ("reflection", "render_mode"): ("deferred", "forward"),
+    ("reflection", "deferred_blend"): ("reference", "coverage"),
+}
 
 
 def quick_schedule() -> Schedule:

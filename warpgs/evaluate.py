@@ -30,7 +30,8 @@ def _render(scene: TrainedScene, view, envmap=None):
     env = envmap if envmap is not None else scene.envmap
     mode = scene.render_mode if env is not None else "color"
     return render(scene.gaussians, view.camera, env if mode != "color" else None, mode=mode,
-                  sh_degree=scene.sh_degree, background=scene.background)  # fmt: skip
+                  sh_degree=scene.sh_degree, background=scene.background,
+                  deferred_blend=scene.deferred_blend)  # fmt: skip
 
 
 def measure_fps(scene: TrainedScene, views) -> float:

@@ -50,11 +50,13 @@ class RenderGradients:
 class Render:
     """One rendered view. Images are Warp arrays [H, W] (vec3 or float); :meth:`maps` gives numpy copies."""
 
-    def __init__(self, gaussians: Gaussians, camera: Camera, envmap: EnvMap | None, mode: str, raster, act):
+    def __init__(self, gaussians: Gaussians, camera: Camera, envmap: EnvMap | None, mode: str, raster, act,
+                 deferred_blend: str = "reference"):  # fmt: skip
         self.gaussians = gaussians
         self.camera = camera
         self.envmap = envmap
         self.mode = mode
+        self.deferred_blend = deferred_blend
         self.raster = raster
         self.scales, self.opacities, self.refl = act
         self.image = raster.color
@@ -106,9 +108,13 @@ class Render:
         v_extra = None
         shade_adjoint = None
         v_refl = wp.zeros(n, dtype=float, device=dev) if self.mode != "color" else None
+        v_alpha = None
         if self.mode == "deferred":
-            v_color, v_extra = deferred_shade_backward(r.color, r.extra, r.alpha, cam, env, v_image, dummy_tex,
-                                                       want_tex)  # fmt: skip
+            v_color, v_extra, v_alpha = deferred_shade_backward(
+                r.color, r.extra, r.alpha, cam, env, r.background, r.bg_per_pixel, self.deferred_blend, v_image,
+                dummy_tex, want_tex)  # fmt: skip
+            if self.deferred_blend == "reference":
+                v_alpha = None  # all zero: the blend adjoint need not read it
         else:
             v_color = v_image
         if self.mode == "forward":
@@ -126,7 +132,8 @@ class Render:
 
             shade_adjoint = forward_shade_adjoint
 
-        grads = r.backward(v_color=v_color, v_extra=v_extra, shade_adjoint=shade_adjoint, background_grad=False)
+        grads = r.backward(v_color=v_color, v_extra=v_extra, v_alpha=v_alpha, shade_adjoint=shade_adjoint,
+                           background_grad=False)  # fmt: skip
         if self.mode == "deferred" and grads.extra is not None:
             v_refl = grads.extra.flatten()
         elif self.mode == "forward" and grads.extra is not None:
@@ -179,12 +186,16 @@ def render(
     near_plane: float = 0.01,
     far_plane: float = 1e10,
     tile_size: int | None = None,
+    deferred_blend: str = "reference",
 ) -> Render:
     """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
-    the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU. Returns a
-    :class:`Render` (``.image`` is the final image; ``.backward(v_image)`` the adjoint)."""
+    the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU;
+    ``deferred_blend`` how the deferred pass treats partly covered pixels: ``"reference"`` (the paper's
+    formula on the composited colour) or ``"coverage"`` (shade the covered part only; kernels/deferred.py).
+    Returns a :class:`Render` (``.image`` is the final image; ``.backward(v_image)`` the adjoint)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    _blend_id(deferred_blend)
     if mode != "color" and envmap is None:
         raise ValueError(f"mode {mode!r} needs an env map")
     dev = gaussians.device
@@ -225,45 +236,59 @@ def render(
         background=bg_arr, normals=mode != "color", near_plane=near_plane, far_plane=far_plane,
         antialiased=antialiased, shade=shade, tile_size=tile_size,
     )  # fmt: skip
-    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl))
+    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl), deferred_blend)
     if mode == "deferred":
-        out.image, out.refl_color = deferred_shade(raster.color, raster.extra, raster.alpha, camera, envmap)
+        out.image, out.refl_color = deferred_shade(raster.color, raster.extra, raster.alpha, camera, envmap,
+                                                   raster.background, raster.bg_per_pixel, deferred_blend)  # fmt: skip
     return out
 
 
-def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int = NORMAL_CH,
-                   refl_ch: int = REFL_CH):  # fmt: skip
-    """The deferred pass on splatted maps: color [H,W] vec3, extra [H,W,E] (normal at ``normal_ch``..+2,
-    strength at ``refl_ch``), alpha [H,W]. Returns (final image, reflected env colour)."""
+def _blend_id(blend: str) -> int:
+    if blend not in _deferred.BLENDS:
+        raise ValueError(f"deferred blend must be one of {tuple(_deferred.BLENDS)}, got {blend!r}")
+    return _deferred.BLENDS[blend]
+
+
+def _shade_inputs(color, extra, alpha, camera: Camera, envmap: EnvMap, background, bg_per_pixel: bool, blend: str,
+                  normal_ch: int, refl_ch: int) -> list:  # fmt: skip
+    return [color, extra, alpha, normal_ch, refl_ch, camera.cam_to_world_rotation, camera.intrinsics, envmap.raw,
+            envmap.table, envmap.resolution, envmap.activation_id, background, int(bg_per_pixel), _blend_id(blend)]
+
+
+def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, background, bg_per_pixel: bool = False,
+                   blend: str = "reference", normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH):  # fmt: skip
+    """The deferred pass on splatted maps: color [H,W] vec3 (background included), extra [H,W,E] (normal at
+    ``normal_ch``..+2, strength at ``refl_ch``), alpha [H,W], background [1,1] or [H,W] vec3 (what ``color``
+    was composited on; read by the ``"coverage"`` blend, see kernels/deferred.py). Returns (final image,
+    reflected env colour)."""
     H, W = camera.height, camera.width
     dev = color.device
     image = wp.empty((H, W), dtype=wp.vec3, device=dev)
     refl_color = wp.empty((H, W), dtype=wp.vec3, device=dev)
     tok = profiling.begin(dev)
-    wp.launch(
-        _deferred.deferred_forward, dim=(H, W),
-        inputs=[color, extra, alpha, normal_ch, refl_ch, camera.cam_to_world_rotation, camera.intrinsics, envmap.raw,
-                envmap.table, envmap.resolution, envmap.activation_id],
-        outputs=[image, refl_color], device=dev,
-    )  # fmt: skip
+    wp.launch(_deferred.deferred_forward, dim=(H, W),
+              inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
+                                   refl_ch),
+              outputs=[image, refl_color], device=dev)  # fmt: skip
     profiling.end(tok, "deferred_forward")
     return image, refl_color
 
 
-def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap, v_image, v_tex, want_tex: bool,
-                            normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH):  # fmt: skip
-    """Adjoint of :func:`deferred_shade`: returns (dL/dcolor, dL/dextra) and adds dL/dtexels into ``v_tex``
-    when ``want_tex``. Channels of ``extra`` other than the normal and strength get zero."""
+def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap, background, bg_per_pixel: bool,
+                            blend: str, v_image, v_tex, want_tex: bool, normal_ch: int = NORMAL_CH,
+                            refl_ch: int = REFL_CH):  # fmt: skip
+    """Adjoint of :func:`deferred_shade`: returns (dL/dcolor, dL/dextra, dL/dalpha) and adds dL/dtexels into
+    ``v_tex`` when ``want_tex``. Channels of ``extra`` other than the normal and strength get zero; dL/dalpha is
+    zero for the reference blend."""
     H, W = camera.height, camera.width
     dev = color.device
     v_color = wp.empty((H, W), dtype=wp.vec3, device=dev)
     v_extra = wp.zeros(extra.shape, dtype=float, device=dev)
+    v_alpha = wp.empty((H, W), dtype=float, device=dev)
     tok = profiling.begin(dev)
-    wp.launch(
-        _deferred.deferred_backward, dim=(H, W),
-        inputs=[color, extra, alpha, normal_ch, refl_ch, camera.cam_to_world_rotation, camera.intrinsics, envmap.raw,
-                envmap.table, envmap.resolution, envmap.activation_id, v_image, int(want_tex)],
-        outputs=[v_color, v_extra, v_tex], device=dev,
-    )  # fmt: skip
+    wp.launch(_deferred.deferred_backward, dim=(H, W),
+              inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
+                                   refl_ch) + [v_image, int(want_tex)],
+              outputs=[v_color, v_extra, v_alpha, v_tex], device=dev)  # fmt: skip
     profiling.end(tok, "deferred_backward")
-    return v_color, v_extra
+    return v_color, v_extra, v_alpha

@@ -30,6 +30,10 @@ class TrainedScene:
         return self.meta.get("render_mode", "deferred" if self.envmap is not None else "color")
 
     @property
+    def deferred_blend(self) -> str:
+        return self.meta.get("deferred_blend", "reference")  # checkpoints from before the option: the paper's
+
+    @property
     def sh_degree(self) -> int:
         return int(self.meta["sh_degree"])
 

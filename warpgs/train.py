@@ -245,7 +245,7 @@ class Trainer:
         out = []
         for v in views:
             m = render(self.gaussians, v.camera, self.envmap, mode="deferred", sh_degree=self.sh_degree,
-                       background=self.data.background).maps()  # fmt: skip
+                       background=self.data.background, deferred_blend=self.cfg.reflection.deferred_blend).maps()
             out.append(m["strength"][m["alpha"] > 0.5])
         return np.concatenate(out) if out else np.zeros(0, np.float32)
 
@@ -351,7 +351,8 @@ class Trainer:
         view = self._next_view()
         mode = self.render_mode()
         r = render(self.gaussians, view.camera, self.envmap if mode != "color" else None, mode=mode,
-                   sh_degree=self.sh_degree, background=self.data.background)  # fmt: skip
+                   sh_degree=self.sh_degree, background=self.data.background,
+                   deferred_blend=self.cfg.reflection.deferred_blend)  # fmt: skip
         values, v_image = image_loss(r.image, view.image_on(self.device), lam=self.cfg.loss.ssim_weight, sync=False)
         grads = r.backward(v_image, envmap_grad=mode != "color")
         step_grads = {name: getattr(grads, name) for name in PARAM_NAMES}
@@ -529,7 +530,8 @@ class Trainer:
         ps, ss = [], []
         for v in views:
             r = render(self.gaussians, v.camera, self.envmap if mode != "color" else None, mode=mode,
-                       sh_degree=self.sh_degree, background=self.data.background)  # fmt: skip
+                       sh_degree=self.sh_degree, background=self.data.background,
+                       deferred_blend=self.cfg.reflection.deferred_blend)  # fmt: skip
             vals, _ = image_loss(r.image, v.image_on(self.device), want_grad=False)
             ss.append(vals["ssim"])
             ps.append(psnr(r.image.numpy(), v.image))
@@ -559,7 +561,7 @@ class Trainer:
             dataset_format=self.data.format, optimizer=dict(betas=opt_state["betas"], eps=opt_state["eps"],
                                                             groups=groups),
             extent=self.extent, num_gaussians=self.gaussians.count, background=self.data.background.tolist(),
-            render_mode=self.render_mode(), lr_scale=self.lr_scale,
+            render_mode=self.render_mode(), deferred_blend=self.cfg.reflection.deferred_blend, lr_scale=self.lr_scale,
             envmap_activation=None if self.envmap is None else self.envmap.activation,
         )  # fmt: skip
         return meta, arrays
