@@ -4,15 +4,18 @@ Per pixel (``deferred_forward`` / ``deferred_backward``) on a 37x23 image seen b
 and an off-centre principal point; random C, N, R, alpha images including near-zero normals (|N| ~ 1e-8), exact
 zero normals, alpha == 0 (and < 0) pixels and R == 0 pixels; two layouts of the ``extra`` image (E=4 with
 normal_ch=0, refl_ch=3 and E=7 with normal_ch=3, refl_ch=1, the unused channels NaN so that reading them would
-show); all activations; L = 4 and 16. Per Gaussian (``forward_shading_forward`` / ``backward``) likewise, with
-radii == 0 Gaussians. Output contract (kernel comments): deferred_backward overwrites v_color and the normal /
-strength channels of v_extra and accumulates v_tex; forward_shading_backward overwrites v_colors, v_refl and
+show); all activations; L = 4 and 16. The coverage blend (``blend=1``) on the same inputs plus alpha ~ 1e-6
+pixels (dL/dalpha ~ 1e6), R > alpha pixels (rho clamped to 1) and alpha == 1 pixels (where it must equal the
+reference blend), with a uniform and a per-pixel background; its dL/dalpha against autograd. Per Gaussian (``forward_shading_forward`` / ``backward``) likewise, with
+radii == 0 Gaussians. Output contract (kernel comments): deferred_backward overwrites v_color, v_alpha (zero for the
+reference blend) and the normal / strength channels of v_extra and accumulates v_tex; forward_shading_backward overwrites v_colors, v_refl and
 accumulates v_normals, v_means, v_tex (radii == 0: v_colors = v_refl = 0, the accumulated ones untouched).
 
 Tolerances (float32 kernel vs float64 reference on the same float32 inputs):
   shaded colour, E(r)     |got - ref| <= 2e-5 + 2e-5 |ref|   (E carries the float32 error of r, ~L 1e-7 texel)
   dL/dC                   1e-6 + 1e-5 |ref|
-  dL/dR                   2e-5 sum_c |g_c| (1 + |E_c|)
+  dL/dR                   2e-5 sum_c |g_c| (1 + |E_c|)   (coverage blend: + (|C_c| + bg_c) / alpha; dL/dalpha the
+                          same floor + 2e-5 |ref|)
   dL/dN, dL/dmeans        |got - ref| <= 1e-4 |ref| + 1e-4 (|ref vector| + median |ref vector|), per pixel /
                           Gaussian (the near-zero normals have gradients ~1e2..1e5 times the median, so a
                           global max-based floor would hide errors everywhere else); pixels whose reflected ray lies
