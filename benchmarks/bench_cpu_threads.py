@@ -3,6 +3,12 @@ splits the tiles over ``WARPGS_CPU_THREADS`` threads). Times the blend kernels a
 bench_raster.py, for 1..N threads; prints a table and writes JSON.
 
     python benchmarks/bench_cpu_threads.py --size 256 --gaussians 20000 --threads 1,2
+    python benchmarks/bench_cpu_threads.py --train-points 100000,20000      # + whole training steps
+
+With ``--train-points``, also whole training steps (deferred render, loss, backward, Adam) on the built-in
+reflective scene (``--train-size`` px, synthetic preset, reflection discovery, no densification in the window,
+every learning rate 0 so that the model and the work stay fixed) initialised with that many random points, with the per-Gaussian launches (projection, SH, activations, Adam)
+split over the threads (``warpgs.cpu_parallel.launch_rows``) and not split, in alternating blocks, medians.
 """
 
 from __future__ import annotations
@@ -22,6 +28,10 @@ def main(argv=None):
     ap.add_argument("--gaussians", type=int, default=20000)
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--iters", type=int, default=15, help="repetitions (each runs every thread count once)")
+    ap.add_argument("--train-points", default="", help="comma-separated initial Gaussian counts (empty: skip)")
+    ap.add_argument("--train-size", type=int, default=96)
+    ap.add_argument("--train-blocks", type=int, default=6, help="alternating blocks per setting")
+    ap.add_argument("--train-block-steps", type=int, default=8)
     ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_cpu_threads.json"))
     args = ap.parse_args(argv)
 
@@ -90,11 +100,60 @@ def main(argv=None):
               f"{t_blend_bwd:8.1f} ms (x{base[1] / t_blend_bwd:.2f})   whole backward (+ SH, projection, serial) "
               f"{t_bwd:8.1f} ms (x{base[2] / t_bwd:.2f})   [median of {args.iters}, counts interleaved]",
               flush=True)  # fmt: skip
+    train_rows = [train_step_row(args, int(p)) for p in args.train_points.split(",") if p.strip()]
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
     with open(args.json + ".tmp", "w") as fh:
-        json.dump(dict(rows=rows, args=vars(args), cores=os.cpu_count()), fh, indent=2)
+        json.dump(dict(rows=rows, train_steps=train_rows, args=vars(args), cores=os.cpu_count()), fh, indent=2)
     os.replace(args.json + ".tmp", args.json)
     return 0
+
+
+def train_step_row(args, points: int) -> dict:
+    """ms per training step with the per-Gaussian launches split over the threads vs one launch each."""
+    import tempfile
+
+    import numpy as np
+
+    from warpgs import cpu_parallel
+    from warpgs.config import preset
+    from warpgs.data_tools.loaders import load_dataset
+    from warpgs.data_tools.synthetic import generate
+    from warpgs.train import Phase, Trainer
+
+    os.environ.pop("WARPGS_CPU_THREADS", None)  # all cores
+    scene = os.path.join(tempfile.mkdtemp(prefix="warpgs_threads_"), "scene")
+    generate(scene, "reflective", width=args.train_size, height=args.train_size)
+    cfg = preset("synthetic")
+    cfg.init.random_points = points
+    trainer = Trainer(load_dataset(scene), cfg, "cpu")
+    trainer._enter(Phase.DISCOVERY, trainer.iteration + 1)
+    # frozen model (every learning rate 0; Adam still runs its full kernel): each step costs the same, so the
+    # two settings see the same work whatever order they run in
+    trainer._update_lrs = lambda it: None
+    for name in trainer.opt.groups:
+        trainer.opt.set_lr(name, 0.0)
+    default_min = cpu_parallel.MIN_ROWS_PER_THREAD
+    settings = {"split": default_min, "whole": 1 << 62}
+    times = {k: [] for k in settings}
+    for k in settings:  # warm (compile)
+        cpu_parallel.MIN_ROWS_PER_THREAD = settings[k]
+        trainer.step()
+    for _ in range(args.train_blocks):
+        for k, min_rows in settings.items():
+            cpu_parallel.MIN_ROWS_PER_THREAD = min_rows
+            t0 = time.perf_counter()
+            for _ in range(args.train_block_steps):
+                trainer.step()
+            times[k].append((time.perf_counter() - t0) / args.train_block_steps * 1e3)
+    cpu_parallel.MIN_ROWS_PER_THREAD = default_min
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    row = dict(points=points, gaussians=trainer.gaussians.count, size=args.train_size,
+               threads=cpu_parallel.cpu_threads(), ms_per_step_split=med["split"], ms_per_step_whole=med["whole"],
+               speedup=med["whole"] / med["split"], samples=times)  # fmt: skip
+    print(f"training step, {row['gaussians']} Gaussians, {args.train_size} px, {row['threads']} threads: "
+          f"per-Gaussian launches split {med['split']:.1f} ms, whole {med['whole']:.1f} ms (x{row['speedup']:.2f})",
+          flush=True)  # fmt: skip
+    return row
 
 
 if __name__ == "__main__":

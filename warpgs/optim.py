@@ -28,6 +28,7 @@ import warp as wp
 
 from ._warp import init_warp
 from . import profiling
+from .cpu_parallel import Rows, launch_rows
 from .kernels import adam as _adam
 
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
@@ -161,12 +162,13 @@ class Adam:
             n = g.flat.shape[0]
             if n == 0:
                 continue
-            wp.launch(_adam.adam_step, dim=n,
-                      inputs=[g.flat, gf, g.m, g.v, b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1, math.sqrt(bc2), self.eps,
-                              int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf, max(g.row, 1),
-                              int(g.lr_scale is not None)],
-                      device=g.device)  # fmt: skip
-            self.launches += 1
+            # row-aligned ranges: the kernel indexes the learning-rate pattern with tid % row
+            self.launches += launch_rows(
+                _adam.adam_step, n,
+                inputs=[Rows(g.flat), Rows(gf), Rows(g.m), Rows(g.v), b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1,
+                        math.sqrt(bc2), self.eps, int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf,
+                        max(g.row, 1), int(g.lr_scale is not None)],
+                device=g.device, align=max(g.row, 1))  # fmt: skip
 
     # ------------------------------------------------------------------ row surgery
     def _flags(self, mask, n: int, device) -> wp.array:

@@ -7,14 +7,13 @@ wraps this in an autograd function). Conventions: ``docs/conventions.md`` and th
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
 from ._warp import init_warp
+from .cpu_parallel import Rows, cpu_threads, launch_rows, pool
 from .kernels import binning as _binning
 from .kernels import blend as _blend
 from .kernels import projection as _projection
@@ -94,23 +93,6 @@ def _placeholder(role: str, shape, dtype, device) -> wp.array:
 CHUNKS_PER_THREAD = 16
 
 
-def cpu_threads() -> int:
-    """Threads for CPU blend launches: ``WARPGS_CPU_THREADS`` or the core count. Results are deterministic for
-    a given count (fixed partition and reduction order), not across counts."""
-    env = os.environ.get("WARPGS_CPU_THREADS")
-    return max(1, int(env)) if env else max(1, os.cpu_count() or 1)
-
-
-_POOL: ThreadPoolExecutor | None = None
-
-
-def _pool(n: int) -> ThreadPoolExecutor:
-    global _POOL
-    if _POOL is None or _POOL._max_workers < n:
-        _POOL = ThreadPoolExecutor(max_workers=n, thread_name_prefix="warpgs-cpu")
-    return _POOL
-
-
 def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread) -> int:
     """Launch a per-pixel kernel over all tiles. On CUDA one launch; on CPU the tiles are cut into chunks
     assigned round-robin to ``cpu_threads()`` threads (a Warp CPU launch releases the GIL and runs on one
@@ -134,7 +116,7 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
                 wp.launch(kernel, dim=(b - a) * px_per_tile, inputs=[*ins, a * px_per_tile], outputs=outs,
                           device=device)  # fmt: skip
 
-    for f in [_pool(threads).submit(work, t) for t in range(threads)]:
+    for f in [pool(threads).submit(work, t) for t in range(threads)]:
         f.result()
     return threads
 
@@ -275,10 +257,11 @@ class Rasterization:
             v_colors = shade_adjoint(self, v_colors, v_means, v_normals)
         if self.sh_degree is not None:
             v_colors_or_sh = wp.zeros(inp["colors_or_sh"].shape, dtype=wp.vec3, device=dev)
-            wp.launch(
-                _sh.sh_backward, dim=n,
-                inputs=[inp["means"], inp["colors_or_sh"], self.sh_degree, self.campos, self.radii, v_colors],
-                outputs=[v_colors_or_sh, v_means], device=dev,
+            launch_rows(
+                _sh.sh_backward, n,
+                inputs=[Rows(inp["means"]), Rows(inp["colors_or_sh"]), self.sh_degree, self.campos, Rows(self.radii),
+                        Rows(v_colors)],
+                outputs=[Rows(v_colors_or_sh), Rows(v_means)], device=dev,
             )  # fmt: skip
         else:
             v_colors_or_sh = v_colors
@@ -286,14 +269,15 @@ class Rasterization:
         v_quats = wp.empty(n, dtype=wp.vec4, device=dev)
         v_scales = wp.empty(n, dtype=wp.vec3, device=dev)
         v_opacities = wp.empty(n, dtype=float, device=dev)
-        wp.launch(
-            _projection.project_backward, dim=n,
+        launch_rows(
+            _projection.project_backward, n,
             inputs=[
-                inp["means"], inp["quats"], inp["scales"], inp["opacities"], self.viewmat, self.intr, W, H,
-                s.eps2d, int(s.antialiased), self.radii, self.normals,
-                v_means2d, v_conics, v_depths, v_opac_eff, v_normals, int(self.with_normals or shade_adjoint is not None),
+                Rows(inp["means"]), Rows(inp["quats"]), Rows(inp["scales"]), Rows(inp["opacities"]), self.viewmat,
+                self.intr, W, H, s.eps2d, int(s.antialiased), Rows(self.radii), Rows(self.normals),
+                Rows(v_means2d), Rows(v_conics), Rows(v_depths), Rows(v_opac_eff), Rows(v_normals),
+                int(self.with_normals or shade_adjoint is not None),
             ],
-            outputs=[v_means, v_quats, v_scales, v_opacities], device=dev,
+            outputs=[Rows(v_means), Rows(v_quats), Rows(v_scales), Rows(v_opacities)], device=dev,
         )  # fmt: skip
         profiling.end(tok, "projection_sh_backward")
         return RasterGradients(
@@ -370,22 +354,21 @@ def rasterize(
     r.normals = wp.empty(n, dtype=wp.vec3, device=device)
     tile_rect = wp.empty(n, dtype=wp.vec4i, device=device)
     tiles_touched = wp.empty(n, dtype=wp.int64, device=device)
-    if n > 0:
-        wp.launch(
-            _projection.project_forward, dim=n,
-            inputs=[means, quats, scales, opacities, r.viewmat, r.intr, settings.width, settings.height,
-                    settings.near_plane, settings.far_plane, settings.eps2d, int(settings.antialiased),
-                    settings.tile_size, settings.tiles_x, settings.tiles_y],
-            outputs=[r.means2d, r.conics, r.depths, r.radii, r.opac_eff, r.normals, tile_rect, tiles_touched],
-            device=device,
-        )  # fmt: skip
+    launch_rows(
+        _projection.project_forward, n,
+        inputs=[Rows(means), Rows(quats), Rows(scales), Rows(opacities), r.viewmat, r.intr, settings.width,
+                settings.height, settings.near_plane, settings.far_plane, settings.eps2d, int(settings.antialiased),
+                settings.tile_size, settings.tiles_x, settings.tiles_y],
+        outputs=[Rows(r.means2d), Rows(r.conics), Rows(r.depths), Rows(r.radii), Rows(r.opac_eff), Rows(r.normals),
+                 Rows(tile_rect), Rows(tiles_touched)],
+        device=device,
+    )  # fmt: skip
 
     # colour
     if r.sh_degree is not None:
         r.colors = wp.empty(n, dtype=wp.vec3, device=device)
-        if n > 0:
-            wp.launch(_sh.sh_forward, dim=n, inputs=[means, colors_or_sh, r.sh_degree, r.campos, r.radii],
-                      outputs=[r.colors], device=device)  # fmt: skip
+        launch_rows(_sh.sh_forward, n, inputs=[Rows(means), Rows(colors_or_sh), r.sh_degree, r.campos, Rows(r.radii)],
+                    outputs=[Rows(r.colors)], device=device)  # fmt: skip
     else:
         r.colors = colors_or_sh
     if shade is not None:  # per-Gaussian shading between colour evaluation and blending (forward shading)

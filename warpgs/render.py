@@ -18,6 +18,7 @@ import numpy as np
 import warp as wp
 
 from .camera import Camera
+from .cpu_parallel import Rows, launch_rows
 from .envmap import EnvMap
 from .kernels import activations as _act
 from . import profiling
@@ -142,14 +143,14 @@ class Render:
         v_log_scales = wp.empty(n, dtype=wp.vec3, device=dev)
         v_opacity_logits = wp.empty(n, dtype=float, device=dev)
         v_refl_logits = wp.empty(n, dtype=float, device=dev) if v_refl is not None else None
-        if n > 0:
-            wp.launch(
-                _act.activate_backward, dim=n,
-                inputs=[self.scales, self.opacities, self.refl, grads.scales, grads.opacities,
-                        v_refl if v_refl is not None else self.refl, int(v_refl is not None)],
-                outputs=[v_log_scales, v_opacity_logits, v_refl_logits if v_refl_logits is not None else self.refl],
-                device=dev,
-            )  # fmt: skip
+        launch_rows(
+            _act.activate_backward, n,
+            inputs=[Rows(self.scales), Rows(self.opacities), Rows(self.refl), Rows(grads.scales), Rows(grads.opacities),
+                    Rows(v_refl if v_refl is not None else self.refl), int(v_refl is not None)],
+            outputs=[Rows(v_log_scales), Rows(v_opacity_logits),
+                     Rows(v_refl_logits if v_refl_logits is not None else self.refl)],
+            device=dev,
+        )  # fmt: skip
         return RenderGradients(
             means=grads.means, quats=grads.quats, log_scales=v_log_scales, opacity_logits=v_opacity_logits,
             sh=grads.colors_or_sh, refl_logits=v_refl_logits, envmap=v_tex, means2d_color=grads.means2d_color,
@@ -203,9 +204,9 @@ def render(
     scales = wp.empty(n, dtype=wp.vec3, device=dev)
     opacities = wp.empty(n, dtype=float, device=dev)
     refl = wp.empty(n, dtype=float, device=dev)
-    if n > 0:
-        wp.launch(_act.activate_forward, dim=n, inputs=[gaussians.log_scales, gaussians.opacity_logits,
-                  gaussians.refl_logits], outputs=[scales, opacities, refl], device=dev)  # fmt: skip
+    launch_rows(_act.activate_forward, n,
+                inputs=[Rows(gaussians.log_scales), Rows(gaussians.opacity_logits), Rows(gaussians.refl_logits)],
+                outputs=[Rows(scales), Rows(opacities), Rows(refl)], device=dev)  # fmt: skip
     bg = np.asarray(background, np.float32)
     if bg.shape == (3,):
         bg_arr = _uniform_background(bg, dev)

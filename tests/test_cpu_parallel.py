@@ -1,0 +1,84 @@
+"""``warpgs.cpu_parallel.launch_rows``: per-row CPU launches split over threads give bit-identical results to one
+launch (row-local kernels), respect the alignment a ``tid % row`` table needs, and refuse per-row arguments of
+the wrong length. Also the whole render + backward with every per-Gaussian launch split (3 threads, tiny
+ranges) against one thread."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+import warpgs
+from warpgs import cpu_parallel
+from warpgs.cpu_parallel import Rows, launch_rows
+from warpgs.kernels import adam as _adam
+from conftest import make_scene
+
+
+@pytest.fixture
+def threads(monkeypatch):
+    def set_threads(t, min_rows=1):
+        monkeypatch.setenv("WARPGS_CPU_THREADS", str(t))
+        monkeypatch.setattr(cpu_parallel, "MIN_ROWS_PER_THREAD", min_rows)
+
+    return set_threads
+
+
+def _adam_once(n, row, lr_scale):
+    rng = np.random.default_rng(n)
+    p, g, m, v = (wp.array(rng.normal(size=n).astype(np.float32), dtype=float) for _ in range(4))
+    scale = wp.array(lr_scale, dtype=float)
+    launches = launch_rows(_adam.adam_step, n, inputs=[Rows(p), Rows(g), Rows(m), Rows(v), 0.9, 0.1, 0.999, 0.001,
+                                                        0.01, 0.3, 1e-15, 1, scale, row, 1], device="cpu", align=row)
+    return launches, p.numpy(), m.numpy(), v.numpy()
+
+
+def test_split_adam_is_bit_identical_and_row_aligned(threads):
+    row = 16
+    n = row * 37  # 37 rows over 3 threads: uneven ranges
+    scale = np.linspace(0.05, 1.0, row).astype(np.float32)  # a per-position pattern: misalignment would show
+    threads(1)
+    one, *ref = _adam_once(n, row, scale)
+    threads(3)
+    three, *got = _adam_once(n, row, scale)
+    assert (one, three) == (1, 3)
+    for a, b in zip(ref, got):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_small_launches_are_not_split(threads):
+    threads(2, min_rows=1000)
+    assert _adam_once(1999, 1, np.ones(1, np.float32))[0] == 1
+    assert _adam_once(2000, 1, np.ones(1, np.float32))[0] == 2
+
+
+def test_per_row_argument_of_wrong_length_is_refused():
+    a = wp.zeros(10, dtype=float)
+    with pytest.raises(ValueError, match="9 rows, the launch 10"):
+        launch_rows(_adam.adam_step, 10, inputs=[Rows(a), Rows(a[:9]), Rows(a), Rows(a), 0.9, 0.1, 0.999, 0.001,
+                                                 0.01, 0.3, 1e-15, 1, a, 1, 0], device="cpu")
+
+
+def _render_grads(sc):
+    params = dict(means=sc.means.numpy(), quats=sc.quats.numpy(), log_scales=np.log(sc.scales.numpy()),
+                  opacity_logits=np.log(sc.opacities.numpy() / (1 - sc.opacities.numpy())),
+                  sh=sc.colors_or_sh.numpy(), refl_logits=np.full(sc.means.shape[0], -1.0, np.float32))
+    g = warpgs.Gaussians.from_numpy(params)
+    cam = warpgs.Camera(sc.viewmat.numpy(), sc.K.numpy(), sc.width, sc.height)
+    env = warpgs.EnvMap.random(resolution=4, seed=1)
+    r = warpgs.render(g, cam, env, mode="deferred", sh_degree=sc.sh_degree, background=sc.background.numpy())
+    v = np.random.default_rng(3).normal(size=(sc.height, sc.width, 3)).astype(np.float32)
+    grads = r.backward(wp.array(v, dtype=wp.vec3))
+    return r.image.numpy(), {k: (a.numpy() if a is not None else None) for k, a in grads.as_dict().items()}
+
+
+def test_render_and_backward_do_not_depend_on_the_row_split(threads):
+    """Same blend split (3 threads) both times; per-Gaussian launches whole, then cut into ~17-row ranges."""
+    sc = make_scene(seed=4, n=50, width=24, height=20, sh_degree=3, background="rgb")
+    threads(3, min_rows=10**9)
+    img1, g1 = _render_grads(sc)
+    threads(3, min_rows=1)
+    img3, g3 = _render_grads(sc)
+    np.testing.assert_array_equal(img1, img3)
+    for k in g1:
+        if g1[k] is not None:
+            np.testing.assert_array_equal(g3[k], g1[k], err_msg=k)

@@ -1,0 +1,91 @@
+"""Using every CPU core for Warp launches.
+
+Warp runs one CPU launch on one thread (and releases the GIL while it runs), so the host splits work into
+ranges launched from a thread pool:
+
+* per-pixel blend launches: tiles in chunks, round-robin over the threads (``rasterize._launch_tiles``);
+* per-row (per-Gaussian, per-parameter) launches: :func:`launch_rows` cuts ``[0, n)`` into one contiguous range
+  per thread and passes *views* of the per-row arrays (marked with :class:`Rows`), so the kernels need no
+  offset argument. Only for kernels where row ``i`` reads and writes row ``i`` of those arrays and nothing
+  shared: then the result does not depend on the split, bit for bit.
+
+``WARPGS_CPU_THREADS`` sets the thread count (default: the core count). On CUDA every launch is one launch.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import warp as wp
+
+# [ours] below this many rows per thread a split costs more (a CPU wp.launch is ~20-50 us of Python) than
+# it saves (Adam: ~10 ns per float on one core)
+MIN_ROWS_PER_THREAD = 16_384
+
+
+def cpu_threads() -> int:
+    """Threads for CPU launches: ``WARPGS_CPU_THREADS`` or the core count. Results are deterministic for a
+    given count (fixed partition and reduction order), and for :func:`launch_rows` across counts too."""
+    env = os.environ.get("WARPGS_CPU_THREADS")
+    return max(1, int(env)) if env else max(1, os.cpu_count() or 1)
+
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def pool(n: int) -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None or _POOL._max_workers < n:
+        _POOL = ThreadPoolExecutor(max_workers=n, thread_name_prefix="warpgs-cpu")
+    return _POOL
+
+
+class Rows:
+    """Marks a launch argument of :func:`launch_rows` as per-row: row ``i`` of it belongs to thread ``i``."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, array: wp.array):
+        self.array = array
+
+
+def _bind(args, a: int, b: int, split: bool):
+    out = []
+    for x in args:
+        if isinstance(x, Rows):
+            out.append(x.array[a:b] if split else x.array)
+        else:
+            out.append(x)
+    return out
+
+
+def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1, min_rows: int | None = None) -> int:
+    """``wp.launch(kernel, dim=n, ...)`` with :class:`Rows` arguments; on CPU split over ``cpu_threads()``
+    threads in contiguous ranges whose starts are multiples of ``align`` (e.g. a kernel that indexes a
+    per-position table with ``tid % row``), each at least ``min_rows`` (default :data:`MIN_ROWS_PER_THREAD`)
+    long. Returns the number of launches."""
+    device = wp.get_device(device)
+    for x in (*inputs, *outputs):
+        if isinstance(x, Rows) and x.array.shape[0] != n:
+            raise ValueError(f"{kernel.key}: a per-row argument has {x.array.shape[0]} rows, the launch {n}")
+    min_rows = MIN_ROWS_PER_THREAD if min_rows is None else min_rows
+    threads = 1 if device.is_cuda else min(cpu_threads(), n // max(min_rows, 1))
+    if threads <= 1:
+        if n > 0:
+            wp.launch(kernel, dim=n, inputs=_bind(inputs, 0, n, False), outputs=_bind(outputs, 0, n, False),
+                      device=device)  # fmt: skip
+        return int(n > 0)
+    bounds = np.linspace(0, n // align, threads + 1).astype(np.int64) * align
+    bounds[-1] = n
+
+    def work(t):
+        a, b = int(bounds[t]), int(bounds[t + 1])
+        if b > a:
+            wp.launch(kernel, dim=b - a, inputs=_bind(inputs, a, b, True), outputs=_bind(outputs, a, b, True),
+                      device=device)  # fmt: skip
+
+    for f in [pool(threads).submit(work, t) for t in range(threads)]:
+        f.result()
+    return threads
