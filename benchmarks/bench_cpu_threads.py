@@ -132,20 +132,24 @@ def train_step_row(args, points: int) -> dict:
     trainer._update_lrs = lambda it: None
     for name in trainer.opt.groups:
         trainer.opt.set_lr(name, 0.0)
-    default_min = cpu_parallel.MIN_ROWS_PER_THREAD
-    settings = {"split": default_min, "whole": 1 << 62}
+    default = (cpu_parallel.MIN_ROWS_PER_THREAD, cpu_parallel.MEMORY_BOUND_MIN_ROWS)
+    settings = {"split": default, "whole": (1 << 62, 1 << 62)}
     times = {k: [] for k in settings}
+
+    def use(thresholds):
+        cpu_parallel.MIN_ROWS_PER_THREAD, cpu_parallel.MEMORY_BOUND_MIN_ROWS = thresholds
+
     for k in settings:  # warm (compile)
-        cpu_parallel.MIN_ROWS_PER_THREAD = settings[k]
+        use(settings[k])
         trainer.step()
     for _ in range(args.train_blocks):
-        for k, min_rows in settings.items():
-            cpu_parallel.MIN_ROWS_PER_THREAD = min_rows
+        for k, thresholds in settings.items():
+            use(thresholds)
             t0 = time.perf_counter()
             for _ in range(args.train_block_steps):
                 trainer.step()
             times[k].append((time.perf_counter() - t0) / args.train_block_steps * 1e3)
-    cpu_parallel.MIN_ROWS_PER_THREAD = default_min
+    use(default)
     med = {k: float(np.median(v)) for k, v in times.items()}
     row = dict(points=points, gaussians=trainer.gaussians.count, size=args.train_size,
                threads=cpu_parallel.cpu_threads(), ms_per_step_split=med["split"], ms_per_step_whole=med["whole"],

@@ -19,6 +19,7 @@ def threads(monkeypatch):
     def set_threads(t, min_rows=1):
         monkeypatch.setenv("WARPGS_CPU_THREADS", str(t))
         monkeypatch.setattr(cpu_parallel, "MIN_ROWS_PER_THREAD", min_rows)
+        monkeypatch.setattr(cpu_parallel, "MEMORY_BOUND_MIN_ROWS", min_rows)
 
     return set_threads
 

@@ -20,9 +20,13 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import warp as wp
 
-# [ours] below this many rows per thread a split costs more (a CPU wp.launch is ~20-50 us of Python) than
-# it saves (Adam: ~10 ns per float on one core)
+# [ours] rows per thread below which a split does not pay. A split costs ~0.5 ms on the 2-core VM (waking the
+# pool); compute-bound per-Gaussian kernels (projection, SH: 100-300 ns a row) gain from ~16k rows per thread
+# (100k Gaussians: projection + SH forward 26.95 -> 18.00 ms, backward 46.02 -> 28.58 ms); memory-bound
+# streaming kernels (Adam, ~11 ns a float, activations) gain nothing measurable below ~1M floats per thread
+# (Adam, 1M floats: 6.26 vs 6.10 ms best case; 200k: 1.88 vs 1.29), so they use MEMORY_BOUND_MIN_ROWS.
 MIN_ROWS_PER_THREAD = 16_384
+MEMORY_BOUND_MIN_ROWS = 1 << 20
 
 
 def cpu_threads() -> int:
@@ -61,16 +65,19 @@ def _bind(args, a: int, b: int, split: bool):
     return out
 
 
-def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1, min_rows: int | None = None) -> int:
+def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1, memory_bound: bool = False,
+                min_rows: int | None = None) -> int:  # fmt: skip
     """``wp.launch(kernel, dim=n, ...)`` with :class:`Rows` arguments; on CPU split over ``cpu_threads()``
     threads in contiguous ranges whose starts are multiples of ``align`` (e.g. a kernel that indexes a
-    per-position table with ``tid % row``), each at least ``min_rows`` (default :data:`MIN_ROWS_PER_THREAD`)
-    long. Returns the number of launches."""
+    per-position table with ``tid % row``), each at least ``min_rows`` long (default
+    :data:`MIN_ROWS_PER_THREAD`, or :data:`MEMORY_BOUND_MIN_ROWS` for a ``memory_bound`` streaming kernel).
+    Returns the number of launches."""
     device = wp.get_device(device)
     for x in (*inputs, *outputs):
         if isinstance(x, Rows) and x.array.shape[0] != n:
             raise ValueError(f"{kernel.key}: a per-row argument has {x.array.shape[0]} rows, the launch {n}")
-    min_rows = MIN_ROWS_PER_THREAD if min_rows is None else min_rows
+    if min_rows is None:
+        min_rows = MEMORY_BOUND_MIN_ROWS if memory_bound else MIN_ROWS_PER_THREAD
     threads = 1 if device.is_cuda else min(cpu_threads(), n // max(min_rows, 1))
     if threads <= 1:
         if n > 0:

@@ -149,7 +149,7 @@ class Render:
                     Rows(v_refl if v_refl is not None else self.refl), int(v_refl is not None)],
             outputs=[Rows(v_log_scales), Rows(v_opacity_logits),
                      Rows(v_refl_logits if v_refl_logits is not None else self.refl)],
-            device=dev,
+            device=dev, memory_bound=True,
         )  # fmt: skip
         return RenderGradients(
             means=grads.means, quats=grads.quats, log_scales=v_log_scales, opacity_logits=v_opacity_logits,
@@ -206,7 +206,8 @@ def render(
     refl = wp.empty(n, dtype=float, device=dev)
     launch_rows(_act.activate_forward, n,
                 inputs=[Rows(gaussians.log_scales), Rows(gaussians.opacity_logits), Rows(gaussians.refl_logits)],
-                outputs=[Rows(scales), Rows(opacities), Rows(refl)], device=dev)  # fmt: skip
+                outputs=[Rows(scales), Rows(opacities), Rows(refl)], device=dev,
+                memory_bound=True)  # fmt: skip
     bg = np.asarray(background, np.float32)
     if bg.shape == (3,):
         bg_arr = _uniform_background(bg, dev)
