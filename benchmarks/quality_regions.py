@@ -16,7 +16,6 @@ over half of its error sits in the silhouette band, where plain 3DGS is as bad.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -76,6 +75,7 @@ def main(argv=None) -> int:
     from diffuse_evidence import scene_for
 
     from warpgs.data_tools.loaders import load_dataset
+    from warpgs.runner import write_json_atomic
 
     dataset = load_dataset(args.scene or scene_for(args.runs[0]))
     results = {}
@@ -87,9 +87,7 @@ def main(argv=None) -> int:
         for name, r in res.items():
             print(f"  {name:<26} {r['pixel_share'] * 100:6.1f}% {r['psnr']:7.2f} {r['error_share'] * 100:11.1f}%")
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json + ".tmp", "w") as f:
-        json.dump(dict(scene=dataset.source, runs=results), f, indent=2)
-    os.replace(args.json + ".tmp", args.json)
+    write_json_atomic(args.json, dict(scene=dataset.source, runs=results))
     return 0
 
 

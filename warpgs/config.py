@@ -15,6 +15,9 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 
+from .kernels import deferred as _deferred_kernels
+from .kernels import envmap as _envmap_kernels
+
 FULL_SCHEDULE_ITERATIONS = 61_000  # [ref] train.sh: --iterations 61000
 
 
@@ -233,9 +236,9 @@ CHOICES = {
     ("reflection", "mode"): ("auto", "on", "off"),
     ("reflection", "sabotage_mode"): ("reference", "paper"),
     ("reflection", "termination"): ("adaptive", "fixed"),
-    ("reflection", "envmap_activation"): ("sigmoid", "exp", "softplus", "identity"),
+    ("reflection", "envmap_activation"): tuple(_envmap_kernels.ACTIVATIONS),
     ("reflection", "render_mode"): ("deferred", "forward"),
-    ("reflection", "deferred_blend"): ("reference", "coverage"),
+    ("reflection", "deferred_blend"): tuple(_deferred_kernels.BLENDS),
 }
 
 
