@@ -62,10 +62,7 @@ def main(argv=None):
     v_color = a(rng.uniform(size=(W, W, 3)).astype(np.float32), wp.vec3)
     counts = [int(x) for x in args.threads.split(",")]
     fwd, _, _ = _blend.blend_kernels(0)
-    ins = [r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
-           r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, W, r.settings.tile_size,
-           r.settings.tiles_x]  # fmt: skip
-    outs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]
+    ins, outs = r.blend_forward_args
 
     def time_once(t):
         """(blend forward, blend backward incl. its reduction, whole backward) in ms, one run each."""

@@ -32,6 +32,15 @@ respect to opacity, mean and conic is zero and we return zero for those three (g
 lets the unclamped gradient through). We follow the math, which is also what autograd of the reference gives,
 so the tests can compare exactly; the colour and channel gradients still flow.
 
+**CUDA shared-memory batches** (``batch > 0``, the launch's block = one tile): the tile's list is walked in
+rounds of ``batch`` entries; in each round every thread copies one entry (id, mean, conic, opacity, colour,
+depth, extras) into the block's shared buffer, then all pixels read the round from there (the pattern of the
+Inria and gsplat rasterizers: one coalesced gather per round instead of a dependent global load per entry per
+warp). The forward rounds go front to back and stop once every pixel of the tile has saturated; the adjoint's
+go back to front from the tile's deepest last contributor, each warp skipping entries deeper than its own.
+With ``batch = 0`` (CPU, or a tile or channel count the buffer cannot hold) each thread reads the entries
+from global memory in one round. The per-pixel arithmetic and its order are the same either way.
+
 **CUDA atomics:** the adjoint's loop is warp-uniform (every lane of a 32-thread warp walks the same
 Gaussians, from the warp's deepest last contributor; lanes past their own add zeros), so each Gaussian's
 gradients are summed across the warp with shuffles (``warp_lanes``) and lane 0 issues one atomic per field
@@ -50,13 +59,42 @@ import functools
 
 import warp as wp
 
-from .warp_lanes import lane_any, lane_leader, lane_max, lane_sum, lane_sum2, lane_sum3
+from .warp_lanes import (
+    BATCH_BUFFER_FLOATS,
+    batch_buffer,
+    block_all,
+    block_max,
+    block_sync,
+    lane_any,
+    lane_leader,
+    lane_max,
+    lane_sum,
+    lane_sum2,
+    lane_sum3,
+    shared_load,
+    shared_load_int,
+    shared_store,
+    shared_store_int,
+)
 
 ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
 MAX_ALPHA = wp.constant(0.99)
 T_EPS = wp.constant(1.0e-4)
 MIN_ALPHA_FOR_DEPTH = wp.constant(1.0e-10)
 PARTIAL_WIDTH = wp.constant(12)  # deterministic-mode row: colour 3, depth, opacity, conic 3, mean2d 2, colour mean2d 2
+# a staged Gaussian in the shared batch buffer, field-major (field f of slot j at f * batch + j): id, mean2d 2,
+# conic 3, opacity, colour 3, depth, then the extra channels
+BATCH_FIELDS = 11
+MAX_BATCH = 256
+
+
+def batch_size(device, tile_size: int, num_extra: int) -> int:
+    """Gaussians a CUDA block stages per round (one per pixel-thread of its tile), or 0: read each Gaussian
+    from global memory instead (CPU, or a tile/channel count the shared buffer cannot hold)."""
+    per_tile = tile_size * tile_size
+    if not device.is_cuda or per_tile > MAX_BATCH or (BATCH_FIELDS + num_extra) * per_tile > BATCH_BUFFER_FLOATS:
+        return 0
+    return per_tile
 
 
 @wp.func
@@ -73,6 +111,64 @@ def _sigma(m: wp.vec2, con: wp.vec3, cx: float, cy: float):
     dx = m[0] - cx
     dy = m[1] - cy
     return wp.vec3(0.5 * (con[0] * dx * dx + con[2] * dy * dy) + con[1] * dx * dy, dx, dy)
+
+
+@wp.func
+def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.array(dtype=wp.int32),
+           means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3), opacities: wp.array(dtype=float),
+           colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float), extras: wp.array2d(dtype=float),
+           num_extra: int):  # fmt: skip
+    """CUDA: this thread copies sorted entry ``k`` (if ``valid``) into ``slot`` of the block's batch."""
+    if valid != 0:
+        g = ids[k]
+        m = means2d[g]
+        con = conics[g]
+        c = colors[g]
+        shared_store_int(smem, slot, g)
+        shared_store(smem, batch + slot, m[0])
+        shared_store(smem, 2 * batch + slot, m[1])
+        shared_store(smem, 3 * batch + slot, con[0])
+        shared_store(smem, 4 * batch + slot, con[1])
+        shared_store(smem, 5 * batch + slot, con[2])
+        shared_store(smem, 6 * batch + slot, opacities[g])
+        shared_store(smem, 7 * batch + slot, c[0])
+        shared_store(smem, 8 * batch + slot, c[1])
+        shared_store(smem, 9 * batch + slot, c[2])
+        shared_store(smem, 10 * batch + slot, depths[g])
+        for e in range(num_extra):
+            shared_store(smem, (BATCH_FIELDS + e) * batch + slot, extras[g, e])
+
+
+@wp.func
+def _fetch_geometry(smem: wp.uint64, batch: int, slot: int, k: int, ids: wp.array(dtype=wp.int32),
+                    means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3),
+                    opacities: wp.array(dtype=float)):  # fmt: skip
+    """(id, mean2d, conic, opacity) of sorted entry ``k``: from the staged batch, or global memory (batch 0)."""
+    if batch > 0:
+        g = shared_load_int(smem, slot)
+        m = wp.vec2(shared_load(smem, batch + slot), shared_load(smem, 2 * batch + slot))
+        con = wp.vec3(shared_load(smem, 3 * batch + slot), shared_load(smem, 4 * batch + slot),
+                      shared_load(smem, 5 * batch + slot))  # fmt: skip
+        return g, m, con, shared_load(smem, 6 * batch + slot)
+    g = ids[k]
+    return g, means2d[g], conics[g], opacities[g]
+
+
+@wp.func
+def _fetch_color_depth(smem: wp.uint64, batch: int, slot: int, g: int, colors: wp.array(dtype=wp.vec3),
+                       depths: wp.array(dtype=float)):  # fmt: skip
+    if batch > 0:
+        c = wp.vec3(shared_load(smem, 7 * batch + slot), shared_load(smem, 8 * batch + slot),
+                    shared_load(smem, 9 * batch + slot))  # fmt: skip
+        return c, shared_load(smem, 10 * batch + slot)
+    return colors[g], depths[g]
+
+
+@wp.func
+def _fetch_extra(smem: wp.uint64, batch: int, slot: int, g: int, e: int, extras: wp.array2d(dtype=float)):
+    if batch > 0:
+        return shared_load(smem, (BATCH_FIELDS + e) * batch + slot)
+    return extras[g, e]
 
 
 @functools.lru_cache(maxsize=None)
@@ -98,6 +194,7 @@ def blend_kernels(num_extra: int):
         height: int,
         tile_size: int,
         tiles_x: int,
+        batch: int,  # CUDA: Gaussians staged per round in shared memory (= pixels per tile); 0: none (CPU)
         tid_offset: int,  # first pixel-thread of this launch (CPU launches split into chunks)
         # outputs
         out_color: wp.array2d(dtype=wp.vec3),
@@ -107,11 +204,12 @@ def blend_kernels(num_extra: int):
         out_T: wp.array2d(dtype=float),
         out_last: wp.array2d(dtype=wp.int32),
     ):
-        tp = _pixel_of(wp.tid() + tid_offset, tile_size, tiles_x)
+        # No early return: with batch > 0 every thread of the block takes part in staging and barriers.
+        tid = wp.tid() + tid_offset
+        tp = _pixel_of(tid, tile_size, tiles_x)
         px = tp[1]
         py = tp[2]
-        if px >= width or py >= height:
-            return
+        inside = px < width and py < height
         cx = float(px) + 0.5
         cy = float(py) + 0.5
         start = ranges[tp[0], 0]
@@ -121,35 +219,61 @@ def blend_kernels(num_extra: int):
         acc_e = vecE()
         acc_d = float(0.0)
         last = start - 1
-        for k in range(start, end):
-            g = ids[k]
-            sd = _sigma(means2d[g], conics[g], cx, cy)
-            if sd[0] < 0.0:
-                continue
-            a = wp.min(MAX_ALPHA, opacities[g] * wp.exp(-sd[0]))
-            if a < ALPHA_THRESHOLD:
-                continue
-            next_T = T * (1.0 - a)
-            if next_T < T_EPS:
-                break
-            w = a * T
-            acc_c += w * colors[g]
+        done = int(0)
+        if not inside:
+            done = 1
+        slot_self = tid - tp[0] * tile_size * tile_size
+        smem = wp.uint64(0)
+        rounds = int(0)
+        step = end - start  # batch 0: the whole list in one round, read from global memory
+        if batch > 0:
+            smem = batch_buffer()
+            step = batch
+        if step > 0:
+            rounds = (end - start + step - 1) // step
+        for rnd in range(rounds):
+            lo = start + rnd * step
+            n_here = wp.min(step, end - lo)
+            if batch > 0:
+                if block_all(done) != 0:  # every pixel of the tile has saturated
+                    break
+                _stage(smem, batch, slot_self, lo + slot_self, int(slot_self < n_here), ids, means2d, conics,
+                       opacities, colors, depths, extras, E)  # fmt: skip
+                block_sync()
+            if done == 0:
+                for j in range(n_here):
+                    k = lo + j
+                    g, m, con, o = _fetch_geometry(smem, batch, j, k, ids, means2d, conics, opacities)
+                    sd = _sigma(m, con, cx, cy)
+                    if sd[0] < 0.0:
+                        continue
+                    a = wp.min(MAX_ALPHA, o * wp.exp(-sd[0]))
+                    if a < ALPHA_THRESHOLD:
+                        continue
+                    next_T = T * (1.0 - a)
+                    if next_T < T_EPS:
+                        done = 1
+                        break
+                    w = a * T
+                    c, z = _fetch_color_depth(smem, batch, j, g, colors, depths)
+                    acc_c += w * c
+                    for e in range(E):
+                        acc_e[e] += w * _fetch_extra(smem, batch, j, g, e, extras)
+                    acc_d += w * z
+                    T = next_T
+                    last = k
+        if inside:
+            bg = background[0, 0]
+            if bg_per_pixel != 0:
+                bg = background[py, px]
+            alpha = 1.0 - T
+            out_color[py, px] = acc_c + T * bg
             for e in range(E):
-                acc_e[e] += w * extras[g, e]
-            acc_d += w * depths[g]
-            T = next_T
-            last = k
-        bg = background[0, 0]
-        if bg_per_pixel != 0:
-            bg = background[py, px]
-        alpha = 1.0 - T
-        out_color[py, px] = acc_c + T * bg
-        for e in range(E):
-            out_extra[py, px, e] = acc_e[e]
-        out_alpha[py, px] = alpha
-        out_depth[py, px] = acc_d / wp.max(alpha, MIN_ALPHA_FOR_DEPTH)
-        out_T[py, px] = T
-        out_last[py, px] = last
+                out_extra[py, px, e] = acc_e[e]
+            out_alpha[py, px] = alpha
+            out_depth[py, px] = acc_d / wp.max(alpha, MIN_ALPHA_FOR_DEPTH)
+            out_T[py, px] = T
+            out_last[py, px] = last
 
     @wp.kernel(enable_backward=False, module="unique")
     def blend_backward(
@@ -167,6 +291,7 @@ def blend_kernels(num_extra: int):
         height: int,
         tile_size: int,
         tiles_x: int,
+        batch: int,
         tid_offset: int,
         out_alpha: wp.array2d(dtype=float),
         out_depth: wp.array2d(dtype=float),
@@ -196,7 +321,8 @@ def blend_kernels(num_extra: int):
         # Warp-uniform loop (see warp_lanes): every lane of a CUDA warp walks the same Gaussians, from the
         # warp's deepest last contributor to the front, so per-Gaussian gradients can be summed across lanes
         # before one atomic. Lanes outside the image or past their own last contributor add zeros.
-        tp = _pixel_of(wp.tid() + tid_offset, tile_size, tiles_x)
+        tid = wp.tid() + tid_offset
+        tp = _pixel_of(tid, tile_size, tiles_x)
         px = tp[1]
         py = tp[2]
         inside = px < width and py < height
@@ -227,92 +353,111 @@ def blend_kernels(num_extra: int):
             if bg_per_pixel != 0:
                 bg = background[py, px]
             bg_term = T_final * bg
-        k_top = lane_max(last)
+        warp_top = lane_max(last)
+        # rounds walk back to front from the block's deepest last contributor (batch > 0: staged into shared
+        # memory, block-uniform), or from the warp's (batch 0: the whole range in one round, global memory)
+        slot_self = tid - tp[0] * tile_size * tile_size
+        smem = wp.uint64(0)
+        top = warp_top
+        if batch > 0:
+            smem = batch_buffer()
+            top = block_max(last)
+        step = top - start + 1
+        if batch > 0:
+            step = batch
+        rounds = int(0)
+        if top >= start:
+            rounds = (top - start + step) // step
 
         T = T_final
         buf_c = wp.vec3(0.0)
         buf_e = vecE()
         buf_d = float(0.0)
-        for kk in range(k_top - start + 1):
-            k = k_top - kk
-            g = ids[k]
-            contributes = int(0)
-            sd = wp.vec3(0.0)
-            G = float(0.0)
-            a_raw = float(0.0)
-            a = float(0.0)
-            if k <= last:
-                sd = _sigma(means2d[g], conics[g], cx, cy)
-                if sd[0] >= 0.0:
-                    G = wp.exp(-sd[0])
-                    a_raw = opacities[g] * G
-                    a = wp.min(MAX_ALPHA, a_raw)
-                    if a >= ALPHA_THRESHOLD:
-                        contributes = 1
-            if lane_any(contributes) == 0:
-                continue
-            g_col = wp.vec3(0.0)
-            g_dep = float(0.0)
-            g_ext = vecE()
-            g_opa = float(0.0)
-            g_con = wp.vec3(0.0)
-            g_m2d = wp.vec2(0.0)
-            g_m2d_col = wp.vec2(0.0)
-            if contributes != 0:
-                o = opacities[g]
-                one_minus_a = 1.0 - a
-                T_i = T / one_minus_a
-                w = a * T_i
-                c = colors[g]
-                z = depths[g]
-                g_col = w * vc
-                g_dep = w * v_D
-                va_color = wp.dot(c * T_i - (buf_c + bg_term) / one_minus_a, vc)
-                va = va_color + (z * T_i - buf_d / one_minus_a) * v_D + v_alpha_total * T_final / one_minus_a
+        for rnd in range(rounds):
+            hi = top - rnd * step
+            n_here = wp.min(step, hi - start + 1)
+            if batch > 0:
+                block_sync()  # the previous round's batch is no longer read
+                _stage(smem, batch, slot_self, hi - slot_self, int(slot_self < n_here), ids, means2d, conics,
+                       opacities, colors, depths, extras, E)  # fmt: skip
+                block_sync()
+            for j in range(wp.max(0, hi - warp_top), n_here):  # warp-uniform: skips what no lane needs
+                k = hi - j
+                contributes = int(0)
+                sd = wp.vec3(0.0)
+                G = float(0.0)
+                a_raw = float(0.0)
+                a = float(0.0)
+                g, m, con, o = _fetch_geometry(smem, batch, j, k, ids, means2d, conics, opacities)
+                if k <= last:
+                    sd = _sigma(m, con, cx, cy)
+                    if sd[0] >= 0.0:
+                        G = wp.exp(-sd[0])
+                        a_raw = o * G
+                        a = wp.min(MAX_ALPHA, a_raw)
+                        if a >= ALPHA_THRESHOLD:
+                            contributes = 1
+                if lane_any(contributes) == 0:
+                    continue
+                g_col = wp.vec3(0.0)
+                g_dep = float(0.0)
+                g_ext = vecE()
+                g_opa = float(0.0)
+                g_con = wp.vec3(0.0)
+                g_m2d = wp.vec2(0.0)
+                g_m2d_col = wp.vec2(0.0)
+                if contributes != 0:
+                    one_minus_a = 1.0 - a
+                    T_i = T / one_minus_a
+                    w = a * T_i
+                    c, z = _fetch_color_depth(smem, batch, j, g, colors, depths)
+                    g_col = w * vc
+                    g_dep = w * v_D
+                    va_color = wp.dot(c * T_i - (buf_c + bg_term) / one_minus_a, vc)
+                    va = va_color + (z * T_i - buf_d / one_minus_a) * v_D + v_alpha_total * T_final / one_minus_a
+                    for e in range(E):
+                        f = _fetch_extra(smem, batch, j, g, e, extras)
+                        g_ext[e] = w * ve[e]
+                        va += (f * T_i - buf_e[e] / one_minus_a) * ve[e]
+                        buf_e[e] += w * f
+                    buf_c += w * c
+                    buf_d += w * z
+                    T = T_i
+                    if a_raw <= MAX_ALPHA:
+                        dx = sd[1]
+                        dy = sd[2]
+                        dsig = wp.vec2(con[0] * dx + con[1] * dy, con[1] * dx + con[2] * dy)
+                        v_sigma = -o * G * va
+                        g_opa = G * va
+                        g_con = v_sigma * wp.vec3(0.5 * dx * dx, dx * dy, 0.5 * dy * dy)
+                        g_m2d = v_sigma * dsig
+                        g_m2d_col = (-o * G * va_color) * dsig
+                g_col = lane_sum3(g_col)
+                g_dep = lane_sum(g_dep)
                 for e in range(E):
-                    f = extras[g, e]
-                    g_ext[e] = w * ve[e]
-                    va += (f * T_i - buf_e[e] / one_minus_a) * ve[e]
-                    buf_e[e] += w * f
-                buf_c += w * c
-                buf_d += w * z
-                T = T_i
-                if a_raw <= MAX_ALPHA:
-                    dx = sd[1]
-                    dy = sd[2]
-                    con = conics[g]
-                    dsig = wp.vec2(con[0] * dx + con[1] * dy, con[1] * dx + con[2] * dy)
-                    v_sigma = -o * G * va
-                    g_opa = G * va
-                    g_con = v_sigma * wp.vec3(0.5 * dx * dx, dx * dy, 0.5 * dy * dy)
-                    g_m2d = v_sigma * dsig
-                    g_m2d_col = (-o * G * va_color) * dsig
-            g_col = lane_sum3(g_col)
-            g_dep = lane_sum(g_dep)
-            for e in range(E):
-                g_ext[e] = lane_sum(g_ext[e])
-            g_opa = lane_sum(g_opa)
-            g_con = lane_sum3(g_con)
-            g_m2d = lane_sum2(g_m2d)
-            if E > 0:
-                g_m2d_col = lane_sum2(g_m2d_col)
-            if lane_leader() == 0:
-                continue
-            if slots > 0:
-                row = k * slots + (wp.tid() + tid_offset - tp[0] * tile_size * tile_size) // lanes
-                _write_partial(partials, row, g_col, g_dep, g_opa, g_con, g_m2d, g_m2d_col)
-                for e in range(E):
-                    partials[row, PARTIAL_WIDTH + e] = g_ext[e]
-            else:
-                wp.atomic_add(v_colors, g, g_col)
-                wp.atomic_add(v_depths, g, g_dep)
-                for e in range(E):
-                    wp.atomic_add(v_extras, g, e, g_ext[e])
-                wp.atomic_add(v_opacities, g, g_opa)
-                wp.atomic_add(v_conics, g, g_con)
-                wp.atomic_add(v_means2d, g, g_m2d)
+                    g_ext[e] = lane_sum(g_ext[e])
+                g_opa = lane_sum(g_opa)
+                g_con = lane_sum3(g_con)
+                g_m2d = lane_sum2(g_m2d)
                 if E > 0:
-                    wp.atomic_add(v_means2d_color, g, g_m2d_col)
+                    g_m2d_col = lane_sum2(g_m2d_col)
+                if lane_leader() == 0:
+                    continue
+                if slots > 0:
+                    row = k * slots + slot_self // lanes
+                    _write_partial(partials, row, g_col, g_dep, g_opa, g_con, g_m2d, g_m2d_col)
+                    for e in range(E):
+                        partials[row, PARTIAL_WIDTH + e] = g_ext[e]
+                else:
+                    wp.atomic_add(v_colors, g, g_col)
+                    wp.atomic_add(v_depths, g, g_dep)
+                    for e in range(E):
+                        wp.atomic_add(v_extras, g, e, g_ext[e])
+                    wp.atomic_add(v_opacities, g, g_opa)
+                    wp.atomic_add(v_conics, g, g_con)
+                    wp.atomic_add(v_means2d, g, g_m2d)
+                    if E > 0:
+                        wp.atomic_add(v_means2d_color, g, g_m2d_col)
 
     @wp.kernel(enable_backward=False, module="unique")
     def reduce_partials(

@@ -14,6 +14,7 @@ import torch
 
 from conftest import (
     DENSE,
+    IMAGE_KEYS,
     compare_grads,
     compare_images,
     impl_and_ref_with_grads,
@@ -110,3 +111,53 @@ def test_sh_degree_default_is_highest(device):
     compare_images(out, r)
     compare_grads(gi, gr)
     assert torch.all(gi["colors_or_sh"][:, 4:].abs().sum(-1).amax(0) > 0), "degree-2 coefficients must get gradient"
+
+
+# CUDA shared-memory batches (kernels/blend.py): the same renders with the batches off (every entry read from
+# global memory, as on CPU) are the comparison; lists longer than one batch, a partial last round, tiles that
+# saturate (the forward's block-wide early exit), 8x8 tiles (64-entry batches) and a channel count too large for
+# the shared buffer (the global-load fallback) are the hard cases.
+BATCH_CASES = [
+    ("long_lists_sh3_extra4_normals_pixbg", dict(seed=20, n=3000, sh_degree=3, n_extra=4, normals="shortest_axis",
+                                                  background="pixel"), {}),  # fmt: skip
+    ("dense_saturating", dict(seed=21, n=2000, normals="shortest_axis", background="rgb", **DENSE), {}),
+    ("tile8", dict(seed=22, n=3000, n_extra=1, background="rgb"), {"tile_size": 8}),
+    ("too_many_channels_fall_back", dict(seed=23, n=800, n_extra=9, normals="shortest_axis"), {}),
+]
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+@pytest.mark.parametrize("cfg,kw", [c[1:] for c in BATCH_CASES], ids=[c[0] for c in BATCH_CASES])
+def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
+    import warpgs.rasterize as R
+
+    scene = make_scene(**cfg)
+    runs = {}
+    for batched in (True, False):
+        monkeypatch.setattr(R, "SHARED_BATCHES", batched)
+        out, lv = run_impl(scene, "cuda", return_meta=True, **kw)
+        gen = torch.Generator().manual_seed(5)
+        loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
+                   for k in IMAGE_KEYS if k in out)  # fmt: skip
+        loss.backward()
+        runs[batched] = (out, {k: v.grad.detach().cpu() for k, v in lv.items()}, out["meta"])
+    (out_b, g_b, meta_b), (out_g, g_g, meta_g) = runs[True], runs[False]
+    batch = meta_b["rasterization"].batch
+    assert meta_g["rasterization"].batch == 0
+    if cfg.get("n_extra", 0) + 3 * ("normals" in cfg) > 8:
+        assert batch == 0, "the channels do not fit the shared buffer: the global-load path must be taken"
+    else:
+        assert batch == kw.get("tile_size", 16) ** 2, "shared batches not used"
+        ranges = meta_b["tile_ranges"]
+        longest = (ranges[:, 1] - ranges[:, 0]).max().item()
+        assert longest > batch, f"longest tile list {longest}: the case no longer needs several rounds"
+    for k in IMAGE_KEYS:
+        if k in out_b:
+            err = (out_b[k] - out_g[k]).abs().max().item()
+            assert err <= 1e-6, f"{k}: batched vs global loads differ by {err:.3g}"
+    for k, gb in g_b.items():
+        gg = g_g[k]
+        scale = gg.abs().max().item() + 1e-12
+        err = (gb - gg).abs().max().item()
+        assert err <= 1e-4 * scale, f"d loss / d {k}: batched vs global loads differ by {err:.3g} (max |g| {scale:.3g})"

@@ -65,6 +65,7 @@ class RasterGradients:
     means2d_color: wp.array  # pixel units, colour channels only (the densification statistic)
 
 
+SHARED_BATCHES = True  # CUDA blend stages Gaussians through shared memory (False: global loads; tests, A/B)
 FORCE_FIXED_ORDER_ADJOINT = False  # tests: take the deterministic-mode adjoint path on any device
 
 
@@ -102,8 +103,9 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
     n_tiles = settings.tiles_x * settings.tiles_y
     threads = 1 if device.is_cuda else min(cpu_threads(), n_tiles)
     if threads <= 1:
+        # CUDA: one block per tile (the shared-memory batches and the adjoint's warp sums rely on it)
         wp.launch(kernel, dim=n_tiles * px_per_tile, inputs=[*inputs_for_thread(0), 0], outputs=outputs_for_thread(0),
-                  device=device)  # fmt: skip
+                  device=device, block_dim=px_per_tile if device.is_cuda else None)  # fmt: skip
         return 1
     n_chunks = min(n_tiles, threads * CHUNKS_PER_THREAD)
     bounds = np.linspace(0, n_tiles, n_chunks + 1).astype(int)
@@ -194,7 +196,7 @@ class Rasterization:
         _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.colors, self.packed_extra, self.depths,
                     self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel), W, H,
-                    s.tile_size, s.tiles_x]  # fmt: skip
+                    s.tile_size, s.tiles_x, self.batch]  # fmt: skip
         bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
         # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
         sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]
@@ -414,9 +416,12 @@ def rasterize(
     r.final_T = wp.empty((H, W), dtype=float, device=device)
     r.last_contributor = wp.empty((H, W), dtype=wp.int32, device=device)
     blend_fwd, _, _ = _blend.blend_kernels(r.num_extra)
+    r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
     fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
-                  r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size, settings.tiles_x]
+                  r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size, settings.tiles_x,
+                  r.batch]  # fmt: skip
     fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
+    r.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
     _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs)
     profiling.end(tok, "blend_forward")
     return r

@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster ab tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -93,6 +93,13 @@ if has raster; then
         --gaussians ${RASTER_N:-300000} --channels 0,4 $GS --pipeline --warmup 10 --iters 50 --time-budget 5 \
         --json "$OUT/bench_raster_cuda.json" > "$OUT/raster.txt" 2>&1
     quiet < "$OUT/raster.txt" | tail -30
+fi
+pack
+if has ab; then
+    say "blend shared batches A/B + host/device split of the rasterizer f+b"
+    timeout "$(cap 150)" python benchmarks/bench_blend_ab.py --device cuda --size 800 --gaussians ${RASTER_N:-300000} \
+        --channels 0,4 --rounds 3 --iters 20 --json "$OUT/bench_blend_ab_cuda.json" > "$OUT/ab.txt" 2>&1
+    quiet < "$OUT/ab.txt" | tail -30
 fi
 pack
 if has tight; then

@@ -1,0 +1,123 @@
+#!/usr/bin/env python
+"""A/B of the blend's shared-memory batches, and where the rasterizer's forward+backward time goes.
+
+    python benchmarks/bench_blend_ab.py --device cuda [--size 800] [--gaussians 300000] [--channels 0,4]
+                                        [--rounds 4] [--iters 20] [--json PATH]
+
+The scene and the loss are bench_raster.py's (random Gaussians, ``sum(image * w)`` through the torch API). For
+each channel count, variants ``batched`` (kernels/blend.py staging through shared memory, the default) and
+``global`` (``warpgs.rasterize.SHARED_BATCHES = False``: every entry read from global memory) run in alternating
+rounds (medians over rounds, so drift hits both alike). Per variant:
+
+* ``fb_ms``: forward + backward, synchronised, as bench_raster times it;
+* ``host_ms``: the same call until Python returns, without the final sync (host-side cost; the binning's one
+  count readback is inside it);
+* ``device_ms``: the sum of Warp's recorded CUDA activities per iteration (``wp.timing_begin``; torch's own
+  kernels for the loss are not in it) and the largest ones by name;
+* ``stages_ms``: ``warpgs.profiling`` stage times (each stage synchronised).
+
+CPU works too (no device activities; batches are CUDA-only, so both variants are the same code there).
+"""
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import bench_raster as BR  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--device", default="cuda")
+    ap.add_argument("--size", type=int, default=800)
+    ap.add_argument("--gaussians", type=int, default=300000)
+    ap.add_argument("--channels", default="0,4")
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--iters", type=int, default=20)
+    ap.add_argument("--json", default="benchmarks/results/bench_blend_ab.json")
+    args = ap.parse_args(argv)
+
+    import torch
+    import warp as wp
+
+    import warpgs.rasterize as R
+    import warpgs.torch as wgt
+    from warpgs import profiling
+
+    device = args.device
+    cuda = device.startswith("cuda")
+    results = {"args": vars(args), "device_name": BR.device_name(device), "rows": []}
+    for channels in [int(c) for c in args.channels.split(",")]:
+        s = BR.make_scene(args.gaussians, args.size, args.size, channels, 3, 0, device)
+        run = BR.ours_fn(wgt, s)
+        samples = {v: {"fb": [], "host": [], "device": [], "stages": [], "activities": {}} for v in ("batched", "global")}
+        for v in samples:  # warm-up: compile both variants
+            R.SHARED_BATCHES = v == "batched"
+            for _ in range(3):
+                BR._zero(s["params"])
+                run(True)
+            BR._sync(device)
+        for _ in range(args.rounds):
+            for v, acc in samples.items():
+                R.SHARED_BATCHES = v == "batched"
+                fb, host = [], []
+                for _ in range(args.iters):
+                    BR._zero(s["params"])
+                    BR._sync(device)
+                    t0 = time.perf_counter()
+                    run(True)
+                    t1 = time.perf_counter()
+                    BR._sync(device)
+                    fb.append((time.perf_counter() - t0) * 1e3)
+                    host.append((t1 - t0) * 1e3)
+                acc["fb"].append(statistics.median(fb))
+                acc["host"].append(statistics.median(host))
+                if cuda:
+                    wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+                    for _ in range(args.iters):
+                        BR._zero(s["params"])
+                        run(True)
+                    BR._sync(device)
+                    recs = wp.timing_end()
+                    acc["device"].append(sum(r.elapsed for r in recs) / args.iters)
+                    for r in recs:
+                        acc["activities"][r.name] = acc["activities"].get(r.name, 0.0) + r.elapsed / (
+                            args.iters * args.rounds)  # fmt: skip
+                with profiling.collect() as stages:
+                    for _ in range(args.iters):
+                        BR._zero(s["params"])
+                        run(True)
+                acc["stages"].append({k: 1e3 * t / args.iters for k, t in stages.items()})
+        R.SHARED_BATCHES = True
+        for v, acc in samples.items():
+            row = {
+                "channels": channels, "variant": v, "fb_ms": statistics.median(acc["fb"]),
+                "fb_ms_rounds": acc["fb"], "host_ms": statistics.median(acc["host"]),
+                "device_ms": statistics.median(acc["device"]) if acc["device"] else None,
+                "stages_ms": {k: statistics.median(st[k] for st in acc["stages"]) for k in acc["stages"][0]},
+                "top_activities_ms": dict(sorted(acc["activities"].items(), key=lambda kv: -kv[1])[:10]),
+            }  # fmt: skip
+            results["rows"].append(row)
+            dev = "-" if row["device_ms"] is None else f"{row['device_ms']:.3f}"
+            print(f"C={channels} {v:8s} f+b {row['fb_ms']:7.3f} ms  host {row['host_ms']:7.3f} ms  device busy "
+                  f"{dev} ms  | " + ", ".join(f"{k} {t:.3f}" for k, t in row["stages_ms"].items()), flush=True)
+            for name, t in row["top_activities_ms"].items():
+                print(f"        {t:7.3f} ms  {name}")
+        del s, run
+        if cuda:
+            torch.cuda.empty_cache()
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    with open(args.json + ".tmp", "w") as fh:
+        json.dump(results, fh, indent=2)
+    os.replace(args.json + ".tmp", args.json)
+    print("wrote", args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
