@@ -20,6 +20,7 @@ CPU works too (no device activities; batches are CUDA-only, so both variants are
 """
 
 import argparse
+import importlib
 import json
 import os
 import statistics
@@ -45,7 +46,7 @@ def main(argv=None):
     import torch
     import warp as wp
 
-    import warpgs.rasterize as R
+    R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
     import warpgs.torch as wgt
     from warpgs import profiling
 

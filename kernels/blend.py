@@ -172,9 +172,11 @@ def _fetch_extra(smem: wp.uint64, batch: int, slot: int, g: int, e: int, extras:
 
 
 @functools.lru_cache(maxsize=None)
-def blend_kernels(num_extra: int):
-    """(forward, backward) kernels specialised for ``num_extra`` extra channels."""
+def blend_kernels(num_extra: int, depth_grad: bool = True):
+    """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
+    ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case)."""
     E = int(num_extra)
+    DEPTH = 1 if depth_grad else 0
     vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
     vecP = wp.types.vector(length=PARTIAL_WIDTH + E, dtype=wp.float32)
 
@@ -346,9 +348,10 @@ def blend_kernels(num_extra: int):
             # depth = D / max(alpha, eps): route its gradient to D and to alpha_out
             alpha = out_alpha[py, px]
             v_alpha_total = v_alpha_out[py, px]
-            v_D = v_depth_out[py, px] / wp.max(alpha, MIN_ALPHA_FOR_DEPTH)
-            if alpha > MIN_ALPHA_FOR_DEPTH:
-                v_alpha_total -= v_depth_out[py, px] * out_depth[py, px] / alpha
+            if DEPTH != 0:
+                v_D = v_depth_out[py, px] / wp.max(alpha, MIN_ALPHA_FOR_DEPTH)
+                if alpha > MIN_ALPHA_FOR_DEPTH:
+                    v_alpha_total -= v_depth_out[py, px] * out_depth[py, px] / alpha
             bg = background[0, 0]
             if bg_per_pixel != 0:
                 bg = background[py, px]
@@ -412,16 +415,18 @@ def blend_kernels(num_extra: int):
                     w = a * T_i
                     c, z = _fetch_color_depth(smem, batch, j, g, colors, depths)
                     g_col = w * vc
-                    g_dep = w * v_D
                     va_color = wp.dot(c * T_i - (buf_c + bg_term) / one_minus_a, vc)
-                    va = va_color + (z * T_i - buf_d / one_minus_a) * v_D + v_alpha_total * T_final / one_minus_a
+                    va = va_color + v_alpha_total * T_final / one_minus_a
+                    if DEPTH != 0:
+                        g_dep = w * v_D
+                        va += (z * T_i - buf_d / one_minus_a) * v_D
+                        buf_d += w * z
                     for e in range(E):
                         f = _fetch_extra(smem, batch, j, g, e, extras)
                         g_ext[e] = w * ve[e]
                         va += (f * T_i - buf_e[e] / one_minus_a) * ve[e]
                         buf_e[e] += w * f
                     buf_c += w * c
-                    buf_d += w * z
                     T = T_i
                     if a_raw <= MAX_ALPHA:
                         dx = sd[1]
@@ -433,7 +438,8 @@ def blend_kernels(num_extra: int):
                         g_m2d = v_sigma * dsig
                         g_m2d_col = (-o * G * va_color) * dsig
                 g_col = lane_sum3(g_col)
-                g_dep = lane_sum(g_dep)
+                if DEPTH != 0:
+                    g_dep = lane_sum(g_dep)
                 for e in range(E):
                     g_ext[e] = lane_sum(g_ext[e])
                 g_opa = lane_sum(g_opa)
@@ -450,7 +456,8 @@ def blend_kernels(num_extra: int):
                         partials[row, PARTIAL_WIDTH + e] = g_ext[e]
                 else:
                     wp.atomic_add(v_colors, g, g_col)
-                    wp.atomic_add(v_depths, g, g_dep)
+                    if DEPTH != 0:
+                        wp.atomic_add(v_depths, g, g_dep)
                     for e in range(E):
                         wp.atomic_add(v_extras, g, e, g_ext[e])
                     wp.atomic_add(v_opacities, g, g_opa)

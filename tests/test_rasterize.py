@@ -9,6 +9,8 @@ in tests/tolerances.py.
 
 from __future__ import annotations
 
+import importlib
+
 import pytest
 import torch
 
@@ -130,7 +132,7 @@ BATCH_CASES = [
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 @pytest.mark.parametrize("cfg,kw", [c[1:] for c in BATCH_CASES], ids=[c[0] for c in BATCH_CASES])
 def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
-    import warpgs.rasterize as R
+    R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
 
     scene = make_scene(**cfg)
     runs = {}
@@ -161,3 +163,30 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
         scale = gg.abs().max().item() + 1e-12
         err = (gb - gg).abs().max().item()
         assert err <= 1e-4 * scale, f"d loss / d {k}: batched vs global loads differ by {err:.3g} (max |g| {scale:.3g})"
+
+
+def test_unused_depth_skips_its_adjoint_terms(device, monkeypatch):
+    """A loss that does not read depth runs the adjoint compiled without the depth terms (v_depth is None);
+    its gradients equal those of the full adjoint fed a zero depth gradient."""
+    R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
+
+    built = R._blend.blend_kernels
+    requested = []
+    monkeypatch.setattr(R._blend, "blend_kernels", lambda *a: requested.append(a) or built(*a))
+    scene = make_scene(seed=30, n=400, width=37, height=23, n_extra=2, normals="shortest_axis", background="rgb")
+    grads = {}
+    for with_zero_depth in (False, True):
+        out, lv = run_impl(scene, device)
+        gen = torch.Generator().manual_seed(3)
+        loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
+                   for k in ("color", "alpha", "extra", "normal"))  # fmt: skip
+        if with_zero_depth:
+            loss = loss + 0.0 * out["depth"].sum()
+        requested.clear()
+        loss.backward()
+        assert requested == [(5, with_zero_depth)], f"adjoint variant {requested}, expected depth_grad={with_zero_depth}"
+        grads[with_zero_depth] = {k: v.grad.detach().cpu() for k, v in lv.items()}
+    for k, g0 in grads[False].items():
+        g1 = grads[True][k]
+        err = (g0 - g1).abs().max().item()
+        assert err <= 1e-6 * (g1.abs().max().item() + 1e-12), f"d loss / d {k}: {err:.3g} apart"

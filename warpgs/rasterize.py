@@ -178,6 +178,7 @@ class Rasterization:
         def image_grad(g, shape, dtype):
             return g if g is not None else wp.zeros(shape, dtype=dtype, device=dev)
 
+        depth_grad = v_depth is not None  # no depth gradient: the adjoint compiled without the depth terms
         v_color = image_grad(v_color, (H, W), wp.vec3)
         v_extra = image_grad(v_extra, (H, W, max(num_e, 1)), float)
         v_alpha = image_grad(v_alpha, (H, W), float)
@@ -193,7 +194,7 @@ class Rasterization:
         v_bg_image = wp.empty((H, W), dtype=wp.vec3, device=dev)
 
         tok = profiling.begin(dev)
-        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e)
+        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.colors, self.packed_extra, self.depths,
                     self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel), W, H,
                     s.tile_size, s.tiles_x, self.batch]  # fmt: skip

@@ -56,6 +56,7 @@ class _Rasterize(torch.autograd.Function):
                 eps2d=options["eps2d"], antialiased=options["antialiased"], tile_size=options["tile_size"],
             )  # fmt: skip
         ctx.r = r
+        ctx.set_materialize_grads(False)  # an unused output's gradient stays None: its adjoint terms are skipped
         if options["meta"] is not None:
             b = r.binning
             options["meta"].update(
