@@ -9,14 +9,17 @@ centre at ``(j + 0.5, i + 0.5)``; ``d = mean2d - centre``.
 
 Forward, per pixel, over the tile's Gaussians in increasing depth::
 
-    sigma = 0.5 (a dx^2 + c dy^2) + b dx dy            skip if sigma < 0
+    sigma = 0.5 (a dx^2 + c dy^2) + b dx dy            skip if sigma < 0 or sigma > ln(255 o)
     alpha = min(0.99, o exp(-sigma))                    skip if alpha < 1/255
     if T (1 - alpha) < 1e-4: stop (this Gaussian excluded)
     w = alpha T;  C += w c;  F += w f;  D += w z;  T *= 1 - alpha
 
     color = C + T bg,  extra = F,  alpha_out = 1 - T,  depth = D / max(alpha_out, 1e-10)
 
-Stored for the adjoint: the final ``T`` and the sorted index of the last contributor.
+Stored for the adjoint: the final ``T`` and the sorted index of the last contributor. The ``sigma > ln(255 o)``
+test (the projection's per-Gaussian ``sigma_cuts``) rejects what the alpha test would, before the ``exp``: about
+70 % of the entries a pixel visits in a trained scene fail it; the alpha test stays for the rounding at the
+boundary, so both passes make the same decision.
 
 Adjoint, back to front from the last contributor, recovering ``T_i = T_{i+1} / (1 - alpha_i)`` and keeping
 the "behind" sums ``B = sum_{j > i} w_j x_j`` (x any channel)::
@@ -83,8 +86,8 @@ T_EPS = wp.constant(1.0e-4)
 MIN_ALPHA_FOR_DEPTH = wp.constant(1.0e-10)
 PARTIAL_WIDTH = wp.constant(12)  # deterministic-mode row: colour 3, depth, opacity, conic 3, mean2d 2, colour mean2d 2
 # a staged Gaussian in the shared batch buffer, field-major (field f of slot j at f * batch + j): id, mean2d 2,
-# conic 3, opacity, colour 3, depth, then the extra channels
-BATCH_FIELDS = 11
+# conic 3, opacity, colour 3, depth, sigma cut, then the extra channels
+BATCH_FIELDS = 12
 MAX_BATCH = 256
 
 
@@ -116,7 +119,7 @@ def _sigma(m: wp.vec2, con: wp.vec3, cx: float, cy: float):
 @wp.func
 def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.array(dtype=wp.int32),
            means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3), opacities: wp.array(dtype=float),
-           colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float), extras: wp.array2d(dtype=float),
+           sigma_cuts: wp.array(dtype=float), colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float), extras: wp.array2d(dtype=float),
            num_extra: int):  # fmt: skip
     """CUDA: this thread copies sorted entry ``k`` (if ``valid``) into ``slot`` of the block's batch."""
     if valid != 0:
@@ -135,6 +138,7 @@ def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.a
         shared_store(smem, 8 * batch + slot, c[1])
         shared_store(smem, 9 * batch + slot, c[2])
         shared_store(smem, 10 * batch + slot, depths[g])
+        shared_store(smem, 11 * batch + slot, sigma_cuts[g])
         for e in range(num_extra):
             shared_store(smem, (BATCH_FIELDS + e) * batch + slot, extras[g, e])
 
@@ -142,16 +146,17 @@ def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.a
 @wp.func
 def _fetch_geometry(smem: wp.uint64, batch: int, slot: int, k: int, ids: wp.array(dtype=wp.int32),
                     means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3),
-                    opacities: wp.array(dtype=float)):  # fmt: skip
-    """(id, mean2d, conic, opacity) of sorted entry ``k``: from the staged batch, or global memory (batch 0)."""
+                    opacities: wp.array(dtype=float), sigma_cuts: wp.array(dtype=float)):  # fmt: skip
+    """(id, mean2d, conic, opacity, sigma cut) of sorted entry ``k``: from the staged batch, or global memory
+    (batch 0)."""
     if batch > 0:
         g = shared_load_int(smem, slot)
         m = wp.vec2(shared_load(smem, batch + slot), shared_load(smem, 2 * batch + slot))
         con = wp.vec3(shared_load(smem, 3 * batch + slot), shared_load(smem, 4 * batch + slot),
                       shared_load(smem, 5 * batch + slot))  # fmt: skip
-        return g, m, con, shared_load(smem, 6 * batch + slot)
+        return g, m, con, shared_load(smem, 6 * batch + slot), shared_load(smem, 11 * batch + slot)
     g = ids[k]
-    return g, means2d[g], conics[g], opacities[g]
+    return g, means2d[g], conics[g], opacities[g], sigma_cuts[g]
 
 
 @wp.func
@@ -185,6 +190,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         means2d: wp.array(dtype=wp.vec2),
         conics: wp.array(dtype=wp.vec3),
         opacities: wp.array(dtype=float),
+        sigma_cuts: wp.array(dtype=float),  # ln(255 o): beyond it alpha < 1/255 (no exp needed to skip)
         colors: wp.array(dtype=wp.vec3),
         extras: wp.array2d(dtype=float),  # [N, E] (a dummy [1, 1] when E == 0)
         depths: wp.array(dtype=float),
@@ -240,14 +246,14 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
                 if block_all(done) != 0:  # every pixel of the tile has saturated
                     break
                 _stage(smem, batch, slot_self, lo + slot_self, int(slot_self < n_here), ids, means2d, conics,
-                       opacities, colors, depths, extras, E)  # fmt: skip
+                       opacities, sigma_cuts, colors, depths, extras, E)  # fmt: skip
                 block_sync()
             if done == 0:
                 for j in range(n_here):
                     k = lo + j
-                    g, m, con, o = _fetch_geometry(smem, batch, j, k, ids, means2d, conics, opacities)
+                    g, m, con, o, cut = _fetch_geometry(smem, batch, j, k, ids, means2d, conics, opacities, sigma_cuts)
                     sd = _sigma(m, con, cx, cy)
-                    if sd[0] < 0.0:
+                    if sd[0] < 0.0 or sd[0] > cut:
                         continue
                     a = wp.min(MAX_ALPHA, o * wp.exp(-sd[0]))
                     if a < ALPHA_THRESHOLD:
@@ -282,6 +288,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         means2d: wp.array(dtype=wp.vec2),
         conics: wp.array(dtype=wp.vec3),
         opacities: wp.array(dtype=float),
+        sigma_cuts: wp.array(dtype=float),
         colors: wp.array(dtype=wp.vec3),
         extras: wp.array2d(dtype=float),
         depths: wp.array(dtype=float),
@@ -382,7 +389,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
             if batch > 0:
                 block_sync()  # the previous round's batch is no longer read
                 _stage(smem, batch, slot_self, hi - slot_self, int(slot_self < n_here), ids, means2d, conics,
-                       opacities, colors, depths, extras, E)  # fmt: skip
+                       opacities, sigma_cuts, colors, depths, extras, E)  # fmt: skip
                 block_sync()
             for j in range(wp.max(0, hi - warp_top), n_here):  # warp-uniform: skips what no lane needs
                 k = hi - j
@@ -391,10 +398,10 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
                 G = float(0.0)
                 a_raw = float(0.0)
                 a = float(0.0)
-                g, m, con, o = _fetch_geometry(smem, batch, j, k, ids, means2d, conics, opacities)
+                g, m, con, o, cut = _fetch_geometry(smem, batch, j, k, ids, means2d, conics, opacities, sigma_cuts)
                 if k <= last:
                     sd = _sigma(m, con, cx, cy)
-                    if sd[0] >= 0.0:
+                    if sd[0] >= 0.0 and sd[0] <= cut:
                         G = wp.exp(-sd[0])
                         a_raw = o * G
                         a = wp.min(MAX_ALPHA, a_raw)

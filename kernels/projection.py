@@ -177,9 +177,11 @@ def project_forward(
     normals: wp.array(dtype=wp.vec3),
     tile_rect: wp.array(dtype=wp.vec4i),  # x0, y0, x1, y1 (exclusive)
     tiles_touched: wp.array(dtype=wp.int64),
+    sigma_cuts: wp.array(dtype=float),  # ln(255 o_eff): the blend skips pixels with sigma beyond it
 ):
     i = wp.tid()
     radii[i] = wp.vec2i(0, 0)
+    sigma_cuts[i] = -1.0
     tiles_touched[i] = wp.int64(0)
     means2d[i] = wp.vec2(0.0)
     conics[i] = wp.vec3(0.0)
@@ -241,6 +243,7 @@ def project_forward(
     conics[i] = wp.vec3(S[1, 1] * inv_det, -S[0, 1] * inv_det, S[0, 0] * inv_det)
     depths[i] = z
     opac_eff[i] = o
+    sigma_cuts[i] = wp.log(o / ALPHA_THRESHOLD)
     normals[i] = n
     tile_rect[i] = wp.vec4i(x0, y0, x1, y1)
     tiles_touched[i] = wp.int64((x1 - x0) * (y1 - y0))

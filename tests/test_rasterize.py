@@ -133,6 +133,8 @@ BATCH_CASES = [
 @pytest.mark.parametrize("cfg,kw", [c[1:] for c in BATCH_CASES], ids=[c[0] for c in BATCH_CASES])
 def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
     R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
+    from warpgs.kernels import blend as B
+    from warpgs.kernels.warp_lanes import BATCH_BUFFER_FLOATS
 
     scene = make_scene(**cfg)
     runs = {}
@@ -147,7 +149,8 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
     (out_b, g_b, meta_b), (out_g, g_g, meta_g) = runs[True], runs[False]
     batch = meta_b["rasterization"].batch
     assert meta_g["rasterization"].batch == 0
-    if cfg.get("n_extra", 0) + 3 * ("normals" in cfg) > 8:
+    num_extra = cfg.get("n_extra", 0) + 3 * ("normals" in cfg)
+    if (B.BATCH_FIELDS + num_extra) * kw.get("tile_size", 16) ** 2 > BATCH_BUFFER_FLOATS:
         assert batch == 0, "the channels do not fit the shared buffer: the global-load path must be taken"
     else:
         assert batch == kw.get("tile_size", 16) ** 2, "shared batches not used"

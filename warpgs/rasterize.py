@@ -195,9 +195,9 @@ class Rasterization:
 
         tok = profiling.begin(dev)
         _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad)
-        bwd_head = [self.means2d, self.conics, self.opac_eff, self.colors, self.packed_extra, self.depths,
-                    self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel), W, H,
-                    s.tile_size, s.tiles_x, self.batch]  # fmt: skip
+        bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.colors, self.packed_extra,
+                    self.depths, self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel),
+                    W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
         bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
         # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
         sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]
@@ -357,13 +357,14 @@ def rasterize(
     r.normals = wp.empty(n, dtype=wp.vec3, device=device)
     tile_rect = wp.empty(n, dtype=wp.vec4i, device=device)
     tiles_touched = wp.empty(n, dtype=wp.int64, device=device)
+    r.sigma_cuts = wp.empty(n, dtype=float, device=device)
     launch_rows(
         _projection.project_forward, n,
         inputs=[Rows(means), Rows(quats), Rows(scales), Rows(opacities), r.viewmat, r.intr, settings.width,
                 settings.height, settings.near_plane, settings.far_plane, settings.eps2d, int(settings.antialiased),
                 settings.tile_size, settings.tiles_x, settings.tiles_y],
         outputs=[Rows(r.means2d), Rows(r.conics), Rows(r.depths), Rows(r.radii), Rows(r.opac_eff), Rows(r.normals),
-                 Rows(tile_rect), Rows(tiles_touched)],
+                 Rows(tile_rect), Rows(tiles_touched), Rows(r.sigma_cuts)],
         device=device,
     )  # fmt: skip
 
@@ -418,9 +419,9 @@ def rasterize(
     r.last_contributor = wp.empty((H, W), dtype=wp.int32, device=device)
     blend_fwd, _, _ = _blend.blend_kernels(r.num_extra)
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
-    fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.colors, r.packed_extra, r.depths, r.binning.ranges,
-                  r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size, settings.tiles_x,
-                  r.batch]  # fmt: skip
+    fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.colors, r.packed_extra, r.depths,
+                  r.binning.ranges, r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
+                  settings.tiles_x, r.batch]  # fmt: skip
     fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
     r.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
     _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs)
