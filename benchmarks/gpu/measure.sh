@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster ab tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster host ab tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -93,6 +93,13 @@ if has raster; then
         --gaussians ${RASTER_N:-300000} --channels 0,4 $GS --pipeline --warmup 10 --iters 50 --time-budget 5 \
         --json "$OUT/bench_raster_cuda.json" > "$OUT/raster.txt" 2>&1
     quiet < "$OUT/raster.txt" | tail -30
+fi
+pack
+if has host; then
+    say "host-time profile of the rasterizer f+b (cProfile)"
+    timeout "$(cap 90)" python benchmarks/gpu/diag_host.py --device cuda --gaussians ${RASTER_N:-300000} --size 800 \
+        --iters 50 > "$OUT/host.txt" 2>&1
+    quiet < "$OUT/host.txt" | head -45
 fi
 pack
 if has ab; then
