@@ -9,17 +9,17 @@ centre at ``(j + 0.5, i + 0.5)``; ``d = mean2d - centre``.
 
 Forward, per pixel, over the tile's Gaussians in increasing depth::
 
-    sigma = 0.5 (a dx^2 + c dy^2) + b dx dy            skip if sigma < 0 or sigma > ln(255 o)
+    sigma = 0.5 (a dx^2 + c dy^2) + b dx dy            skip if sigma < 0 (or sigma > ln(255 o) + 1e-3, below)
     alpha = min(0.99, o exp(-sigma))                    skip if alpha < 1/255
     if T (1 - alpha) < 1e-4: stop (this Gaussian excluded)
     w = alpha T;  C += w c;  F += w f;  D += w z;  T *= 1 - alpha
 
     color = C + T bg,  extra = F,  alpha_out = 1 - T,  depth = D / max(alpha_out, 1e-10)
 
-Stored for the adjoint: the final ``T`` and the sorted index of the last contributor. The ``sigma > ln(255 o)``
-test (the projection's per-Gaussian ``sigma_cuts``) rejects what the alpha test would, before the ``exp``: about
-70 % of the entries a pixel visits in a trained scene fail it; the alpha test stays for the rounding at the
-boundary, so both passes make the same decision.
+Stored for the adjoint: the final ``T`` and the sorted index of the last contributor. The pre-test
+``sigma > ln(255 o) + 1e-3`` (the projection's per-Gaussian ``sigma_cuts``) rejects, before the ``exp``, only
+entries the alpha test would reject too (about 70 % of the entries a pixel visits in a trained scene fail the
+alpha test); the margin leaves every boundary case to the exact alpha test, so no decision changes.
 
 Adjoint, back to front from the last contributor, recovering ``T_i = T_{i+1} / (1 - alpha_i)`` and keeping
 the "behind" sums ``B = sum_{j > i} w_j x_j`` (x any channel)::
@@ -190,7 +190,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         means2d: wp.array(dtype=wp.vec2),
         conics: wp.array(dtype=wp.vec3),
         opacities: wp.array(dtype=float),
-        sigma_cuts: wp.array(dtype=float),  # ln(255 o): beyond it alpha < 1/255 (no exp needed to skip)
+        sigma_cuts: wp.array(dtype=float),  # ln(255 o) + margin: beyond it alpha < 1/255 (skip without the exp)
         colors: wp.array(dtype=wp.vec3),
         extras: wp.array2d(dtype=float),  # [N, E] (a dummy [1, 1] when E == 0)
         depths: wp.array(dtype=float),

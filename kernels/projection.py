@@ -36,6 +36,10 @@ ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
 MAX_EXTEND = wp.constant(3.33)  # opacity-aware extent cap (StopThePop / gsplat)
 MIN_COMPENSATION = wp.constant(0.005)
 MAX_RADIUS = wp.constant(1.0e9)  # px; a larger radius covers any image the same way
+# [ours] the blend's pre-test skips sigma > ln(255 o) + margin without the exp; the margin (far above float32
+# rounding of ln and exp at sigma <= ~6) leaves every boundary case to the exact alpha test, so the pre-test
+# changes no decision (renders and gradients are bit-identical with and without it)
+SIGMA_CUT_MARGIN = wp.constant(1.0e-3)
 
 
 @wp.func
@@ -177,7 +181,7 @@ def project_forward(
     normals: wp.array(dtype=wp.vec3),
     tile_rect: wp.array(dtype=wp.vec4i),  # x0, y0, x1, y1 (exclusive)
     tiles_touched: wp.array(dtype=wp.int64),
-    sigma_cuts: wp.array(dtype=float),  # ln(255 o_eff): the blend skips pixels with sigma beyond it
+    sigma_cuts: wp.array(dtype=float),  # ln(255 o_eff) + margin: the blend skips sigma beyond it (no exp)
 ):
     i = wp.tid()
     radii[i] = wp.vec2i(0, 0)
@@ -243,7 +247,7 @@ def project_forward(
     conics[i] = wp.vec3(S[1, 1] * inv_det, -S[0, 1] * inv_det, S[0, 0] * inv_det)
     depths[i] = z
     opac_eff[i] = o
-    sigma_cuts[i] = wp.log(o / ALPHA_THRESHOLD)
+    sigma_cuts[i] = wp.log(o / ALPHA_THRESHOLD) + SIGMA_CUT_MARGIN
     normals[i] = n
     tile_rect[i] = wp.vec4i(x0, y0, x1, y1)
     tiles_touched[i] = wp.int64((x1 - x0) * (y1 - y0))

@@ -193,3 +193,27 @@ def test_unused_depth_skips_its_adjoint_terms(device, monkeypatch):
         g1 = grads[True][k]
         err = (g0 - g1).abs().max().item()
         assert err <= 1e-6 * (g1.abs().max().item() + 1e-12), f"d loss / d {k}: {err:.3g} apart"
+
+
+def test_sigma_cut_pretest_changes_no_decision(device):
+    """The blend's pre-test (skip sigma > ln(255 o) + margin before the exp) only drops entries the alpha test
+    drops too: relaunching the forward with the pre-test disabled (infinite cuts) gives bit-identical images,
+    transmittance and last contributors. Opacities span the whole range, so cuts run from ~0 to ln(255)."""
+    import numpy as np
+    import warp as wp
+
+    R = importlib.import_module("warpgs.rasterize")
+    scene = make_scene(seed=31, n=1500, n_extra=2, normals="shortest_axis", opacity_range=(0.004, 0.99))
+    out, _ = run_impl(scene, device, grad=False, return_meta=True)
+    r = out["meta"]["rasterization"]
+    fwd, _, _ = R._blend.blend_kernels(r.num_extra)
+    ins, outs = r.blend_forward_args
+    before = [a.numpy().copy() for a in outs]
+    no_cut = wp.full(r.sigma_cuts.shape[0], float("inf"), dtype=float, device=r.device)
+    ins = [no_cut if a is r.sigma_cuts else a for a in ins]
+    R._launch_tiles(fwd, r.settings, r.device, lambda t: ins, lambda t: outs)
+    names = ("color", "extra", "alpha", "depth", "final_T", "last_contributor")
+    for name, a, b in zip(names, before, (x.numpy() for x in outs)):
+        assert np.array_equal(a, b), f"{name} changes when the sigma pre-test is disabled"
+    cuts = r.sigma_cuts.numpy()[r.radii.numpy()[:, 0] > 0]
+    assert cuts.min() < 1.0 and cuts.max() > 5.0, "opacities no longer cover the cut range"

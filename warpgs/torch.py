@@ -31,10 +31,20 @@ def _torch(a: wp.array) -> torch.Tensor:
     return wp.to_torch(a, requires_grad=False)
 
 
+_STREAMS: dict = {}
+
+
 def _stream_scope(device: torch.device):
-    if device.type == "cuda":
-        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(device)))
-    return contextlib.nullcontext()
+    """Run Warp on torch's current stream. The Warp wrapper of each torch stream is made once (a new one per
+    call registers the stream and creates an event every time)."""
+    if device.type != "cuda":
+        return contextlib.nullcontext()
+    ts = torch.cuda.current_stream(device)
+    key = (device.index, ts.cuda_stream)
+    stream = _STREAMS.get(key)
+    if stream is None:  # (the Warp stream holds its torch stream, so the handle is not reused meanwhile)
+        stream = _STREAMS[key] = wp.stream_from_torch(ts)
+    return wp.ScopedStream(stream)
 
 
 class _Rasterize(torch.autograd.Function):

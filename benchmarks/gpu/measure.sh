@@ -118,7 +118,7 @@ fi
 pack
 if has rte; then
     say "run time vs error"
-    timeout "$(cap 150)" python benchmarks/run_time_vs_error.py --device cuda ${RTE_ARGS:---sizes 200 --iterations 1000,3000} \
+    timeout "$(cap ${RTE_CAP:-150})" python benchmarks/run_time_vs_error.py --device cuda ${RTE_ARGS:---sizes 200 --iterations 1000,3000} \
         --views 60 --json "$OUT/run_time_vs_error_cuda.json" > "$OUT/rte.txt" 2>&1
     quiet < "$OUT/rte.txt" | tail -8
 fi
