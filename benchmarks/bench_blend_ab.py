@@ -5,9 +5,10 @@
                                         [--rounds 4] [--iters 20] [--json PATH]
 
 The scene and the loss are bench_raster.py's (random Gaussians, ``sum(image * w)`` through the torch API). For
-each channel count, variants ``batched`` (kernels/blend.py staging through shared memory, the default) and
-``global`` (``warpgs.rasterize.SHARED_BATCHES = False``: every entry read from global memory) run in alternating
-rounds (medians over rounds, so drift hits both alike). Per variant:
+each channel count, variants ``batched`` (kernels/blend.py staging through shared memory, the default),
+``batched_geometry`` (the forward stages only the geometry and reads colour/depth/extras of contributing entries
+from global memory) and ``global`` (``warpgs.rasterize.SHARED_BATCHES = False``: every entry read from global
+memory) run in alternating rounds (medians over rounds, so drift hits both alike). Per variant:
 
 * ``fb_ms``: forward + backward, synchronised, as bench_raster times it;
 * ``host_ms``: the same call until Python returns, without the final sync (host-side cost; the binning's one
@@ -30,6 +31,16 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import bench_raster as BR  # noqa: E402
+
+
+VARIANTS = ("batched", "batched_geometry", "global")
+
+
+def _select(R, variant):
+    """batched: shared-memory batches, the forward staging geometry and payload (the default);
+    batched_geometry: the forward stages geometry only; global: no batches."""
+    R.SHARED_BATCHES = variant != "global"
+    R.FORWARD_STAGES_PAYLOAD = variant == "batched"
 
 
 def main(argv=None):
@@ -56,16 +67,16 @@ def main(argv=None):
     for channels in [int(c) for c in args.channels.split(",")]:
         s = BR.make_scene(args.gaussians, args.size, args.size, channels, 3, 0, device)
         run = BR.ours_fn(wgt, s)
-        samples = {v: {"fb": [], "host": [], "device": [], "stages": [], "activities": {}} for v in ("batched", "global")}
-        for v in samples:  # warm-up: compile both variants
-            R.SHARED_BATCHES = v == "batched"
+        samples = {v: {"fb": [], "host": [], "device": [], "stages": [], "activities": {}} for v in VARIANTS}
+        for v in samples:  # warm-up: compile every variant
+            _select(R, v)
             for _ in range(3):
                 BR._zero(s["params"])
                 run(True)
             BR._sync(device)
         for _ in range(args.rounds):
             for v, acc in samples.items():
-                R.SHARED_BATCHES = v == "batched"
+                _select(R, v)
                 fb, host = [], []
                 for _ in range(args.iters):
                     BR._zero(s["params"])
@@ -94,7 +105,7 @@ def main(argv=None):
                         BR._zero(s["params"])
                         run(True)
                 acc["stages"].append({k: 1e3 * t / args.iters for k, t in stages.items()})
-        R.SHARED_BATCHES = True
+        _select(R, "batched")
         for v, acc in samples.items():
             row = {
                 "channels": channels, "variant": v, "fb_ms": statistics.median(acc["fb"]),

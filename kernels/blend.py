@@ -119,14 +119,14 @@ def _sigma(m: wp.vec2, con: wp.vec3, cx: float, cy: float):
 @wp.func
 def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.array(dtype=wp.int32),
            means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3), opacities: wp.array(dtype=float),
-           sigma_cuts: wp.array(dtype=float), colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float), extras: wp.array2d(dtype=float),
-           num_extra: int):  # fmt: skip
-    """CUDA: this thread copies sorted entry ``k`` (if ``valid``) into ``slot`` of the block's batch."""
+           sigma_cuts: wp.array(dtype=float), colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float),
+           extras: wp.array2d(dtype=float), num_extra: int, payload: int):  # fmt: skip
+    """CUDA: this thread copies sorted entry ``k`` (if ``valid``) into ``slot`` of the block's batch: its
+    geometry, and with ``payload`` its colour, depth and extra channels too."""
     if valid != 0:
         g = ids[k]
         m = means2d[g]
         con = conics[g]
-        c = colors[g]
         shared_store_int(smem, slot, g)
         shared_store(smem, batch + slot, m[0])
         shared_store(smem, 2 * batch + slot, m[1])
@@ -134,13 +134,15 @@ def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.a
         shared_store(smem, 4 * batch + slot, con[1])
         shared_store(smem, 5 * batch + slot, con[2])
         shared_store(smem, 6 * batch + slot, opacities[g])
-        shared_store(smem, 7 * batch + slot, c[0])
-        shared_store(smem, 8 * batch + slot, c[1])
-        shared_store(smem, 9 * batch + slot, c[2])
-        shared_store(smem, 10 * batch + slot, depths[g])
         shared_store(smem, 11 * batch + slot, sigma_cuts[g])
-        for e in range(num_extra):
-            shared_store(smem, (BATCH_FIELDS + e) * batch + slot, extras[g, e])
+        if payload != 0:
+            c = colors[g]
+            shared_store(smem, 7 * batch + slot, c[0])
+            shared_store(smem, 8 * batch + slot, c[1])
+            shared_store(smem, 9 * batch + slot, c[2])
+            shared_store(smem, 10 * batch + slot, depths[g])
+            for e in range(num_extra):
+                shared_store(smem, (BATCH_FIELDS + e) * batch + slot, extras[g, e])
 
 
 @wp.func
@@ -203,6 +205,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         tile_size: int,
         tiles_x: int,
         batch: int,  # CUDA: Gaussians staged per round in shared memory (= pixels per tile); 0: none (CPU)
+        stage_payload: int,  # 1: stage colour/depth/extras too; 0: read them from global memory when used
         tid_offset: int,  # first pixel-thread of this launch (CPU launches split into chunks)
         # outputs
         out_color: wp.array2d(dtype=wp.vec3),
@@ -232,6 +235,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
             done = 1
         slot_self = tid - tp[0] * tile_size * tile_size
         smem = wp.uint64(0)
+        payload_batch = batch * stage_payload  # batch size the colour/depth/extra fetches see (0: global)
         rounds = int(0)
         step = end - start  # batch 0: the whole list in one round, read from global memory
         if batch > 0:
@@ -246,7 +250,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
                 if block_all(done) != 0:  # every pixel of the tile has saturated
                     break
                 _stage(smem, batch, slot_self, lo + slot_self, int(slot_self < n_here), ids, means2d, conics,
-                       opacities, sigma_cuts, colors, depths, extras, E)  # fmt: skip
+                       opacities, sigma_cuts, colors, depths, extras, E, stage_payload)  # fmt: skip
                 block_sync()
             if done == 0:
                 for j in range(n_here):
@@ -263,10 +267,10 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
                         done = 1
                         break
                     w = a * T
-                    c, z = _fetch_color_depth(smem, batch, j, g, colors, depths)
+                    c, z = _fetch_color_depth(smem, payload_batch, j, g, colors, depths)
                     acc_c += w * c
                     for e in range(E):
-                        acc_e[e] += w * _fetch_extra(smem, batch, j, g, e, extras)
+                        acc_e[e] += w * _fetch_extra(smem, payload_batch, j, g, e, extras)
                     acc_d += w * z
                     T = next_T
                     last = k
@@ -389,7 +393,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
             if batch > 0:
                 block_sync()  # the previous round's batch is no longer read
                 _stage(smem, batch, slot_self, hi - slot_self, int(slot_self < n_here), ids, means2d, conics,
-                       opacities, sigma_cuts, colors, depths, extras, E)  # fmt: skip
+                       opacities, sigma_cuts, colors, depths, extras, E, 1)  # fmt: skip
                 block_sync()
             for j in range(wp.max(0, hi - warp_top), n_here):  # warp-uniform: skips what no lane needs
                 k = hi - j

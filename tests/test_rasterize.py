@@ -138,15 +138,17 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
 
     scene = make_scene(**cfg)
     runs = {}
-    for batched in (True, False):
-        monkeypatch.setattr(R, "SHARED_BATCHES", batched)
+    for variant in ("batched", "batched_geometry", "global"):  # benchmarks/bench_blend_ab.py's variants
+        monkeypatch.setattr(R, "SHARED_BATCHES", variant != "global")
+        monkeypatch.setattr(R, "FORWARD_STAGES_PAYLOAD", variant == "batched")
         out, lv = run_impl(scene, "cuda", return_meta=True, **kw)
         gen = torch.Generator().manual_seed(5)
         loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
                    for k in IMAGE_KEYS if k in out)  # fmt: skip
         loss.backward()
-        runs[batched] = (out, {k: v.grad.detach().cpu() for k, v in lv.items()}, out["meta"])
-    (out_b, g_b, meta_b), (out_g, g_g, meta_g) = runs[True], runs[False]
+        runs[variant] = (out, {k: v.grad.detach().cpu() for k, v in lv.items()}, out["meta"])
+    out_g, g_g, meta_g = runs["global"]
+    meta_b = runs["batched"][2]
     batch = meta_b["rasterization"].batch
     assert meta_g["rasterization"].batch == 0
     num_extra = cfg.get("n_extra", 0) + 3 * ("normals" in cfg)
@@ -157,15 +159,17 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
         ranges = meta_b["tile_ranges"]
         longest = (ranges[:, 1] - ranges[:, 0]).max().item()
         assert longest > batch, f"longest tile list {longest}: the case no longer needs several rounds"
-    for k in IMAGE_KEYS:
-        if k in out_b:
-            err = (out_b[k] - out_g[k]).abs().max().item()
-            assert err <= 1e-6, f"{k}: batched vs global loads differ by {err:.3g}"
-    for k, gb in g_b.items():
-        gg = g_g[k]
-        scale = gg.abs().max().item() + 1e-12
-        err = (gb - gg).abs().max().item()
-        assert err <= 1e-4 * scale, f"d loss / d {k}: batched vs global loads differ by {err:.3g} (max |g| {scale:.3g})"
+    for variant in ("batched", "batched_geometry"):
+        out_b, g_b, _ = runs[variant]
+        for k in IMAGE_KEYS:
+            if k in out_b:
+                err = (out_b[k] - out_g[k]).abs().max().item()
+                assert err <= 1e-6, f"{k}: {variant} vs global loads differ by {err:.3g}"
+        for k, gb in g_b.items():
+            gg = g_g[k]
+            scale = gg.abs().max().item() + 1e-12
+            err = (gb - gg).abs().max().item()
+            assert err <= 1e-4 * scale, f"d loss / d {k}: {variant} vs global differ by {err:.3g} (max |g| {scale:.3g})"
 
 
 def test_unused_depth_skips_its_adjoint_terms(device, monkeypatch):

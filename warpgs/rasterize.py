@@ -66,6 +66,9 @@ class RasterGradients:
 
 
 SHARED_BATCHES = True  # CUDA blend stages Gaussians through shared memory (False: global loads; tests, A/B)
+# the forward stages colour/depth/extras with the geometry (False: it reads them from global memory for the
+# entries that contribute, as Inria's forward does; A/B in benchmarks/bench_blend_ab.py)
+FORWARD_STAGES_PAYLOAD = True
 FORCE_FIXED_ORDER_ADJOINT = False  # tests: take the deterministic-mode adjoint path on any device
 
 
@@ -421,7 +424,7 @@ def rasterize(
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
     fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.colors, r.packed_extra, r.depths,
                   r.binning.ranges, r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
-                  settings.tiles_x, r.batch]  # fmt: skip
+                  settings.tiles_x, r.batch, int(FORWARD_STAGES_PAYLOAD)]  # fmt: skip
     fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
     r.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
     _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs)
