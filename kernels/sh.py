@@ -8,7 +8,7 @@ Math (the real SH basis of 3DGS, degrees 0..3)::
 
 Only the bands up to the *active* degree are evaluated: a degree-0 scene pays for one coefficient.
 
-Adjoint: ``v_sh[k] = Y_k(d) * v_color`` (zero where the channel was clamped) and the direction gradient
+Adjoint: ``v_sh[k] = Y_k(d) * v_color`` (zero where the channel was clamped: where the forward's colour is 0) and the direction gradient
 ``v_d = sum_k (sh[k] . v_color) dY_k/dd``, taken through the normalisation
 ``v_mean = (v_d - (v_d . d) d) / |mean - campos|``. Culled Gaussians (``radii == 0``) get no gradient.
 
@@ -90,6 +90,7 @@ def sh_backward(
     degree: int,
     campos: wp.vec3,
     radii: wp.array(dtype=wp.vec2i),
+    colors: wp.array(dtype=wp.vec3),  # sh_forward's output: its zeros are the clamped channels
     v_colors: wp.array(dtype=wp.vec3),
     # outputs (overwritten, one writer per Gaussian)
     v_sh: wp.array2d(dtype=wp.vec3),
@@ -101,12 +102,11 @@ def sh_backward(
     delta = means[i] - campos
     dist = wp.length(delta)
     d = delta / dist
-    raw = _sh_raw(sh, i, degree, d)
     g = v_colors[i]
-    # clamp mask: max(raw, 0) passes the gradient only where raw > 0
-    g = wp.vec3(
-        wp.where(raw[0] > 0.0, g[0], 0.0), wp.where(raw[1] > 0.0, g[1], 0.0), wp.where(raw[2] > 0.0, g[2], 0.0)
-    )
+    # clamp mask: max(raw, 0) passes the gradient only where raw > 0, i.e. where the forward's colour is > 0
+    # (read from it instead of evaluating the SH again: one pass over the coefficients, not two)
+    c = colors[i]
+    g = wp.vec3(wp.where(c[0] > 0.0, g[0], 0.0), wp.where(c[1] > 0.0, g[1], 0.0), wp.where(c[2] > 0.0, g[2], 0.0))
     x = d[0]
     y = d[1]
     z = d[2]

@@ -266,7 +266,7 @@ class Rasterization:
             launch_rows(
                 _sh.sh_backward, n,
                 inputs=[Rows(inp["means"]), Rows(inp["colors_or_sh"]), self.sh_degree, self.campos, Rows(self.radii),
-                        Rows(v_colors)],
+                        Rows(self.base_colors), Rows(v_colors)],
                 outputs=[Rows(v_colors_or_sh), Rows(v_means)], device=dev,
             )  # fmt: skip
         else:
@@ -378,8 +378,8 @@ def rasterize(
                     outputs=[Rows(r.colors)], device=device)  # fmt: skip
     else:
         r.colors = colors_or_sh
+    r.base_colors = r.colors  # the evaluated colours (the SH adjoint reads its clamp mask from them)
     if shade is not None:  # per-Gaussian shading between colour evaluation and blending (forward shading)
-        r.base_colors = r.colors
         r.colors = shade(r)
 
     # extra channels: [normal (3)] + user extras

@@ -262,7 +262,7 @@ def test_sh_matches_reference(dirs, degree, seed, log_dist):
     wp.launch(ksh.sh_forward, dim=n, inputs=[m_wp, sh_wp, degree, cp, radii], outputs=[col])
     v_sh = wp.zeros((n, 16), dtype=wp.vec3)
     v_m = wp.zeros(n, dtype=wp.vec3)
-    wp.launch(ksh.sh_backward, dim=n, inputs=[m_wp, sh_wp, degree, cp, radii, wp.array(g, dtype=wp.vec3)],
+    wp.launch(ksh.sh_backward, dim=n, inputs=[m_wp, sh_wp, degree, cp, radii, col, wp.array(g, dtype=wp.vec3)],
               outputs=[v_sh, v_m])  # fmt: skip
     # reference on the same float32 inputs
     M = torch.tensor(means.astype(np.float64), requires_grad=True)
