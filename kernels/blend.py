@@ -3,8 +3,9 @@
 One thread per pixel; threads are numbered tile-major (``tid = tile * tile_size^2 + local``), so on CUDA a
 block of 256 threads is one 16x16 tile (the CUDA default) and walks the same depth-sorted list; any tile of a
 multiple of 32 pixels keeps every warp inside one tile, which the adjoint's lane sums need. On CPU (where one
-Warp launch runs on one core) the host splits the tiles into chunks launched from several threads (``tid_offset``); the adjoint
-then accumulates into one gradient buffer per thread, summed afterwards in a fixed order. Pixel (row i, col j) has its
+Warp launch runs on one core) the host deals the tiles out in chunks to several threads, one launch per thread
+(``schedule`` maps a launch's j-th tile to its global tile, see ``_pixel_of``); the adjoint then accumulates into
+one gradient buffer per thread, summed afterwards in a fixed order. Pixel (row i, col j) has its
 centre at ``(j + 0.5, i + 0.5)``; ``d = mean2d - centre``.
 
 Forward, per pixel, over the tile's Gaussians in increasing depth::
@@ -101,12 +102,20 @@ def batch_size(device, tile_size: int, num_extra: int) -> int:
 
 
 @wp.func
-def _pixel_of(tid: int, tile_size: int, tiles_x: int):
-    tile = tid // (tile_size * tile_size)
-    local = tid - tile * tile_size * tile_size
+def _pixel_of(tid: int, tile_size: int, tiles_x: int, schedule: wp.vec3i):
+    """(tile, px, py, pixel index in the tile) of this launch's thread ``tid``. ``schedule = (C, S, p)``: with
+    C > 0 the launch's tiles are chunks p, p + S, p + 2S, ... of C consecutive tiles (CPU thread p of S);
+    (0, 1, 0): the launch covers every tile in order."""
+    ppt = tile_size * tile_size
+    j = tid // ppt
+    local = tid - j * ppt
+    tile = j
+    C = schedule[0]
+    if C > 0:
+        tile = ((j // C) * schedule[1] + schedule[2]) * C + j % C
     px = (tile % tiles_x) * tile_size + local % tile_size
     py = (tile // tiles_x) * tile_size + local // tile_size
-    return wp.vec3i(tile, px, py)
+    return wp.vec4i(tile, px, py, local)
 
 
 @wp.func
@@ -206,7 +215,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         tiles_x: int,
         batch: int,  # CUDA: Gaussians staged per round in shared memory (= pixels per tile); 0: none (CPU)
         stage_payload: int,  # 1: stage colour/depth/extras too; 0: read them from global memory when used
-        tid_offset: int,  # first pixel-thread of this launch (CPU launches split into chunks)
+        schedule: wp.vec3i,  # which tiles this launch covers (CPU threads: see _pixel_of)
         # outputs
         out_color: wp.array2d(dtype=wp.vec3),
         out_extra: wp.array3d(dtype=float),  # [H, W, E]
@@ -216,8 +225,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         out_last: wp.array2d(dtype=wp.int32),
     ):
         # No early return: with batch > 0 every thread of the block takes part in staging and barriers.
-        tid = wp.tid() + tid_offset
-        tp = _pixel_of(tid, tile_size, tiles_x)
+        tp = _pixel_of(wp.tid(), tile_size, tiles_x, schedule)
         px = tp[1]
         py = tp[2]
         inside = px < width and py < height
@@ -233,7 +241,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         done = int(0)
         if not inside:
             done = 1
-        slot_self = tid - tp[0] * tile_size * tile_size
+        slot_self = tp[3]
         smem = wp.uint64(0)
         payload_batch = batch * stage_payload  # batch size the colour/depth/extra fetches see (0: global)
         rounds = int(0)
@@ -305,7 +313,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         tile_size: int,
         tiles_x: int,
         batch: int,
-        tid_offset: int,
+        schedule: wp.vec3i,
         out_alpha: wp.array2d(dtype=float),
         out_depth: wp.array2d(dtype=float),
         out_T: wp.array2d(dtype=float),
@@ -334,8 +342,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         # Warp-uniform loop (see warp_lanes): every lane of a CUDA warp walks the same Gaussians, from the
         # warp's deepest last contributor to the front, so per-Gaussian gradients can be summed across lanes
         # before one atomic. Lanes outside the image or past their own last contributor add zeros.
-        tid = wp.tid() + tid_offset
-        tp = _pixel_of(tid, tile_size, tiles_x)
+        tp = _pixel_of(wp.tid(), tile_size, tiles_x, schedule)
         px = tp[1]
         py = tp[2]
         inside = px < width and py < height
@@ -370,7 +377,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
         warp_top = lane_max(last)
         # rounds walk back to front from the block's deepest last contributor (batch > 0: staged into shared
         # memory, block-uniform), or from the warp's (batch 0: the whole range in one round, global memory)
-        slot_self = tid - tp[0] * tile_size * tile_size
+        slot_self = tp[3]
         smem = wp.uint64(0)
         top = warp_top
         if batch > 0:

@@ -92,34 +92,37 @@ def _placeholder(role: str, shape, dtype, device) -> wp.array:
     return _PLACEHOLDERS[key]
 
 
-# [ours] tile chunks per CPU thread, assigned round-robin so empty image regions balance out (4 was too
-# coarse for 8x8 tiles: 1.3-1.65x on 2 cores instead of 1.7-2.0x, benchmarks/bench_cpu_threads.py)
+# [ours] tile chunks per CPU thread, dealt round-robin so empty image regions balance out (4 was too coarse
+# for 8x8 tiles: 1.3-1.65x on 2 cores instead of 1.7-2.0x, benchmarks/bench_cpu_threads.py). Each thread runs
+# all its chunks in one launch (the kernel maps its tiles, see kernels/blend.py _pixel_of), so more chunks cost
+# no extra launches.
 CHUNKS_PER_THREAD = 16
+ALL_TILES = wp.vec3i(0, 1, 0)  # the launch covers every tile in order
 
 
 def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread) -> int:
-    """Launch a per-pixel kernel over all tiles. On CUDA one launch; on CPU the tiles are cut into chunks
-    assigned round-robin to ``cpu_threads()`` threads (a Warp CPU launch releases the GIL and runs on one
-    core). ``inputs_for_thread(t)`` / ``outputs_for_thread(t)`` give the argument lists of thread ``t``, the
-    first input list ending just before ``tid_offset``. Returns the number of threads used."""
+    """Launch a per-pixel kernel over all tiles. On CUDA one launch; on CPU the tiles are cut into chunks of
+    ``C`` tiles dealt round-robin to ``cpu_threads()`` threads, each running its chunks in one launch (a Warp
+    CPU launch releases the GIL and runs on one core). ``inputs_for_thread(t)`` / ``outputs_for_thread(t)``
+    give the argument lists of thread ``t``, the first input list ending just before the kernel's ``schedule``
+    argument. Returns the number of threads used."""
     px_per_tile = settings.tile_size * settings.tile_size
     n_tiles = settings.tiles_x * settings.tiles_y
     threads = 1 if device.is_cuda else min(cpu_threads(), n_tiles)
     if threads <= 1:
         # CUDA: one block per tile (the shared-memory batches and the adjoint's warp sums rely on it)
-        wp.launch(kernel, dim=n_tiles * px_per_tile, inputs=[*inputs_for_thread(0), 0], outputs=outputs_for_thread(0),
-                  device=device, block_dim=px_per_tile if device.is_cuda else None)  # fmt: skip
+        wp.launch(kernel, dim=n_tiles * px_per_tile, inputs=[*inputs_for_thread(0), ALL_TILES],
+                  outputs=outputs_for_thread(0), device=device,
+                  block_dim=px_per_tile if device.is_cuda else None)  # fmt: skip
         return 1
-    n_chunks = min(n_tiles, threads * CHUNKS_PER_THREAD)
-    bounds = np.linspace(0, n_tiles, n_chunks + 1).astype(int)
+    chunk = -(-n_tiles // (threads * CHUNKS_PER_THREAD))  # tiles per chunk
+    n_chunks = -(-n_tiles // chunk)
+    threads = min(threads, n_chunks)
 
     def work(t):
-        ins, outs = inputs_for_thread(t), outputs_for_thread(t)
-        for c in range(t, n_chunks, threads):
-            a, b = bounds[c], bounds[c + 1]
-            if b > a:
-                wp.launch(kernel, dim=(b - a) * px_per_tile, inputs=[*ins, a * px_per_tile], outputs=outs,
-                          device=device)  # fmt: skip
+        tiles = sum(min(chunk, n_tiles - c * chunk) for c in range(t, n_chunks, threads))
+        wp.launch(kernel, dim=tiles * px_per_tile, inputs=[*inputs_for_thread(t), wp.vec3i(chunk, threads, t)],
+                  outputs=outputs_for_thread(t), device=device)  # fmt: skip
 
     for f in [pool(threads).submit(work, t) for t in range(threads)]:
         f.result()
@@ -223,7 +226,7 @@ class Rasterization:
             # with no extra channels the kernel never writes the colour-only statistic (it equals v_means2d):
             # a 1-element stand-in keeps the two arguments from aliasing (Warp's deterministic mode refuses that)
             color_stat = bufs[6] if num_e > 0 else no_stat
-            return [*bwd_tail, *bufs[:6], color_stat, v_bg_image, slots, lanes, partials]  # follow tid_offset
+            return [*bwd_tail, *bufs[:6], color_stat, v_bg_image, slots, lanes, partials]  # follow the schedule
 
         for t in range(1 if dev.is_cuda else min(cpu_threads(), s.tiles_x * s.tiles_y)):
             outputs_for(t)  # allocate before the threads start
