@@ -88,6 +88,12 @@ MIN_ALPHA_FOR_DEPTH = wp.constant(1.0e-10)
 PARTIAL_WIDTH = wp.constant(12)  # deterministic-mode row: colour 3, depth, opacity, conic 3, mean2d 2, colour mean2d 2
 # a staged Gaussian in the shared batch buffer, field-major (field f of slot j at f * batch + j): id, mean2d 2,
 # conic 3, opacity, colour 3, depth, sigma cut, then the extra channels
+F_MEAN = wp.constant(1)
+F_CONIC = wp.constant(3)
+F_OPACITY = wp.constant(6)
+F_COLOR = wp.constant(7)
+F_DEPTH = wp.constant(10)
+F_CUT = wp.constant(11)
 BATCH_FIELDS = 12
 MAX_BATCH = 256
 
@@ -126,6 +132,16 @@ def _sigma(m: wp.vec2, con: wp.vec3, cx: float, cy: float):
 
 
 @wp.func
+def _put(smem: wp.uint64, batch: int, slot: int, field: int, v: float):
+    shared_store(smem, field * batch + slot, v)
+
+
+@wp.func
+def _get(smem: wp.uint64, batch: int, slot: int, field: int):
+    return shared_load(smem, field * batch + slot)
+
+
+@wp.func
 def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.array(dtype=wp.int32),
            means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3), opacities: wp.array(dtype=float),
            sigma_cuts: wp.array(dtype=float), colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float),
@@ -137,21 +153,19 @@ def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.a
         m = means2d[g]
         con = conics[g]
         shared_store_int(smem, slot, g)
-        shared_store(smem, batch + slot, m[0])
-        shared_store(smem, 2 * batch + slot, m[1])
-        shared_store(smem, 3 * batch + slot, con[0])
-        shared_store(smem, 4 * batch + slot, con[1])
-        shared_store(smem, 5 * batch + slot, con[2])
-        shared_store(smem, 6 * batch + slot, opacities[g])
-        shared_store(smem, 11 * batch + slot, sigma_cuts[g])
+        for c in range(2):
+            _put(smem, batch, slot, F_MEAN + c, m[c])
+        for c in range(3):
+            _put(smem, batch, slot, F_CONIC + c, con[c])
+        _put(smem, batch, slot, F_OPACITY, opacities[g])
+        _put(smem, batch, slot, F_CUT, sigma_cuts[g])
         if payload != 0:
-            c = colors[g]
-            shared_store(smem, 7 * batch + slot, c[0])
-            shared_store(smem, 8 * batch + slot, c[1])
-            shared_store(smem, 9 * batch + slot, c[2])
-            shared_store(smem, 10 * batch + slot, depths[g])
+            col = colors[g]
+            for c in range(3):
+                _put(smem, batch, slot, F_COLOR + c, col[c])
+            _put(smem, batch, slot, F_DEPTH, depths[g])
             for e in range(num_extra):
-                shared_store(smem, (BATCH_FIELDS + e) * batch + slot, extras[g, e])
+                _put(smem, batch, slot, BATCH_FIELDS + e, extras[g, e])
 
 
 @wp.func
@@ -161,11 +175,11 @@ def _fetch_geometry(smem: wp.uint64, batch: int, slot: int, k: int, ids: wp.arra
     """(id, mean2d, conic, opacity, sigma cut) of sorted entry ``k``: from the staged batch, or global memory
     (batch 0)."""
     if batch > 0:
-        g = shared_load_int(smem, slot)
-        m = wp.vec2(shared_load(smem, batch + slot), shared_load(smem, 2 * batch + slot))
-        con = wp.vec3(shared_load(smem, 3 * batch + slot), shared_load(smem, 4 * batch + slot),
-                      shared_load(smem, 5 * batch + slot))  # fmt: skip
-        return g, m, con, shared_load(smem, 6 * batch + slot), shared_load(smem, 11 * batch + slot)
+        m = wp.vec2(_get(smem, batch, slot, F_MEAN), _get(smem, batch, slot, F_MEAN + 1))
+        con = wp.vec3(_get(smem, batch, slot, F_CONIC), _get(smem, batch, slot, F_CONIC + 1),
+                      _get(smem, batch, slot, F_CONIC + 2))  # fmt: skip
+        return (shared_load_int(smem, slot), m, con, _get(smem, batch, slot, F_OPACITY),
+                _get(smem, batch, slot, F_CUT))  # fmt: skip
     g = ids[k]
     return g, means2d[g], conics[g], opacities[g], sigma_cuts[g]
 
@@ -174,16 +188,16 @@ def _fetch_geometry(smem: wp.uint64, batch: int, slot: int, k: int, ids: wp.arra
 def _fetch_color_depth(smem: wp.uint64, batch: int, slot: int, g: int, colors: wp.array(dtype=wp.vec3),
                        depths: wp.array(dtype=float)):  # fmt: skip
     if batch > 0:
-        c = wp.vec3(shared_load(smem, 7 * batch + slot), shared_load(smem, 8 * batch + slot),
-                    shared_load(smem, 9 * batch + slot))  # fmt: skip
-        return c, shared_load(smem, 10 * batch + slot)
+        c = wp.vec3(_get(smem, batch, slot, F_COLOR), _get(smem, batch, slot, F_COLOR + 1),
+                    _get(smem, batch, slot, F_COLOR + 2))  # fmt: skip
+        return c, _get(smem, batch, slot, F_DEPTH)
     return colors[g], depths[g]
 
 
 @wp.func
 def _fetch_extra(smem: wp.uint64, batch: int, slot: int, g: int, e: int, extras: wp.array2d(dtype=float)):
     if batch > 0:
-        return shared_load(smem, (BATCH_FIELDS + e) * batch + slot)
+        return _get(smem, batch, slot, BATCH_FIELDS + e)
     return extras[g, e]
 
 

@@ -8,8 +8,8 @@ Math (the real SH basis of 3DGS, degrees 0..3)::
 
 Only the bands up to the *active* degree are evaluated: a degree-0 scene pays for one coefficient.
 
-Adjoint: ``v_sh[k] = Y_k(d) * v_color`` (zero where the channel was clamped: where the forward's colour is 0) and the direction gradient
-``v_d = sum_k (sh[k] . v_color) dY_k/dd``, taken through the normalisation
+Adjoint: ``v_sh[k] = Y_k(d) * v_color`` (zero where the channel was clamped: where the forward's colour is 0)
+and the direction gradient ``v_d = sum_k (sh[k] . v_color) dY_k/dd``, taken through the normalisation
 ``v_mean = (v_d - (v_d . d) d) / |mean - campos|``. Culled Gaussians (``radii == 0``) get no gradient.
 
 Layout: ``sh`` is an ``(N, K)`` array of ``vec3`` (K >= (deg+1)^2; unused coefficients get zero gradient).

@@ -100,6 +100,11 @@ CHUNKS_PER_THREAD = 16
 ALL_TILES = wp.vec3i(0, 1, 0)  # the launch covers every tile in order
 
 
+def tile_threads(settings: "RasterSettings", device) -> int:
+    """Threads :func:`_launch_tiles` uses: 1 on CUDA, else ``cpu_threads()`` capped at the tile count."""
+    return 1 if device.is_cuda else min(cpu_threads(), settings.tiles_x * settings.tiles_y)
+
+
 def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread) -> int:
     """Launch a per-pixel kernel over all tiles. On CUDA one launch; on CPU the tiles are cut into chunks of
     ``C`` tiles dealt round-robin to ``cpu_threads()`` threads, each running its chunks in one launch (a Warp
@@ -108,16 +113,15 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
     argument. Returns the number of threads used."""
     px_per_tile = settings.tile_size * settings.tile_size
     n_tiles = settings.tiles_x * settings.tiles_y
-    threads = 1 if device.is_cuda else min(cpu_threads(), n_tiles)
+    threads = tile_threads(settings, device)
     if threads <= 1:
         # CUDA: one block per tile (the shared-memory batches and the adjoint's warp sums rely on it)
         wp.launch(kernel, dim=n_tiles * px_per_tile, inputs=[*inputs_for_thread(0), ALL_TILES],
                   outputs=outputs_for_thread(0), device=device,
                   block_dim=px_per_tile if device.is_cuda else None)  # fmt: skip
         return 1
-    chunk = -(-n_tiles // (threads * CHUNKS_PER_THREAD))  # tiles per chunk
+    chunk = -(-n_tiles // (threads * CHUNKS_PER_THREAD))  # tiles per chunk (at least one chunk per thread)
     n_chunks = -(-n_tiles // chunk)
-    threads = min(threads, n_chunks)
 
     def work(t):
         tiles = sum(min(chunk, n_tiles - c * chunk) for c in range(t, n_chunks, threads))
@@ -228,7 +232,7 @@ class Rasterization:
             color_stat = bufs[6] if num_e > 0 else no_stat
             return [*bwd_tail, *bufs[:6], color_stat, v_bg_image, slots, lanes, partials]  # follow the schedule
 
-        for t in range(1 if dev.is_cuda else min(cpu_threads(), s.tiles_x * s.tiles_y)):
+        for t in range(tile_threads(s, dev)):
             outputs_for(t)  # allocate before the threads start
         threads = _launch_tiles(blend_bwd, s, dev, lambda t: bwd_head, outputs_for)
 
