@@ -33,6 +33,7 @@ import warp as wp
 import numpy as np
 
 from .projection import opacity_extend
+from .reuse import buffer, capacity_buffer, launch
 
 INT32_MAX = 2**31 - 1
 
@@ -187,17 +188,17 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     reaches (step 0); without it every tile of the rectangle counts (``tiles_touched`` as given)."""
     n = tiles_touched.shape[0]
     num_tiles = tiles_x * tiles_y
-    ranges = wp.zeros((num_tiles, 2), dtype=wp.int32, device=device)
+    ranges = buffer("tile_ranges", (num_tiles, 2), wp.int32, device, zero=True)  # (pooled: reuse.py)
     count = 0
     tight = footprint is not None
     if tight and n > 0:
-        tiles_touched = wp.empty(n, dtype=wp.int64, device=device)
-        wp.launch(count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[tiles_touched], device=device)
+        tiles_touched = buffer("tight_tiles_touched", n, wp.int64, device)
+        launch(count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[tiles_touched], device=device)
     if not tight:  # emit_keys never reads these
-        footprint = (wp.zeros(1, dtype=wp.vec2, device=device), wp.zeros(1, dtype=wp.vec3, device=device),
-                     wp.zeros(1, dtype=float, device=device), 1, 1, 1)  # fmt: skip
+        footprint = (buffer("no_means2d", 1, wp.vec2, device), buffer("no_conics", 1, wp.vec3, device),
+                     buffer("no_opacities", 1, float, device), 1, 1, 1)  # fmt: skip
     if n > 0:
-        offsets = wp.empty(n, dtype=wp.int64, device=device)
+        offsets = buffer("tile_offsets", n, wp.int64, device)
         wp.utils.array_scan(tiles_touched, offsets, inclusive=True)
         count = int(offsets[n - 1 : n].numpy()[0])
     if count > INT32_MAX // 2:
@@ -210,15 +211,15 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         empty_ids = wp.zeros(0, dtype=wp.int32, device=device)
         return Binning(empty_keys, empty_ids, ranges, 0)
     # radix_sort_pairs needs 2x storage (the second half is scratch)
-    keys = wp.empty(2 * count, dtype=wp.int64, device=device)
-    values = wp.empty(2 * count, dtype=wp.int32, device=device)
-    wp.launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x, num_tiles, int(tight),
+    keys = capacity_buffer("sort_keys", 2 * count, wp.int64, device)
+    values = capacity_buffer("sort_values", 2 * count, wp.int32, device)
+    launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x, num_tiles, int(tight),
                                         *footprint],
               outputs=[keys, values], device=device)  # fmt: skip
     # only the bits a key uses: 32 depth bits + the tile id (fewer radix passes than the full 64)
     end_bit = sort_key_end_bit(tiles_x, tiles_y) if sort_end_bit is None else sort_end_bit
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=end_bit)
-    wp.launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
+    launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
     return Binning(keys[:count], values[:count], ranges, count)
 
 

@@ -19,6 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import warp as wp
+from .kernels.reuse import launch
 
 # [ours] rows per thread below which a split does not pay. A split costs ~0.5 ms on the 2-core VM (waking the
 # pool); compute-bound per-Gaussian kernels (projection, SH: 100-300 ns a row) gain from ~16k rows per thread
@@ -67,7 +68,7 @@ def _bind(args, a: int, b: int, split: bool):
 
 def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1, memory_bound: bool = False,
                 min_rows: int | None = None) -> int:  # fmt: skip
-    """``wp.launch(kernel, dim=n, ...)`` with :class:`Rows` arguments; on CPU split over ``cpu_threads()``
+    """``launch(kernel, dim=n, ...)`` with :class:`Rows` arguments; on CPU split over ``cpu_threads()``
     threads in contiguous ranges whose starts are multiples of ``align`` (e.g. a kernel that indexes a
     per-position table with ``tid % row``), each at least ``min_rows`` long (default
     :data:`MIN_ROWS_PER_THREAD`, or :data:`MEMORY_BOUND_MIN_ROWS` for a ``memory_bound`` streaming kernel).
@@ -81,7 +82,7 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
     threads = 1 if device.is_cuda else min(cpu_threads(), n // max(min_rows, 1))
     if threads <= 1:
         if n > 0:
-            wp.launch(kernel, dim=n, inputs=_bind(inputs, 0, n, False), outputs=_bind(outputs, 0, n, False),
+            launch(kernel, dim=n, inputs=_bind(inputs, 0, n, False), outputs=_bind(outputs, 0, n, False),
                       device=device)  # fmt: skip
         return int(n > 0)
     bounds = np.linspace(0, n // align, threads + 1).astype(np.int64) * align
@@ -90,7 +91,7 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
     def work(t):
         a, b = int(bounds[t]), int(bounds[t + 1])
         if b > a:
-            wp.launch(kernel, dim=b - a, inputs=_bind(inputs, a, b, True), outputs=_bind(outputs, a, b, True),
+            launch(kernel, dim=b - a, inputs=_bind(inputs, a, b, True), outputs=_bind(outputs, a, b, True),
                       device=device)  # fmt: skip
 
     for f in [pool(threads).submit(work, t) for t in range(threads)]:

@@ -9,6 +9,7 @@ from ._warp import init_warp
 from .config import Init, TrainConfig
 from .kernels import knn as _knn
 from .model import Gaussians
+from .kernels.reuse import launch
 
 
 def knn_scales(points: np.ndarray, k: int = 3, min_scale: float = 1e-7, device=None) -> np.ndarray:
@@ -32,7 +33,7 @@ def knn_scales(points: np.ndarray, k: int = 3, min_scale: float = 1e-7, device=N
         grid = wp.HashGrid(dims, dims, dims, device=dev)
         grid.build(p, radius)
         idx = wp.array(todo, dtype=wp.int32, device=dev)
-        wp.launch(_knn.knn_mean_sq_dist, dim=len(todo), inputs=[grid.id, p, radius, k, idx],
+        launch(_knn.knn_mean_sq_dist, dim=len(todo), inputs=[grid.id, p, radius, k, idx],
                   outputs=[mean_sq, found], device=dev)  # fmt: skip
         todo = todo[found.numpy()[todo] < k]
         if len(todo) == 0:

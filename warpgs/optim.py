@@ -30,6 +30,7 @@ from ._warp import init_warp
 from . import profiling
 from .cpu_parallel import Rows, launch_rows
 from .kernels import adam as _adam
+from .kernels.reuse import launch
 
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
 
@@ -182,7 +183,7 @@ class Adam:
                 raise ValueError(f"mask on {mask.device}, parameters on {device}")
             flags = wp.empty(n, dtype=wp.int32, device=device)
             if n > 0:
-                wp.launch(_adam.mask_to_flags, dim=n, inputs=[mask], outputs=[flags], device=device)
+                launch(_adam.mask_to_flags, dim=n, inputs=[mask], outputs=[flags], device=device)
             return flags
         m = np.asarray(mask)
         if m.shape != (n,):
@@ -218,7 +219,7 @@ class Adam:
         if is_mask:
             flags = self._flags(rows, g.rows, dev)
             if g.rows * row > 0:
-                wp.launch(_adam.zero_rows_flagged, dim=g.rows * row, inputs=[flags, row, g.m, g.v], device=dev)
+                launch(_adam.zero_rows_flagged, dim=g.rows * row, inputs=[flags, row, g.m, g.v], device=dev)
             return
         if isinstance(rows, wp.array):
             idx = rows
@@ -229,7 +230,7 @@ class Adam:
                 raise IndexError(f"row index out of range [0, {g.rows})")
             idx = wp.array(rows.astype(np.int32).reshape(-1), dtype=wp.int32, device=dev)
         if idx.shape[0] * row > 0:
-            wp.launch(_adam.zero_rows, dim=idx.shape[0] * row, inputs=[idx, row, g.m, g.v], device=dev)
+            launch(_adam.zero_rows, dim=idx.shape[0] * row, inputs=[idx, row, g.m, g.v], device=dev)
 
     def compact(self, keep_mask) -> dict[str, wp.array]:
         """Keep only the rows where ``keep_mask`` [N] is true in every per-Gaussian group (params and moments,
@@ -243,11 +244,11 @@ class Adam:
         total = wp.zeros(1, dtype=wp.int32, device=dev)
         if n > 0:
             wp.utils.array_scan(flags, offsets, inclusive=False)
-        wp.launch(_adam.count_flags, dim=1, inputs=[flags, offsets], outputs=[total], device=dev)
+        launch(_adam.count_flags, dim=1, inputs=[flags, offsets], outputs=[total], device=dev)
         k = int(total.numpy()[0])
         kept = wp.empty(k, dtype=wp.int32, device=dev)
         if n > 0:
-            wp.launch(_adam.scatter_kept_rows, dim=n, inputs=[flags, offsets], outputs=[kept], device=dev)
+            launch(_adam.scatter_kept_rows, dim=n, inputs=[flags, offsets], outputs=[kept], device=dev)
         out = {}
         for g in gs:
             p = wp.empty((k,) + tuple(g.param.shape[1:]), dtype=g.param.dtype, device=dev)
@@ -255,7 +256,7 @@ class Adam:
             m = wp.empty(pf.shape[0], dtype=float, device=dev)
             v = wp.empty(pf.shape[0], dtype=float, device=dev)
             if pf.shape[0] > 0:
-                wp.launch(_adam.gather_rows3, dim=pf.shape[0], inputs=[kept, g.row, g.flat, g.m, g.v],
+                launch(_adam.gather_rows3, dim=pf.shape[0], inputs=[kept, g.row, g.flat, g.m, g.v],
                           outputs=[pf, m, v], device=dev)  # fmt: skip
             g.rebind(p, m, v)
             out[g.name] = p

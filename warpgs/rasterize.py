@@ -20,6 +20,7 @@ from .kernels import projection as _projection
 from .kernels import sh as _sh
 from .optim import flat_f32
 from . import profiling
+from .kernels.reuse import buffer, launch
 
 TILE_SIZE = 16  # CUDA: one 16x16 tile per thread block (gsplat, Inria)
 # [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations. Deferred render +
@@ -116,7 +117,7 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
     threads = tile_threads(settings, device)
     if threads <= 1:
         # CUDA: one block per tile (the shared-memory batches and the adjoint's warp sums rely on it)
-        wp.launch(kernel, dim=n_tiles * px_per_tile, inputs=[*inputs_for_thread(0), ALL_TILES],
+        launch(kernel, dim=n_tiles * px_per_tile, inputs=[*inputs_for_thread(0), ALL_TILES],
                   outputs=outputs_for_thread(0), device=device,
                   block_dim=px_per_tile if device.is_cuda else None)  # fmt: skip
         return 1
@@ -125,7 +126,7 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
 
     def work(t):
         tiles = sum(min(chunk, n_tiles - c * chunk) for c in range(t, n_chunks, threads))
-        wp.launch(kernel, dim=tiles * px_per_tile, inputs=[*inputs_for_thread(t), wp.vec3i(chunk, threads, t)],
+        launch(kernel, dim=tiles * px_per_tile, inputs=[*inputs_for_thread(t), wp.vec3i(chunk, threads, t)],
                   outputs=outputs_for_thread(t), device=device)  # fmt: skip
 
     for f in [pool(threads).submit(work, t) for t in range(threads)]:
@@ -162,12 +163,12 @@ class Rasterization:
         keys = wp.empty(2 * count, dtype=wp.int32, device=dev)  # radix sort: second half is scratch
         wp.copy(keys, self.binning.gaussian_ids, count=count)
         order = wp.empty(2 * count, dtype=wp.int32, device=dev)
-        wp.launch(_blend.iota, dim=count, outputs=[order], device=dev)  # filled on the device, not uploaded
+        launch(_blend.iota, dim=count, outputs=[order], device=dev)  # filled on the device, not uploaded
         wp.utils.radix_sort_pairs(keys, order, count)  # stable: ties keep (tile, depth) order
         seg_start = wp.zeros(n, dtype=wp.int32, device=dev)
         seg_end = wp.zeros(n, dtype=wp.int32, device=dev)
-        wp.launch(_blend.gaussian_segments, dim=count, inputs=[keys, count], outputs=[seg_start, seg_end], device=dev)
-        wp.launch(kernel, dim=n, inputs=[seg_start, seg_end, order, partials, slots],
+        launch(_blend.gaussian_segments, dim=count, inputs=[keys, count], outputs=[seg_start, seg_end], device=dev)
+        launch(kernel, dim=n, inputs=[seg_start, seg_end, order, partials, slots],
                   outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
 
     def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
@@ -185,23 +186,24 @@ class Rasterization:
         n = inp["means"].shape[0]
         num_e = self.num_extra
 
-        def image_grad(g, shape, dtype):
-            return g if g is not None else wp.zeros(shape, dtype=dtype, device=dev)
+        def image_grad(g, role, shape, dtype):
+            return g if g is not None else _placeholder("zero_" + role, shape, dtype, dev)  # only read
 
         depth_grad = v_depth is not None  # no depth gradient: the adjoint compiled without the depth terms
-        v_color = image_grad(v_color, (H, W), wp.vec3)
-        v_extra = image_grad(v_extra, (H, W, max(num_e, 1)), float)
-        v_alpha = image_grad(v_alpha, (H, W), float)
-        v_depth = image_grad(v_depth, (H, W), float)
+        v_color = image_grad(v_color, "v_color", (H, W), wp.vec3)
+        v_extra = image_grad(v_extra, "v_extra", (H, W, max(num_e, 1)), float)
+        v_alpha = image_grad(v_alpha, "v_alpha", (H, W), float)
+        v_depth = image_grad(v_depth, "v_depth", (H, W), float)
 
-        v_means2d = wp.zeros(n, dtype=wp.vec2, device=dev)
-        v_conics = wp.zeros(n, dtype=wp.vec3, device=dev)
-        v_opac_eff = wp.zeros(n, dtype=float, device=dev)
-        v_colors = wp.zeros(n, dtype=wp.vec3, device=dev)
-        v_packed = wp.zeros((n, max(num_e, 1)), dtype=float, device=dev)
-        v_depths = wp.zeros(n, dtype=float, device=dev)
-        v_means2d_color = wp.zeros(n, dtype=wp.vec2, device=dev) if num_e > 0 else v_means2d
-        v_bg_image = wp.empty((H, W), dtype=wp.vec3, device=dev)
+        # (pooled buffers: kernels/reuse.py; the atomically accumulated ones zeroed)
+        v_means2d = buffer("v_means2d", n, wp.vec2, dev, zero=True)
+        v_conics = buffer("v_conics", n, wp.vec3, dev, zero=True)
+        v_opac_eff = buffer("v_opac_eff", n, float, dev, zero=True)
+        v_colors = buffer("v_colors", n, wp.vec3, dev, zero=True)
+        v_packed = buffer("v_packed", (n, max(num_e, 1)), float, dev, zero=True)
+        v_depths = buffer("v_depths", n, float, dev, zero=True)
+        v_means2d_color = buffer("v_means2d_color", n, wp.vec2, dev, zero=True) if num_e > 0 else v_means2d
+        v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
 
         tok = profiling.begin(dev)
         _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad)
@@ -225,7 +227,7 @@ class Rasterization:
 
         def outputs_for(t):
             if t not in per_thread:
-                per_thread[t] = [wp.zeros_like(a) for a in sums]
+                per_thread[t] = [buffer(("blend_sums", t, i), a.shape, a.dtype, dev, zero=True) for i, a in enumerate(sums)]
             bufs = per_thread[t]
             # with no extra channels the kernel never writes the colour-only statistic (it equals v_means2d):
             # a 1-element stand-in keeps the two arguments from aliasing (Warp's deterministic mode refuses that)
@@ -239,7 +241,7 @@ class Rasterization:
         for t in range(1, threads):
             for dst, src in zip(sums, per_thread[t]):
                 flat_dst, flat_src = flat_f32(dst), flat_f32(src)
-                wp.launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dev)
+                launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dev)
 
         if fixed_order:
             self._reduce_partials(reduce_partials, partials, slots, sums, v_means2d_color if num_e > 0 else no_stat)
@@ -247,17 +249,17 @@ class Rasterization:
         if self.bg_per_pixel:
             v_background = v_bg_image
         elif background_grad:
-            v_background = wp.zeros(1, dtype=wp.vec3, device=dev)
-            wp.launch(_blend.sum_background_grad, dim=H, inputs=[v_bg_image, W], outputs=[v_background], device=dev)
+            v_background = buffer("v_background", 1, wp.vec3, dev, zero=True)
+            launch(_blend.sum_background_grad, dim=H, inputs=[v_bg_image, W], outputs=[v_background], device=dev)
         else:
             v_background = None
 
-        v_normals = wp.zeros(n, dtype=wp.vec3, device=dev)
+        v_normals = buffer("v_normals", n, wp.vec3, dev, zero=True)
         v_user_extra = None
         if num_e > 0:
             num_user = self.num_user_extra
-            v_user_extra = wp.zeros((n, max(num_user, 1)), dtype=float, device=dev)
-            wp.launch(
+            v_user_extra = buffer("v_user_extra", (n, max(num_user, 1)), float, dev, zero=True)
+            launch(
                 _blend.unpack_extras_grad, dim=n,
                 inputs=[v_packed, int(self.with_normals), num_user], outputs=[v_normals, v_user_extra], device=dev,
             )  # fmt: skip
@@ -265,11 +267,11 @@ class Rasterization:
                 v_user_extra = None
 
         tok = profiling.begin(dev)
-        v_means = wp.zeros(n, dtype=wp.vec3, device=dev)
+        v_means = buffer("v_means", n, wp.vec3, dev, zero=True)
         if shade_adjoint is not None:
             v_colors = shade_adjoint(self, v_colors, v_means, v_normals)
         if self.sh_degree is not None:
-            v_colors_or_sh = wp.zeros(inp["colors_or_sh"].shape, dtype=wp.vec3, device=dev)
+            v_colors_or_sh = buffer("v_sh", inp["colors_or_sh"].shape, wp.vec3, dev, zero=True)
             launch_rows(
                 _sh.sh_backward, n,
                 inputs=[Rows(inp["means"]), Rows(inp["colors_or_sh"]), self.sh_degree, self.campos, Rows(self.radii),
@@ -279,9 +281,9 @@ class Rasterization:
         else:
             v_colors_or_sh = v_colors
 
-        v_quats = wp.empty(n, dtype=wp.vec4, device=dev)
-        v_scales = wp.empty(n, dtype=wp.vec3, device=dev)
-        v_opacities = wp.empty(n, dtype=float, device=dev)
+        v_quats = buffer("v_quats", n, wp.vec4, dev)
+        v_scales = buffer("v_scales", n, wp.vec3, dev)
+        v_opacities = buffer("v_opacities", n, float, dev)
         launch_rows(
             _projection.project_backward, n,
             inputs=[
@@ -359,15 +361,16 @@ def rasterize(
 
     tok = profiling.begin(device)
     # projection
-    r.means2d = wp.empty(n, dtype=wp.vec2, device=device)
-    r.conics = wp.empty(n, dtype=wp.vec3, device=device)
-    r.depths = wp.empty(n, dtype=float, device=device)
-    r.radii = wp.empty(n, dtype=wp.vec2i, device=device)
-    r.opac_eff = wp.empty(n, dtype=float, device=device)
-    r.normals = wp.empty(n, dtype=wp.vec3, device=device)
-    tile_rect = wp.empty(n, dtype=wp.vec4i, device=device)
-    tiles_touched = wp.empty(n, dtype=wp.int64, device=device)
-    r.sigma_cuts = wp.empty(n, dtype=float, device=device)
+    # (pooled buffers, kernels/reuse.py: an array comes back once nothing references it)
+    r.means2d = buffer("means2d", n, wp.vec2, device)
+    r.conics = buffer("conics", n, wp.vec3, device)
+    r.depths = buffer("depths", n, float, device)
+    r.radii = buffer("radii", n, wp.vec2i, device)
+    r.opac_eff = buffer("opac_eff", n, float, device)
+    r.normals = buffer("normals", n, wp.vec3, device)
+    tile_rect = buffer("tile_rect", n, wp.vec4i, device)
+    tiles_touched = buffer("tiles_touched", n, wp.int64, device)
+    r.sigma_cuts = buffer("sigma_cuts", n, float, device)
     launch_rows(
         _projection.project_forward, n,
         inputs=[Rows(means), Rows(quats), Rows(scales), Rows(opacities), r.viewmat, r.intr, settings.width,
@@ -380,7 +383,7 @@ def rasterize(
 
     # colour
     if r.sh_degree is not None:
-        r.colors = wp.empty(n, dtype=wp.vec3, device=device)
+        r.colors = buffer("colors", n, wp.vec3, device)
         launch_rows(_sh.sh_forward, n, inputs=[Rows(means), Rows(colors_or_sh), r.sh_degree, r.campos, Rows(r.radii)],
                     outputs=[Rows(r.colors)], device=device)  # fmt: skip
     else:
@@ -394,17 +397,17 @@ def rasterize(
     r.num_user_extra = 0 if extra is None else int(extra.shape[1])
     r.num_extra = 3 * int(r.with_normals) + r.num_user_extra
     if r.num_extra > 0:
-        r.packed_extra = wp.empty((n, r.num_extra), dtype=float, device=device)
+        r.packed_extra = buffer("packed_extra", (n, r.num_extra), float, device)
         user = extra if extra is not None else _placeholder("user_extra", (1, 1), float, device)
         if n > 0:
-            wp.launch(_blend.pack_extras, dim=n, inputs=[r.normals, int(r.with_normals), user, r.num_user_extra],
+            launch(_blend.pack_extras, dim=n, inputs=[r.normals, int(r.with_normals), user, r.num_user_extra],
                       outputs=[r.packed_extra], device=device)  # fmt: skip
     else:
         r.packed_extra = _placeholder("packed_extra", (1, 1), float, device)
 
     # background
     if background is None:
-        background = wp.zeros(1, dtype=wp.vec3, device=device)
+        background = _placeholder("black", 1, wp.vec3, device)  # only read
     r.bg_per_pixel = background.ndim == 2
     if r.bg_per_pixel and tuple(background.shape) != (settings.height, settings.width):
         raise ValueError(f"per-pixel background must be [{settings.height}, {settings.width}] vec3")
@@ -421,12 +424,12 @@ def rasterize(
     tok = profiling.begin(device)
     # blend
     H, W = settings.height, settings.width
-    r.color = wp.empty((H, W), dtype=wp.vec3, device=device)
-    r.extra = wp.empty((H, W, max(r.num_extra, 1)), dtype=float, device=device)
-    r.alpha = wp.empty((H, W), dtype=float, device=device)
-    r.depth = wp.empty((H, W), dtype=float, device=device)
-    r.final_T = wp.empty((H, W), dtype=float, device=device)
-    r.last_contributor = wp.empty((H, W), dtype=wp.int32, device=device)
+    r.color = buffer("color", (H, W), wp.vec3, device)
+    r.extra = buffer("extra", (H, W, max(r.num_extra, 1)), float, device)
+    r.alpha = buffer("alpha", (H, W), float, device)
+    r.depth = buffer("depth", (H, W), float, device)
+    r.final_T = buffer("final_T", (H, W), float, device)
+    r.last_contributor = buffer("last_contributor", (H, W), wp.int32, device)
     blend_fwd, _, _ = _blend.blend_kernels(r.num_extra)
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
     fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.colors, r.packed_extra, r.depths,
@@ -449,5 +452,5 @@ def accumulate_densify_stats(means2d_color: wp.array, r: Rasterization, grad2d_s
     scale = wp.vec2(0.5 * s.width, 0.5 * s.height) if ndc_units else wp.vec2(1.0, 1.0)
     n = r.radii.shape[0]
     if n > 0:
-        wp.launch(_blend.accumulate_grad2d_stats, dim=n, inputs=[means2d_color, r.radii, scale],
+        launch(_blend.accumulate_grad2d_stats, dim=n, inputs=[means2d_color, r.radii, scale],
                   outputs=[grad2d_sum, visible_count, max_radius], device=r.device)  # fmt: skip

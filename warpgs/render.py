@@ -25,6 +25,7 @@ from . import profiling
 from .kernels import deferred as _deferred
 from .model import Gaussians
 from .rasterize import rasterize
+from .kernels.reuse import launch
 
 MODES = ("deferred", "forward", "color")
 NORMAL_CH = 0  # extra-channel layout of the reflection modes: normal (3), then strength (1)
@@ -122,7 +123,7 @@ class Render:
 
             def forward_shade_adjoint(raster, v_shaded, v_means, v_normals):
                 v_base = wp.empty(n, dtype=wp.vec3, device=dev)
-                wp.launch(
+                launch(
                     _deferred.forward_shading_backward, dim=n,
                     inputs=[g.means, raster.base_colors, raster.normals, self.refl, raster.radii,
                             wp.vec3(*cam.center.tolist()), env.raw, env.table, env.resolution, env.activation_id,
@@ -138,7 +139,7 @@ class Render:
         if self.mode == "deferred" and grads.extra is not None:
             v_refl = grads.extra.flatten()
         elif self.mode == "forward" and grads.extra is not None:
-            wp.launch(_add_flat, dim=n, inputs=[grads.extra.flatten()], outputs=[v_refl], device=dev)
+            launch(_add_flat, dim=n, inputs=[grads.extra.flatten()], outputs=[v_refl], device=dev)
 
         v_log_scales = wp.empty(n, dtype=wp.vec3, device=dev)
         v_opacity_logits = wp.empty(n, dtype=float, device=dev)
@@ -221,7 +222,7 @@ def render(
 
         def forward_shade(raster):
             shaded = wp.empty(n, dtype=wp.vec3, device=dev)
-            wp.launch(
+            launch(
                 _deferred.forward_shading_forward, dim=n,
                 inputs=[gaussians.means, raster.colors, raster.normals, refl, raster.radii,
                         wp.vec3(*camera.center.tolist()), envmap.raw, envmap.table, envmap.resolution,
@@ -268,7 +269,7 @@ def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, backgrou
     image = wp.empty((H, W), dtype=wp.vec3, device=dev)
     refl_color = wp.empty((H, W), dtype=wp.vec3, device=dev)
     tok = profiling.begin(dev)
-    wp.launch(_deferred.deferred_forward, dim=(H, W),
+    launch(_deferred.deferred_forward, dim=(H, W),
               inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
                                    refl_ch),
               outputs=[image, refl_color], device=dev)  # fmt: skip
@@ -288,7 +289,7 @@ def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap,
     v_extra = wp.zeros(extra.shape, dtype=float, device=dev)
     v_alpha = wp.empty((H, W), dtype=float, device=dev)
     tok = profiling.begin(dev)
-    wp.launch(_deferred.deferred_backward, dim=(H, W),
+    launch(_deferred.deferred_backward, dim=(H, W),
               inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
                                    refl_ch) + [v_image, int(want_tex)],
               outputs=[v_color, v_extra, v_alpha, v_tex], device=dev)  # fmt: skip

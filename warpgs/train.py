@@ -40,6 +40,7 @@ from .rasterize import accumulate_densify_stats
 from .render import render
 from .kernels import robust as _robust
 from .kernels import scope as _scope
+from .kernels.reuse import launch
 
 
 class TrainingDiverged(RuntimeError):
@@ -306,7 +307,7 @@ class Trainer:
         vals = getattr(self, "_last_values", None)
         for slot, arr in enumerate([self.opt.groups[n].flat for n in names] + [vals]):
             if arr is not None and arr.shape[0] > 0:
-                wp.launch(_robust.flag_nonfinite, dim=arr.shape[0], inputs=[arr, slot], outputs=[flags],
+                launch(_robust.flag_nonfinite, dim=arr.shape[0], inputs=[arr, slot], outputs=[flags],
                           device=self.device)  # fmt: skip
         f = flags.numpy()
         return (["loss"] if f[-1] else []) + [n for n, x in zip(names, f) if x]
@@ -399,9 +400,9 @@ class Trainer:
             return
         c = wp.vec3(*[float(x) for x in sc.center])
         count = wp.zeros(1, dtype=wp.int32, device=self.device)
-        wp.launch(_scope.count_outside, dim=n, inputs=[self.gaussians.means, c, sc.radius**2], outputs=[count],
+        launch(_scope.count_outside, dim=n, inputs=[self.gaussians.means, c, sc.radius**2], outputs=[count],
                   device=self.device)  # fmt: skip
-        wp.launch(_scope.add_outside_refl_penalty, dim=n,
+        launch(_scope.add_outside_refl_penalty, dim=n,
                   inputs=[self.gaussians.means, c, sc.radius**2, self.gaussians.refl_logits, sc.refl_penalty, count],
                   outputs=[v_refl_logits], device=self.device)  # fmt: skip
 

@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster host ab tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster reuseoff host ab tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -61,7 +61,7 @@ if has tests; then
     say "pytest cuda (kernels)"
     timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda tests/test_rasterize.py \
         tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py tests/test_projection.py \
-        tests/test_coarse_to_fine.py tests/test_fixed_order_adjoint.py tests/test_binning.py > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
+        tests/test_coarse_to_fine.py tests/test_fixed_order_adjoint.py tests/test_binning.py tests/test_reuse.py > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
 fi
 pack
 if has profile; then
@@ -93,6 +93,14 @@ if has raster; then
         --gaussians ${RASTER_N:-300000} --channels 0,4 $GS --pipeline --warmup 10 --iters 50 --time-budget 5 \
         --json "$OUT/bench_raster_cuda.json" > "$OUT/raster.txt" 2>&1
     quiet < "$OUT/raster.txt" | tail -30
+fi
+pack
+if has reuseoff; then  # the same run with recorded launches and pooled buffers off (kernels/reuse.py)
+    say "raster, host reuse off"
+    WARPGS_HOST_REUSE=0 timeout "$(cap 120)" python benchmarks/bench_raster.py --device cuda --sizes 800x800 \
+        --gaussians ${RASTER_N:-300000} --channels 0,4 --pipeline --warmup 10 --iters 50 --time-budget 5 \
+        --json "$OUT/bench_raster_cuda_reuse_off.json" > "$OUT/raster_reuse_off.txt" 2>&1
+    quiet < "$OUT/raster_reuse_off.txt" | grep "pipeline\|^  cuda" | tail -4
 fi
 pack
 if has host; then

@@ -1,0 +1,175 @@
+"""Host work reused between iterations: recorded launches (:func:`launch`) and a buffer pool (:func:`buffer`).
+
+Why: the rasterizer's forward+backward on CUDA is bound by host time (``benchmarks/bench_blend_ab.py``: Python
+returns after 4.4-4.8 ms on an H100 while the GPU is busy 2.9 ms). ``wp.launch`` packs every argument into its
+C struct on every call (type checks, array descriptors): on the 2-core development VM a 4-argument launch costs
+~28 us against ~5 us to replay a recorded one, and the blend's 20-40 arguments 90-150 us. Allocating an array
+costs ~10 us of Python (``wp.empty``), and the forward+backward allocates about 40.
+
+**Recorded launches.** The first call of a launch site records the launch (``wp.launch(..., record_cmd=True)``);
+later calls compare each argument's *signature* with the one last packed and repack
+(``Launch.set_param_at_index``) only those that differ, then replay:
+
+* an array's signature is what its packed descriptor holds: data and gradient pointers, shape, strides, dtype,
+  device. A different array object at the same address with the same shape packs to the same bytes;
+* a scalar compares by value, a vector or matrix by its bytes.
+
+A site keeps up to :data:`RECORDS_PER_SITE` records and replays the one whose signatures match best, so
+buffers that alternate between iterations (the previous render is still alive while the next one is made)
+hit every time. The records keep no reference to the arrays: like ``wp.launch``, the caller keeps them alive.
+Records are per host thread (CPU launches of one kernel run concurrently from a thread pool).
+
+**Buffer pool.** ``buffer(role, shape, dtype, device)`` returns an array of that role that nothing else
+references any more (``sys.getrefcount``: views, torch tensors from ``wp.to_torch`` and numpy copies all hold a
+reference), else allocates one. Up to :data:`BUFFERS_PER_ROLE` arrays per role are kept; a role asked for with
+a new shape or dtype drops its old ones (so a growing Gaussian count does not pile up buffers). Reused memory
+is stream-ordered on CUDA: the kernels that last used it were launched before on the same stream.
+``capacity_buffer`` rounds the length up so that a size that varies from call to call (the intersection
+count) reuses one allocation.
+
+``RECORDED = False`` / ``POOLED = False`` (or ``WARPGS_HOST_REUSE=0``) turn both off: every call is a plain
+``wp.launch`` / ``wp.empty`` (A/B in the benchmarks, and the tests compare the two).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import sys
+import threading
+
+import warp as wp
+
+_ON = os.environ.get("WARPGS_HOST_REUSE", "1") != "0"
+RECORDED = _ON
+POOLED = _ON
+RECORDS_PER_SITE = 2  # ping-pong: the previous iteration's buffers are alive while the next are filled
+BUFFERS_PER_ROLE = 3  # ping-pong plus one render held by the caller
+CAPACITY_GROWTH = 1.25  # capacity_buffer: headroom when a variable-length buffer must grow
+
+_records: dict = {}
+_pool: dict = {}
+_lock = threading.Lock()
+
+
+# ----------------------------------------------------------------------------------------------- launches
+def _signature(v):
+    if isinstance(v, wp.array):
+        g = v.grad
+        return (v.ptr, g.ptr if g is not None else None, v.shape, v.strides, v.dtype, v.device.ordinal)
+    if isinstance(v, ctypes.Array):  # Warp vectors and matrices: their bytes (their == is slow Python)
+        return (type(v), bytes(v))
+    return v
+
+
+def _same(s, old) -> bool:
+    return s is old or (type(s) is type(old) and s == old)
+
+
+class _Record:
+    __slots__ = ("cmd", "sigs", "dim")
+
+    def __init__(self, cmd, sigs, dim):
+        self.cmd, self.sigs, self.dim = cmd, sigs, dim
+
+
+def launch(kernel, dim, inputs=(), outputs=(), device=None, block_dim=None, site=None) -> None:
+    """``wp.launch(kernel, dim, inputs, outputs, device, block_dim)``, replayed from a record when possible.
+    ``site`` separates launches of one kernel with unrelated argument sets within an iteration."""
+    # (an empty launch runs nothing; Warp's deterministic mode records a different launch type: not replayed here)
+    if not RECORDED or dim == 0 or wp.config.deterministic != wp.config.DeterministicMode.NOT_GUARANTEED:
+        wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=device, block_dim=block_dim)
+        return
+    device = wp.get_device(device)
+    args = (*inputs, *outputs)
+    sigs = [_signature(a) for a in args]
+    key = (kernel, device.ordinal, block_dim, site, threading.get_ident())
+    records = _records.get(key)
+    if records is None:
+        records = _records[key] = []
+    best, best_miss = None, len(args) + 1
+    for rec in records:
+        if len(rec.sigs) != len(sigs):
+            continue
+        miss = sum(not _same(s, o) for s, o in zip(sigs, rec.sigs))
+        if miss < best_miss:
+            best, best_miss = rec, miss
+            if miss == 0:
+                break
+    if best is None or (best_miss > 0 and len(records) < RECORDS_PER_SITE):
+        with _lock:  # (recording loads the module: two CPU threads doing that at once crash Warp)
+            cmd = wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=device, block_dim=block_dim,
+                            record_cmd=True)  # fmt: skip
+        cmd.fwd_args = None  # kept by Warp only for CPU graph capture (unused here): do not hold the arrays
+        records.append(_Record(cmd, sigs, dim))
+        cmd.launch()
+        return
+    cmd = best.cmd
+    if best_miss:
+        old = best.sigs
+        for i, s in enumerate(sigs):
+            if not _same(s, old[i]):
+                cmd.set_param_at_index(i, args[i])
+        best.sigs = sigs
+    if dim != best.dim:
+        cmd.set_dim(dim)
+        best.dim = dim
+    cmd.launch()
+
+
+# ------------------------------------------------------------------------------------------------ buffers
+_FREE_REFS = 2  # references to a pooled array nobody else holds: its pool list's and getrefcount's argument
+
+
+def _shape(shape) -> tuple:
+    return (int(shape),) if isinstance(shape, int) else tuple(int(s) for s in shape)
+
+
+def buffer(role, shape, dtype, device, zero: bool = False) -> wp.array:
+    """An array of ``shape`` and ``dtype`` for ``role`` that no one else references (reused), else a new one;
+    zeroed when ``zero``. Its contents are otherwise undefined. ``role`` names one use of one call site
+    (a hashable; include a thread index where threads take buffers of one role)."""
+    device = wp.get_device(device)
+    shape = _shape(shape)
+    if not POOLED:
+        return wp.zeros(shape, dtype=dtype, device=device) if zero else wp.empty(shape, dtype=dtype, device=device)
+    key = (role, device.ordinal, device.stream.cuda_stream if device.is_cuda else 0)  # (reuse is stream-ordered)
+    with _lock:
+        entry = _pool.get(key)
+        if entry is None or entry[0] != shape or entry[1] is not dtype:
+            entry = _pool[key] = (shape, dtype, [])
+        arrays = entry[2]
+        found = None
+        for i in range(len(arrays)):
+            if sys.getrefcount(arrays[i]) == _FREE_REFS:
+                found = arrays[i]
+                break
+        if found is None:
+            found = wp.empty(shape, dtype=dtype, device=device)
+            if len(arrays) < BUFFERS_PER_ROLE:
+                arrays.append(found)
+    if zero:
+        found.zero_()
+    return found
+
+
+def capacity_buffer(role, length: int, dtype, device) -> wp.array:
+    """A 1-D array of at least ``length`` elements for a length that varies between calls: the pooled
+    capacity is kept while it holds ``length`` and is at most 4x too large, else re-made ``CAPACITY_GROWTH``
+    times larger than asked."""
+    device = wp.get_device(device)
+    if not POOLED:
+        return wp.empty(length, dtype=dtype, device=device)
+    entry = _pool.get((role, device.ordinal, device.stream.cuda_stream if device.is_cuda else 0))
+    cap = entry[0][0] if entry is not None and entry[1] is dtype else 0
+    if not (length <= cap <= 4 * max(length, 1)):
+        cap = int(math.ceil(length * CAPACITY_GROWTH))
+    return buffer(role, cap, dtype, device)
+
+
+def clear() -> None:
+    """Drop every record and pooled buffer (tests; after kernels were rebuilt)."""
+    with _lock:
+        _records.clear()
+        _pool.clear()

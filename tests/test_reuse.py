@@ -1,0 +1,138 @@
+"""Host-work reuse (warpgs.kernels.reuse): recorded launches and the buffer pool must not change any result.
+
+* a replayed launch equals a plain ``wp.launch`` for every argument kind that changes between calls (arrays,
+  scalars, vectors, matrices, the launch size), also when two argument sets alternate (two records);
+* a pooled buffer is never handed out while anything still references it (a view, a torch tensor), and is
+  reused once it is free;
+* renders through ``warpgs.torch`` with reuse on equal those with reuse off, bit for bit, over a sequence of
+  calls that changes the camera, the Gaussian count and the image size, while earlier outputs are still held
+  (an output of call k must not be overwritten by call k+1); on CPU with 1 and 2 threads. Images are compared
+  bit for bit; gradients too on CPU, and to 1e-5 of their largest value on CUDA (float atomics).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from conftest import make_scene, run_impl
+
+from warpgs._warp import init_warp
+from warpgs.kernels import reuse
+
+
+@wp.kernel
+def _affine(a: wp.array(dtype=float), s: float, k: int, v: wp.vec3, m: wp.mat22, out: wp.array(dtype=float)):
+    i = wp.tid()
+    out[i] = a[i] * s + float(k) + v[1] + m[1, 0]
+
+
+def _plain(a, s, k, v, m, n):
+    out = wp.zeros(n, dtype=float, device=a.device)
+    wp.launch(_affine, dim=n, inputs=[a, s, k, v, m], outputs=[out], device=a.device)
+    return out.numpy()
+
+
+@pytest.fixture
+def fresh_reuse(monkeypatch):
+    init_warp()
+    reuse.clear()
+    monkeypatch.setattr(reuse, "RECORDED", True)
+    monkeypatch.setattr(reuse, "POOLED", True)
+    yield
+    reuse.clear()
+
+
+def test_replayed_launch_matches_plain_launch(device, fresh_reuse):
+    rng = np.random.default_rng(0)
+    arrays = [wp.array(rng.normal(size=40).astype(np.float32), device=device) for _ in range(3)]
+    outs = [wp.zeros(40, dtype=float, device=device) for _ in range(3)]
+    # alternating sets (two records), a third set, then scalar / vector / matrix / size changes one at a time
+    calls = [(0, 2.0, 1, (0.0, 1.0, 0.0), (1.0, 0.0, 2.0, 0.0), 40), (1, 3.0, 1, (0.0, 1.0, 0.0), (1.0, 0.0, 2.0, 0.0), 40),
+             (0, 2.0, 1, (0.0, 1.0, 0.0), (1.0, 0.0, 2.0, 0.0), 40), (2, 2.0, 1, (0.0, 1.0, 0.0), (1.0, 0.0, 2.0, 0.0), 40),
+             (2, -1.5, 1, (0.0, 1.0, 0.0), (1.0, 0.0, 2.0, 0.0), 40), (2, -1.5, 7, (0.0, 1.0, 0.0), (1.0, 0.0, 2.0, 0.0), 40),
+             (2, -1.5, 7, (0.0, 5.0, 0.0), (1.0, 0.0, 2.0, 0.0), 40), (2, -1.5, 7, (0.0, 5.0, 0.0), (1.0, 0.0, -3.0, 0.0), 40),
+             (2, -1.5, 7, (0.0, 5.0, 0.0), (1.0, 0.0, -3.0, 0.0), 17), (1, 3.0, 1, (0.0, 1.0, 0.0), (1.0, 0.0, 2.0, 0.0), 40)]  # fmt: skip
+    for j, (ai, s, k, v, m, n) in enumerate(calls):
+        a, out = arrays[ai], outs[j % 3]
+        out.zero_()
+        vec, mat = wp.vec3(*v), wp.mat22(*m)
+        reuse.launch(_affine, dim=n, inputs=[a, s, k, vec, mat], outputs=[out], device=device)
+        got = out.numpy()
+        want = _plain(a, s, k, vec, mat, n)
+        np.testing.assert_array_equal(got[:n], want[:n], err_msg=f"call {j}")
+        assert not got[n:].any(), f"call {j} wrote past its launch size"
+
+
+def test_pooled_buffer_is_not_reused_while_referenced(device, fresh_reuse):
+    a = reuse.buffer("t", (8, 3), float, device)
+    ptr = a.ptr
+    view = a[2:4]
+    del a
+    b = reuse.buffer("t", (8, 3), float, device)
+    assert b.ptr != ptr, "handed out again while a view of it was alive"
+    del view
+    tensor = wp.to_torch(b, requires_grad=False)
+    ptr_b = b.ptr
+    del b
+    c = reuse.buffer("t", (8, 3), float, device)
+    assert c.ptr not in (ptr_b,), "handed out again while a torch tensor of it was alive"
+    del tensor, c
+    d = reuse.buffer("t", (8, 3), float, device)
+    assert d.ptr in (ptr, ptr_b), "a free buffer was not reused"
+    d.fill_(7.0)
+    del d
+    z = reuse.buffer("t", (8, 3), float, device, zero=True)
+    assert not z.numpy().any()
+    assert reuse.buffer("t", (9, 3), float, device).shape == (9, 3)  # a new shape for the role
+
+
+def _sequence(device):
+    """(scene, kwargs) of consecutive renders: camera, count, size and channels change along the way."""
+    base = dict(sh_degree=2, n_extra=4, normals="shortest_axis")
+    return [make_scene(seed=10, **base), make_scene(seed=11, **base), make_scene(seed=10, **base),
+            make_scene(seed=12, n=450, **base), make_scene(seed=13, n=450, width=37, height=23, **base),
+            make_scene(seed=14, n=450, width=37, height=23, sh_degree=None), make_scene(seed=10, **base)]  # fmt: skip
+
+
+def _run_sequence(device):
+    """Render each scene, keep every output alive, backward a weighted loss. Returns numpy copies, taken
+    after the whole sequence ran (so an output overwritten by a later call shows)."""
+    kept = []
+    for sc in _sequence(device):
+        out, lv = run_impl(sc, device)
+        g = torch.Generator().manual_seed(sc.width * 1000 + sc.height)
+        loss = sum((out[k] * torch.rand(out[k].shape, generator=g).to(out[k].device)).sum()
+                   for k in ("color", "alpha", "normal", "extra") if k in out)  # fmt: skip
+        loss.backward()
+        kept.append((out, {k: v.grad for k, v in lv.items() if v.grad is not None}))
+    return [({k: v.detach().cpu().numpy().copy() for k, v in out.items() if torch.is_tensor(v)},
+             {k: v.cpu().numpy().copy() for k, v in grads.items()}) for out, grads in kept]  # fmt: skip
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_renders_with_reuse_equal_renders_without(device, threads, fresh_reuse, monkeypatch):
+    if device == "cuda" and threads > 1:
+        pytest.skip("CPU threading only")
+    monkeypatch.setenv("WARPGS_CPU_THREADS", str(threads))
+    monkeypatch.setattr(reuse, "RECORDED", False)
+    monkeypatch.setattr(reuse, "POOLED", False)
+    want = _run_sequence(device)
+    monkeypatch.setattr(reuse, "RECORDED", True)
+    monkeypatch.setattr(reuse, "POOLED", True)
+    got = _run_sequence(device)
+    got_again = _run_sequence(device)  # now every site has records and every role pooled buffers
+    for run in (got, got_again):
+        for i, ((out_w, grad_w), (out_g, grad_g)) in enumerate(zip(want, run)):
+            for k in out_w:
+                np.testing.assert_array_equal(out_g[k], out_w[k], err_msg=f"render {i}: {k}")
+            assert grad_g.keys() == grad_w.keys()
+            for k in grad_w:
+                if device == "cpu":  # CPU sums in a fixed order: bit for bit
+                    np.testing.assert_array_equal(grad_g[k], grad_w[k], err_msg=f"render {i}: grad {k}")
+                else:  # CUDA float atomics sum in any order (run to run too)
+                    scale = max(float(np.abs(grad_w[k]).max()), 1e-12)
+                    np.testing.assert_allclose(grad_g[k], grad_w[k], rtol=0, atol=1e-5 * scale,
+                                               err_msg=f"render {i}: grad {k}")
