@@ -18,13 +18,34 @@ from .rasterize import rasterize as _rasterize
 from .render import deferred_shade, deferred_shade_backward
 
 
+_WRAPPERS: dict = {}
+_WRAPPERS_MAX = 256
+
+
 def _wp(t: torch.Tensor | None, dtype=None):
+    """A Warp view of ``t`` (float32, contiguous; converted if not). Views of tensors that need no conversion
+    are cached by (address, shape, strides, dtypes, device) and hold no reference to the tensor: the caller
+    keeps it alive while Warp uses it (``Rasterization.torch_inputs``, ``ctx.keep``), and a later tensor at the same
+    address with the same layout is the same view. ``wp.from_torch`` costs ~10 us of host time a call."""
     if t is None:
         return None
     t = t.detach()
-    if t.dtype != torch.float32 and t.is_floating_point():
+    converted = t.dtype != torch.float32 and t.is_floating_point()
+    if converted:
         t = t.float()
-    return wp.from_torch(t.contiguous(), dtype=dtype, requires_grad=False)
+    if not t.is_contiguous():
+        t, converted = t.contiguous(), True
+    if converted:  # a temporary: the view must keep it alive
+        return wp.from_torch(t, dtype=dtype, requires_grad=False)
+    key = (t.data_ptr(), t.shape, t.stride(), t.dtype, t.device, dtype)
+    a = _WRAPPERS.get(key)
+    if a is None:
+        a = wp.from_torch(t, dtype=dtype, requires_grad=False)
+        a._tensor = None  # (from_torch's reference to the tensor; see above)
+        if len(_WRAPPERS) >= _WRAPPERS_MAX:
+            _WRAPPERS.clear()
+        _WRAPPERS[key] = a
+    return a
 
 
 def _torch(a: wp.array) -> torch.Tensor:
@@ -65,6 +86,9 @@ class _Rasterize(torch.autograd.Function):
                 normals=options["normals"], near_plane=options["near_plane"], far_plane=options["far_plane"],
                 eps2d=options["eps2d"], antialiased=options["antialiased"], tile_size=options["tile_size"],
             )  # fmt: skip
+        # the cached Warp views of the inputs hold no reference (see _wp): whoever holds ``r`` (this node, or
+        # ``meta["rasterization"]``) keeps the tensors alive with it
+        r.torch_inputs = (means, quats, scales, opacities, colors_or_sh, extra, background)
         ctx.r = r
         ctx.set_materialize_grads(False)  # an unused output's gradient stays None: its adjoint terms are skipped
         if options["meta"] is not None:
@@ -75,7 +99,6 @@ class _Rasterize(torch.autograd.Function):
                 rasterization=r,
             )
         ctx.bg_shape = None if background is None else background.shape
-        ctx.keep = (means, quats, scales, opacities, colors_or_sh, extra, background)  # memory Warp views
         extra_img = _torch(r.extra)[..., : r.num_extra]
         outs = (_torch(r.color), extra_img, _torch(r.alpha), _torch(r.depth), _torch(r.radii), _torch(r.means2d),
                 _torch(r.conics), _torch(r.depths))  # fmt: skip
@@ -85,7 +108,7 @@ class _Rasterize(torch.autograd.Function):
     @staticmethod
     def backward(ctx, v_color, v_extra, v_alpha, v_depth, *_):
         r = ctx.r
-        device = ctx.keep[0].device
+        device = r.torch_inputs[0].device
         num_e = r.num_extra
         if v_extra is not None and num_e > 0:
             v_extra = v_extra.contiguous()
