@@ -25,7 +25,7 @@ from . import profiling
 from .kernels import deferred as _deferred
 from .model import Gaussians
 from .rasterize import rasterize
-from .kernels.reuse import launch
+from .kernels.reuse import buffer, launch
 
 MODES = ("deferred", "forward", "color")
 NORMAL_CH = 0  # extra-channel layout of the reflection modes: normal (3), then strength (1)
@@ -105,11 +105,11 @@ class Render:
         v_tex = None
         want_tex = env is not None and envmap_grad and self.mode != "color"
         if want_tex:
-            v_tex = wp.zeros_like(env.raw)
-        dummy_tex = v_tex if v_tex is not None else (wp.zeros((1, 1, 1), dtype=wp.vec3, device=dev))
+            v_tex = buffer("v_envmap", env.raw.shape, env.raw.dtype, dev, zero=True)
+        dummy_tex = v_tex if v_tex is not None else buffer("no_v_envmap", (1, 1, 1), wp.vec3, dev)  # never written
         v_extra = None
         shade_adjoint = None
-        v_refl = wp.zeros(n, dtype=float, device=dev) if self.mode != "color" else None
+        v_refl = buffer("v_refl", n, float, dev, zero=True) if self.mode != "color" else None
         v_alpha = None
         if self.mode == "deferred":
             v_color, v_extra, v_alpha = deferred_shade_backward(
@@ -122,7 +122,7 @@ class Render:
         if self.mode == "forward":
 
             def forward_shade_adjoint(raster, v_shaded, v_means, v_normals):
-                v_base = wp.empty(n, dtype=wp.vec3, device=dev)
+                v_base = buffer("v_base", n, wp.vec3, dev)
                 launch(
                     _deferred.forward_shading_backward, dim=n,
                     inputs=[g.means, raster.base_colors, raster.normals, self.refl, raster.radii,
@@ -141,9 +141,9 @@ class Render:
         elif self.mode == "forward" and grads.extra is not None:
             launch(_add_flat, dim=n, inputs=[grads.extra.flatten()], outputs=[v_refl], device=dev)
 
-        v_log_scales = wp.empty(n, dtype=wp.vec3, device=dev)
-        v_opacity_logits = wp.empty(n, dtype=float, device=dev)
-        v_refl_logits = wp.empty(n, dtype=float, device=dev) if v_refl is not None else None
+        v_log_scales = buffer("v_log_scales", n, wp.vec3, dev)
+        v_opacity_logits = buffer("v_opacity_logits", n, float, dev)
+        v_refl_logits = buffer("v_refl_logits", n, float, dev) if v_refl is not None else None
         launch_rows(
             _act.activate_backward, n,
             inputs=[Rows(self.scales), Rows(self.opacities), Rows(self.refl), Rows(grads.scales), Rows(grads.opacities),
@@ -202,9 +202,9 @@ def render(
         raise ValueError(f"mode {mode!r} needs an env map")
     dev = gaussians.device
     n = gaussians.count
-    scales = wp.empty(n, dtype=wp.vec3, device=dev)
-    opacities = wp.empty(n, dtype=float, device=dev)
-    refl = wp.empty(n, dtype=float, device=dev)
+    scales = buffer("scales", n, wp.vec3, dev)  # (pooled: kernels/reuse.py)
+    opacities = buffer("opacities", n, float, dev)
+    refl = buffer("refl", n, float, dev)
     launch_rows(_act.activate_forward, n,
                 inputs=[Rows(gaussians.log_scales), Rows(gaussians.opacity_logits), Rows(gaussians.refl_logits)],
                 outputs=[Rows(scales), Rows(opacities), Rows(refl)], device=dev,
@@ -221,7 +221,7 @@ def render(
     if mode == "forward":
 
         def forward_shade(raster):
-            shaded = wp.empty(n, dtype=wp.vec3, device=dev)
+            shaded = buffer("shaded", n, wp.vec3, dev)
             launch(
                 _deferred.forward_shading_forward, dim=n,
                 inputs=[gaussians.means, raster.colors, raster.normals, refl, raster.radii,
@@ -266,8 +266,8 @@ def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, backgrou
     reflected env colour)."""
     H, W = camera.height, camera.width
     dev = color.device
-    image = wp.empty((H, W), dtype=wp.vec3, device=dev)
-    refl_color = wp.empty((H, W), dtype=wp.vec3, device=dev)
+    image = buffer("deferred_image", (H, W), wp.vec3, dev)
+    refl_color = buffer("deferred_refl_color", (H, W), wp.vec3, dev)
     tok = profiling.begin(dev)
     launch(_deferred.deferred_forward, dim=(H, W),
               inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
@@ -285,9 +285,9 @@ def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap,
     zero for the reference blend."""
     H, W = camera.height, camera.width
     dev = color.device
-    v_color = wp.empty((H, W), dtype=wp.vec3, device=dev)
-    v_extra = wp.zeros(extra.shape, dtype=float, device=dev)
-    v_alpha = wp.empty((H, W), dtype=float, device=dev)
+    v_color = buffer("deferred_v_color", (H, W), wp.vec3, dev)
+    v_extra = buffer("deferred_v_extra", extra.shape, float, dev, zero=True)
+    v_alpha = buffer("deferred_v_alpha", (H, W), float, dev)
     tok = profiling.begin(dev)
     launch(_deferred.deferred_backward, dim=(H, W),
               inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
