@@ -29,8 +29,10 @@ tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
 Zero intersections is a normal case: the sort is skipped and every range is empty.
 """
 
-import warp as wp
+import threading
+
 import numpy as np
+import warp as wp
 
 from .projection import opacity_extend
 from .reuse import buffer, capacity_buffer, launch
@@ -171,6 +173,24 @@ def tile_ranges(keys: wp.array(dtype=wp.int64), count: int, num_tiles: int, rang
         ranges[tile, 1] = count
 
 
+_COUNT_HOST: dict = {}
+
+
+def _read_last(offsets, n: int, device) -> int:
+    """``offsets[n - 1]`` on the host: the one synchronisation of a render. On CUDA through a pinned buffer
+    kept per device and host thread (``.numpy()`` of a slice allocates and copies through pageable memory)."""
+    device = wp.get_device(device)
+    if not device.is_cuda:
+        return int(offsets.numpy()[n - 1])  # a view of host memory, no copy
+    key = (device.ordinal, threading.get_ident())
+    host = _COUNT_HOST.get(key)
+    if host is None:
+        host = _COUNT_HOST[key] = wp.empty(1, dtype=wp.int64, device="cpu", pinned=True)
+    wp.copy(host, offsets, src_offset=n - 1, count=1)
+    wp.synchronize_stream(device.stream)
+    return int(host.numpy()[0])
+
+
 class Binning:
     """The sorted intersection list of one render: ``keys``/``gaussian_ids`` of length ``count``, ``ranges``."""
 
@@ -200,7 +220,7 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     if n > 0:
         offsets = buffer("tile_offsets", n, wp.int64, device)
         wp.utils.array_scan(tiles_touched, offsets, inclusive=True)
-        count = int(offsets[n - 1 : n].numpy()[0])
+        count = _read_last(offsets, n, device)
     if count > INT32_MAX // 2:
         raise IntersectionOverflowError(
             f"{count} Gaussian-tile intersections exceed the {INT32_MAX // 2} the int32 sort can index; "
