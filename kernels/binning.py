@@ -234,8 +234,8 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     keys = capacity_buffer("sort_keys", 2 * count, wp.int64, device)
     values = capacity_buffer("sort_values", 2 * count, wp.int32, device)
     launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x, num_tiles, int(tight),
-                                        *footprint],
-              outputs=[keys, values], device=device)  # fmt: skip
+                                     *footprint],
+           outputs=[keys, values], device=device)  # fmt: skip
     # only the bits a key uses: 32 depth bits + the tile id (fewer radix passes than the full 64)
     end_bit = sort_key_end_bit(tiles_x, tiles_y) if sort_end_bit is None else sort_end_bit
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=end_bit)

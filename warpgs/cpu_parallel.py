@@ -67,12 +67,12 @@ def _bind(args, a: int, b: int, split: bool):
 
 
 def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1, memory_bound: bool = False,
-                min_rows: int | None = None) -> int:  # fmt: skip
+                min_rows: int | None = None, site=None) -> int:  # fmt: skip
     """``launch(kernel, dim=n, ...)`` with :class:`Rows` arguments; on CPU split over ``cpu_threads()``
     threads in contiguous ranges whose starts are multiples of ``align`` (e.g. a kernel that indexes a
     per-position table with ``tid % row``), each at least ``min_rows`` long (default
     :data:`MIN_ROWS_PER_THREAD`, or :data:`MEMORY_BOUND_MIN_ROWS` for a ``memory_bound`` streaming kernel).
-    Returns the number of launches."""
+    ``site``: see :func:`warpgs.kernels.reuse.launch`. Returns the number of launches."""
     device = wp.get_device(device)
     for x in (*inputs, *outputs):
         if isinstance(x, Rows) and x.array.shape[0] != n:
@@ -83,7 +83,7 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
     if threads <= 1:
         if n > 0:
             launch(kernel, dim=n, inputs=_bind(inputs, 0, n, False), outputs=_bind(outputs, 0, n, False),
-                      device=device)  # fmt: skip
+                   device=device, site=site)  # fmt: skip
         return int(n > 0)
     bounds = np.linspace(0, n // align, threads + 1).astype(np.int64) * align
     bounds[-1] = n
@@ -92,7 +92,7 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
         a, b = int(bounds[t]), int(bounds[t + 1])
         if b > a:
             launch(kernel, dim=b - a, inputs=_bind(inputs, a, b, True), outputs=_bind(outputs, a, b, True),
-                      device=device)  # fmt: skip
+                   device=device, site=site)  # fmt: skip
 
     for f in [pool(threads).submit(work, t) for t in range(threads)]:
         f.result()

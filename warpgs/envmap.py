@@ -80,7 +80,7 @@ class EnvMap:
         img = wp.array(np.ascontiguousarray(image[..., :3], dtype=np.float32), dtype=wp.vec3, device=device)
         cube = wp.empty((6, resolution, resolution), dtype=wp.vec3, device=img.device)
         launch(_k.latlong_to_cube, dim=(6, resolution, resolution),
-                  inputs=[img, _frame(up), resolution], outputs=[cube], device=img.device)  # fmt: skip
+               inputs=[img, _frame(up), resolution], outputs=[cube], device=img.device)  # fmt: skip
         return EnvMap.from_values(cube.numpy(), device=img.device, activation=activation)
 
     def lookup(self, dirs: np.ndarray, activation: str | None = None) -> np.ndarray:
@@ -92,7 +92,7 @@ class EnvMap:
         out = wp.empty(d.shape[0], dtype=wp.vec3, device=self.device)
         if d.shape[0] > 0:
             launch(_k.lookup_forward, dim=d.shape[0], inputs=[self.raw, self.table, d, self.resolution, act],
-                      outputs=[out], device=self.device)  # fmt: skip
+                   outputs=[out], device=self.device)  # fmt: skip
         return out.numpy()
 
     def resampled(self, resolution: int) -> "EnvMap":
@@ -118,8 +118,8 @@ class EnvMap:
         """Equirectangular image [height, 2*height, 3] of the activated, filtered env map."""
         out = wp.empty((height, 2 * height), dtype=wp.vec3, device=self.device)
         launch(_k.cube_to_latlong, dim=(height, 2 * height),
-                  inputs=[self.raw, self.table, self.resolution, self.activation_id, _frame(up)], outputs=[out],
-                  device=self.device)  # fmt: skip
+               inputs=[self.raw, self.table, self.resolution, self.activation_id, _frame(up)], outputs=[out],
+               device=self.device)  # fmt: skip
         return out.numpy()
 
 

@@ -34,7 +34,7 @@ def knn_scales(points: np.ndarray, k: int = 3, min_scale: float = 1e-7, device=N
         grid.build(p, radius)
         idx = wp.array(todo, dtype=wp.int32, device=dev)
         launch(_knn.knn_mean_sq_dist, dim=len(todo), inputs=[grid.id, p, radius, k, idx],
-                  outputs=[mean_sq, found], device=dev)  # fmt: skip
+               outputs=[mean_sq, found], device=dev)  # fmt: skip
         todo = todo[found.numpy()[todo] < k]
         if len(todo) == 0:
             break

@@ -71,23 +71,23 @@ class ImageLoss:
         lam = float(lam)
         self.sums.zero_()
         launch(_loss.ssim_forward_h, dim=(H, W), inputs=[x, y, self.taps, r, W], outputs=[self.hbuf],
-                  device=dev)  # fmt: skip
+               device=dev)  # fmt: skip
         rows = _loss.ROWS_PER_THREAD
         launch(_loss.ssim_forward_v, dim=((H + rows - 1) // rows, W),
-                  inputs=[self.hbuf, x, y, self.taps, r, H, rows, _loss.SSIM_C1, _loss.SSIM_C2, int(want_grad)],
-                  outputs=[self.coef, self.sums], device=dev)  # fmt: skip
+               inputs=[self.hbuf, x, y, self.taps, r, H, rows, _loss.SSIM_C1, _loss.SSIM_C2, int(want_grad)],
+               outputs=[self.coef, self.sums], device=dev)  # fmt: skip
         launch(_loss.loss_finalize, dim=1, inputs=[self.sums, 1.0 / n, lam], outputs=[self.values],
-                  device=dev)  # fmt: skip
+               device=dev)  # fmt: skip
         if not want_grad:
             return self.values, None
         if grad_out is not None:
             self._check(grad_out, "grad_out")
         grad = self.grad if grad_out is None else grad_out
         launch(_loss.filter_h, dim=(3, H, W), inputs=[self.coef, self.taps, r, W], outputs=[self.hbuf],
-                  device=dev)  # fmt: skip
+               device=dev)  # fmt: skip
         launch(_loss.ssim_backward_v, dim=(H, W),
-                  inputs=[self.hbuf, x, y, self.taps, r, H, (1.0 - lam) / n, -lam / n], outputs=[grad],
-                  device=dev)  # fmt: skip
+               inputs=[self.hbuf, x, y, self.taps, r, H, (1.0 - lam) / n, -lam / n], outputs=[grad],
+               device=dev)  # fmt: skip
         return self.values, grad
 
 

@@ -169,7 +169,7 @@ class Adam:
                 inputs=[Rows(g.flat), Rows(gf), Rows(g.m), Rows(g.v), b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1,
                         math.sqrt(bc2), self.eps, int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf,
                         max(g.row, 1), int(g.lr_scale is not None)],
-                device=g.device, align=max(g.row, 1), memory_bound=True)  # fmt: skip
+                device=g.device, align=max(g.row, 1), memory_bound=True, site=name)  # fmt: skip
 
     # ------------------------------------------------------------------ row surgery
     def _flags(self, mask, n: int, device) -> wp.array:
@@ -257,7 +257,7 @@ class Adam:
             v = wp.empty(pf.shape[0], dtype=float, device=dev)
             if pf.shape[0] > 0:
                 launch(_adam.gather_rows3, dim=pf.shape[0], inputs=[kept, g.row, g.flat, g.m, g.v],
-                          outputs=[pf, m, v], device=dev)  # fmt: skip
+                       outputs=[pf, m, v], device=dev)  # fmt: skip
             g.rebind(p, m, v)
             out[g.name] = p
         return out

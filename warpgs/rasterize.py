@@ -118,8 +118,8 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
     if threads <= 1:
         # CUDA: one block per tile (the shared-memory batches and the adjoint's warp sums rely on it)
         launch(kernel, dim=n_tiles * px_per_tile, inputs=[*inputs_for_thread(0), ALL_TILES],
-                  outputs=outputs_for_thread(0), device=device,
-                  block_dim=px_per_tile if device.is_cuda else None)  # fmt: skip
+               outputs=outputs_for_thread(0), device=device,
+               block_dim=px_per_tile if device.is_cuda else None)  # fmt: skip
         return 1
     chunk = -(-n_tiles // (threads * CHUNKS_PER_THREAD))  # tiles per chunk (at least one chunk per thread)
     n_chunks = -(-n_tiles // chunk)
@@ -127,7 +127,7 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
     def work(t):
         tiles = sum(min(chunk, n_tiles - c * chunk) for c in range(t, n_chunks, threads))
         launch(kernel, dim=tiles * px_per_tile, inputs=[*inputs_for_thread(t), wp.vec3i(chunk, threads, t)],
-                  outputs=outputs_for_thread(t), device=device)  # fmt: skip
+               outputs=outputs_for_thread(t), device=device)  # fmt: skip
 
     for f in [pool(threads).submit(work, t) for t in range(threads)]:
         f.result()
@@ -169,7 +169,7 @@ class Rasterization:
         seg_end = wp.zeros(n, dtype=wp.int32, device=dev)
         launch(_blend.gaussian_segments, dim=count, inputs=[keys, count], outputs=[seg_start, seg_end], device=dev)
         launch(kernel, dim=n, inputs=[seg_start, seg_end, order, partials, slots],
-                  outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
+               outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
 
     def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
                  background_grad: bool = True) -> RasterGradients:
@@ -401,7 +401,7 @@ def rasterize(
         user = extra if extra is not None else _placeholder("user_extra", (1, 1), float, device)
         if n > 0:
             launch(_blend.pack_extras, dim=n, inputs=[r.normals, int(r.with_normals), user, r.num_user_extra],
-                      outputs=[r.packed_extra], device=device)  # fmt: skip
+                   outputs=[r.packed_extra], device=device)  # fmt: skip
     else:
         r.packed_extra = _placeholder("packed_extra", (1, 1), float, device)
 
@@ -453,4 +453,4 @@ def accumulate_densify_stats(means2d_color: wp.array, r: Rasterization, grad2d_s
     n = r.radii.shape[0]
     if n > 0:
         launch(_blend.accumulate_grad2d_stats, dim=n, inputs=[means2d_color, r.radii, scale],
-                  outputs=[grad2d_sum, visible_count, max_radius], device=r.device)  # fmt: skip
+               outputs=[grad2d_sum, visible_count, max_radius], device=r.device)  # fmt: skip

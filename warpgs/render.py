@@ -126,8 +126,8 @@ class Render:
                 launch(
                     _deferred.forward_shading_backward, dim=n,
                     inputs=[g.means, raster.base_colors, raster.normals, self.refl, raster.radii,
-                            wp.vec3(*cam.center.tolist()), env.raw, env.table, env.resolution, env.activation_id,
-                            v_shaded, int(want_tex)],
+                         wp.vec3(*cam.center.tolist()), env.raw, env.table, env.resolution, env.activation_id,
+                         v_shaded, int(want_tex)],
                     outputs=[v_base, v_normals, v_refl, v_means, dummy_tex], device=dev,
                 )  # fmt: skip
                 return v_base
@@ -225,8 +225,8 @@ def render(
             launch(
                 _deferred.forward_shading_forward, dim=n,
                 inputs=[gaussians.means, raster.colors, raster.normals, refl, raster.radii,
-                        wp.vec3(*camera.center.tolist()), envmap.raw, envmap.table, envmap.resolution,
-                        envmap.activation_id],
+                     wp.vec3(*camera.center.tolist()), envmap.raw, envmap.table, envmap.resolution,
+                     envmap.activation_id],
                 outputs=[shaded], device=dev,
             )  # fmt: skip
             return shaded
@@ -270,9 +270,9 @@ def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, backgrou
     refl_color = buffer("deferred_refl_color", (H, W), wp.vec3, dev)
     tok = profiling.begin(dev)
     launch(_deferred.deferred_forward, dim=(H, W),
-              inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
-                                   refl_ch),
-              outputs=[image, refl_color], device=dev)  # fmt: skip
+           inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
+                                refl_ch),
+           outputs=[image, refl_color], device=dev)  # fmt: skip
     profiling.end(tok, "deferred_forward")
     return image, refl_color
 
@@ -290,8 +290,8 @@ def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap,
     v_alpha = buffer("deferred_v_alpha", (H, W), float, dev)
     tok = profiling.begin(dev)
     launch(_deferred.deferred_backward, dim=(H, W),
-              inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
-                                   refl_ch) + [v_image, int(want_tex)],
-              outputs=[v_color, v_extra, v_alpha, v_tex], device=dev)  # fmt: skip
+           inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
+                                refl_ch) + [v_image, int(want_tex)],
+           outputs=[v_color, v_extra, v_alpha, v_tex], device=dev)  # fmt: skip
     profiling.end(tok, "deferred_backward")
     return v_color, v_extra, v_alpha

@@ -308,7 +308,7 @@ class Trainer:
         for slot, arr in enumerate([self.opt.groups[n].flat for n in names] + [vals]):
             if arr is not None and arr.shape[0] > 0:
                 launch(_robust.flag_nonfinite, dim=arr.shape[0], inputs=[arr, slot], outputs=[flags],
-                          device=self.device)  # fmt: skip
+                       device=self.device, site=slot)  # fmt: skip
         f = flags.numpy()
         return (["loss"] if f[-1] else []) + [n for n, x in zip(names, f) if x]
 
@@ -401,10 +401,10 @@ class Trainer:
         c = wp.vec3(*[float(x) for x in sc.center])
         count = wp.zeros(1, dtype=wp.int32, device=self.device)
         launch(_scope.count_outside, dim=n, inputs=[self.gaussians.means, c, sc.radius**2], outputs=[count],
-                  device=self.device)  # fmt: skip
+               device=self.device)  # fmt: skip
         launch(_scope.add_outside_refl_penalty, dim=n,
-                  inputs=[self.gaussians.means, c, sc.radius**2, self.gaussians.refl_logits, sc.refl_penalty, count],
-                  outputs=[v_refl_logits], device=self.device)  # fmt: skip
+               inputs=[self.gaussians.means, c, sc.radius**2, self.gaussians.refl_logits, sc.refl_penalty, count],
+               outputs=[v_refl_logits], device=self.device)  # fmt: skip
 
     def _inside_scope(self, means: np.ndarray) -> np.ndarray:
         """Gaussians the propagation steps may touch: all, or those inside the sphere domain."""
