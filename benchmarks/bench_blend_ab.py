@@ -5,10 +5,11 @@
                                         [--rounds 4] [--iters 20] [--json PATH]
 
 The scene and the loss are bench_raster.py's (random Gaussians, ``sum(image * w)`` through the torch API). For
-each channel count, variants ``batched`` (kernels/blend.py staging through shared memory, the default),
-``batched_geometry`` (the forward stages only the geometry and reads colour/depth/extras of contributing entries
-from global memory) and ``global`` (``warpgs.rasterize.SHARED_BATCHES = False``: every entry read from global
-memory) run in alternating rounds (medians over rounds, so drift hits both alike). Per variant:
+each channel count, the variants (``--variants``, see ``_select``: ``batched`` (kernels/blend.py staging through
+shared memory, the default), ``batched_geometry`` (the forward stages only the geometry and reads
+colour/depth/extras of contributing entries from global memory), ``global`` (every entry read from global
+memory), ``noreuse`` (no recorded launches or pooled buffers), ``regs_f<F>_b<B>`` (blend register caps)) run in
+alternating rounds (medians over rounds, so drift hits all alike). Per variant:
 
 * ``fb_ms``: forward + backward, synchronised, as bench_raster times it;
 * ``host_ms``: the same call until Python returns, without the final sync (host-side cost; the binning's one
@@ -34,13 +35,29 @@ import bench_raster as BR  # noqa: E402
 
 
 VARIANTS = ("batched", "batched_geometry", "global")
+DEFAULT_VARIANTS = "batched,batched_geometry,global,noreuse"
 
 
 def _select(R, variant):
-    """batched: shared-memory batches, the forward staging geometry and payload (the default);
-    batched_geometry: the forward stages geometry only; global: no batches."""
+    """Set the module switches for ``variant`` (everything else at its default):
+
+    * ``batched``: the defaults (shared-memory batches, the forward staging geometry and payload);
+    * ``batched_geometry``: the forward stages geometry only; ``global``: no batches;
+    * ``noreuse``: recorded launches and pooled buffers off (kernels/reuse.py), i.e. the host cost without them;
+    * ``regs_f<F>_b<B>``: the blend kernels built with at most F (forward) / B (backward) registers per thread
+      (``f-`` or ``b-``: uncapped), trading occupancy for spills (kernels/blend.py MAX_REGISTERS_*)."""
+    from warpgs.kernels import blend, reuse
+
     R.SHARED_BATCHES = variant != "global"
-    R.FORWARD_STAGES_PAYLOAD = variant == "batched"
+    R.FORWARD_STAGES_PAYLOAD = variant != "batched_geometry"
+    reuse.RECORDED = reuse.POOLED = variant != "noreuse"
+    blend.MAX_REGISTERS_FORWARD = blend.MAX_REGISTERS_BACKWARD = None
+    if variant.startswith("regs_"):
+        fwd, bwd = variant[len("regs_"):].split("_")
+        blend.MAX_REGISTERS_FORWARD = None if fwd == "f-" else int(fwd[1:])
+        blend.MAX_REGISTERS_BACKWARD = None if bwd == "b-" else int(bwd[1:])
+    elif variant not in (*VARIANTS, "noreuse"):
+        raise SystemExit(f"unknown variant {variant!r}")
 
 
 def main(argv=None):
@@ -51,6 +68,7 @@ def main(argv=None):
     ap.add_argument("--channels", default="0,4")
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--iters", type=int, default=20)
+    ap.add_argument("--variants", default=DEFAULT_VARIANTS, help="comma-separated, see _select")
     ap.add_argument("--json", default="benchmarks/results/bench_blend_ab.json")
     args = ap.parse_args(argv)
 
@@ -67,7 +85,8 @@ def main(argv=None):
     for channels in [int(c) for c in args.channels.split(",")]:
         s = BR.make_scene(args.gaussians, args.size, args.size, channels, 3, 0, device)
         run = BR.ours_fn(wgt, s)
-        samples = {v: {"fb": [], "host": [], "device": [], "stages": [], "activities": {}} for v in VARIANTS}
+        variants = [v for v in args.variants.split(",") if v]
+        samples = {v: {"fb": [], "host": [], "device": [], "stages": [], "activities": {}} for v in variants}
         for v in samples:  # warm-up: compile every variant
             _select(R, v)
             for _ in range(3):
@@ -116,7 +135,7 @@ def main(argv=None):
             }  # fmt: skip
             results["rows"].append(row)
             dev = "-" if row["device_ms"] is None else f"{row['device_ms']:.3f}"
-            print(f"C={channels} {v:8s} f+b {row['fb_ms']:7.3f} ms  host {row['host_ms']:7.3f} ms  device busy "
+            print(f"C={channels} {v:16s} f+b {row['fb_ms']:7.3f} ms  host {row['host_ms']:7.3f} ms  device busy "
                   f"{dev} ms  | " + ", ".join(f"{k} {t:.3f}" for k, t in row["stages_ms"].items()), flush=True)
             for name, t in row["top_activities_ms"].items():
                 print(f"        {t:7.3f} ms  {name}")

@@ -14,7 +14,7 @@ they measure the steady-state step. For each window it reports:
 * host time per iteration with the device synchronised after every step (the step's own sync points kept);
 * device busy time per iteration: the sum of Warp's recorded CUDA activities (kernels, memsets, copies;
   ``wp.timing_begin``), grouped by name;
-* ``wp.launch`` calls and Warp array allocations per iteration;
+* kernel launches (``wp.launch`` and replays of recorded launches) and Warp array allocations per iteration;
 * the top host functions by own time (cProfile).
 
 Also times the periodic work the runner adds (non-finite check, last-good snapshot, one densification).
@@ -67,11 +67,15 @@ def main(argv=None):
     sync = (lambda: wp.synchronize_device(device)) if device.is_cuda else (lambda: None)
 
     counts = collections.Counter()
-    real_launch = wp.launch
+    real_launch, real_replay = wp.launch, wp.Launch.launch
 
-    def counting_launch(*a, **k):
-        counts["launch"] += 1
+    def counting_launch(*a, **k):  # plain launches; recorded ones (kernels/reuse.py) count when replayed
+        counts["launch"] += 0 if k.get("record_cmd") else 1
         return real_launch(*a, **k)
+
+    def counting_replay(self, *a, **k):
+        counts["launch"] += 1
+        return real_replay(self, *a, **k)
 
     def run_window(label: str) -> dict:
         for _ in range(args.warmup):
@@ -90,12 +94,12 @@ def main(argv=None):
             host.append(time.perf_counter() - a)  # enqueue time up to the step's own sync points
         sync()
         counts.clear()
-        wp.launch = counting_launch
+        wp.launch, wp.Launch.launch = counting_launch, counting_replay
         allocs0 = _alloc_count()
         try:
             trainer.step()
         finally:
-            wp.launch = real_launch
+            wp.launch, wp.Launch.launch = real_launch, real_replay
         allocs = _alloc_count() - allocs0
         device_ms, by_name = None, {}
         if device.is_cuda:

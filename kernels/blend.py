@@ -201,16 +201,28 @@ def _fetch_extra(smem: wp.uint64, batch: int, slot: int, g: int, e: int, extras:
     return extras[g, e]
 
 
-@functools.lru_cache(maxsize=None)
+# [ours] CUDA register caps (``__maxnreg__``; None: the compiler's choice). Uncapped, sm_90 builds use 48 / 56
+# registers for the forward (E = 0 / 4) and 96 / 126 for the adjoint: a 256-thread block then fits 5 / 4 and
+# 2 / 2 times per SM (65536 registers). A cap trades occupancy for spills; benchmarks/bench_blend_ab.py measures it.
+MAX_REGISTERS_FORWARD = None
+MAX_REGISTERS_BACKWARD = None
+
+
 def blend_kernels(num_extra: int, depth_grad: bool = True):
     """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
-    ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case)."""
+    ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case).
+    Built with the register caps in force (``MAX_REGISTERS_FORWARD`` / ``MAX_REGISTERS_BACKWARD``)."""
+    return _blend_kernels(int(num_extra), bool(depth_grad), MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)
+
+
+@functools.lru_cache(maxsize=None)
+def _blend_kernels(num_extra: int, depth_grad: bool, max_regs_fwd, max_regs_bwd):
     E = int(num_extra)
     DEPTH = 1 if depth_grad else 0
     vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
     vecP = wp.types.vector(length=PARTIAL_WIDTH + E, dtype=wp.float32)
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs_fwd)
     def blend_forward(
         means2d: wp.array(dtype=wp.vec2),
         conics: wp.array(dtype=wp.vec3),
@@ -309,7 +321,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True):
             out_T[py, px] = T
             out_last[py, px] = last
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs_bwd)
     def blend_backward(
         means2d: wp.array(dtype=wp.vec2),
         conics: wp.array(dtype=wp.vec3),
