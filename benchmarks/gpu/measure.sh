@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster reuseoff host ab tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster reuseoff hostab host ab tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -101,6 +101,12 @@ if has reuseoff; then  # the same run with recorded launches and pooled buffers 
         --gaussians ${RASTER_N:-300000} --channels 0,4 --pipeline --warmup 10 --iters 50 --time-budget 5 \
         --json "$OUT/bench_raster_cuda_reuse_off.json" > "$OUT/raster_reuse_off.txt" 2>&1
     quiet < "$OUT/raster_reuse_off.txt" | grep "pipeline\|^  cuda" | tail -4
+fi
+pack
+if has hostab; then  # host cost of a tiny f+b, host reuse off / on (seconds)
+    say "host cost, reuse off/on"
+    timeout "$(cap 60)" python benchmarks/bench_host.py --device cuda --json "$OUT/bench_host_cuda.json" > "$OUT/hostab.txt" 2>&1
+    quiet < "$OUT/hostab.txt" | tail -5
 fi
 pack
 if has host; then
