@@ -138,9 +138,12 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
 
     scene = make_scene(**cfg)
     runs = {}
-    for variant in ("batched", "batched_geometry", "global"):  # benchmarks/bench_blend_ab.py's variants
+    # benchmarks/bench_blend_ab.py's variants; "capped": batched, the blend built with register caps (spills)
+    for variant in ("batched", "batched_geometry", "capped", "global"):
         monkeypatch.setattr(R, "SHARED_BATCHES", variant != "global")
-        monkeypatch.setattr(R, "FORWARD_STAGES_PAYLOAD", variant == "batched")
+        monkeypatch.setattr(R, "FORWARD_STAGES_PAYLOAD", variant != "batched_geometry")
+        monkeypatch.setattr(B, "MAX_REGISTERS_FORWARD", 32 if variant == "capped" else None)
+        monkeypatch.setattr(B, "MAX_REGISTERS_BACKWARD", 64 if variant == "capped" else None)
         out, lv = run_impl(scene, "cuda", return_meta=True, **kw)
         gen = torch.Generator().manual_seed(5)
         loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
@@ -159,7 +162,7 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
         ranges = meta_b["tile_ranges"]
         longest = (ranges[:, 1] - ranges[:, 0]).max().item()
         assert longest > batch, f"longest tile list {longest}: the case no longer needs several rounds"
-    for variant in ("batched", "batched_geometry"):
+    for variant in ("batched", "batched_geometry", "capped"):
         out_b, g_b, _ = runs[variant]
         for k in IMAGE_KEYS:
             if k in out_b:
