@@ -136,3 +136,26 @@ def test_renders_with_reuse_equal_renders_without(device, threads, fresh_reuse, 
                     scale = max(float(np.abs(grad_w[k]).max()), 1e-12)
                     np.testing.assert_allclose(grad_g[k], grad_w[k], rtol=0, atol=1e-5 * scale,
                                                err_msg=f"render {i}: grad {k}")
+
+
+def test_pool_stays_bounded(device, fresh_reuse):
+    """A role keeps at most BUFFERS_PER_ROLE arrays (more callers holding buffers get plain allocations), a new
+    shape replaces the role's arrays, and capacity_buffer keeps one allocation while the length varies within
+    [cap / 4, cap]."""
+    held = [reuse.buffer("b", 16, float, device) for _ in range(reuse.BUFFERS_PER_ROLE + 2)]
+    assert len({a.ptr for a in held}) == len(held), "a held buffer was handed out twice"
+    key = next(k for k in reuse._pool if k[0] == "b")
+    assert len(reuse._pool[key][2]) == reuse.BUFFERS_PER_ROLE
+    reuse.buffer("b", 32, float, device)
+    assert reuse._pool[key][0] == (32,) and len(reuse._pool[key][2]) == 1
+    del held
+    first = reuse.capacity_buffer("c", 1000, wp.int32, device)
+    cap, ptr = first.shape[0], first.ptr
+    assert cap >= 1000
+    del first
+    for length in (900, 400, cap):  # within [cap / 4, cap]: the same allocation
+        a = reuse.capacity_buffer("c", length, wp.int32, device)
+        assert a.ptr == ptr and a.shape[0] == cap, length
+        del a
+    assert reuse.capacity_buffer("c", cap + 1, wp.int32, device).shape[0] >= cap + 1  # grows
+    assert reuse.capacity_buffer("c", 10, wp.int32, device).shape[0] < cap  # far too large: shrinks
