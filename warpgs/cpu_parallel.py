@@ -17,8 +17,8 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 
-import numpy as np
 import warp as wp
+
 from .kernels.reuse import launch
 
 # [ours] rows per thread below which a split does not pay. A split costs ~0.5 ms on the 2-core VM (waking the
@@ -30,11 +30,14 @@ MIN_ROWS_PER_THREAD = 16_384
 MEMORY_BOUND_MIN_ROWS = 1 << 20
 
 
+_CORES = max(1, os.cpu_count() or 1)  # (os.cpu_count() costs ~50 us a call on the development VM)
+
+
 def cpu_threads() -> int:
     """Threads for CPU launches: ``WARPGS_CPU_THREADS`` or the core count. Results are deterministic for a
     given count (fixed partition and reduction order), and for :func:`launch_rows` across counts too."""
     env = os.environ.get("WARPGS_CPU_THREADS")
-    return max(1, int(env)) if env else max(1, os.cpu_count() or 1)
+    return max(1, int(env)) if env else _CORES
 
 
 _POOL: ThreadPoolExecutor | None = None
@@ -85,8 +88,8 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
             launch(kernel, dim=n, inputs=_bind(inputs, 0, n, False), outputs=_bind(outputs, 0, n, False),
                    device=device, site=site)  # fmt: skip
         return int(n > 0)
-    bounds = np.linspace(0, n // align, threads + 1).astype(np.int64) * align
-    bounds[-1] = n
+    blocks = n // align  # (row kernels give the same result for any split, so the rounding here is free)
+    bounds = [blocks * t // threads * align for t in range(threads)] + [n]
 
     def work(t):
         a, b = int(bounds[t]), int(bounds[t + 1])
