@@ -10,6 +10,7 @@
 - :mod:`.adam` -- Adam and the row bookkeeping of densification
 - :mod:`.activations` -- exp / sigmoid parameter activations
 - :mod:`.knn` -- k-nearest-neighbour distances (initial scales)
+- :mod:`.reuse` -- host side: recorded launches and the buffer pool kept between iterations
 
 This package imports only ``warp`` and ``numpy``.
 """
