@@ -23,7 +23,6 @@ CPU works too (no device activities; batches are CUDA-only, so both variants are
 
 import argparse
 import importlib
-import json
 import os
 import statistics
 import sys
@@ -78,6 +77,7 @@ def main(argv=None):
     R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
     import warpgs.torch as wgt
     from warpgs import profiling
+    from warpgs.runner import write_json_atomic
 
     device = args.device
     cuda = device.startswith("cuda")
@@ -143,9 +143,7 @@ def main(argv=None):
         if cuda:
             torch.cuda.empty_cache()
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json + ".tmp", "w") as fh:
-        json.dump(results, fh, indent=2)
-    os.replace(args.json + ".tmp", args.json)
+    write_json_atomic(args.json, results)
     print("wrote", args.json)
     return 0
 

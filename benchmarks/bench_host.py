@@ -13,7 +13,6 @@ the table gives the median and the best round. Prints a table, writes JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -39,6 +38,7 @@ def main(argv=None):
 
     import warpgs.torch as wgt
     from warpgs.kernels import reuse
+    from warpgs.runner import write_json_atomic
 
     s = BR.make_scene(args.gaussians, args.size, args.size, args.channels, 3, 0, args.device)
     run = BR.ours_fn(wgt, s)
@@ -70,9 +70,7 @@ def main(argv=None):
     print(f"on / off: {ratio:.3f}")
     out = dict(args=vars(args), device_name=BR.device_name(args.device), rows=rows, ratio_on_off=ratio)
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json + ".tmp", "w") as f:
-        json.dump(out, f, indent=2)
-    os.replace(args.json + ".tmp", args.json)
+    write_json_atomic(args.json, out)
     print("wrote", args.json)
     return 0
 

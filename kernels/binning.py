@@ -35,7 +35,7 @@ import numpy as np
 import warp as wp
 
 from .projection import opacity_extend
-from .reuse import buffer, capacity_buffer, launch
+from .reuse import buffer, capacity_buffer, launch, placeholder
 
 INT32_MAX = 2**31 - 1
 
@@ -215,8 +215,8 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         tiles_touched = buffer("tight_tiles_touched", n, wp.int64, device)
         launch(count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[tiles_touched], device=device)
     if not tight:  # emit_keys never reads these
-        footprint = (buffer("no_means2d", 1, wp.vec2, device), buffer("no_conics", 1, wp.vec3, device),
-                     buffer("no_opacities", 1, float, device), 1, 1, 1)  # fmt: skip
+        footprint = (placeholder("no_means2d", 1, wp.vec2, device), placeholder("no_conics", 1, wp.vec3, device),
+                     placeholder("no_opacities", 1, float, device), 1, 1, 1)  # fmt: skip
     if n > 0:
         offsets = buffer("tile_offsets", n, wp.int64, device)
         wp.utils.array_scan(tiles_touched, offsets, inclusive=True)

@@ -168,8 +168,22 @@ def capacity_buffer(role, length: int, dtype, device) -> wp.array:
     return buffer(role, cap, dtype, device)
 
 
+_placeholders: dict = {}
+
+
+def placeholder(role, shape, dtype, device) -> wp.array:
+    """A zeroed stand-in for an argument a kernel only reads (or does not touch) in this configuration, made
+    once per role, shape and device and kept (not pooled: nothing may write it). Roles keep stand-ins of one
+    call distinct (no aliased arguments)."""
+    key = (role, _shape(shape), dtype, wp.get_device(device).ordinal)
+    a = _placeholders.get(key)
+    if a is None:
+        a = _placeholders[key] = wp.zeros(key[1], dtype=dtype, device=device)
+    return a
+
+
 def clear() -> None:
-    """Drop every record and pooled buffer (tests; after kernels were rebuilt)."""
+    """Drop every record and pooled buffer (tests; after kernels were rebuilt). Placeholders stay."""
     with _lock:
         _records.clear()
         _pool.clear()

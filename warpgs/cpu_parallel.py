@@ -30,7 +30,7 @@ MIN_ROWS_PER_THREAD = 16_384
 MEMORY_BOUND_MIN_ROWS = 1 << 20
 
 
-_CORES = max(1, os.cpu_count() or 1)  # (os.cpu_count() costs ~50 us a call on the development VM)
+_CORES = max(1, os.cpu_count() or 1)  # (read once: cpu_threads() runs for every launch)
 
 
 def cpu_threads() -> int:

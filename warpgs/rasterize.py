@@ -20,7 +20,7 @@ from .kernels import projection as _projection
 from .kernels import sh as _sh
 from .optim import flat_f32
 from . import profiling
-from .kernels.reuse import buffer, launch
+from .kernels.reuse import buffer, launch, placeholder
 
 TILE_SIZE = 16  # CUDA: one 16x16 tile per thread block (gsplat, Inria)
 # [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations. Deferred render +
@@ -79,18 +79,6 @@ def fixed_order_adjoint(device) -> bool:
     if FORCE_FIXED_ORDER_ADJOINT:
         return True
     return device.is_cuda and wp.config.deterministic != wp.config.DeterministicMode.NOT_GUARANTEED
-
-
-_PLACEHOLDERS: dict = {}
-
-
-def _placeholder(role: str, shape, dtype, device) -> wp.array:
-    """A zeroed stand-in for an argument a kernel does not touch in this configuration, made once per role,
-    shape and device (not per render). Roles keep stand-ins of one call distinct (no aliased arguments)."""
-    key = (role, shape, dtype, str(device))
-    if key not in _PLACEHOLDERS:
-        _PLACEHOLDERS[key] = wp.zeros(shape, dtype=dtype, device=device)
-    return _PLACEHOLDERS[key]
 
 
 # [ours] tile chunks per CPU thread, dealt round-robin so empty image regions balance out (4 was too coarse
@@ -187,7 +175,7 @@ class Rasterization:
         num_e = self.num_extra
 
         def image_grad(g, role, shape, dtype):
-            return g if g is not None else _placeholder("zero_" + role, shape, dtype, dev)  # only read
+            return g if g is not None else placeholder("zero_" + role, shape, dtype, dev)  # only read
 
         depth_grad = v_depth is not None  # no depth gradient: the adjoint compiled without the depth terms
         v_color = image_grad(v_color, "v_color", (H, W), wp.vec3)
@@ -216,18 +204,19 @@ class Rasterization:
         if num_e > 0:
             sums.append(v_means2d_color)
         per_thread = {0: sums}
-        no_stat = _placeholder("colour_stat", 1, wp.vec2, dev)
+        no_stat = placeholder("colour_stat", 1, wp.vec2, dev)
         # deterministic CUDA mode: per-warp partial rows + a fixed-order sum instead of atomics (Warp's
         # deterministic atomics cannot bound this kernel's data-dependent atomic count)
         fixed_order = fixed_order_adjoint(dev) and self.binning.count > 0
         lanes = 32 if dev.is_cuda else 1
         slots = (s.tile_size * s.tile_size) // lanes if fixed_order else 0
         partials = (wp.zeros((self.binning.count * slots, _blend.PARTIAL_WIDTH + num_e), dtype=float, device=dev)
-                    if fixed_order else _placeholder("partials", (1, 1), float, dev))  # fmt: skip
+                    if fixed_order else placeholder("partials", (1, 1), float, dev))  # fmt: skip
 
         def outputs_for(t):
             if t not in per_thread:
-                per_thread[t] = [buffer(("blend_sums", t, i), a.shape, a.dtype, dev, zero=True) for i, a in enumerate(sums)]
+                per_thread[t] = [buffer(("blend_sums", t, i), a.shape, a.dtype, dev, zero=True)
+                                 for i, a in enumerate(sums)]
             bufs = per_thread[t]
             # with no extra channels the kernel never writes the colour-only statistic (it equals v_means2d):
             # a 1-element stand-in keeps the two arguments from aliasing (Warp's deterministic mode refuses that)
@@ -398,16 +387,16 @@ def rasterize(
     r.num_extra = 3 * int(r.with_normals) + r.num_user_extra
     if r.num_extra > 0:
         r.packed_extra = buffer("packed_extra", (n, r.num_extra), float, device)
-        user = extra if extra is not None else _placeholder("user_extra", (1, 1), float, device)
+        user = extra if extra is not None else placeholder("user_extra", (1, 1), float, device)
         if n > 0:
             launch(_blend.pack_extras, dim=n, inputs=[r.normals, int(r.with_normals), user, r.num_user_extra],
                    outputs=[r.packed_extra], device=device)  # fmt: skip
     else:
-        r.packed_extra = _placeholder("packed_extra", (1, 1), float, device)
+        r.packed_extra = placeholder("packed_extra", (1, 1), float, device)
 
     # background
     if background is None:
-        background = _placeholder("black", 1, wp.vec3, device)  # only read
+        background = placeholder("black", 1, wp.vec3, device)  # only read
     r.bg_per_pixel = background.ndim == 2
     if r.bg_per_pixel and tuple(background.shape) != (settings.height, settings.width):
         raise ValueError(f"per-pixel background must be [{settings.height}, {settings.width}] vec3")

@@ -25,7 +25,7 @@ from . import profiling
 from .kernels import deferred as _deferred
 from .model import Gaussians
 from .rasterize import rasterize
-from .kernels.reuse import buffer, launch
+from .kernels.reuse import buffer, launch, placeholder
 
 MODES = ("deferred", "forward", "color")
 NORMAL_CH = 0  # extra-channel layout of the reflection modes: normal (3), then strength (1)
@@ -106,7 +106,7 @@ class Render:
         want_tex = env is not None and envmap_grad and self.mode != "color"
         if want_tex:
             v_tex = buffer("v_envmap", env.raw.shape, env.raw.dtype, dev, zero=True)
-        dummy_tex = v_tex if v_tex is not None else buffer("no_v_envmap", (1, 1, 1), wp.vec3, dev)  # never written
+        dummy_tex = v_tex if v_tex is not None else placeholder("no_v_envmap", (1, 1, 1), wp.vec3, dev)  # never written
         v_extra = None
         shade_adjoint = None
         v_refl = buffer("v_refl", n, float, dev, zero=True) if self.mode != "color" else None

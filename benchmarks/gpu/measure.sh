@@ -85,21 +85,23 @@ if has quality; then
     grep "^RUN\|^reflective\|^diffuse\|^bar" "$OUT/quality.txt" | cut -c1-600
 fi
 pack
+raster_run() {  # bench_raster.py at 800x800 with the per-stage pipeline; $1: file-name suffix, then extra flags
+    local tag=$1; shift
+    timeout "$(cap 120)" python benchmarks/bench_raster.py --device cuda --sizes 800x800 \
+        --gaussians ${RASTER_N:-300000} --channels 0,4 "$@" --pipeline --warmup 10 --iters 50 --time-budget 5 \
+        --json "$OUT/bench_raster_cuda$tag.json" > "$OUT/raster$tag.txt" 2>&1
+}
 if has raster; then
     [ -n "$GS_PID" ] && { say "waiting for gsplat build"; wait "$GS_PID"; tail -1 "$OUT/gsplat_build.txt"; }
     GS=""; grep -q GSPLAT_BUILD_OK "$OUT/gsplat_build.txt" 2>/dev/null && GS=--gsplat
     say "raster $GS + stages"
-    timeout "$(cap 120)" python benchmarks/bench_raster.py --device cuda --sizes 800x800 \
-        --gaussians ${RASTER_N:-300000} --channels 0,4 $GS --pipeline --warmup 10 --iters 50 --time-budget 5 \
-        --json "$OUT/bench_raster_cuda.json" > "$OUT/raster.txt" 2>&1
+    raster_run "" $GS
     quiet < "$OUT/raster.txt" | tail -30
 fi
 pack
 if has reuseoff; then  # the same run with recorded launches and pooled buffers off (kernels/reuse.py)
     say "raster, host reuse off"
-    WARPGS_HOST_REUSE=0 timeout "$(cap 120)" python benchmarks/bench_raster.py --device cuda --sizes 800x800 \
-        --gaussians ${RASTER_N:-300000} --channels 0,4 --pipeline --warmup 10 --iters 50 --time-budget 5 \
-        --json "$OUT/bench_raster_cuda_reuse_off.json" > "$OUT/raster_reuse_off.txt" 2>&1
+    WARPGS_HOST_REUSE=0 raster_run _reuse_off
     quiet < "$OUT/raster_reuse_off.txt" | grep "pipeline\|^  cuda" | tail -4
 fi
 pack
