@@ -83,13 +83,16 @@ def scene_dir(out: str, scene: str, size: int, n_train, n_test, seed: int, envma
     stamp = _generator_stamp(dict(scene=scene, size=size, seed=seed, envmap=envmap, **kw))
     stamp_file = os.path.join(d, "generator_stamp.txt")
     if not (os.path.isfile(stamp_file) and open(stamp_file).read() == stamp):
-        tmp = d + ".tmp"
+        tmp = f"{d}.tmp-{os.getpid()}"  # per process: concurrent runs (--jobs, or two scripts) must not share it
         shutil.rmtree(tmp, ignore_errors=True)
         generate(tmp, scene=scene, width=size, height=size, seed=seed, envmap=envmap, **kw)
         with open(os.path.join(tmp, "generator_stamp.txt"), "w") as f:
             f.write(stamp)
-        shutil.rmtree(d, ignore_errors=True)
-        os.replace(tmp, d)
+        if os.path.isfile(stamp_file) and open(stamp_file).read() == stamp:
+            shutil.rmtree(tmp, ignore_errors=True)  # another process finished the same scene first: keep its copy
+        else:
+            shutil.rmtree(d, ignore_errors=True)
+            os.replace(tmp, d)
     return d
 
 
@@ -188,7 +191,8 @@ def evaluate_run(run_dir: str, dataset, device: str = "cpu") -> dict:
         if v.normal is None or v.alpha is None:
             raise SystemExit(f"{dataset.source}: test view {v.name} has no GT normal/alpha")
         r = render(tr.gaussians, v.camera, env, mode="deferred", sh_degree=tr.sh_degree,
-                   background=dataset.background, deferred_blend=tr.cfg.reflection.deferred_blend)  # fmt: skip
+                   background=dataset.background, deferred_blend=tr.cfg.reflection.deferred_blend,
+                   eps2d=tr.cfg.raster.eps2d)  # fmt: skip
         m = r.maps()
         n = m["normal"].astype(np.float64)
         nn = np.linalg.norm(n, axis=-1, keepdims=True)
@@ -207,7 +211,7 @@ def evaluate_run(run_dir: str, dataset, device: str = "cpu") -> dict:
             img = m["final"]
         else:  # what the trainer renders: colour only
             img = render(tr.gaussians, v.camera, None, mode="color", sh_degree=tr.sh_degree,
-                         background=dataset.background).image.numpy()  # fmt: skip
+                         background=dataset.background, eps2d=tr.cfg.raster.eps2d).image.numpy()  # fmt: skip
         mse = float(np.mean((img - v.image) ** 2))
         psnrs.append(10 * math.log10(1.0 / max(mse, 1e-12)))
     cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)  # noqa: E731

@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     from diffuse_evidence import scene_for
     from quality_builtin import _c2w_blender, gt_strength_and_object, load_trainer
 
-    from warpgs import EnvMap, render
+    from warpgs import EnvMap
     from warpgs.data_tools.exr import read_exr
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.data_tools.synthetic import pixel_rays
@@ -46,8 +46,7 @@ def main(argv=None) -> int:
     gt_env = EnvMap.from_latlong(read_exr(ds.envmap_gt)[..., :3], resolution=128, activation="identity")
     sq = {}
     for v in ds.test:
-        m = render(tr.gaussians, v.camera, tr.envmap, mode="deferred", sh_degree=tr.sh_degree,
-                   background=ds.background, deferred_blend=tr.cfg.reflection.deferred_blend).maps()  # fmt: skip
+        m = tr.render_view(v.camera, "deferred").maps()
         H, W = v.camera.height, v.camera.width
         d = pixel_rays(_c2w_blender(v.camera.viewmat), W, H, 1).reshape(H, W, 3)
         n = m["normal"] / np.maximum(np.linalg.norm(m["normal"], axis=-1, keepdims=True), 1e-8)

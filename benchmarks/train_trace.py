@@ -34,14 +34,10 @@ def _stats(trainer) -> dict:
 def _snapshot(trainer, view, path: str):
     import cv2
 
-    from warpgs.render import render
-
     mode = trainer.render_mode()
     if mode == "color":
         mode = "deferred" if trainer.envmap is not None else "color"
-    m = render(trainer.gaussians, view.camera, trainer.envmap if mode != "color" else None, mode=mode,
-               sh_degree=trainer.sh_degree, background=trainer.data.background,
-               deferred_blend=trainer.cfg.reflection.deferred_blend).maps()  # fmt: skip
+    m = trainer.render_view(view.camera, mode).maps()
     img = np.clip(m["final"], 0, 1)
     row = [img, np.clip(view.image, 0, 1), np.abs(img - np.clip(view.image, 0, 1)) * 4]
     if "strength" in m:

@@ -374,3 +374,34 @@ def test_config_choices_are_checked_on_read():
     d["reflection"]["termination"] = "never"
     with pytest.raises(ValueError, match="reflection.termination must be one of adaptive, fixed"):
         TrainConfig.from_dict(d)
+    for bad in (-0.1, float("nan"), "wide", True):
+        d = preset("quick").to_dict()
+        d["raster"]["eps2d"] = bad
+        with pytest.raises(ValueError, match="raster.eps2d must be a non-negative"):
+            TrainConfig.from_dict(d)
+
+
+def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
+    """``raster.eps2d`` reaches the training renders, the checkpoint and what ``eval``/``render`` draw later."""
+    from warpgs.evaluate import _render
+    from warpgs.scene_io import load_trained
+
+    cfg = _tiny_config(mode="on")
+    cfg.raster.eps2d = 0.05
+    summary = train(mirror_data, cfg, str(tmp_path / "run"), "cpu", progress=False)
+    scene = load_trained(summary["checkpoint"])
+    assert scene.eps2d == 0.05 and scene.config.raster.eps2d == 0.05
+    cam = mirror_data.test[0].camera
+    kw = dict(mode=scene.render_mode, sh_degree=scene.sh_degree, background=scene.background)
+    env = scene.envmap if scene.render_mode != "color" else None
+    want = warpgs.render(scene.gaussians, cam, env, eps2d=0.05, **kw).image.numpy()
+    default = warpgs.render(scene.gaussians, cam, env, **kw).image.numpy()
+    assert np.abs(want - default).max() > 1e-3, "the dilation must change the image, or this test shows nothing"
+    np.testing.assert_array_equal(_render(scene, mirror_data.test[0]).image.numpy(), want)
+    tr = Trainer(mirror_data, cfg, "cpu")
+    tr.load_state(*ckpt.load(summary["checkpoint"]))
+    np.testing.assert_array_equal(tr.render_view(cam, scene.render_mode).image.numpy(), want)
+    # checkpoints written before the option render with 3DGS's 0.3
+    old = dict(scene.meta)
+    old.pop("eps2d")
+    assert type(scene)(scene.gaussians, scene.envmap, old, scene.path).eps2d == 0.3

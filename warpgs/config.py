@@ -152,6 +152,13 @@ class Reflection:
 
 
 @dataclass
+class Raster:
+    # low-pass dilation added to every projected 2D covariance (px^2) in training and in every later render of
+    # the scene. [3dgs] 0.3; the quick preset uses less (see preset()).
+    eps2d: float = 0.3
+
+
+@dataclass
 class Scope:
     """The sphere domain of real scenes (paper section 4; [ref] --use_env_scope): Gaussians whose centres lie
     outside the sphere are left out of the propagation steps and pay a refl penalty."""
@@ -195,6 +202,7 @@ class TrainConfig:
     init: Init = field(default_factory=Init)
     scope: Scope = field(default_factory=Scope)
     robustness: Robustness = field(default_factory=Robustness)
+    raster: Raster = field(default_factory=Raster)
     sh_degree: int = 3  # [ref] max SH degree
     seed: int = 0  # [ref] safe_state seeds with 0
     eval_views: int = 8  # [ours] test views used by the periodic evaluation
@@ -208,7 +216,7 @@ class TrainConfig:
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
         kinds = dict(schedule=Schedule, lr=LearningRates, densify=Densification, reflection=Reflection, loss=Loss,
-                     init=Init, scope=Scope, robustness=Robustness)  # fmt: skip
+                     init=Init, scope=Scope, robustness=Robustness, raster=Raster)  # fmt: skip
         known = {f.name for f in dataclasses.fields(TrainConfig)}
         unknown = set(d) - known
         if unknown:
@@ -228,6 +236,9 @@ class TrainConfig:
             value = getattr(getattr(cfg, group), name)
             if value not in allowed:
                 raise ValueError(f"{group}.{name} must be one of {', '.join(allowed)}, got {value!r}")
+        eps2d = cfg.raster.eps2d
+        if isinstance(eps2d, bool) or not isinstance(eps2d, (int, float)) or not eps2d >= 0.0:  # (NaN too)
+            raise ValueError(f"raster.eps2d must be a non-negative number of px^2, got {cfg.raster.eps2d!r}")
         return cfg
 
 
@@ -287,6 +298,13 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         cfg.lr.envmap_final = 0.1 * LearningRates().envmap
         cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold
         cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above
+        # [ours] less dilation at CPU sizes: a box-filtered edge (the generator's 3x3 supersampling, like any
+        # camera's pixel) has variance 1/12 px^2, and 0.3 blurs every silhouette of a 64-160 px image.
+        # benchmarks/quality_builtin.py (96 px, 3000 its): reflective auto 28.77 -> 29.01 dB, off 27.79 -> 28.41;
+        # diffuse auto 34.71 -> 36.98, off 35.03 -> 37.24; 1-thread runs, seeds 0 / 1: reflective auto 28.91 /
+        # 28.06 -> 29.62 / 29.31, off 27.80 / 27.74 -> 28.05 / 28.05 (silhouette band, seed 0: auto 21.95 ->
+        # 23.37 dB, benchmarks/quality_regions.py). The reflective normal error moves by -1 to +2 degrees.
+        cfg.raster.eps2d = 0.1
     else:
         raise ValueError(f"unknown preset {name!r}: synthetic, real or quick")
     if name == "quick":  # the decay spans the same share of the run as in the full schedule

@@ -31,7 +31,7 @@ def _render(scene: TrainedScene, view, envmap=None):
     mode = scene.render_mode if env is not None else "color"
     return render(scene.gaussians, view.camera, env if mode != "color" else None, mode=mode,
                   sh_degree=scene.sh_degree, background=scene.background,
-                  deferred_blend=scene.deferred_blend)  # fmt: skip
+                  deferred_blend=scene.deferred_blend, eps2d=scene.eps2d)  # fmt: skip
 
 
 def measure_fps(scene: TrainedScene, views) -> float:

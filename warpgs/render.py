@@ -189,11 +189,14 @@ def render(
     far_plane: float = 1e10,
     tile_size: int | None = None,
     deferred_blend: str = "reference",
+    eps2d: float = 0.3,
 ) -> Render:
     """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
     the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU;
     ``deferred_blend`` how the deferred pass treats partly covered pixels: ``"reference"`` (the paper's
-    formula on the composited colour) or ``"coverage"`` (shade the covered part only; kernels/deferred.py).
+    formula on the composited colour) or ``"coverage"`` (shade the covered part only; kernels/deferred.py);
+    ``eps2d`` the dilation (px^2) added to each projected covariance (render with the value the scene was
+    trained with: ``TrainConfig.raster.eps2d``).
     Returns a :class:`Render` (``.image`` is the final image; ``.backward(v_image)`` the adjoint)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -237,7 +240,7 @@ def render(
         gaussians.means, gaussians.quats, scales, opacities, gaussians.sh, camera.viewmat, camera.K, camera.width,
         camera.height, sh_degree=degree, extra=refl.reshape((n, 1)) if mode != "color" else None,
         background=bg_arr, normals=mode != "color", near_plane=near_plane, far_plane=far_plane,
-        antialiased=antialiased, shade=shade, tile_size=tile_size,
+        antialiased=antialiased, shade=shade, tile_size=tile_size, eps2d=eps2d,
     )  # fmt: skip
     out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl), deferred_blend)
     if mode == "deferred":

@@ -34,6 +34,10 @@ class TrainedScene:
         return self.meta.get("deferred_blend", "reference")  # checkpoints from before the option: the paper's
 
     @property
+    def eps2d(self) -> float:
+        return float(self.meta.get("eps2d", 0.3))  # checkpoints from before the option: 3DGS's dilation
+
+    @property
     def sh_degree(self) -> int:
         return int(self.meta["sh_degree"])
 

@@ -147,6 +147,12 @@ class Trainer:
             return "color"
         return self.cfg.reflection.render_mode
 
+    def render_view(self, camera, mode: str):
+        """Render the current model from ``camera`` in ``mode`` with the run's render settings."""
+        return render(self.gaussians, camera, self.envmap if mode != "color" else None, mode=mode,
+                      sh_degree=self.sh_degree, background=self.data.background,
+                      deferred_blend=self.cfg.reflection.deferred_blend, eps2d=self.cfg.raster.eps2d)  # fmt: skip
+
     def _densify_interval(self, it: int) -> int:
         s = self.schedule
         if self.phase == Phase.DISCOVERY:
@@ -245,8 +251,7 @@ class Trainer:
         """Rendered reflection strength of every foreground pixel (alpha > 0.5) of ``views`` (deferred mode)."""
         out = []
         for v in views:
-            m = render(self.gaussians, v.camera, self.envmap, mode="deferred", sh_degree=self.sh_degree,
-                       background=self.data.background, deferred_blend=self.cfg.reflection.deferred_blend).maps()
+            m = self.render_view(v.camera, "deferred").maps()
             out.append(m["strength"][m["alpha"] > 0.5])
         return np.concatenate(out) if out else np.zeros(0, np.float32)
 
@@ -351,9 +356,7 @@ class Trainer:
         self._update_lrs(it)
         view = self._next_view()
         mode = self.render_mode()
-        r = render(self.gaussians, view.camera, self.envmap if mode != "color" else None, mode=mode,
-                   sh_degree=self.sh_degree, background=self.data.background,
-                   deferred_blend=self.cfg.reflection.deferred_blend)  # fmt: skip
+        r = self.render_view(view.camera, mode)
         values, v_image = image_loss(r.image, view.image_on(self.device), lam=self.cfg.loss.ssim_weight, sync=False)
         grads = r.backward(v_image, envmap_grad=mode != "color")
         step_grads = {name: getattr(grads, name) for name in PARAM_NAMES}
@@ -530,9 +533,7 @@ class Trainer:
         mode = self.render_mode()
         ps, ss = [], []
         for v in views:
-            r = render(self.gaussians, v.camera, self.envmap if mode != "color" else None, mode=mode,
-                       sh_degree=self.sh_degree, background=self.data.background,
-                       deferred_blend=self.cfg.reflection.deferred_blend)  # fmt: skip
+            r = self.render_view(v.camera, mode)
             vals, _ = image_loss(r.image, v.image_on(self.device), want_grad=False)
             ss.append(vals["ssim"])
             ps.append(psnr(r.image.numpy(), v.image))
@@ -563,6 +564,7 @@ class Trainer:
                                                             groups=groups),
             extent=self.extent, num_gaussians=self.gaussians.count, background=self.data.background.tolist(),
             render_mode=self.render_mode(), deferred_blend=self.cfg.reflection.deferred_blend, lr_scale=self.lr_scale,
+            eps2d=self.cfg.raster.eps2d,
             envmap_activation=None if self.envmap is None else self.envmap.activation,
         )  # fmt: skip
         return meta, arrays
