@@ -121,7 +121,7 @@ def cmd_render(args) -> int:
     from warpgs.data_tools.envmaps import envmap_from_panorama, save_envmap
     from warpgs.data_tools.exr import ImageReadError, write_exr
     from warpgs.data_tools.writers import write_mp4, write_png
-    from warpgs.evaluate import _render, views_of
+    from warpgs.evaluate import render_scene, views_of
 
     outputs = [o.strip() for o in args.outputs.split(",") if o.strip()]
     bad = [o for o in outputs if o not in MAP_NAMES]
@@ -178,12 +178,12 @@ def cmd_render(args) -> int:
         frames = []
         for cam in cams:
             view = type("PathView", (), {"camera": cam})
-            frames.append(_render(scene, view, env).maps()["final"])
+            frames.append(render_scene(scene, view, env).maps()["final"])
         write_mp4(os.path.join(args.out, f"{args.path}.mp4"), frames)
         count += len(frames)
     else:
         for v in views_of(ds, args.split):
-            save_maps(v.name, _render(scene, v, env), v.image)
+            save_maps(v.name, render_scene(scene, v, env), v.image)
             count += 1
     if scene.envmap is not None:
         save_envmap(scene.envmap, os.path.join(args.out, "envmap_learned"))

@@ -383,7 +383,7 @@ def test_config_choices_are_checked_on_read():
 
 def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
     """``raster.eps2d`` reaches the training renders, the checkpoint and what ``eval``/``render`` draw later."""
-    from warpgs.evaluate import _render
+    from warpgs.evaluate import render_scene
     from warpgs.scene_io import load_trained
 
     cfg = _tiny_config(mode="on")
@@ -397,7 +397,7 @@ def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
     want = warpgs.render(scene.gaussians, cam, env, eps2d=0.05, **kw).image.numpy()
     default = warpgs.render(scene.gaussians, cam, env, **kw).image.numpy()
     assert np.abs(want - default).max() > 1e-3, "the dilation must change the image, or this test shows nothing"
-    np.testing.assert_array_equal(_render(scene, mirror_data.test[0]).image.numpy(), want)
+    np.testing.assert_array_equal(render_scene(scene, mirror_data.test[0]).image.numpy(), want)
     tr = Trainer(mirror_data, cfg, "cpu")
     tr.load_state(*ckpt.load(summary["checkpoint"]))
     np.testing.assert_array_equal(tr.render_view(cam, scene.render_mode).image.numpy(), want)

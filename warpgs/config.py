@@ -299,12 +299,12 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold
         cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above
         # [ours] less dilation at CPU sizes: a box-filtered edge (the generator's 3x3 supersampling, like any
-        # camera's pixel) has variance 1/12 px^2, and 0.3 blurs every silhouette of a 64-160 px image.
-        # benchmarks/quality_builtin.py (96 px, 3000 its): reflective auto 28.77 -> 29.01 dB, off 27.79 -> 28.41;
-        # diffuse auto 34.71 -> 36.98, off 35.03 -> 37.24; 1-thread runs, seeds 0 / 1: reflective auto 28.91 /
-        # 28.06 -> 29.62 / 29.31, off 27.80 / 27.74 -> 28.05 / 28.05 (silhouette band, seed 0: auto 21.95 ->
-        # 23.37 dB, benchmarks/quality_regions.py). The reflective normal error moves by -1 to +2 degrees.
-        cfg.raster.eps2d = 0.1
+        # camera's pixel) has variance 1/12 px^2, and 0.3 blurs every silhouette of a 64-160 px image; but the
+        # dilation also averages the normal map (mirror-sphere normal error at 0.3 / 0.1: 5.5 / 9.0 deg).
+        # benchmarks/quality_builtin.py, 96 px, 3000 its, eps2d 0.3 / 0.2 / 0.1: reflective auto 28.77 / 29.19 /
+        # 29.01 dB, off 27.79 / 28.09 / 28.41, reflective normal error 9.4 / 9.3 / 11.4 deg; diffuse auto
+        # 34.71 / 36.48 / 36.98, off 35.03 / 36.10 / 37.24 (results/quality_builtin_s9_eps0*.json)
+        cfg.raster.eps2d = 0.2
     else:
         raise ValueError(f"unknown preset {name!r}: synthetic, real or quick")
     if name == "quick":  # the decay spans the same share of the run as in the full schedule

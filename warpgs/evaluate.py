@@ -26,7 +26,9 @@ def views_of(dataset: Dataset, split: str):
     raise ValueError(f"split must be test, train or all, got {split!r}")
 
 
-def _render(scene: TrainedScene, view, envmap=None):
+def render_scene(scene: TrainedScene, view, envmap=None):
+    """Render a trained scene from ``view`` with the settings it was trained with (mode, SH degree, background,
+    deferred blend, dilation); ``envmap`` replaces its env map (relighting)."""
     env = envmap if envmap is not None else scene.envmap
     mode = scene.render_mode if env is not None else "color"
     return render(scene.gaussians, view.camera, env if mode != "color" else None, mode=mode,
@@ -38,12 +40,12 @@ def measure_fps(scene: TrainedScene, views) -> float:
     """Frames per second, render only, warm and synchronised on the device."""
     dev = scene.gaussians.device
     for v in views[:FPS_WARMUP]:
-        _render(scene, v)
+        render_scene(scene, v)
     wp.synchronize_device(dev)
     n = max(FPS_MIN_FRAMES, len(views))
     t0 = time.perf_counter()
     for i in range(n):
-        _render(scene, views[i % len(views)])
+        render_scene(scene, views[i % len(views)])
     wp.synchronize_device(dev)
     return n / (time.perf_counter() - t0)
 
@@ -54,7 +56,7 @@ def evaluate(scene: TrainedScene, dataset: Dataset, split: str = "test", envmap_
     notes = []
     have_normals = any(v.normal is not None for v in views)
     for v in views:
-        r = _render(scene, v)
+        r = render_scene(scene, v)
         maps = r.maps()
         img = maps["final"]
         row = dict(name=v.name, psnr=metrics.psnr(img, v.image), psnr_clamped=metrics.psnr_clamped(img, v.image),
