@@ -77,7 +77,6 @@ def main(argv=None):
     R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
     import warpgs.torch as wgt
     from warpgs import profiling
-    from warpgs.runner import write_json_atomic
 
     device = args.device
     cuda = device.startswith("cuda")
@@ -142,9 +141,7 @@ def main(argv=None):
         del s, run
         if cuda:
             torch.cuda.empty_cache()
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    write_json_atomic(args.json, results)
-    print("wrote", args.json)
+    BR.write_results(args.json, results)
     return 0
 
 

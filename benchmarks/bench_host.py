@@ -38,7 +38,6 @@ def main(argv=None):
 
     import warpgs.torch as wgt
     from warpgs.kernels import reuse
-    from warpgs.runner import write_json_atomic
 
     s = BR.make_scene(args.gaussians, args.size, args.size, args.channels, 3, 0, args.device)
     run = BR.ours_fn(wgt, s)
@@ -69,9 +68,7 @@ def main(argv=None):
     ratio = rows[1]["median_ms"] / rows[0]["median_ms"]
     print(f"on / off: {ratio:.3f}")
     out = dict(args=vars(args), device_name=BR.device_name(args.device), rows=rows, ratio_on_off=ratio)
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    write_json_atomic(args.json, out)
-    print("wrote", args.json)
+    BR.write_results(args.json, out)
     return 0
 
 

@@ -221,6 +221,15 @@ def gsplat_fn(gsplat, s):
 
 
 # ----------------------------------------------------------------------------------------- timing
+def write_results(path: str, obj) -> None:
+    """Write a benchmark's JSON atomically (creating its folder) and say where."""
+    from warpgs.runner import write_json_atomic
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    write_json_atomic(path, obj)
+    print("wrote", path)
+
+
 def _sync(device):
     if device.startswith("cuda"):
         torch.cuda.synchronize(device)

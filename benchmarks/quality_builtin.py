@@ -210,8 +210,7 @@ def evaluate_run(run_dir: str, dataset, device: str = "cpu") -> dict:
         if tr.reflection_active:
             img = m["final"]
         else:  # what the trainer renders: colour only
-            img = render(tr.gaussians, v.camera, None, mode="color", sh_degree=tr.sh_degree,
-                         background=dataset.background, eps2d=tr.cfg.raster.eps2d).image.numpy()  # fmt: skip
+            img = tr.render_view(v.camera, "color").image.numpy()
         mse = float(np.mean((img - v.image) ** 2))
         psnrs.append(10 * math.log10(1.0 / max(mse, 1e-12)))
     cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0)  # noqa: E731

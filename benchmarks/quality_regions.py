@@ -45,15 +45,11 @@ def region_masks(view, obj: np.ndarray) -> dict:
 def run_regions(run_dir: str, dataset) -> dict:
     from quality_builtin import gt_strength_and_object, load_trainer
 
-    from warpgs import render
-
     tr = load_trainer(run_dir, dataset)
     sse, count = {}, {}
     for v in dataset.test:
         mode = "deferred" if tr.envmap is not None else "color"
-        m = render(tr.gaussians, v.camera, tr.envmap if mode != "color" else None, mode=mode,
-                   sh_degree=tr.sh_degree, background=dataset.background,
-                   deferred_blend=tr.cfg.reflection.deferred_blend, eps2d=tr.cfg.raster.eps2d).maps()  # fmt: skip
+        m = tr.render_view(v.camera, mode).maps()
         err = np.sum((m["final"].astype(np.float64) - v.image) ** 2, -1)
         _, obj = gt_strength_and_object(v)
         for name, mask in region_masks(v, obj).items():
