@@ -8,7 +8,7 @@ Regions over the test views (GT alpha from the dataset, object ids re-traced wit
 functions): the silhouette band (pixels within 1 px of a partly covered one, 0.02 < alpha < 0.98), the part of
 that band around the mirror sphere, the interior of the foreground (alpha >= 0.98 outside the band), the
 sphere's interior, the background away from any object, and per object (majority object of the 3 x 3
-sub-rays). PSNR is of the squared error pooled over all test views (the trainer averages per-view PSNRs, so
+sub-rays), and the sphere split by the angle between view ray and true normal (``COS_BINS``). PSNR is of the squared error pooled over all test views (the trainer averages per-view PSNRs, so
 its image figure is ~0.2 dB higher). This is how the auto-vs-off gap was taken apart: inside the mirror the method gains ~3 dB, but
 over half of its error sits in the silhouette band, where plain 3DGS is as bad.
 """
@@ -24,10 +24,22 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 OBJECTS = ("sphere", "ring", "box")  # synthetic.scene_objects("reflective") order
+# the mirror sphere split by |d . n| (view ray, true normal): 0.8-1 is its centre, which reflects the directions
+# around the camera and needs the most precise normals; 0-0.2 its grazing rim (reflection_floor.py uses the same)
+COS_BINS = ((0.0, 0.2), (0.2, 0.4), (0.4, 0.6), (0.6, 0.8), (0.8, 1.0))
+
+
+def cos_bin_masks(cos_dn: np.ndarray, sphere: np.ndarray) -> dict:
+    """{"sphere |d.n| lo-hi": mask} for the bins of COS_BINS (the last one closed at 1)."""
+    return {f"sphere |d.n| {lo:.1f}-{hi:.1f}": sphere & (cos_dn >= lo) & ((cos_dn < hi) | (hi >= 1.0))
+            for lo, hi in COS_BINS}  # fmt: skip
 
 
 def region_masks(view, obj: np.ndarray) -> dict:
     import cv2
+    from quality_builtin import _c2w_blender
+
+    from warpgs.data_tools.synthetic import pixel_rays
 
     a = view.alpha
     partly = ((a > 0.02) & (a < 0.98)).astype(np.uint8)
@@ -38,6 +50,9 @@ def region_masks(view, obj: np.ndarray) -> dict:
              "background away": (a <= 0.02) & ~band}  # fmt: skip
     for j, name in enumerate(OBJECTS):
         masks[f"{name} (alpha > 0.5)"] = (obj == j) & (a > 0.5)
+    H, W = a.shape
+    d = pixel_rays(_c2w_blender(view.camera.viewmat), W, H, 1).reshape(H, W, 3)
+    masks.update(cos_bin_masks(np.abs(np.sum(d * view.normal, -1)), masks["sphere (alpha > 0.5)"]))
     masks["image"] = np.ones_like(band)
     return masks
 

@@ -196,7 +196,7 @@ def cmd_export(args) -> int:
 
     scene = _scene(args)
     _check_parent_writable(args.ply)
-    write_ply(args.ply, scene.gaussians.to_numpy(), envmap=scene.envmap)
+    write_ply(args.ply, scene.gaussians.to_numpy(), envmap=scene.envmap, eps2d=scene.eps2d)
     print(f"warpgs: wrote {scene.gaussians.count} Gaussians to {args.ply}")
     return 0
 

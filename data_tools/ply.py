@@ -19,7 +19,8 @@ in this order (the 3DGS reference's ``save_ply``; all values raw, i.e. pre-activ
     refl                        refl_logits                    (ours; sigmoid -> reflection strength)
 
 Header comments (``comment warpgs KEY VALUE``, one per line, before the element): ``version``, ``sh_degree``,
-and with an env map ``envmap`` (the sidecar's file name), ``envmap_resolution`` (L) and ``envmap_activation``
+``eps2d`` (the low-pass dilation, px^2, added to every projected 2D covariance when the scene was trained; a
+viewer should use it instead of its own, usually 3DGS's 0.3), and with an env map ``envmap`` (the sidecar's file name), ``envmap_resolution`` (L) and ``envmap_activation``
 (``sigmoid``, ``exp``, ``softplus`` or ``identity``; see :mod:`warpgs.envmap`).
 
 With an env map, two sidecars beside the PLY (``<path without .ply>`` = ``BASE``):
@@ -141,11 +142,13 @@ def _atomic_write(path: str, chunks) -> None:
             os.remove(tmp)
 
 
-def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | None = 256) -> dict:
+def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | None = 256,
+              eps2d: float | None = None) -> dict:
     """Write Gaussians (a dict of numpy arrays with the :class:`warpgs.Gaussians` field names, or a
     ``Gaussians``) as a 3DGS PLY (layout: module docstring) and, with ``envmap`` (a :class:`warpgs.EnvMap`),
     its raw-texel sidecar ``<base>.envmap.exr`` and, unless ``latlong_height`` is None, a viewable lat-long
-    ``<base>.envmap_latlong.exr``/``.png``. Returns the paths written (``ply``, ``envmap``, ``latlong``,
+    ``<base>.envmap_latlong.exr``/``.png``. ``eps2d`` (the 2D dilation the scene was trained with) is recorded
+    as a header comment when given. Returns the paths written (``ply``, ``envmap``, ``latlong``,
     ``latlong_png``)."""
     from warpgs import __version__
 
@@ -163,6 +166,8 @@ def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | 
     assert cols.shape[1] == len(names)
 
     comments = [f"warpgs version {__version__}", f"warpgs sh_degree {degree}"]
+    if eps2d is not None:
+        comments.append(f"warpgs eps2d {float(eps2d)!r}")
     written = {"ply": path}
     if envmap is not None:
         from .envmaps import save_envmap

@@ -436,6 +436,11 @@ def pixel_rays(c2w: np.ndarray, width: int, height: int, ss: int = SUPERSAMPLE) 
 
 
 # --------------------------------------------------------------------------- rendering
+def reflect_dirs(d: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Rays ``d`` [N, 3] mirrored about unit normals ``n`` [N, 3]: d - 2 (d . n) n."""
+    return d - 2.0 * np.einsum("ij,ij->i", d, n)[:, None] * n
+
+
 def shade(dirs, k, n, objects, env_lookup) -> np.ndarray:
     """The paper's colour for rays ``dirs`` hitting object ``k`` (>= 0) with normal ``n``. [N, 3]."""
     albedo = np.array([o["albedo"] for o in objects], np.float64)[k]
@@ -446,8 +451,7 @@ def shade(dirs, k, n, objects, env_lookup) -> np.ndarray:
     refl = strength > 0
     if np.any(refl):
         d, nn, r = dirs[refl], n[refl], strength[refl][:, None]
-        rd = d - 2.0 * np.einsum("ij,ij->i", d, nn)[:, None] * nn
-        col[refl] = (1.0 - r) * base[refl] + r * env_lookup(rd)
+        col[refl] = (1.0 - r) * base[refl] + r * env_lookup(reflect_dirs(d, nn))
     return col
 
 

@@ -57,6 +57,11 @@ def test_export_ply(trained, tmp_path):
     p = run("export", "--ckpt", str(trained), "--ply", str(ply), "--device", "cpu")
     assert p.returncode == 0, p.stderr
     assert ply.read_bytes().startswith(b"ply\n")
+    from warpgs.data_tools.ply import read_header
+    from warpgs.scene_io import load_trained
+
+    # the dilation the scene was trained with travels in the header (viewers default to their own, e.g. 0.3)
+    assert float(read_header(str(ply)).warpgs["eps2d"]) == load_trained(str(trained), device="cpu").eps2d
 
 
 @pytest.mark.parametrize("case", ["missing_ckpt", "corrupt_ckpt", "dataset_mismatch", "bad_outputs", "bad_envmap",
