@@ -287,7 +287,9 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         # steps of discovery (rotation lr 5x), and a 16-texel cube map (6 x 16^2 texels, still finer than what a
         # 96 px mirror sphere resolves) is learnt from far fewer samples than the reference's 128: together the
         # reflective-object normal error falls from ~38 to ~10 degrees. A higher densification threshold keeps
-        # the 64-96 px scenes at ~12k instead of 40-57k Gaussians (about 3x faster).
+        # the 64-96 px scenes at ~13k instead of ~40k Gaussians (quality_builtin, 96 px, 3k its, 1x / 2.5x:
+        # reflective auto 29.61 / 29.19 dB, off 28.37 / 28.09 in 1.2-1.45x the time; diffuse auto 35.81 /
+        # 36.48, off 36.01 / 36.10; results/quality_builtin_s10_grad1x_protocol.json, _s9_eps02.json).
         cfg.lr.refl = 25 * LearningRates().refl
         cfg.lr.rotation = 5 * LearningRates().rotation
         cfg.reflection.envmap_resolution = 16
