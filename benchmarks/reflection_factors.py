@@ -5,7 +5,7 @@
 
 On every test view of the built-in reflective scene the run's deferred maps (base colour C, normal N, strength R)
 are recomposed as ``C + R (E(reflect(d, N)) - C)`` (the renderer's formula on fully covered pixels) with the
-learned or the ground-truth env map (``envmap_gt.exr``, clipped to [0, 1]), the learned or GT normals, and the
+learned or the ground-truth env map (``envmap_gt.exr``, clipped to [0, 1]), the learned or GT normals (re-traced through each pixel centre), and the
 learned or GT strength, and the PSNR over the mirror-sphere pixels (GT alpha > 0.5) is printed for each
 combination, with the normal error and mean strength there. The first two rows must agree (the recomposition
 is the renderer's). Writes JSON (default ``benchmarks/results/reflection_factors.json``).
@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     from warpgs import EnvMap
     from warpgs.data_tools.exr import read_exr
     from warpgs.data_tools.loaders import load_dataset
-    from warpgs.data_tools.synthetic import pixel_rays
+    from warpgs.data_tools.synthetic import pixel_rays, scene_objects, trace
 
     ds = load_dataset(args.scene or scene_for(args.run))
     tr = load_trainer(args.run, ds)
@@ -48,7 +48,15 @@ def main(argv=None) -> int:
     for v in ds.test:
         m = tr.render_view(v.camera, "deferred").maps()
         H, W = v.camera.height, v.camera.width
-        d = pixel_rays(_c2w_blender(v.camera.viewmat), W, H, 1).reshape(H, W, 3)
+        c2w = _c2w_blender(v.camera.viewmat)
+        d = pixel_rays(c2w, W, H, 1).reshape(H, W, 3)
+        # GT normals re-traced through the pixel centres: the dataset's normal PNGs hold the normalised mean of
+        # the 3 x 3 sub-ray normals, 0.3-0.6 deg off the centre normal on the sphere interior: enough to cost a
+        # mirror recomposed with them 1 dB over the sphere (GT env + GT normals 26.10 vs 27.05 dB, s9 run), up to
+        # 10 dB on one view's interior
+        # (where the centre ray misses, at the silhouette, the PNG's normal stays)
+        _, hit_obj, traced = trace(c2w[:3, 3], d.reshape(-1, 3), scene_objects("reflective"))
+        gt_n = np.where((hit_obj >= 0).reshape(H, W, 1), traced.reshape(H, W, 3), v.normal)
         n = m["normal"] / np.maximum(np.linalg.norm(m["normal"], axis=-1, keepdims=True), 1e-8)
         gt_s, obj = gt_strength_and_object(v)
         sphere = (obj == 0) & (v.alpha > 0.5)
@@ -63,13 +71,13 @@ def main(argv=None) -> int:
             "model (renderer)": m["final"],
             "model (recomposed)": C + R * (env(tr.envmap, n) - C),
             "GT env, model normals": C + R * (env(gt_env, n, True) - C),
-            "model env, GT normals": C + R * (env(tr.envmap, v.normal) - C),
-            "GT env + GT normals": C + R * (env(gt_env, v.normal, True) - C),
-            "GT env + GT normals + GT strength": C + gt_s[..., None] * (env(gt_env, v.normal, True) - C),
+            "model env, GT normals": C + R * (env(tr.envmap, gt_n) - C),
+            "GT env + GT normals": C + R * (env(gt_env, gt_n, True) - C),
+            "GT env + GT normals + GT strength": C + gt_s[..., None] * (env(gt_env, gt_n, True) - C),
         }
         for k, img in rows.items():
             sq.setdefault(k, []).append(np.mean((img - v.image) ** 2, -1)[sphere])
-        ang = np.degrees(np.arccos(np.clip(np.sum(n * v.normal, -1), -1.0, 1.0)))
+        ang = np.degrees(np.arccos(np.clip(np.sum(n * gt_n, -1), -1.0, 1.0)))
         sq.setdefault("_normal_deg", []).append(ang[sphere])
         sq.setdefault("_strength", []).append(m["strength"][sphere])
     res = {k: 10.0 * math.log10(1.0 / float(np.mean(np.concatenate(x)))) for k, x in sq.items() if k[0] != "_"}
