@@ -8,9 +8,11 @@ Regions over the test views (GT alpha from the dataset, object ids re-traced wit
 functions): the silhouette band (pixels within 1 px of a partly covered one, 0.02 < alpha < 0.98), the part of
 that band around the mirror sphere, the interior of the foreground (alpha >= 0.98 outside the band), the
 sphere's interior, the background away from any object, and per object (majority object of the 3 x 3
-sub-rays), and the sphere split by the angle between view ray and true normal (``COS_BINS``). PSNR is of the squared error pooled over all test views (the trainer averages per-view PSNRs, so
-its image figure is ~0.2 dB higher). This is how the auto-vs-off gap was taken apart: inside the mirror the method gains ~3 dB, but
-over half of its error sits in the silhouette band, where plain 3DGS is as bad.
+sub-rays), and the sphere split by the angle between view ray and true normal (``COS_BINS``). PSNR is of the
+squared error pooled over all test views (the trainer averages per-view PSNRs, so its image figure is ~0.2 dB
+higher). This is how the auto-vs-off gap was taken apart (session 9's protocol runs): inside the mirror the method
+gains ~2 dB (+4 to +7 dB where |d.n| is 0.2-0.6, -3 dB at the centre), but about half of either run's error
+sits in the silhouette band, where plain 3DGS is about as bad.
 """
 
 from __future__ import annotations

@@ -5,10 +5,10 @@
 
 On every test view of the built-in reflective scene the run's deferred maps (base colour C, normal N, strength R)
 are recomposed as ``C + R (E(reflect(d, N)) - C)`` (the renderer's formula on fully covered pixels) with the
-learned or the ground-truth env map (``envmap_gt.exr``, clipped to [0, 1]), the learned or GT normals (re-traced through each pixel centre), and the
-learned or GT strength, and the PSNR over the mirror-sphere pixels (GT alpha > 0.5) is printed for each
-combination, with the normal error and mean strength there. The first two rows must agree (the recomposition
-is the renderer's). Writes JSON (default ``benchmarks/results/reflection_factors.json``).
+learned or the ground-truth env map (``envmap_gt.exr``, clipped to [0, 1]), the learned or GT normals
+(re-traced through each pixel centre), and the learned or GT strength, and the PSNR over the mirror-sphere
+pixels (GT alpha > 0.5) is printed for each combination, with the normal error and mean strength there. The
+first two rows must agree (the recomposition is the renderer's). Writes JSON (default ``benchmarks/results/reflection_factors.json``).
 """
 
 from __future__ import annotations

@@ -20,8 +20,9 @@ in this order (the 3DGS reference's ``save_ply``; all values raw, i.e. pre-activ
 
 Header comments (``comment warpgs KEY VALUE``, one per line, before the element): ``version``, ``sh_degree``,
 ``eps2d`` (the low-pass dilation, px^2, added to every projected 2D covariance when the scene was trained; a
-viewer should use it instead of its own, usually 3DGS's 0.3), and with an env map ``envmap`` (the sidecar's file name), ``envmap_resolution`` (L) and ``envmap_activation``
-(``sigmoid``, ``exp``, ``softplus`` or ``identity``; see :mod:`warpgs.envmap`).
+viewer should use it instead of its own, usually 3DGS's 0.3), and with an env map ``envmap`` (the sidecar's file
+name), ``envmap_resolution`` (L) and ``envmap_activation`` (``sigmoid``, ``exp``, ``softplus`` or ``identity``;
+see :mod:`warpgs.envmap`).
 
 With an env map, two sidecars beside the PLY (``<path without .ply>`` = ``BASE``):
 

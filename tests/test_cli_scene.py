@@ -7,6 +7,9 @@ import pytest
 
 from test_cli import _one_line_error, run
 
+from warpgs.data_tools.ply import read_header
+from warpgs.scene_io import load_trained
+
 EVAL_KEYS = {"psnr", "psnr_clamped", "ssim", "normal_mae_deg", "normal_mae_deg_weighted", "envmap_psnr", "fps",
              "num_gaussians", "train_seconds", "split", "per_image"}  # fmt: skip
 
@@ -57,9 +60,6 @@ def test_export_ply(trained, tmp_path):
     p = run("export", "--ckpt", str(trained), "--ply", str(ply), "--device", "cpu")
     assert p.returncode == 0, p.stderr
     assert ply.read_bytes().startswith(b"ply\n")
-    from warpgs.data_tools.ply import read_header
-    from warpgs.scene_io import load_trained
-
     # the dilation the scene was trained with travels in the header (viewers default to their own, e.g. 0.3)
     assert float(read_header(str(ply)).warpgs["eps2d"]) == load_trained(str(trained), device="cpu").eps2d
 
