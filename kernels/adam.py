@@ -7,8 +7,15 @@ increment, bias corrections ``bc1 = 1 - b1^t``, ``bc2 = 1 - b2^t`` computed on t
     v <- b2 v + (1 - b2) g^2
     p <- p - (lr s / bc1) m / (sqrt(v) / sqrt(bc2) + eps)        only if update_params != 0
 
-``s`` is 1, or ``lr_scale[i % row]`` for a group with a per-row learning-rate pattern (one SH array whose DC
-term and higher bands have different rates, as the reference's f_dc / f_rest groups).
+``s`` is 1, or ``lr_scale[j]`` (``j`` the position within the row) for a group with a per-row learning-rate
+pattern (one SH array whose DC term and higher bands have different rates, as the reference's f_dc / f_rest
+groups).
+
+**Row prefix.** With ``active < row`` the launch covers only the first ``active`` floats of every row (thread
+``t`` updates float ``(t // active) row + t % active``; launch ``rows * active`` threads): the SH bands above
+the degree in use have zero gradient and zero moments, so the step leaves them exactly as they are (m, v stay 0
+and the update is 0 / (0 + eps) = 0), and skipping them changes no bit. ``active == row`` is the plain
+element-wise step.
 
 ``1 - b1`` and ``1 - b2`` are passed in (rounded from float64) rather than formed in float32, where
 ``1 - 0.999f`` is off by 1.3e-5 relative. ``update_params = 0`` advances the moments and leaves ``p``: torch's
@@ -42,9 +49,13 @@ def adam_step(
     update_params: int,
     lr_scale: wp.array(dtype=float),  # per position within a row (e.g. SH DC vs higher bands), if has_lr_scale
     row: int,
+    active: int,  # floats updated at the start of every row (== row: all)
     has_lr_scale: int,
 ):
-    i = wp.tid()
+    t = wp.tid()
+    r = t // active
+    j = t - r * active  # position within the row
+    i = r * row + j
     g = grad[i]
     mi = beta1 * m[i] + one_minus_beta1 * g
     vi = beta2 * v[i] + one_minus_beta2 * g * g
@@ -53,7 +64,7 @@ def adam_step(
     if update_params != 0:
         step = step_size
         if has_lr_scale != 0:
-            step = step * lr_scale[i % row]
+            step = step * lr_scale[j]
         param[i] = param[i] - step * mi / (wp.sqrt(vi) / sqrt_bc2 + eps)
 
 

@@ -29,7 +29,8 @@ def _adam_once(n, row, lr_scale):
     p, g, m, v = (wp.array(rng.normal(size=n).astype(np.float32), dtype=float) for _ in range(4))
     scale = wp.array(lr_scale, dtype=float)
     launches = launch_rows(_adam.adam_step, n, inputs=[Rows(p), Rows(g), Rows(m), Rows(v), 0.9, 0.1, 0.999, 0.001,
-                                                        0.01, 0.3, 1e-15, 1, scale, row, 1], device="cpu", align=row)
+                                                        0.01, 0.3, 1e-15, 1, scale, row, row, 1], device="cpu",
+                         align=row)
     return launches, p.numpy(), m.numpy(), v.numpy()
 
 
@@ -46,6 +47,31 @@ def test_split_adam_is_bit_identical_and_row_aligned(threads):
         np.testing.assert_array_equal(a, b)
 
 
+def test_split_adam_row_prefix_is_bit_identical(threads):
+    """Adam on the first 3 of every 48 floats (the trainer's SH bands at degree 0), one thread vs three."""
+    from warpgs.optim import Adam
+
+    rng = np.random.default_rng(3)
+    p0, g0 = (rng.normal(size=(37, 16, 3)).astype(np.float32) for _ in range(2))
+
+    def run():
+        p = wp.array(p0, dtype=wp.vec3)
+        opt = Adam()
+        opt.add_group("sh", p, 0.01, row_lr_scale=np.linspace(0.05, 1.0, 48))
+        opt.set_row_prefix("sh", 3)
+        for _ in range(3):
+            opt.step({"sh": wp.array(g0, dtype=wp.vec3)})
+        return opt.launches, p.numpy()
+
+    threads(1)
+    one, ref = run()
+    threads(3)
+    three, got = run()
+    assert (one, three) == (3, 9)
+    np.testing.assert_array_equal(ref, got)
+    np.testing.assert_array_equal(got[:, 1:], p0[:, 1:])  # only the prefix moved
+
+
 def test_small_launches_are_not_split(threads):
     threads(2, min_rows=1000)
     assert _adam_once(1999, 1, np.ones(1, np.float32))[0] == 1
@@ -56,7 +82,7 @@ def test_per_row_argument_of_wrong_length_is_refused():
     a = wp.zeros(10, dtype=float)
     with pytest.raises(ValueError, match="9 rows, the launch 10"):
         launch_rows(_adam.adam_step, 10, inputs=[Rows(a), Rows(a[:9]), Rows(a), Rows(a), 0.9, 0.1, 0.999, 0.001,
-                                                 0.01, 0.3, 1e-15, 1, a, 1, 0], device="cpu")
+                                                 0.01, 0.3, 1e-15, 1, a, 1, 1, 0], device="cpu")
 
 
 def _render_grads(sc):

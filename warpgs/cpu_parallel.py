@@ -70,22 +70,31 @@ def _bind(args, a: int, b: int, split: bool):
 
 
 def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1, memory_bound: bool = False,
-                min_rows: int | None = None, site=None) -> int:  # fmt: skip
+                min_rows: int | None = None, site=None, threads_per_align: int | None = None) -> int:  # fmt: skip
     """``launch(kernel, dim=n, ...)`` with :class:`Rows` arguments; on CPU split over ``cpu_threads()``
     threads in contiguous ranges whose starts are multiples of ``align`` (e.g. a kernel that indexes a
     per-position table with ``tid % row``), each at least ``min_rows`` long (default
     :data:`MIN_ROWS_PER_THREAD`, or :data:`MEMORY_BOUND_MIN_ROWS` for a ``memory_bound`` streaming kernel).
-    ``site``: see :func:`warpgs.kernels.reuse.launch`. Returns the number of launches."""
+    ``threads_per_align``: launch that many threads per ``align`` rows instead of one per row (a kernel that
+    works on a subset of every block, e.g. Adam on the first floats of each row; ``n`` and the :class:`Rows`
+    slices still count rows). ``site``: see :func:`warpgs.kernels.reuse.launch`. Returns the number of
+    launches."""
     device = wp.get_device(device)
     for x in (*inputs, *outputs):
         if isinstance(x, Rows) and x.array.shape[0] != n:
             raise ValueError(f"{kernel.key}: a per-row argument has {x.array.shape[0]} rows, the launch {n}")
     if min_rows is None:
         min_rows = MEMORY_BOUND_MIN_ROWS if memory_bound else MIN_ROWS_PER_THREAD
+    if threads_per_align is not None and n % align:
+        raise ValueError(f"{kernel.key}: {n} rows are not whole blocks of {align}")
+
+    def dim(a, b):
+        return b - a if threads_per_align is None else (b - a) // align * threads_per_align
+
     threads = 1 if device.is_cuda else min(cpu_threads(), n // max(min_rows, 1))
     if threads <= 1:
         if n > 0:
-            launch(kernel, dim=n, inputs=_bind(inputs, 0, n, False), outputs=_bind(outputs, 0, n, False),
+            launch(kernel, dim=dim(0, n), inputs=_bind(inputs, 0, n, False), outputs=_bind(outputs, 0, n, False),
                    device=device, site=site)  # fmt: skip
         return int(n > 0)
     blocks = n // align  # (row kernels give the same result for any split, so the rounding here is free)
@@ -94,7 +103,7 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
     def work(t):
         a, b = int(bounds[t]), int(bounds[t + 1])
         if b > a:
-            launch(kernel, dim=b - a, inputs=_bind(inputs, a, b, True), outputs=_bind(outputs, a, b, True),
+            launch(kernel, dim=dim(a, b), inputs=_bind(inputs, a, b, True), outputs=_bind(outputs, a, b, True),
                    device=device, site=site)  # fmt: skip
 
     for f in [pool(threads).submit(work, t) for t in range(threads)]:

@@ -15,7 +15,10 @@ Semantics follow ``torch.optim.Adam`` (``betas=(0.9, 0.999)``, ``eps=1e-15`` as 
 - ``reset_moments`` zeroes m and v of some rows and keeps the step count (3DGS's opacity reset replaces the
   moments by zeros the same way);
 - ``compact``/``extend`` keep the step count; appended rows start with zero moments (3DGS's
-  ``cat_tensors_to_optimizer`` / ``_prune_optimizer``).
+  ``cat_tensors_to_optimizer`` / ``_prune_optimizer``);
+- ``set_row_prefix`` limits a group's step to the first floats of every row (the trainer: the SH bands up to
+  the degree in use). The floats left out keep their values and moments; where they have no gradient and zero
+  moments, as the bands above the degree do, that is what the full step does too, bit for bit.
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ class _Group:
     step: int
     per_gaussian: bool
     lr_scale: wp.array | None = None  # [row] per-position learning-rate factors, or None
+    active: int | None = None  # floats stepped at the start of every row (None: the whole row); see set_row_prefix
 
     @property
     def device(self):
@@ -130,6 +134,16 @@ class Adam:
     def step_count(self, name: str) -> int:
         return self.groups[name].step
 
+    def set_row_prefix(self, name: str, floats: int | None) -> None:
+        """Step only the first ``floats`` of every row of group ``name`` (None: the whole row). For the trainer's
+        SH array, the bands above the degree in use: they have no gradient and zero moments until the degree
+        reaches them, so skipping them gives the same result bit for bit and saves their memory traffic (in
+        the bootstrap 45 of the 48 SH floats, three quarters of Adam's work)."""
+        g = self.groups[name]
+        if floats is not None and not 0 < int(floats) <= g.row:
+            raise ValueError(f"{name}: row prefix must be in [1, {g.row}], got {floats}")
+        g.active = None if floats is None or int(floats) == g.row else int(floats)
+
     def get_lr(self, name: str) -> float:
         return self.groups[name].lr
 
@@ -163,13 +177,17 @@ class Adam:
             n = g.flat.shape[0]
             if n == 0:
                 continue
-            # row-aligned ranges: the kernel indexes the learning-rate pattern with tid % row
+            row = max(g.row, 1)
+            active = g.active or row
+            # row-aligned ranges: the kernel indexes the learning-rate pattern by the position in the row; with a
+            # row prefix, `active` threads per row (split as the whole rows would be: a strided prefix costs
+            # more per float, its cache lines are what a thread streams)
             self.launches += launch_rows(
                 _adam.adam_step, n,
                 inputs=[Rows(g.flat), Rows(gf), Rows(g.m), Rows(g.v), b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1,
                         math.sqrt(bc2), self.eps, int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf,
-                        max(g.row, 1), int(g.lr_scale is not None)],
-                device=g.device, align=max(g.row, 1), memory_bound=True, site=name)  # fmt: skip
+                        row, active, int(g.lr_scale is not None)],
+                device=g.device, align=row, memory_bound=True, site=name, threads_per_align=g.active)  # fmt: skip
 
     # ------------------------------------------------------------------ row surgery
     def _flags(self, mask, n: int, device) -> wp.array:

@@ -366,6 +366,8 @@ class Trainer:
             step_grads["envmap"] = grads.envmap
             if self.cfg.scope.center is not None:
                 self._scope_penalty(grads.refl_logits)
+        # SH bands above the degree in use have no gradient yet: Adam skips them (bit-identical, see optim)
+        self.opt.set_row_prefix("sh", 3 * (self.sh_degree + 1) ** 2)
         self.opt.step(step_grads)
         if it < self.schedule.densify_until:
             accumulate_densify_stats(grads.means2d_color, r.raster, self.grad2d_sum, self.visible_count,
