@@ -7,15 +7,15 @@ increment, bias corrections ``bc1 = 1 - b1^t``, ``bc2 = 1 - b2^t`` computed on t
     v <- b2 v + (1 - b2) g^2
     p <- p - (lr s / bc1) m / (sqrt(v) / sqrt(bc2) + eps)        only if update_params != 0
 
-``s`` is 1, or ``lr_scale[j]`` (``j`` the position within the row) for a group with a per-row learning-rate
+``s`` is 1, or ``lr_scale[i % row]`` (the position within the row) for a group with a per-row learning-rate
 pattern (one SH array whose DC term and higher bands have different rates, as the reference's f_dc / f_rest
 groups).
 
-**Row prefix.** With ``active < row`` the launch covers only the first ``active`` floats of every row (thread
+**Row prefix** (``adam_step_prefix``): the launch covers only the first ``active`` floats of every row (thread
 ``t`` updates float ``(t // active) row + t % active``; launch ``rows * active`` threads): the SH bands above
 the degree in use have zero gradient and zero moments, so the step leaves them exactly as they are (m, v stay 0
-and the update is 0 / (0 + eps) = 0), and skipping them changes no bit. ``active == row`` is the plain
-element-wise step.
+and the update is 0 / (0 + eps) = 0), and skipping them changes no bit. A separate kernel because the
+index division would cost the plain step ~10-35 % on CPU.
 
 ``1 - b1`` and ``1 - b2`` are passed in (rounded from float64) rather than formed in float32, where
 ``1 - 0.999f`` is off by 1.3e-5 relative. ``update_params = 0`` advances the moments and leaves ``p``: torch's
@@ -31,6 +31,32 @@ moments of a row subset.
 from typing import Any
 
 import warp as wp
+
+
+@wp.func
+def _adam_update(
+    i: int,
+    lr_factor: float,  # s: 1, or the position's lr_scale
+    param: wp.array(dtype=float),
+    grad: wp.array(dtype=float),
+    m: wp.array(dtype=float),
+    v: wp.array(dtype=float),
+    beta1: float,
+    one_minus_beta1: float,
+    beta2: float,
+    one_minus_beta2: float,
+    step_size: float,
+    sqrt_bc2: float,
+    eps: float,
+    update_params: int,
+):
+    g = grad[i]
+    mi = beta1 * m[i] + one_minus_beta1 * g
+    vi = beta2 * v[i] + one_minus_beta2 * g * g
+    m[i] = mi
+    v[i] = vi
+    if update_params != 0:
+        param[i] = param[i] - (step_size * lr_factor) * mi / (wp.sqrt(vi) / sqrt_bc2 + eps)
 
 
 @wp.kernel(enable_backward=False)
@@ -49,23 +75,43 @@ def adam_step(
     update_params: int,
     lr_scale: wp.array(dtype=float),  # per position within a row (e.g. SH DC vs higher bands), if has_lr_scale
     row: int,
-    active: int,  # floats updated at the start of every row (== row: all)
     has_lr_scale: int,
+):
+    i = wp.tid()
+    s = float(1.0)
+    if has_lr_scale != 0:
+        s = lr_scale[i % row]
+    _adam_update(i, s, param, grad, m, v, beta1, one_minus_beta1, beta2, one_minus_beta2, step_size, sqrt_bc2, eps,
+                 update_params)  # fmt: skip
+
+
+@wp.kernel(enable_backward=False)
+def adam_step_prefix(
+    param: wp.array(dtype=float),
+    grad: wp.array(dtype=float),
+    m: wp.array(dtype=float),
+    v: wp.array(dtype=float),
+    beta1: float,
+    one_minus_beta1: float,
+    beta2: float,
+    one_minus_beta2: float,
+    step_size: float,
+    sqrt_bc2: float,
+    eps: float,
+    update_params: int,
+    lr_scale: wp.array(dtype=float),
+    row: int,
+    has_lr_scale: int,
+    active: int,  # floats stepped at the start of every row; launch rows * active threads
 ):
     t = wp.tid()
     r = t // active
     j = t - r * active  # position within the row
-    i = r * row + j
-    g = grad[i]
-    mi = beta1 * m[i] + one_minus_beta1 * g
-    vi = beta2 * v[i] + one_minus_beta2 * g * g
-    m[i] = mi
-    v[i] = vi
-    if update_params != 0:
-        step = step_size
-        if has_lr_scale != 0:
-            step = step * lr_scale[j]
-        param[i] = param[i] - step * mi / (wp.sqrt(vi) / sqrt_bc2 + eps)
+    s = float(1.0)
+    if has_lr_scale != 0:
+        s = lr_scale[j]
+    _adam_update(r * row + j, s, param, grad, m, v, beta1, one_minus_beta1, beta2, one_minus_beta2, step_size,
+                 sqrt_bc2, eps, update_params)  # fmt: skip
 
 
 @wp.kernel(enable_backward=False)

@@ -178,16 +178,19 @@ class Adam:
             if n == 0:
                 continue
             row = max(g.row, 1)
-            active = g.active or row
-            # row-aligned ranges: the kernel indexes the learning-rate pattern by the position in the row; with a
-            # row prefix, `active` threads per row (split as the whole rows would be: a strided prefix costs
+            inputs = [Rows(g.flat), Rows(gf), Rows(g.m), Rows(g.v), b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1,
+                      math.sqrt(bc2), self.eps, int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf, row,
+                      int(g.lr_scale is not None)]  # fmt: skip
+            # row-aligned ranges: the kernel indexes the learning-rate pattern by the position in the row; a row
+            # prefix launches `active` threads per row (split as the whole rows would be: a strided prefix costs
             # more per float, its cache lines are what a thread streams)
-            self.launches += launch_rows(
-                _adam.adam_step, n,
-                inputs=[Rows(g.flat), Rows(gf), Rows(g.m), Rows(g.v), b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1,
-                        math.sqrt(bc2), self.eps, int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf,
-                        row, active, int(g.lr_scale is not None)],
-                device=g.device, align=row, memory_bound=True, site=name, threads_per_align=g.active)  # fmt: skip
+            if g.active is None:
+                self.launches += launch_rows(_adam.adam_step, n, inputs=inputs, device=g.device, align=row,
+                                             memory_bound=True, site=name)  # fmt: skip
+            else:
+                self.launches += launch_rows(_adam.adam_step_prefix, n, inputs=[*inputs, g.active], device=g.device,
+                                             align=row, memory_bound=True, site=name,
+                                             threads_per_align=g.active)  # fmt: skip
 
     # ------------------------------------------------------------------ row surgery
     def _flags(self, mask, n: int, device) -> wp.array:
