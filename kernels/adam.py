@@ -14,8 +14,8 @@ groups).
 **Row prefix** (``adam_step_prefix``): the launch covers only the first ``active`` floats of every row (thread
 ``t`` updates float ``(t // active) row + t % active``; launch ``rows * active`` threads): the SH bands above
 the degree in use have zero gradient and zero moments, so the step leaves them exactly as they are (m, v stay 0
-and the update is 0 / (0 + eps) = 0), and skipping them changes no bit. A separate kernel because the
-index division would cost the plain step ~10-35 % on CPU.
+and the update is 0 / (0 + eps) = 0), and skipping them changes no bit. ``active`` is the last argument of both
+kernels (ignored by the plain one).
 
 ``1 - b1`` and ``1 - b2`` are passed in (rounded from float64) rather than formed in float32, where
 ``1 - 0.999f`` is off by 1.3e-5 relative. ``update_params = 0`` advances the moments and leaves ``p``: torch's
@@ -33,85 +33,54 @@ from typing import Any
 import warp as wp
 
 
-@wp.func
-def _adam_update(
-    i: int,
-    lr_factor: float,  # s: 1, or the position's lr_scale
-    param: wp.array(dtype=float),
-    grad: wp.array(dtype=float),
-    m: wp.array(dtype=float),
-    v: wp.array(dtype=float),
-    beta1: float,
-    one_minus_beta1: float,
-    beta2: float,
-    one_minus_beta2: float,
-    step_size: float,
-    sqrt_bc2: float,
-    eps: float,
-    update_params: int,
-):
-    g = grad[i]
-    mi = beta1 * m[i] + one_minus_beta1 * g
-    vi = beta2 * v[i] + one_minus_beta2 * g * g
-    m[i] = mi
-    v[i] = vi
-    if update_params != 0:
-        param[i] = param[i] - (step_size * lr_factor) * mi / (wp.sqrt(vi) / sqrt_bc2 + eps)
+def _adam_kernel(prefix: bool):
+    """The step kernel; ``prefix``: thread ``t`` maps to float ``(t // active) row + t % active`` (resolved at
+    compile time, so the plain step carries no index division: it would cost it ~10-35 % on CPU)."""
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def adam_step(
+        param: wp.array(dtype=float),
+        grad: wp.array(dtype=float),
+        m: wp.array(dtype=float),
+        v: wp.array(dtype=float),
+        beta1: float,
+        one_minus_beta1: float,
+        beta2: float,
+        one_minus_beta2: float,
+        step_size: float,  # lr / (1 - beta1^t)
+        sqrt_bc2: float,  # sqrt(1 - beta2^t)
+        eps: float,
+        update_params: int,
+        lr_scale: wp.array(dtype=float),  # per position within a row (e.g. SH DC vs higher bands), if has_lr_scale
+        row: int,
+        has_lr_scale: int,
+        active: int,  # prefix kernel: floats stepped at the start of every row (rows * active threads); else unused
+    ):
+        t = wp.tid()
+        i = t
+        j = int(0)  # position within the row
+        if wp.static(prefix):
+            r = t // active
+            j = t - r * active
+            i = r * row + j
+        elif has_lr_scale != 0:
+            j = t % row
+        g = grad[i]
+        mi = beta1 * m[i] + one_minus_beta1 * g
+        vi = beta2 * v[i] + one_minus_beta2 * g * g
+        m[i] = mi
+        v[i] = vi
+        if update_params != 0:
+            step = step_size
+            if has_lr_scale != 0:
+                step = step * lr_scale[j]
+            param[i] = param[i] - step * mi / (wp.sqrt(vi) / sqrt_bc2 + eps)
+
+    return adam_step
 
 
-@wp.kernel(enable_backward=False)
-def adam_step(
-    param: wp.array(dtype=float),
-    grad: wp.array(dtype=float),
-    m: wp.array(dtype=float),
-    v: wp.array(dtype=float),
-    beta1: float,
-    one_minus_beta1: float,
-    beta2: float,
-    one_minus_beta2: float,
-    step_size: float,  # lr / (1 - beta1^t)
-    sqrt_bc2: float,  # sqrt(1 - beta2^t)
-    eps: float,
-    update_params: int,
-    lr_scale: wp.array(dtype=float),  # per position within a row (e.g. SH DC vs higher bands), if has_lr_scale
-    row: int,
-    has_lr_scale: int,
-):
-    i = wp.tid()
-    s = float(1.0)
-    if has_lr_scale != 0:
-        s = lr_scale[i % row]
-    _adam_update(i, s, param, grad, m, v, beta1, one_minus_beta1, beta2, one_minus_beta2, step_size, sqrt_bc2, eps,
-                 update_params)  # fmt: skip
-
-
-@wp.kernel(enable_backward=False)
-def adam_step_prefix(
-    param: wp.array(dtype=float),
-    grad: wp.array(dtype=float),
-    m: wp.array(dtype=float),
-    v: wp.array(dtype=float),
-    beta1: float,
-    one_minus_beta1: float,
-    beta2: float,
-    one_minus_beta2: float,
-    step_size: float,
-    sqrt_bc2: float,
-    eps: float,
-    update_params: int,
-    lr_scale: wp.array(dtype=float),
-    row: int,
-    has_lr_scale: int,
-    active: int,  # floats stepped at the start of every row; launch rows * active threads
-):
-    t = wp.tid()
-    r = t // active
-    j = t - r * active  # position within the row
-    s = float(1.0)
-    if has_lr_scale != 0:
-        s = lr_scale[j]
-    _adam_update(r * row + j, s, param, grad, m, v, beta1, one_minus_beta1, beta2, one_minus_beta2, step_size,
-                 sqrt_bc2, eps, update_params)  # fmt: skip
+adam_step = _adam_kernel(False)
+adam_step_prefix = _adam_kernel(True)
 
 
 @wp.kernel(enable_backward=False)

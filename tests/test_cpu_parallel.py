@@ -29,7 +29,8 @@ def _adam_once(n, row, lr_scale):
     p, g, m, v = (wp.array(rng.normal(size=n).astype(np.float32), dtype=float) for _ in range(4))
     scale = wp.array(lr_scale, dtype=float)
     launches = launch_rows(_adam.adam_step, n, inputs=[Rows(p), Rows(g), Rows(m), Rows(v), 0.9, 0.1, 0.999, 0.001,
-                                                        0.01, 0.3, 1e-15, 1, scale, row, 1], device="cpu", align=row)
+                                                        0.01, 0.3, 1e-15, 1, scale, row, 1, row], device="cpu",
+                         align=row)
     return launches, p.numpy(), m.numpy(), v.numpy()
 
 
@@ -81,7 +82,7 @@ def test_per_row_argument_of_wrong_length_is_refused():
     a = wp.zeros(10, dtype=float)
     with pytest.raises(ValueError, match="9 rows, the launch 10"):
         launch_rows(_adam.adam_step, 10, inputs=[Rows(a), Rows(a[:9]), Rows(a), Rows(a), 0.9, 0.1, 0.999, 0.001,
-                                                 0.01, 0.3, 1e-15, 1, a, 1, 0], device="cpu")
+                                                 0.01, 0.3, 1e-15, 1, a, 1, 0, 1], device="cpu")
 
 
 def _render_grads(sc):

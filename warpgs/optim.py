@@ -36,6 +36,7 @@ from .kernels import adam as _adam
 from .kernels.reuse import launch
 
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
+PREFIX_MAX_SHARE = 4  # [ours] set_row_prefix steps a prefix on its own only when it is at most 1/4 of the row
 
 
 def _scalar_type(dtype):
@@ -135,14 +136,19 @@ class Adam:
         return self.groups[name].step
 
     def set_row_prefix(self, name: str, floats: int | None) -> None:
-        """Step only the first ``floats`` of every row of group ``name`` (None: the whole row). For the trainer's
+        """Step only the first ``floats`` of every row of group ``name`` (None: the whole row; so is a prefix over
+        a quarter of the row, which gives the same result where the rest has no gradient). For the trainer's
         SH array, the bands above the degree in use: they have no gradient and zero moments until the degree
         reaches them, so skipping them gives the same result bit for bit and saves their memory traffic (in
         the bootstrap 45 of the 48 SH floats, three quarters of Adam's work)."""
         g = self.groups[name]
         if floats is not None and not 0 < int(floats) <= g.row:
             raise ValueError(f"{name}: row prefix must be in [1, {g.row}], got {floats}")
-        g.active = None if floats is None or int(floats) == g.row else int(floats)
+        # a prefix over a quarter of the row is stepped as the whole row (the same result): its strided access
+        # and index division cost more than the floats saved (CPU, SH, 100k Gaussians: 27 of 48 floats 20.9 ms
+        # vs 14.6 for all 48; 12 of 48 14.7 vs 14.6; 3 of 48 5.4)
+        short = floats is not None and int(floats) * PREFIX_MAX_SHARE <= g.row
+        g.active = int(floats) if short else None
 
     def get_lr(self, name: str) -> float:
         return self.groups[name].lr
@@ -180,17 +186,13 @@ class Adam:
             row = max(g.row, 1)
             inputs = [Rows(g.flat), Rows(gf), Rows(g.m), Rows(g.v), b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1,
                       math.sqrt(bc2), self.eps, int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf, row,
-                      int(g.lr_scale is not None)]  # fmt: skip
+                      int(g.lr_scale is not None), g.active or row]  # fmt: skip
             # row-aligned ranges: the kernel indexes the learning-rate pattern by the position in the row; a row
             # prefix launches `active` threads per row (split as the whole rows would be: a strided prefix costs
             # more per float, its cache lines are what a thread streams)
-            if g.active is None:
-                self.launches += launch_rows(_adam.adam_step, n, inputs=inputs, device=g.device, align=row,
-                                             memory_bound=True, site=name)  # fmt: skip
-            else:
-                self.launches += launch_rows(_adam.adam_step_prefix, n, inputs=[*inputs, g.active], device=g.device,
-                                             align=row, memory_bound=True, site=name,
-                                             threads_per_align=g.active)  # fmt: skip
+            kernel = _adam.adam_step if g.active is None else _adam.adam_step_prefix
+            self.launches += launch_rows(kernel, n, inputs=inputs, device=g.device, align=row, memory_bound=True,
+                                         site=name, threads_per_align=g.active)  # fmt: skip
 
     # ------------------------------------------------------------------ row surgery
     def _flags(self, mask, n: int, device) -> wp.array:
