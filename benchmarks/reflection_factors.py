@@ -8,7 +8,8 @@ are recomposed as ``C + R (E(reflect(d, N)) - C)`` (the renderer's formula on fu
 learned or the ground-truth env map (``envmap_gt.exr``, clipped to [0, 1]), the learned or GT normals
 (re-traced through each pixel centre), and the learned or GT strength, and the PSNR over the mirror-sphere
 pixels (GT alpha > 0.5) is printed for each combination, with the normal error and mean strength there. The
-first two rows must agree (the recomposition is the renderer's). Writes JSON (default ``benchmarks/results/reflection_factors.json``).
+first two rows must agree (the recomposition is the renderer's). Writes JSON (default
+``benchmarks/results/reflection_factors.json``).
 """
 
 from __future__ import annotations
@@ -50,11 +51,10 @@ def main(argv=None) -> int:
         H, W = v.camera.height, v.camera.width
         c2w = _c2w_blender(v.camera.viewmat)
         d = pixel_rays(c2w, W, H, 1).reshape(H, W, 3)
-        # GT normals re-traced through the pixel centres: the dataset's normal PNGs hold the normalised mean of
-        # the 3 x 3 sub-ray normals, 0.3-0.6 deg off the centre normal on the sphere interior: enough to cost a
-        # mirror recomposed with them 1 dB over the sphere (GT env + GT normals 26.10 vs 27.05 dB, s9 run), up to
-        # 10 dB on one view's interior
-        # (where the centre ray misses, at the silhouette, the PNG's normal stays)
+        # GT normals re-traced through the pixel centres (the PNG's where the centre ray misses): the dataset's
+        # normal PNGs hold the normalised mean of the 3 x 3 sub-ray normals, 0.3-0.6 deg off the centre normal on
+        # the sphere interior, enough to cost a mirror recomposed with them 1 dB over the sphere (GT env + GT
+        # normals 26.10 vs 27.05 dB, s9 run) and up to 10 dB on one view's interior
         _, hit_obj, traced = trace(c2w[:3, 3], d.reshape(-1, 3), scene_objects("reflective"))
         gt_n = np.where((hit_obj >= 0).reshape(H, W, 1), traced.reshape(H, W, 3), v.normal)
         n = m["normal"] / np.maximum(np.linalg.norm(m["normal"], axis=-1, keepdims=True), 1e-8)

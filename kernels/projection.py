@@ -35,6 +35,7 @@ import warp as wp
 ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
 MAX_EXTEND = wp.constant(3.33)  # opacity-aware extent cap (StopThePop / gsplat)
 MIN_COMPENSATION = wp.constant(0.005)
+EPS2D_3DGS = 0.3  # [3dgs] default low-pass dilation (px^2) added to each projected 2D covariance (gsplat too)
 MAX_RADIUS = wp.constant(1.0e9)  # px; a larger radius covers any image the same way
 # [ours] the blend's pre-test skips sigma > ln(255 o) + margin without the exp; the margin (far above float32
 # rounding of ln and exp at sigma <= ~6) leaves every boundary case to the exact alpha test, so the pre-test

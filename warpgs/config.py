@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 from .kernels import deferred as _deferred_kernels
 from .kernels import envmap as _envmap_kernels
+from .kernels.projection import EPS2D_3DGS
 
 FULL_SCHEDULE_ITERATIONS = 61_000  # [ref] train.sh: --iterations 61000
 
@@ -154,8 +155,8 @@ class Reflection:
 @dataclass
 class Raster:
     # low-pass dilation added to every projected 2D covariance (px^2) in training and in every later render of
-    # the scene. [3dgs] 0.3; the quick preset uses less (see preset()).
-    eps2d: float = 0.3
+    # the scene. [3dgs] 0.3 (EPS2D_3DGS); the quick preset uses less (see preset()).
+    eps2d: float = EPS2D_3DGS
 
 
 @dataclass

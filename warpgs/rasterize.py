@@ -40,7 +40,7 @@ class RasterSettings:
     height: int
     near_plane: float = 0.01  # gsplat default
     far_plane: float = 1e10
-    eps2d: float = 0.3  # low-pass dilation (3DGS / gsplat)
+    eps2d: float = _projection.EPS2D_3DGS  # low-pass dilation
     antialiased: bool = False
     tile_size: int = TILE_SIZE
 
@@ -307,7 +307,7 @@ def rasterize(
     normals: bool = False,
     near_plane: float = 0.01,
     far_plane: float = 1e10,
-    eps2d: float = 0.3,
+    eps2d: float = _projection.EPS2D_3DGS,
     antialiased: bool = False,
     tile_size: int | None = None,
     shade=None,

@@ -23,6 +23,7 @@ from .envmap import EnvMap
 from .kernels import activations as _act
 from . import profiling
 from .kernels import deferred as _deferred
+from .kernels.projection import EPS2D_3DGS
 from .model import Gaussians
 from .rasterize import rasterize
 from .kernels.reuse import buffer, launch, placeholder
@@ -189,7 +190,7 @@ def render(
     far_plane: float = 1e10,
     tile_size: int | None = None,
     deferred_blend: str = "reference",
-    eps2d: float = 0.3,
+    eps2d: float = EPS2D_3DGS,
 ) -> Render:
     """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
     the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU;

@@ -11,6 +11,7 @@ from . import checkpoint as ckpt
 from ._warp import init_warp
 from .config import TrainConfig
 from .envmap import EnvMap
+from .kernels.projection import EPS2D_3DGS
 from .model import PARAM_NAMES, Gaussians
 
 
@@ -35,7 +36,7 @@ class TrainedScene:
 
     @property
     def eps2d(self) -> float:
-        return float(self.meta.get("eps2d", 0.3))  # checkpoints from before the option: 3DGS's dilation
+        return float(self.meta.get("eps2d", EPS2D_3DGS))  # checkpoints from before the option
 
     @property
     def sh_degree(self) -> int:

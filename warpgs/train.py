@@ -41,6 +41,7 @@ from .render import render
 from .kernels import robust as _robust
 from .kernels import scope as _scope
 from .kernels.reuse import launch
+from .kernels.sh import num_sh_coeffs
 
 
 class TrainingDiverged(RuntimeError):
@@ -367,7 +368,7 @@ class Trainer:
             if self.cfg.scope.center is not None:
                 self._scope_penalty(grads.refl_logits)
         # SH bands above the degree in use have no gradient yet: Adam skips them (bit-identical, see optim)
-        self.opt.set_row_prefix("sh", 3 * (self.sh_degree + 1) ** 2)
+        self.opt.set_row_prefix("sh", 3 * num_sh_coeffs(self.sh_degree))
         self.opt.step(step_grads)
         if it < self.schedule.densify_until:
             accumulate_densify_stats(grads.means2d_color, r.raster, self.grad2d_sum, self.visible_count,
