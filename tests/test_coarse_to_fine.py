@@ -46,17 +46,23 @@ def test_refinement_upsamples_the_env_map_and_resume_keeps_it(tmp_path):
     data = _dataset()
     cfg = _tiny_config(mode="on", envmap_refine_resolution=16)
     cfg.lr.envmap_final = cfg.lr.envmap * 0.1
+    cfg.lr.rotation_final = cfg.lr.rotation * 0.02
     events = []
     t = Trainer(data, cfg, "cpu", log=events.append)
     while t.phase != Phase.REFINEMENT:
         t.step()
     assert t.envmap.resolution == 16 and t.opt.param("envmap") is t.envmap.raw
     assert any(e["event"] == "envmap_refined" and e["resolution"] == [8, 16] for e in events)
-    lrs = []
+    lrs, rotation_lrs, refl_lrs = [], [], []
     while t.iteration < cfg.schedule.total:
         t.step()
         lrs.append(t.opt.get_lr("envmap"))
+        rotation_lrs.append(t.opt.get_lr("quats"))
+        refl_lrs.append(t.opt.get_lr("refl_logits"))
     assert lrs[0] > lrs[-1] and lrs[-1] == pytest.approx(cfg.lr.envmap_final, rel=0.05)
+    # the same decay for the rotation; refl_final None keeps the refl-strength rate constant
+    assert rotation_lrs[0] > rotation_lrs[-1] and rotation_lrs[-1] == pytest.approx(cfg.lr.rotation_final, rel=0.1)
+    assert refl_lrs[0] == refl_lrs[-1] == cfg.lr.refl
     # checkpoint written after the refine resumes at the fine resolution
     a = train(data, cfg, str(tmp_path / "a"), "cpu", progress=False)
     meta, arrays = ckpt.load(a["checkpoint"])

@@ -288,16 +288,19 @@ class Trainer:
         lr = self.cfg.lr
         return dict(
             means=expon_lr(it, lr.position_init * self.extent, lr.position_final * self.extent, lr.position_max_steps),
-            quats=lr.rotation, log_scales=lr.scaling, sh=lr.sh_dc, refl_logits=lr.refl, envmap=self._envmap_lr(it),
+            quats=self._refinement_lr(it, lr.rotation, lr.rotation_final),
+            log_scales=lr.scaling, sh=lr.sh_dc,
+            refl_logits=self._refinement_lr(it, lr.refl, lr.refl_final),
+            envmap=self._refinement_lr(it, lr.envmap, lr.envmap_final),
             opacity_logits=0.0 if it <= self.opacity_frozen_until else lr.opacity,
         )  # fmt: skip
 
-    def _envmap_lr(self, it: int) -> float:
-        lr = self.cfg.lr
-        if lr.envmap_final is None or self.refinement_start is None:
-            return lr.envmap
+    def _refinement_lr(self, it: int, start: float, final: float | None) -> float:
+        """``start`` until refinement begins, then log-linear to ``final`` at the last iteration (None: constant)."""
+        if final is None or self.refinement_start is None:
+            return start
         span = max(1, self.schedule.total - self.refinement_start)
-        return expon_lr(it - self.refinement_start, lr.envmap, lr.envmap_final, span)
+        return expon_lr(it - self.refinement_start, start, final, span)
 
     def _update_lrs(self, it: int):
         for name, base in self._base_lrs(it).items():
