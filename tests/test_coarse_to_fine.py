@@ -60,7 +60,7 @@ def test_refinement_upsamples_the_env_map_and_resume_keeps_it(tmp_path):
         rotation_lrs.append(t.opt.get_lr("quats"))
         refl_lrs.append(t.opt.get_lr("refl_logits"))
     assert lrs[0] > lrs[-1] and lrs[-1] == pytest.approx(cfg.lr.envmap_final, rel=0.05)
-    # the same decay for the rotation; refl_final None keeps the refl-strength rate constant
+    # the same decay for the rotation; the other rates stay constant
     assert rotation_lrs[0] > rotation_lrs[-1] and rotation_lrs[-1] == pytest.approx(cfg.lr.rotation_final, rel=0.1)
     assert refl_lrs[0] == refl_lrs[-1] == cfg.lr.refl
     # checkpoint written after the refine resumes at the fine resolution

@@ -36,7 +36,6 @@ class LearningRates:
     envmap: float = 0.05  # [ref] cube-map texels
     envmap_final: float | None = None  # [ours] log-linear decay to this over the refinement phase (None: constant, [ref])
     rotation_final: float | None = None  # [ours] the same decay for the rotation (None: constant, [ref])
-    refl_final: float | None = None  # [ours] the same decay for the refl-strength logit (None: constant, [ref])
 
 
 DISCOVERY_WINDOWS = ("termination_window", "diffuse_window")
@@ -301,13 +300,12 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         # without)
         cfg.reflection.envmap_refine_resolution = 32
         cfg.lr.envmap_final = 0.1 * LearningRates().envmap
-        # [ours] rotation and refl-strength rates decay 50x over refinement, like the env map's: with the large
-        # rates above, Adam's steps keep jittering the normals and strengths once they have converged
-        # (quality_builtin, 96 px, reflective auto, seeds 0 / 1 / 2: 29.19 / 28.57 / 30.03 dB constant, 29.57 /
-        # 28.82 / 30.28 with this decay, 29.49 / 28.72 / 30.41 with a 10x decay; decaying the scale and SH rates
-        # too: 29.05, off 25.42; results/quality_builtin_s11*.json)
+        # [ours] the rotation rate decays 50x over refinement, like the env map's: with the large rate above,
+        # Adam's steps keep jittering the normals once they have converged (quality_builtin, 96 px, reflective
+        # auto, seeds 0 / 1 / 2: 29.19 / 28.57 / 30.03 dB constant, 29.69 / 28.94 / 30.48 with this decay;
+        # decaying the refl-strength rate 50x too: 29.57 / 28.82 / 30.28; 250x both: 29.35; the scale and SH rates
+        # too: 29.05, off 25.42; the opacity rate: 29.47; results/quality_builtin_s11*.json)
         cfg.lr.rotation_final = 0.02 * cfg.lr.rotation
-        cfg.lr.refl_final = 0.02 * cfg.lr.refl
         cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold
         cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above
         # [ours] less dilation at CPU sizes: a box-filtered edge (the generator's 3x3 supersampling, like any
