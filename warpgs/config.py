@@ -303,8 +303,9 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         # [ours] the rotation rate decays 50x over refinement, like the env map's: with the large rate above,
         # Adam's steps keep jittering the normals once they have converged (quality_builtin, 96 px, reflective
         # auto, seeds 0 / 1 / 2: 29.19 / 28.57 / 30.03 dB constant, 29.69 / 28.94 / 30.48 with this decay;
-        # decaying the refl-strength rate 50x too: 29.57 / 28.82 / 30.28; 250x both: 29.35; the scale and SH rates
-        # too: 29.05, off 25.42; the opacity rate: 29.47; results/quality_builtin_s11*.json)
+        # 200x: 29.58 / 28.58; decaying the refl-strength rate 50x too: 29.57 / 28.82 / 30.28; 250x both: 29.35;
+        # the scale and SH rates too: 29.05, off 25.42; the opacity rate: 29.47; the env map's to 0.02x instead of
+        # 0.1x: 29.58 / 28.67; results/quality_builtin_s11*.json)
         cfg.lr.rotation_final = 0.02 * cfg.lr.rotation
         cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold
         cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above

@@ -288,10 +288,8 @@ class Trainer:
         lr = self.cfg.lr
         return dict(
             means=expon_lr(it, lr.position_init * self.extent, lr.position_final * self.extent, lr.position_max_steps),
-            quats=self._refinement_lr(it, lr.rotation, lr.rotation_final),
-            log_scales=lr.scaling, sh=lr.sh_dc,
-            refl_logits=lr.refl,
-            envmap=self._refinement_lr(it, lr.envmap, lr.envmap_final),
+            quats=self._refinement_lr(it, lr.rotation, lr.rotation_final), log_scales=lr.scaling, sh=lr.sh_dc,
+            refl_logits=lr.refl, envmap=self._refinement_lr(it, lr.envmap, lr.envmap_final),
             opacity_logits=0.0 if it <= self.opacity_frozen_until else lr.opacity,
         )  # fmt: skip
 
