@@ -118,16 +118,24 @@ def _c2w_blender(viewmat: np.ndarray) -> np.ndarray:
     return m
 
 
+def view_rays(view, ss: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(Blender camera-to-world [4, 4], unit world rays [H ss, W ss, 3]) of a dataset view's pixel sub-samples
+    (``ss = 1``: through the pixel centres), with the generator's own ray function."""
+    from warpgs.data_tools.synthetic import pixel_rays
+
+    c2w = _c2w_blender(view.camera.viewmat)
+    return c2w, pixel_rays(c2w, view.camera.width, view.camera.height, ss)
+
+
 def gt_strength_and_object(view) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel GT reflection strength (mean over the covered 3 x 3 sub-rays, reflective-scene materials) and
     the per-pixel majority object index (-1: background), re-traced with the generator's own functions."""
     from warpgs.data_tools import synthetic as syn
 
     W, H = view.camera.width, view.camera.height
-    c2w = _c2w_blender(view.camera.viewmat)
     ss = syn.SUPERSAMPLE
-    d = syn.pixel_rays(c2w, W, H, ss).reshape(-1, 3)
-    _, k, _ = syn.trace(c2w[:3, 3], d, syn.scene_objects("reflective"))
+    c2w, d = view_rays(view, ss)
+    _, k, _ = syn.trace(c2w[:3, 3], d.reshape(-1, 3), syn.scene_objects("reflective"))
     strengths = np.array([o["strength"] for o in syn.scene_objects("reflective")] + [0.0])
     s = strengths[k].reshape(H, ss, W, ss).sum((1, 3))
     hit = (k >= 0).reshape(H, ss, W, ss).sum((1, 3))
@@ -160,7 +168,6 @@ def envmap_psnr(trainer, dataset, masks) -> float | None:
         return None
     from warpgs import EnvMap
     from warpgs.data_tools.exr import read_exr
-    from warpgs.data_tools.synthetic import pixel_rays
 
     gt = EnvMap.from_latlong(read_exr(dataset.envmap_gt)[..., :3], resolution=64, activation="identity",
                              device=trainer.envmap.device)  # fmt: skip
@@ -169,8 +176,7 @@ def envmap_psnr(trainer, dataset, masks) -> float | None:
         if not m.any():
             continue
         n = v.normal[m].astype(np.float64)
-        c2w = _c2w_blender(v.camera.viewmat)
-        d = pixel_rays(c2w, v.camera.width, v.camera.height, 1)[m]
+        d = view_rays(v)[1][m]
         dirs.append(d - 2.0 * np.sum(d * n, -1, keepdims=True) * n)
     if not dirs:
         return None

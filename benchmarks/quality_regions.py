@@ -39,9 +39,7 @@ def cos_bin_masks(cos_dn: np.ndarray, sphere: np.ndarray) -> dict:
 
 def region_masks(view, obj: np.ndarray) -> dict:
     import cv2
-    from quality_builtin import _c2w_blender
-
-    from warpgs.data_tools.synthetic import pixel_rays
+    from quality_builtin import view_rays
 
     a = view.alpha
     partly = ((a > 0.02) & (a < 0.98)).astype(np.uint8)
@@ -52,8 +50,7 @@ def region_masks(view, obj: np.ndarray) -> dict:
              "background away": (a <= 0.02) & ~band}  # fmt: skip
     for j, name in enumerate(OBJECTS):
         masks[f"{name} (alpha > 0.5)"] = (obj == j) & (a > 0.5)
-    H, W = a.shape
-    d = pixel_rays(_c2w_blender(view.camera.viewmat), W, H, 1).reshape(H, W, 3)
+    d = view_rays(view)[1]
     masks.update(cos_bin_masks(np.abs(np.sum(d * view.normal, -1)), masks["sphere (alpha > 0.5)"]))
     masks["image"] = np.ones_like(band)
     return masks

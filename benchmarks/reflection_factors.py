@@ -33,12 +33,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     sys.path.insert(0, HERE)
     from diffuse_evidence import scene_for
-    from quality_builtin import _c2w_blender, gt_strength_and_object, load_trainer
+    from quality_builtin import gt_strength_and_object, load_trainer, view_rays
 
     from warpgs import EnvMap
     from warpgs.data_tools.exr import read_exr
     from warpgs.data_tools.loaders import load_dataset
-    from warpgs.data_tools.synthetic import pixel_rays, scene_objects, trace
+    from warpgs.data_tools.synthetic import scene_objects, trace
 
     ds = load_dataset(args.scene or scene_for(args.run))
     tr = load_trainer(args.run, ds)
@@ -49,8 +49,7 @@ def main(argv=None) -> int:
     for v in ds.test:
         m = tr.render_view(v.camera, "deferred").maps()
         H, W = v.camera.height, v.camera.width
-        c2w = _c2w_blender(v.camera.viewmat)
-        d = pixel_rays(c2w, W, H, 1).reshape(H, W, 3)
+        c2w, d = view_rays(v)
         # GT normals re-traced through the pixel centres (the PNG's where the centre ray misses): the dataset's
         # normal PNGs hold the normalised mean of the 3 x 3 sub-ray normals, 0.3-0.6 deg off the centre normal on
         # the sphere interior, enough to cost a mirror recomposed with them 1 dB over the sphere (GT env + GT
