@@ -352,7 +352,7 @@ def main(argv=None) -> int:
     p.add_argument("--test-views", type=int, default=None, help="default: the generator's (10)")
     p.add_argument("--envmap", default="sunrise", help="environment of the generated scenes: sunrise (the "
                    "packaged CC0 map, the default built-in scene) or procedural (analytic sky)")
-    p.add_argument("--jobs", type=int, default=1, help="runs at a time (>1: timings share the CPU)")
+    p.add_argument("--jobs", type=int, default=1, help="runs at a time, within one scene (>1: timings share the CPU)")
     p.add_argument("--override", default=None, help="JSON merged into the config (experiments only)")
     p.add_argument("--tag", default=None, help="result name suffix (quality_builtin[_TAG].json)")
     p.add_argument("--out", default=DEFAULT_OUT, help="folder of the result JSON")
@@ -385,8 +385,12 @@ def main(argv=None) -> int:
         # a SIGTERM to this process leaves the with-block, whose exit terminates the pool's workers (without
         # the handler the interpreter dies at once and the training runs keep going)
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+        # one scene at a time, its modes side by side: auto and off then share the CPU alike, so the time ratio
+        # means something (a pool over all runs paired the diffuse runs with whatever reflective run was left)
+        rows = []
         with mp.get_context("spawn").Pool(min(a.jobs, len(jobs))) as pool:
-            rows = pool.map(_run_safe, jobs, chunksize=1)
+            for s in scenes:
+                rows += pool.map(_run_safe, [j for j in jobs if j["scene"] == s], chunksize=1)
     else:
         rows = []
         for j in jobs:  # one line per finished run, so a run cut short still reports what finished

@@ -360,6 +360,14 @@ def test_screen_size_prune_is_off_unless_asked_for(mirror_data, screen_size_prun
     assert t.gaussians.count == (n - 7 if screen_size_prune else n)
 
 
+def test_discovery_densify_interval_follows_the_reference_launch_lines():
+    """[ref] NeRF-synthetic scenes run with --densification_interval_when_prop 100, real ones with the 500
+    default."""
+    assert preset("synthetic").schedule.densify_every_during_propagation == 100
+    assert preset("real").schedule.densify_every_during_propagation == 500
+    assert Schedule().densify_every_during_propagation == 500
+
+
 def test_no_preset_prunes_by_screen_size():
     assert not preset("quick").densify.screen_size_prune
     assert not preset("synthetic").densify.screen_size_prune
@@ -405,3 +413,27 @@ def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
     old = dict(scene.meta)
     old.pop("eps2d")
     assert type(scene)(scene.gaussians, scene.envmap, old, scene.path).eps2d == 0.3
+
+
+def test_densify_statistic_channels(mirror_data):
+    """``densify.grad_channels``: "color" (the reference) accumulates the base-colour-only 2D-mean gradient,
+    "all" the gradient of every splatted channel; identical while the render is colour only (bootstrap), and
+    different in the deferred phases, where the normal and strength channels carry the mirror's gradient."""
+    stats = {}
+    for channels in ("color", "all"):
+        cfg = _tiny_config(mode="on")
+        cfg.densify.grad_channels = channels
+        t = Trainer(mirror_data, cfg, "cpu")
+        t.step()
+        assert t.render_mode() == "color"
+        boot = t.grad2d_sum.numpy().copy()
+        t.phase = Phase.DISCOVERY  # the same state as a mirror, one deferred step
+        t.gaussians.refl_logits.assign(np.full(t.gaussians.count, logit(0.9), np.float32))
+        t.grad2d_sum.zero_()
+        t.step()
+        assert t.render_mode() == "deferred"
+        stats[channels] = boot, t.grad2d_sum.numpy().copy()
+    np.testing.assert_array_equal(stats["color"][0], stats["all"][0])
+    deferred_c, deferred_a = stats["color"][1], stats["all"][1]
+    assert deferred_c.max() > 0
+    assert np.abs(deferred_a - deferred_c).max() > 0.5 * deferred_c.max()

@@ -115,6 +115,10 @@ class Densification:
     max_screen_radius: float = 20.0  # [ref] size_thr (px) after the bootstrap, when screen_size_prune is on
     max_world_scale: float = 0.1  # [3dgs] prune if max scale > this x extent
     max_gaussians: int = 3_000_000  # [ours] growth cap so a run cannot exhaust memory
+    # Which 2D-mean gradient the statistic above averages: "color" ([ref]: the base-colour channels only, so on
+    # a mirror (r = 0.9) it sees a tenth of the image gradient) or "all" ([ours]: every splatted channel, the
+    # normal and strength ones included, i.e. the gradient of the final deferred image).
+    grad_channels: str = "color"
 
 
 @dataclass
@@ -252,6 +256,7 @@ CHOICES = {
     ("reflection", "envmap_activation"): tuple(_envmap_kernels.ACTIVATIONS),
     ("reflection", "render_mode"): ("deferred", "forward"),
     ("reflection", "deferred_blend"): tuple(_deferred_kernels.BLENDS),
+    ("densify", "grad_channels"): ("color", "all"),
 }
 
 
@@ -274,7 +279,9 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
     except that the discovery windows, the propagation period and the opacity freeze never shrink below the
     preset's values, and the windows stay within the discovery span)."""
     if name == "synthetic":
-        cfg = TrainConfig(preset=name)
+        # [ref] their NeRF-synthetic launch line passes --densification_interval_when_prop 100 (the 500 default
+        # is what the real scenes run with)
+        cfg = TrainConfig(preset=name, schedule=dataclasses.replace(Schedule(), densify_every_during_propagation=100))
     elif name == "real":
         # [ref] real scenes: --longer_prop_iter 36000 --use_env_scope: 97k in all, propagation to 60k,
         # densification to 66k (the scope itself comes from --scope)
@@ -308,6 +315,13 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         # 0.1x: 29.58 / 28.67; results/quality_builtin_s11*.json)
         cfg.lr.rotation_final = 0.02 * cfg.lr.rotation
         cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold
+        # [ours] densify on the gradient of the final image: the base colour's gradient alone, (1 - r) of it, is a
+        # tenth on the mirror, whose few large discs (~560 on the sphere, 0.055 long axis: +-9 deg of normal across
+        # one) then never split (quality_builtin, 96 px, reflective auto, seeds 0 / 1 / 2: 29.69 / 28.94 / 30.48
+        # dB "color", 30.01 / 30.18 / 29.97 "all", 13k -> 30k Gaussians, off unchanged; diffuse auto 36.05 ->
+        # 36.28, off 36.22; "all" at a 1.6x threshold: 29.88, 17k; the colour statistic at half the threshold: 29.59,
+        # 31k; at 0.4x / 0.2x percent_dense: 29.39 / 29.18; results/quality_builtin_s12_*.json)
+        cfg.densify.grad_channels = "all"
         cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above
         # [ours] less dilation at CPU sizes: a box-filtered edge (the generator's 3x3 supersampling, like any
         # camera's pixel) has variance 1/12 px^2, and 0.3 blurs every silhouette of a 64-160 px image; but the

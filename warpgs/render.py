@@ -45,9 +45,10 @@ class RenderGradients:
     refl_logits: wp.array | None  # None in "color" mode
     envmap: wp.array | None  # None without an env map (or when not requested)
     means2d_color: wp.array  # colour-only 2D-mean gradient, pixels (densification statistic)
+    means2d: wp.array  # the same over every splatted channel (the other densification statistic)
 
     def as_dict(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "means2d_color"}
+        return {k: v for k, v in self.__dict__.items() if k not in ("means2d_color", "means2d")}
 
 
 class Render:
@@ -156,6 +157,7 @@ class Render:
         return RenderGradients(
             means=grads.means, quats=grads.quats, log_scales=v_log_scales, opacity_logits=v_opacity_logits,
             sh=grads.colors_or_sh, refl_logits=v_refl_logits, envmap=v_tex, means2d_color=grads.means2d_color,
+            means2d=grads.means2d,
         )  # fmt: skip
 
 

@@ -372,7 +372,8 @@ class Trainer:
         self.opt.set_row_prefix("sh", 3 * num_sh_coeffs(self.sh_degree))
         self.opt.step(step_grads)
         if it < self.schedule.densify_until:
-            accumulate_densify_stats(grads.means2d_color, r.raster, self.grad2d_sum, self.visible_count,
+            stat = grads.means2d if self.cfg.densify.grad_channels == "all" else grads.means2d_color
+            accumulate_densify_stats(stat, r.raster, self.grad2d_sum, self.visible_count,
                                      self.max_radius)  # fmt: skip
         self._events(it)
         self.iteration = it
