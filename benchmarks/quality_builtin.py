@@ -41,6 +41,9 @@ Protocol (fixed once; every number in the table comes from it):
 
 Acceptance bar (the issue): reflective: auto - off >= 3 dB test PSNR, auto normal error < 10 deg;
 diffuse: |auto - off| <= 0.3 dB, auto switched reflection off by itself, auto train time <= 1.1 x off.
+Measured with ``--size 128 --jobs 2`` (the bar, seed 0) and at ``--size 96`` (what ``warpgs train`` generates):
+the reflective gain grows with the image, as the silhouette band (where both methods are about equally bad)
+carries less of the error; ``--jobs 2`` runs one scene's two modes side by side, so their times compare.
 """
 
 from __future__ import annotations
