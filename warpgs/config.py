@@ -320,7 +320,9 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         # one) then never split (quality_builtin, 96 px, reflective auto, seeds 0 / 1 / 2: 29.69 / 28.94 / 30.48
         # dB "color", 30.01 / 30.18 / 29.97 "all", 13k -> 30k Gaussians, off unchanged; diffuse auto 36.05 ->
         # 36.28, off 36.22; "all" at a 1.6x threshold: 29.88, 17k; the colour statistic at half the threshold: 29.59,
-        # 31k; at 0.4x / 0.2x percent_dense: 29.39 / 29.18; results/quality_builtin_s12_*.json)
+        # 31k; at 0.4x / 0.2x percent_dense: 29.39 / 29.18; results/quality_builtin_s12_*.json). 128 px: 29.74 ->
+        # 31.00 (off 27.71). It costs time everywhere (96 px: 138 -> 178 s) and at 64 px also quality (28.83 ->
+        # 28.42 dB, 13k -> 32k Gaussians; results/run_time_vs_error_cpu.json)
         cfg.densify.grad_channels = "all"
         cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above
         # [ours] less dilation at CPU sizes: a box-filtered edge (the generator's 3x3 supersampling, like any
