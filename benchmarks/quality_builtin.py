@@ -380,6 +380,7 @@ def main(argv=None) -> int:
             jobs.append(dict(scene=s, mode=m, size=a.size, scene_dir=d, iterations=a.iterations, seed=a.seed,
                              override=override, preset=a.preset, device=a.device, run_dir=os.path.join(a.work, "runs", f"{name}_{s}_{a.size}_{m}")))  # fmt: skip
     t0 = time.perf_counter()
+    rows = []
     if a.jobs > 1:
         import multiprocessing as mp
 
@@ -390,12 +391,10 @@ def main(argv=None) -> int:
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
         # one scene at a time, its modes side by side: auto and off then share the CPU alike, so the time ratio
         # means something (a pool over all runs paired the diffuse runs with whatever reflective run was left)
-        rows = []
-        with mp.get_context("spawn").Pool(min(a.jobs, len(jobs))) as pool:
+        with mp.get_context("spawn").Pool(min(a.jobs, len(modes))) as pool:
             for s in scenes:
                 rows += pool.map(_run_safe, [j for j in jobs if j["scene"] == s], chunksize=1)
     else:
-        rows = []
         for j in jobs:  # one line per finished run, so a run cut short still reports what finished
             rows.append(_run_safe(j))
             print("RUN " + json.dumps({k: v for k, v in rows[-1].items() if k != "phase_history"}, default=float),
