@@ -1,13 +1,16 @@
 #!/usr/bin/env python
-"""Binning choices side by side: tight vs whole-rectangle tile lists, and tile sizes. Pairs and time per stage.
+"""Binning choices side by side: tight vs whole-rectangle tile lists, tile sizes, the sort. Pairs and time per stage.
 
     python benchmarks/bench_binning.py --device cpu [--run RUN_DIR] [--size 256 --gaussians 20000] \
-        [--tile-sizes 16,8,4]
+        [--tile-sizes 16,8,4] [--key64]
 
 Scenes: the random scene of bench_raster.py (``--size``, ``--gaussians``), and with ``--run`` every test view
 of a trained run (a quality_builtin run directory; its scene is found from the name). Variants: whole-rectangle
 and tight binning (kernels/binning.py step 0) at the first tile size, then tight binning at each further tile
-size. For each: the number of (Gaussian, tile) pairs, the per-stage times of deferred render + loss + backward
+size; with ``--key64`` also ``key64/<tile>``: tight binning sorted the way the Inria / gsplat rasterizers (and
+warpgs before session 13) do it, one radix sort of 64-bit ``tile << 32 | bits(depth)`` keys over 32 + tile bits,
+against warpgs' depth sort of the Gaussians then 32-bit tile-id sort of the entries (the same order). For
+each: the number of (Gaussian, tile) pairs, the per-stage times of deferred render + loss + backward
 per view (``warpgs.profiling``, each stage synchronised; median of ``--repeats`` after one warm-up pass), and
 whether the images equal the first variant's bit for bit. Writes JSON.
 """
@@ -24,6 +27,85 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
+def key64_binning():
+    """The single-sort binning (64-bit keys) as a drop-in for ``kernels.binning.bin_gaussians``: the baseline
+    of ``--key64``. It reuses the library's tile test and returns the same :class:`Binning` (tile ids split off
+    the sorted keys in the range pass)."""
+    import warp as wp
+
+    from warpgs.kernels import binning as kb
+
+    @wp.kernel(enable_backward=False)
+    def emit_keys64(tile_rect: wp.array(dtype=wp.vec4i), tiles_touched: wp.array(dtype=wp.int64),
+                    offsets: wp.array(dtype=wp.int64), depths: wp.array(dtype=float), tiles_x: int, num_tiles: int,
+                    means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3),
+                    opacities: wp.array(dtype=float), tile_size: int, width: int, height: int,
+                    keys: wp.array(dtype=wp.int64), values: wp.array(dtype=wp.int32)):  # fmt: skip
+        g = wp.tid()
+        count = tiles_touched[g]
+        if count == wp.int64(0):
+            return
+        end = offsets[g]
+        pos = end - count
+        rect = tile_rect[g]
+        depth_bits = wp.int64(wp.cast(depths[g], wp.int32)) & wp.int64(0xFFFFFFFF)
+        m = means2d[g]
+        con = conics[g]
+        tau = kb.cut_level(opacities[g])
+        for ty in range(rect[1], rect[3]):
+            for tx in range(rect[0], rect[2]):
+                if pos < end and kb.tile_reached(m, con, tau, tx, ty, tile_size, width, height):
+                    keys[pos] = (wp.int64(ty * tiles_x + tx) << wp.int64(32)) | depth_bits
+                    values[pos] = g
+                    pos += wp.int64(1)
+        while pos < end:
+            keys[pos] = (wp.int64(num_tiles) << wp.int64(32)) | depth_bits
+            values[pos] = g
+            pos += wp.int64(1)
+
+    @wp.kernel(enable_backward=False)
+    def ranges64(keys: wp.array(dtype=wp.int64), count: int, num_tiles: int, ranges: wp.array2d(dtype=wp.int32),
+                 tile_ids: wp.array(dtype=wp.int32)):  # fmt: skip
+        k = wp.tid()
+        tile = int(keys[k] >> wp.int64(32))
+        tile_ids[k] = tile
+        real = tile < num_tiles
+        if k == 0:
+            if real:
+                ranges[tile, 0] = 0
+        else:
+            prev = int(keys[k - 1] >> wp.int64(32))
+            if prev != tile:
+                ranges[prev, 1] = k
+                if real:
+                    ranges[tile, 0] = k
+        if k == count - 1 and real:
+            ranges[tile, 1] = count
+
+    def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x, tiles_y, device, footprint=None):
+        n = tiles_touched.shape[0]
+        num_tiles = tiles_x * tiles_y
+        ranges = wp.zeros((num_tiles, 2), dtype=wp.int32, device=device)
+        touched = wp.empty(n, dtype=wp.int64, device=device)
+        wp.launch(kb.count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[touched], device=device)
+        offsets = wp.empty(n, dtype=wp.int64, device=device)
+        wp.utils.array_scan(touched, offsets, inclusive=True)
+        count = kb._read_last(offsets, n, device) if n else 0
+        if count == 0:
+            empty = wp.zeros(0, dtype=wp.int32, device=device)
+            return kb.Binning(empty, empty, ranges, 0)
+        keys = wp.empty(2 * count, dtype=wp.int64, device=device)
+        values = wp.empty(2 * count, dtype=wp.int32, device=device)
+        wp.launch(emit_keys64, dim=n, inputs=[tile_rect, touched, offsets, depths, tiles_x, num_tiles, *footprint],
+                  outputs=[keys, values], device=device)  # fmt: skip
+        wp.utils.radix_sort_pairs(keys, values, count, end_bit=32 + kb.tile_key_bits(tiles_x, tiles_y))
+        tile_ids = wp.empty(count, dtype=wp.int32, device=device)
+        wp.launch(ranges64, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges, tile_ids], device=device)
+        return kb.Binning(tile_ids, values[:count], ranges, count)
+
+    return bin_gaussians
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cpu")
@@ -32,6 +114,7 @@ def main(argv=None) -> int:
     ap.add_argument("--run", default=None)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--tile-sizes", default=None, help="comma list; default: the device's default tile size")
+    ap.add_argument("--key64", action="store_true", help="also the single 64-bit-key sort (see the docstring)")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_binning.json"))
     args = ap.parse_args(argv)
     sys.path.insert(0, HERE)
@@ -49,6 +132,8 @@ def main(argv=None) -> int:
     rect_only = lambda *a, footprint=None, **k: full(*a, **k)  # noqa: E731
     tiles = [int(t) for t in args.tile_sizes.split(",")] if args.tile_sizes else [default_tile_size(args.device)]
     variants = [(f"rect/{tiles[0]}", rect_only, tiles[0])] + [(f"tight/{t}", full, t) for t in tiles]
+    if args.key64:
+        variants += [(f"key64/{t}", key64_binning(), t) for t in tiles]
 
     cases = []
     if args.gaussians:

@@ -1,4 +1,4 @@
-"""Tile binning: per-Gaussian tile lists, 64-bit keys, radix sort, per-tile ranges.
+"""Tile binning: per-Gaussian tile lists, a depth sort and a tile sort, per-tile ranges.
 
 For every visible Gaussian the projection stage gives a tile rectangle ``[x0, x1) x [y0, y1)`` (16x16-pixel
 tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
@@ -11,20 +11,24 @@ tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
    the centre lies inside, else on an edge, where it is a 1-D quadratic minimised in closed form: exact, so
    every pixel the blend would give alpha >= 1/255 keeps its tile, and the corners of the box around a
    thin, tilted ellipse are dropped (fewer pairs to sort and to blend).
-1. ``offsets = inclusive_scan(tiles_touched)`` in int64 (so an overflow is detected, not wrapped);
+1. depth order: the Gaussians are sorted once by camera depth (a stable radix sort of N float32 keys, ties
+   by index), ``order[i]`` the Gaussian at depth rank ``i``.
+2. ``offsets = inclusive_scan(tiles_touched[order])`` in int64 (so an overflow is detected, not wrapped);
    the total is read back to the host once (the only host sync of a render).
-2. ``emit_keys``: Gaussian ``g`` writes its entries at ``offsets[g] - tiles_touched[g]``, tiles row-major in
-   its rectangle. ``key = tile_id << 32 | bits(depth)`` where ``bits`` is the float32 bit pattern of the
-   camera depth: depths are > 0 after near culling, so the bit pattern orders like the float.
-   ``value = g``. It re-runs step 0's test, and two compiled kernels need not round alike (on CUDA the
-   compiler may fuse multiply-adds differently in each), so a Gaussian never writes outside its own slots:
-   extra tiles are dropped, and missing ones are filled with the sentinel tile id ``num_tiles``, which sorts
-   after every real tile and which ``tile_ranges`` leaves out of every range. (Without this guard an
-   unwritten slot's garbage tile id made ``tile_ranges`` write out of bounds: a CUDA illegal address, seen
-   on an H200 in the first iterations of a 800x800 training run.)
-3. a stable LSD radix sort of (key, value) pairs over the bits a key uses (32 + ceil(log2(tiles + 1))): entries
-   end up by tile, then by depth, ties by index.
-4. ``tile_ranges``: ``ranges[tile] = (start, end)`` into the sorted list; empty tiles keep (0, 0).
+3. ``emit_tiles``: the Gaussian of rank ``i`` writes its entries at ``offsets[i] - tiles_touched``, tiles
+   row-major in its rectangle, ``key = tile id`` (int32), ``value = g``. It re-runs step 0's test, and two
+   compiled kernels need not round alike (on CUDA the compiler may fuse multiply-adds differently in each),
+   so a Gaussian never writes outside its own slots: extra tiles are dropped, and missing ones are filled
+   with the sentinel tile id ``num_tiles``, which sorts after every real tile and which ``tile_ranges``
+   leaves out of every range. (Without this guard an unwritten slot's garbage tile id made ``tile_ranges``
+   write out of bounds: a CUDA illegal address, seen on an H200 in the first iterations of a 800x800
+   training run.)
+4. a stable LSD radix sort of (tile id, value) pairs over the bits a tile id uses (ceil(log2(tiles + 1))).
+   The entries were emitted in depth order, so they end up by tile, then by depth, ties by index: the order
+   of sorting 64-bit ``tile << 32 | bits(depth)`` keys (the Inria / gsplat key), from a sort of 32-bit keys
+   over ~12 bits instead of 64-bit keys over ~44 (on CUDA 2 radix passes instead of 6, half the key bytes).
+   ``isect_keys`` (the 64-bit form) is rebuilt only where asked for (``warpgs.torch``'s ``meta``).
+5. ``tile_ranges``: ``ranges[tile] = (start, end)`` into the sorted list; empty tiles keep (0, 0).
 
 Zero intersections is a normal case: the sort is skipped and every range is empty.
 """
@@ -108,11 +112,25 @@ def count_tiles(
 
 
 @wp.kernel(enable_backward=False)
-def emit_keys(
+def depth_sort_input(depths: wp.array(dtype=float), keys: wp.array(dtype=float), order: wp.array(dtype=wp.int32)):
+    g = wp.tid()
+    keys[g] = depths[g]
+    order[g] = g
+
+
+@wp.kernel(enable_backward=False)
+def gather_counts(order: wp.array(dtype=wp.int32), tiles_touched: wp.array(dtype=wp.int64),
+                  out: wp.array(dtype=wp.int64)):  # fmt: skip
+    i = wp.tid()
+    out[i] = tiles_touched[order[i]]
+
+
+@wp.kernel(enable_backward=False)
+def emit_tiles(
+    order: wp.array(dtype=wp.int32),  # Gaussians by depth
+    tiles_touched: wp.array(dtype=wp.int64),  # per Gaussian
+    offsets: wp.array(dtype=wp.int64),  # inclusive scan of tiles_touched[order]
     tile_rect: wp.array(dtype=wp.vec4i),
-    tiles_touched: wp.array(dtype=wp.int64),
-    offsets: wp.array(dtype=wp.int64),  # inclusive scan of tiles_touched
-    depths: wp.array(dtype=float),
     tiles_x: int,
     num_tiles: int,  # also the sentinel tile id of slots the re-run test left unfilled
     tight: int,  # 1: only the tiles count_tiles counted (same test); 0: the whole rectangle
@@ -122,17 +140,17 @@ def emit_keys(
     tile_size: int,
     width: int,
     height: int,
-    keys: wp.array(dtype=wp.int64),
+    keys: wp.array(dtype=wp.int32),
     values: wp.array(dtype=wp.int32),
 ):
-    g = wp.tid()
+    i = wp.tid()
+    g = order[i]
     count = tiles_touched[g]
     if count == wp.int64(0):
         return
-    end = offsets[g]
-    pos = offsets[g] - count
+    end = offsets[i]
+    pos = end - count
     rect = tile_rect[g]
-    depth_bits = wp.int64(wp.cast(depths[g], wp.int32))
     m = wp.vec2(0.0)
     con = wp.vec3(0.0)
     tau = float(0.0)
@@ -143,28 +161,27 @@ def emit_keys(
     for ty in range(rect[1], rect[3]):
         for tx in range(rect[0], rect[2]):
             if pos < end and (tight == 0 or tile_reached(m, con, tau, tx, ty, tile_size, width, height)):
-                tile = wp.int64(ty * tiles_x + tx)
-                keys[pos] = (tile << wp.int64(32)) | depth_bits
+                keys[pos] = ty * tiles_x + tx
                 values[pos] = g
                 pos += wp.int64(1)
     while pos < end:  # count_tiles counted a tile this run of the test did not reach
-        keys[pos] = (wp.int64(num_tiles) << wp.int64(32)) | depth_bits
+        keys[pos] = num_tiles
         values[pos] = g
         pos += wp.int64(1)
 
 
 @wp.kernel(enable_backward=False)
-def tile_ranges(keys: wp.array(dtype=wp.int64), count: int, num_tiles: int, ranges: wp.array2d(dtype=wp.int32)):
+def tile_ranges(keys: wp.array(dtype=wp.int32), count: int, num_tiles: int, ranges: wp.array2d(dtype=wp.int32)):
     # each (tile, start|end) scalar has exactly one writer: the entry where the tile id changes; sentinel
     # entries (tile id num_tiles, sorted last) belong to no range
     k = wp.tid()
-    tile = int(keys[k] >> wp.int64(32))
+    tile = keys[k]
     real = tile < num_tiles
     if k == 0:
         if real:
             ranges[tile, 0] = 0
     else:
-        prev = int(keys[k - 1] >> wp.int64(32))
+        prev = keys[k - 1]
         if prev != tile:
             ranges[prev, 1] = k  # prev < tile <= num_tiles: prev is a real tile
             if real:
@@ -192,17 +209,17 @@ def _read_last(offsets, n: int, device) -> int:
 
 
 class Binning:
-    """The sorted intersection list of one render: ``keys``/``gaussian_ids`` of length ``count``, ``ranges``."""
+    """The sorted intersection list of one render: ``tile_ids``/``gaussian_ids`` of length ``count`` (int32,
+    by tile, then depth), ``ranges``."""
 
-    def __init__(self, keys, gaussian_ids, ranges, count):
-        self.keys = keys
+    def __init__(self, tile_ids, gaussian_ids, ranges, count):
+        self.tile_ids = tile_ids
         self.gaussian_ids = gaussian_ids
         self.ranges = ranges
         self.count = count
 
 
-def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, device, sort_end_bit=None,
-                  footprint=None) -> Binning:  # fmt: skip
+def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, device, footprint=None) -> Binning:
     """Build the per-tile depth-sorted lists (see the module docstring). Returns a :class:`Binning`.
     ``footprint = (means2d, conics, opacities, tile_size, width, height)`` keeps only the tiles the ellipse
     reaches (step 0); without it every tile of the rectangle counts (``tiles_touched`` as given)."""
@@ -214,12 +231,19 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     if tight and n > 0:
         tiles_touched = buffer("tight_tiles_touched", n, wp.int64, device)
         launch(count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[tiles_touched], device=device)
-    if not tight:  # emit_keys never reads these
+    if not tight:  # emit_tiles never reads these
         footprint = (placeholder("no_means2d", 1, wp.vec2, device), placeholder("no_conics", 1, wp.vec3, device),
                      placeholder("no_opacities", 1, float, device), 1, 1, 1)  # fmt: skip
     if n > 0:
+        # radix_sort_pairs needs 2x storage (the second half is scratch)
+        depth_keys = buffer("depth_keys", 2 * n, float, device)
+        order = buffer("depth_order", 2 * n, wp.int32, device)
+        launch(depth_sort_input, dim=n, inputs=[depths], outputs=[depth_keys, order], device=device)
+        wp.utils.radix_sort_pairs(depth_keys, order, n)
+        sorted_touched = buffer("sorted_tiles_touched", n, wp.int64, device)
+        launch(gather_counts, dim=n, inputs=[order, tiles_touched], outputs=[sorted_touched], device=device)
         offsets = buffer("tile_offsets", n, wp.int64, device)
-        wp.utils.array_scan(tiles_touched, offsets, inclusive=True)
+        wp.utils.array_scan(sorted_touched, offsets, inclusive=True)
         count = _read_last(offsets, n, device)
     if count > INT32_MAX // 2:
         raise IntersectionOverflowError(
@@ -227,22 +251,18 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
             "render at a lower resolution, with fewer Gaussians, or with larger tiles"
         )
     if count == 0:
-        empty_keys = wp.zeros(0, dtype=wp.int64, device=device)
-        empty_ids = wp.zeros(0, dtype=wp.int32, device=device)
-        return Binning(empty_keys, empty_ids, ranges, 0)
-    # radix_sort_pairs needs 2x storage (the second half is scratch)
-    keys = capacity_buffer("sort_keys", 2 * count, wp.int64, device)
+        empty = wp.zeros(0, dtype=wp.int32, device=device)
+        return Binning(empty, empty, ranges, 0)
+    keys = capacity_buffer("sort_tile_ids", 2 * count, wp.int32, device)
     values = capacity_buffer("sort_values", 2 * count, wp.int32, device)
-    launch(emit_keys, dim=n, inputs=[tile_rect, tiles_touched, offsets, depths, tiles_x, num_tiles, int(tight),
-                                     *footprint],
+    launch(emit_tiles, dim=n, inputs=[order, tiles_touched, offsets, tile_rect, tiles_x, num_tiles, int(tight),
+                                      *footprint],
            outputs=[keys, values], device=device)  # fmt: skip
-    # only the bits a key uses: 32 depth bits + the tile id (fewer radix passes than the full 64)
-    end_bit = sort_key_end_bit(tiles_x, tiles_y) if sort_end_bit is None else sort_end_bit
-    wp.utils.radix_sort_pairs(keys, values, count, end_bit=end_bit)
+    wp.utils.radix_sort_pairs(keys, values, count, end_bit=tile_key_bits(tiles_x, tiles_y))
     launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
     return Binning(keys[:count], values[:count], ranges, count)
 
 
-def sort_key_end_bit(tiles_x: int, tiles_y: int) -> int:
-    """Bits a key actually uses: 32 depth bits plus enough for the tile ids 0 .. num_tiles (the sentinel)."""
-    return 32 + max(1, int(np.ceil(np.log2(tiles_x * tiles_y + 1))))
+def tile_key_bits(tiles_x: int, tiles_y: int) -> int:
+    """Bits a tile key uses: enough for the tile ids 0 .. num_tiles (the sentinel)."""
+    return max(1, int(np.ceil(np.log2(tiles_x * tiles_y + 1))))

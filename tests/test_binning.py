@@ -195,8 +195,8 @@ def test_tight_binning_changes_nothing_but_the_pair_count(case, monkeypatch):
 
 
 @pytest.mark.parametrize("change", [+1, -1], ids=["count_more", "count_fewer"])
-def test_emit_keys_stays_in_its_slots_when_the_counts_disagree(change):
-    """emit_keys re-runs count_tiles' test; if the two ever round differently (two compiled kernels, see
+def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
+    """emit_tiles re-runs count_tiles' test; if the two ever round differently (two compiled kernels, see
     kernels/binning.py) a Gaussian must still write only its own slots: missing tiles become sentinel entries
     (tile id = num_tiles, outside every range), extra ones are dropped. Here the counts are perturbed by hand."""
     import warp as wp
@@ -229,22 +229,24 @@ def test_emit_keys_stays_in_its_slots_when_the_counts_disagree(change):
     hit = np.nonzero(exact > 0)[0][::3]
     perturbed[hit] = np.maximum(perturbed[hit] + change, 0)
     touched = a(perturbed, wp.int64)
+    order = np.argsort(depth, kind="stable").astype(np.int32)  # emit_tiles runs in depth order
     offsets = wp.empty(n, dtype=wp.int64, device=dev)
-    wp.utils.array_scan(touched, offsets, inclusive=True)
+    wp.utils.array_scan(a(perturbed[order], wp.int64), offsets, inclusive=True)
     count = int(perturbed.sum())
-    keys = wp.full(2 * count, -7, dtype=wp.int64, device=dev)  # -7: "never written"
+    keys = wp.full(2 * count, -7, dtype=wp.int32, device=dev)  # -7: "never written"
     values = wp.full(2 * count, -7, dtype=wp.int32, device=dev)
-    wp.launch(kb.emit_keys, dim=n, inputs=[a(rect, wp.vec4i), touched, offsets, a(depth, float), tiles_x, num_tiles, 1,
-                                           *fp], outputs=[keys, values], device=dev)  # fmt: skip
+    wp.launch(kb.emit_tiles, dim=n, inputs=[a(order, wp.int32), touched, offsets, a(rect, wp.vec4i), tiles_x, num_tiles,
+                                            1, *fp], outputs=[keys, values], device=dev)  # fmt: skip
     k = keys.numpy()[:count]
     v = values.numpy()[:count]
     assert not np.any(k == -7) and not np.any(v == -7), "a slot was left unwritten"
     assert np.all(keys.numpy()[count:] == -7), "an entry was written past the end"
-    start = np.cumsum(perturbed) - perturbed
-    assert all(np.all(v[start[g]:start[g] + perturbed[g]] == g) for g in range(n)), "a Gaussian wrote outside its slots"
-    sentinels = int(np.count_nonzero((k >> 32) == num_tiles))
+    start = np.cumsum(perturbed[order]) - perturbed[order]
+    assert all(np.all(v[start[i]:start[i] + perturbed[g]] == g) for i, g in enumerate(order)), \
+        "a Gaussian wrote outside its slots"
+    sentinels = int(np.count_nonzero(k == num_tiles))
     assert sentinels == (len(hit) if change > 0 else 0)
-    wp.utils.radix_sort_pairs(keys, values, count, end_bit=kb.sort_key_end_bit(tiles_x, tiles_y))
+    wp.utils.radix_sort_pairs(keys, values, count, end_bit=kb.tile_key_bits(tiles_x, tiles_y))
     ranges = wp.zeros((num_tiles, 2), dtype=wp.int32, device=dev)
     wp.launch(kb.tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=dev)
     rg = ranges.numpy()
@@ -252,5 +254,46 @@ def test_emit_keys_stays_in_its_slots_when_the_counts_disagree(change):
     sk = keys.numpy()[:count]
     for t in range(num_tiles):
         s, e = rg[t]
-        assert np.all((sk[s:e] >> 32) == t)
-        assert np.count_nonzero((sk >> 32) == t) == e - s
+        assert np.all(sk[s:e] == t)
+        assert np.count_nonzero(sk == t) == e - s
+
+
+@pytest.mark.parametrize("tiles", [(5, 3), (64, 40)], ids=["15_tiles", "2560_tiles"])
+def test_depth_then_tile_sort_equals_the_64_bit_key_sort(device, tiles):
+    """The binning sorts Gaussians by depth, then their entries by 32-bit tile id (kernels/binning.py steps 1-4).
+    That must give exactly the order of a stable sort of ``tile << 32 | bits(depth)`` over entries emitted
+    Gaussian by Gaussian: here with many exactly tied depths (ties by index), a 1e-30 and a 1e30 depth, and
+    Gaussians that touch no tile."""
+    import warp as wp
+
+    from warpgs.kernels import binning as kb
+
+    wp.init()
+    tiles_x, tiles_y = tiles
+    rng = np.random.default_rng(11)
+    n = 400
+    x0 = rng.integers(0, tiles_x, n)
+    y0 = rng.integers(0, tiles_y, n)
+    x1 = np.minimum(x0 + rng.integers(0, 4, n), tiles_x)  # width 0: touches nothing
+    y1 = np.minimum(y0 + rng.integers(1, 4, n), tiles_y)
+    rect = np.stack([x0, y0, x1, y1], 1).astype(np.int32)
+    touched = ((x1 - x0) * (y1 - y0)).astype(np.int64)
+    depth = rng.choice(np.float32([0.5, 1.0, 1.0000001, 2.0, 7.25]), n).astype(np.float32)
+    depth[3], depth[9] = 1e-30, 1e30
+    b = kb.bin_gaussians(wp.array(rect, dtype=wp.vec4i, device=device), wp.array(touched, dtype=wp.int64, device=device),
+                         wp.array(depth, dtype=float, device=device), tiles_x, tiles_y, device)  # fmt: skip
+    keys, ids = [], []
+    bits = depth.view(np.uint32).astype(np.int64)
+    for g in range(n):
+        for ty in range(y0[g], y1[g]):
+            for tx in range(x0[g], x1[g]):
+                keys.append(((ty * tiles_x + tx) << 32) | bits[g])
+                ids.append(g)
+    keys, ids = np.array(keys), np.array(ids)
+    order = np.argsort(keys, kind="stable")
+    assert b.count == len(keys)
+    assert np.array_equal(b.gaussian_ids.numpy(), ids[order]), "entries not in (tile, depth, index) order"
+    assert np.array_equal(b.tile_ids.numpy(), keys[order] >> 32)
+    rg = b.ranges.numpy()
+    for t in range(tiles_x * tiles_y):
+        assert rg[t, 1] - rg[t, 0] == np.count_nonzero((keys >> 32) == t)

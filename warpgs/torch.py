@@ -52,6 +52,16 @@ def _torch(a: wp.array) -> torch.Tensor:
     return wp.to_torch(a, requires_grad=False)
 
 
+def _isect_keys(binning, r) -> torch.Tensor:
+    """The sorted intersections as gsplat's / Inria's 64-bit keys ``tile << 32 | float32 bits of depth``
+    (the binning sorts 32-bit tile ids of depth-ordered entries, the same order)."""
+    if binning.count == 0:
+        return torch.zeros(0, dtype=torch.int64, device=_torch(r.depths).device)
+    ids = _torch(binning.gaussian_ids).long()
+    depth_bits = _torch(r.depths)[ids].view(torch.int32).long() & 0xFFFFFFFF
+    return (_torch(binning.tile_ids).long() << 32) | depth_bits
+
+
 _STREAMS: dict = {}
 
 
@@ -94,7 +104,7 @@ class _Rasterize(torch.autograd.Function):
         if options["meta"] is not None:
             b = r.binning
             options["meta"].update(
-                isect_keys=_torch(b.keys), isect_ids=_torch(b.gaussian_ids), tile_ranges=_torch(b.ranges),
+                isect_keys=_isect_keys(b, r), isect_ids=_torch(b.gaussian_ids), tile_ranges=_torch(b.ranges),
                 tiles_x=r.settings.tiles_x, tiles_y=r.settings.tiles_y, tile_size=r.settings.tile_size,
                 rasterization=r,
             )

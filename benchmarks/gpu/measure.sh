@@ -127,8 +127,8 @@ if has ab; then
 fi
 pack
 if has tight; then
-    say "tight vs whole-rectangle binning"
-    timeout "$(cap 90)" python benchmarks/bench_binning.py --device cuda --size 800 --gaussians 300000 --tile-sizes 16,8 \
+    say "binning: whole-rectangle vs tight, depth+tile sort vs one 64-bit-key sort"
+    timeout "$(cap 90)" python benchmarks/bench_binning.py --device cuda --size 800 --gaussians 300000 --tile-sizes ${TIGHT_TILES:-16} --key64 \
         --repeats 10 --json "$OUT/bench_binning_cuda.json" > "$OUT/tight.txt" 2>&1
     quiet < "$OUT/tight.txt" | tail -12
 fi
