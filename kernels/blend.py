@@ -53,7 +53,8 @@ partial buffer instead, and ``reduce_partials`` adds each Gaussian's rows in (so
 bit-reproducible without float atomics. On CPU each thread is its own leader; the math is the same.
 
 The densification statistic (the 2D-mean gradient of the colour channels only, as the reference
-implementation) is accumulated separately when extra channels exist; with none it equals the full gradient.
+implementation, or of the colour and the first ``stat_extra`` extra channels: ``dL/dalpha`` summed over those
+channels only) is accumulated separately when extra channels exist; with none it equals the full gradient.
 
 The channel count ``E`` is a compile-time constant: :func:`blend_kernels` builds (and caches) one kernel pair
 per ``E``, so a colour-only render does not pay for unused channels.
@@ -339,6 +340,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, max_regs_fwd, max_regs_bwd)
         tile_size: int,
         tiles_x: int,
         batch: int,
+        stat_extra: int,  # leading extra channels that count in the densification statistic (0: colour only)
         schedule: wp.vec3i,
         out_alpha: wp.array2d(dtype=float),
         out_depth: wp.array2d(dtype=float),
@@ -461,6 +463,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, max_regs_fwd, max_regs_bwd)
                     g_col = w * vc
                     va_color = wp.dot(c * T_i - (buf_c + bg_term) / one_minus_a, vc)
                     va = va_color + v_alpha_total * T_final / one_minus_a
+                    va_stat = va_color
                     if DEPTH != 0:
                         g_dep = w * v_D
                         va += (z * T_i - buf_d / one_minus_a) * v_D
@@ -468,7 +471,10 @@ def _blend_kernels(num_extra: int, depth_grad: bool, max_regs_fwd, max_regs_bwd)
                     for e in range(E):
                         f = _fetch_extra(smem, batch, j, g, e, extras)
                         g_ext[e] = w * ve[e]
-                        va += (f * T_i - buf_e[e] / one_minus_a) * ve[e]
+                        va_e = (f * T_i - buf_e[e] / one_minus_a) * ve[e]
+                        va += va_e
+                        if e < stat_extra:
+                            va_stat += va_e
                         buf_e[e] += w * f
                     buf_c += w * c
                     T = T_i
@@ -480,7 +486,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, max_regs_fwd, max_regs_bwd)
                         g_opa = G * va
                         g_con = v_sigma * wp.vec3(0.5 * dx * dx, dx * dy, 0.5 * dy * dy)
                         g_m2d = v_sigma * dsig
-                        g_m2d_col = (-o * G * va_color) * dsig
+                        g_m2d_col = (-o * G * va_stat) * dsig
                 g_col = lane_sum3(g_col)
                 if DEPTH != 0:
                     g_dep = lane_sum(g_dep)

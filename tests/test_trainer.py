@@ -417,10 +417,11 @@ def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
 
 def test_densify_statistic_channels(mirror_data):
     """``densify.grad_channels``: "color" (the reference) accumulates the base-colour-only 2D-mean gradient,
-    "all" the gradient of every splatted channel; identical while the render is colour only (bootstrap), and
-    different in the deferred phases, where the normal and strength channels carry the mirror's gradient."""
+    "color_normal" that of the colour and normal channels, "all" the gradient of every splatted channel;
+    identical while the render is colour only (bootstrap), and different in the deferred phases, where the
+    normal and strength channels carry the mirror's gradient."""
     stats = {}
-    for channels in ("color", "all"):
+    for channels in ("color", "color_normal", "all"):
         cfg = _tiny_config(mode="on")
         cfg.densify.grad_channels = channels
         t = Trainer(mirror_data, cfg, "cpu")
@@ -434,6 +435,9 @@ def test_densify_statistic_channels(mirror_data):
         assert t.render_mode() == "deferred"
         stats[channels] = boot, t.grad2d_sum.numpy().copy()
     np.testing.assert_array_equal(stats["color"][0], stats["all"][0])
-    deferred_c, deferred_a = stats["color"][1], stats["all"][1]
+    np.testing.assert_array_equal(stats["color"][0], stats["color_normal"][0])
+    deferred_c, deferred_n, deferred_a = stats["color"][1], stats["color_normal"][1], stats["all"][1]
     assert deferred_c.max() > 0
     assert np.abs(deferred_a - deferred_c).max() > 0.5 * deferred_c.max()
+    assert np.abs(deferred_n - deferred_c).max() > 1e-3 * deferred_c.max()
+    assert np.abs(deferred_n - deferred_a).max() > 1e-3 * deferred_c.max()

@@ -116,8 +116,9 @@ class Densification:
     max_world_scale: float = 0.1  # [3dgs] prune if max scale > this x extent
     max_gaussians: int = 3_000_000  # [ours] growth cap so a run cannot exhaust memory
     # Which 2D-mean gradient the statistic above averages: "color" ([ref]: the base-colour channels only, so on
-    # a mirror (r = 0.9) it sees a tenth of the image gradient) or "all" ([ours]: every splatted channel, the
-    # normal and strength ones included, i.e. the gradient of the final deferred image).
+    # a mirror (r = 0.9) it sees a tenth of the image gradient), "color_normal" ([ours]: base colour and normal
+    # channels) or "all" ([ours]: every splatted channel, the normal and strength ones included, i.e. the
+    # gradient of the final deferred image).
     grad_channels: str = "color"
 
 
@@ -256,7 +257,7 @@ CHOICES = {
     ("reflection", "envmap_activation"): tuple(_envmap_kernels.ACTIVATIONS),
     ("reflection", "render_mode"): ("deferred", "forward"),
     ("reflection", "deferred_blend"): tuple(_deferred_kernels.BLENDS),
-    ("densify", "grad_channels"): ("color", "all"),
+    ("densify", "grad_channels"): ("color", "color_normal", "all"),
 }
 
 
@@ -322,7 +323,8 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         # 36.28, off 36.22; "all" at a 1.6x threshold: 29.88, 17k; the colour statistic at half the threshold: 29.59,
         # 31k; at 0.4x / 0.2x percent_dense: 29.39 / 29.18; results/quality_builtin_s12_*.json). 128 px: 29.74 ->
         # 31.00 (off 27.71). It costs time everywhere (96 px: 138 -> 178 s) and at 64 px also quality (28.83 ->
-        # 28.42 dB, 13k -> 32k Gaussians; results/run_time_vs_error_cpu.json)
+        # 28.42 dB, 13k -> 32k Gaussians; results/run_time_vs_error_cpu.json). "color_normal" (strength left out):
+        # 96 px 30.13 / 29.56 / 30.23 dB, 27k Gaussians; 64 px 28.69, 30k (results/quality_builtin_s13_cn*.json)
         cfg.densify.grad_channels = "all"
         cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above
         # [ours] less dilation at CPU sizes: a box-filtered edge (the generator's 3x3 supersampling, like any

@@ -63,7 +63,7 @@ class RasterGradients:
     extra: wp.array | None  # [N, C] user extra channels
     background: wp.array | None  # [1] vec3 (summed) or [H, W] vec3, matching the input; None if not requested
     means2d: wp.array  # pixel units, all channels
-    means2d_color: wp.array  # pixel units, colour channels only (the densification statistic)
+    means2d_color: wp.array  # pixel units, colour (+ the first ``stat_extra`` extra) channels: the statistic
 
 
 SHARED_BATCHES = True  # CUDA blend stages Gaussians through shared memory (False: global loads; tests, A/B)
@@ -160,7 +160,7 @@ class Rasterization:
                outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
 
     def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
-                 background_grad: bool = True) -> RasterGradients:
+                 background_grad: bool = True, stat_extra: int = 0) -> RasterGradients:
         """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
         ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
         v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
@@ -197,7 +197,7 @@ class Rasterization:
         _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.colors, self.packed_extra,
                     self.depths, self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel),
-                    W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
+                    W, H, s.tile_size, s.tiles_x, self.batch, min(int(stat_extra), num_e)]  # fmt: skip
         bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
         # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
         sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]

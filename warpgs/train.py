@@ -360,7 +360,8 @@ class Trainer:
         mode = self.render_mode()
         r = self.render_view(view.camera, mode)
         values, v_image = image_loss(r.image, view.image_on(self.device), lam=self.cfg.loss.ssim_weight, sync=False)
-        grads = r.backward(v_image, envmap_grad=mode != "color")
+        grads = r.backward(v_image, envmap_grad=mode != "color",
+                           stat_normals=self.cfg.densify.grad_channels == "color_normal")  # fmt: skip
         step_grads = {name: getattr(grads, name) for name in PARAM_NAMES}
         if mode == "color":
             step_grads["refl_logits"] = None  # bootstrap / diffuse: refl frozen, costs nothing
