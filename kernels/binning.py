@@ -219,10 +219,19 @@ class Binning:
         self.count = count
 
 
-def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, device, footprint=None) -> Binning:
+def _one_launch(kernel, n, inputs, outputs, per_row, device):
+    launch(kernel, dim=n, inputs=inputs, outputs=outputs, device=device)
+
+
+def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, device, footprint=None,
+                  launch_rows=_one_launch) -> Binning:  # fmt: skip
     """Build the per-tile depth-sorted lists (see the module docstring). Returns a :class:`Binning`.
     ``footprint = (means2d, conics, opacities, tile_size, width, height)`` keeps only the tiles the ellipse
-    reaches (step 0); without it every tile of the rectangle counts (``tiles_touched`` as given)."""
+    reaches (step 0); without it every tile of the rectangle counts (``tiles_touched`` as given).
+    ``launch_rows(kernel, n, inputs, outputs, per_row, device)`` runs the two per-Gaussian kernels that test
+    tiles (``count_tiles``, ``emit_tiles``); ``per_row`` lists the positions in ``inputs + outputs`` of the
+    arguments whose row ``i`` belongs to thread ``i`` alone, so a CPU caller may split ``[0, n)`` over threads
+    (``warpgs.cpu_parallel``) with the same result bit for bit; default: one launch."""
     n = tiles_touched.shape[0]
     num_tiles = tiles_x * tiles_y
     ranges = buffer("tile_ranges", (num_tiles, 2), wp.int32, device, zero=True)  # (pooled: reuse.py)
@@ -230,7 +239,8 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     tight = footprint is not None
     if tight and n > 0:
         tiles_touched = buffer("tight_tiles_touched", n, wp.int64, device)
-        launch(count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[tiles_touched], device=device)
+        # every array argument is per row: tile_rect, means2d, conics, opacities, tiles_touched
+        launch_rows(count_tiles, n, [tile_rect, *footprint], [tiles_touched], (0, 1, 2, 3, 7), device)
     if not tight:  # emit_tiles never reads these
         footprint = (placeholder("no_means2d", 1, wp.vec2, device), placeholder("no_conics", 1, wp.vec3, device),
                      placeholder("no_opacities", 1, float, device), 1, 1, 1)  # fmt: skip
@@ -240,6 +250,7 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         order = buffer("depth_order", 2 * n, wp.int32, device)
         launch(depth_sort_input, dim=n, inputs=[depths], outputs=[depth_keys, order], device=device)
         wp.utils.radix_sort_pairs(depth_keys, order, n)
+        order = order[:n]  # (the second half was the sort's scratch)
         sorted_touched = buffer("sorted_tiles_touched", n, wp.int64, device)
         launch(gather_counts, dim=n, inputs=[order, tiles_touched], outputs=[sorted_touched], device=device)
         offsets = buffer("tile_offsets", n, wp.int64, device)
@@ -255,9 +266,9 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         return Binning(empty, empty, ranges, 0)
     keys = capacity_buffer("sort_tile_ids", 2 * count, wp.int32, device)
     values = capacity_buffer("sort_values", 2 * count, wp.int32, device)
-    launch(emit_tiles, dim=n, inputs=[order, tiles_touched, offsets, tile_rect, tiles_x, num_tiles, int(tight),
-                                      *footprint],
-           outputs=[keys, values], device=device)  # fmt: skip
+    # rank i reads order[i] and offsets[i] and writes only its own slots of keys / values
+    launch_rows(emit_tiles, n, [order, tiles_touched, offsets, tile_rect, tiles_x, num_tiles, int(tight), *footprint],
+                [keys, values], (0, 2), device)  # fmt: skip
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=tile_key_bits(tiles_x, tiles_y))
     launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
     return Binning(keys[:count], values[:count], ranges, count)

@@ -95,11 +95,15 @@ def _render_grads(sc):
     r = warpgs.render(g, cam, env, mode="deferred", sh_degree=sc.sh_degree, background=sc.background.numpy())
     v = np.random.default_rng(3).normal(size=(sc.height, sc.width, 3)).astype(np.float32)
     grads = r.backward(wp.array(v, dtype=wp.vec3))
-    return r.image.numpy(), {k: (a.numpy() if a is not None else None) for k, a in grads.as_dict().items()}
+    b = r.raster.binning
+    out = {k: (a.numpy() if a is not None else None) for k, a in grads.as_dict().items()}
+    out.update(binning_ids=b.gaussian_ids.numpy(), binning_tiles=b.tile_ids.numpy())
+    return r.image.numpy(), out
 
 
 def test_render_and_backward_do_not_depend_on_the_row_split(threads):
-    """Same blend split (3 threads) both times; per-Gaussian launches whole, then cut into ~17-row ranges."""
+    """Same blend split (3 threads) both times; per-Gaussian launches (the binning's tile tests among them)
+    whole, then cut into ~17-row ranges."""
     sc = make_scene(seed=4, n=50, width=24, height=20, sh_degree=3, background="rgb")
     threads(3, min_rows=10**9)
     img1, g1 = _render_grads(sc)

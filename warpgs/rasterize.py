@@ -94,6 +94,12 @@ def tile_threads(settings: "RasterSettings", device) -> int:
     return 1 if device.is_cuda else min(cpu_threads(), settings.tiles_x * settings.tiles_y)
 
 
+def _binning_rows(kernel, n, inputs, outputs, per_row, device):
+    """The binning's per-Gaussian tile tests over all CPU cores (see ``kernels.binning.bin_gaussians``)."""
+    args = [Rows(a) if i in per_row else a for i, a in enumerate([*inputs, *outputs])]
+    launch_rows(kernel, n, args[: len(inputs)], args[len(inputs):], device=device)
+
+
 def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread) -> int:
     """Launch a per-pixel kernel over all tiles. On CUDA one launch; on CPU the tiles are cut into chunks of
     ``C`` tiles dealt round-robin to ``cpu_threads()`` threads, each running its chunks in one launch (a Warp
@@ -407,7 +413,7 @@ def rasterize(
     # binning and sort
     footprint = (r.means2d, r.conics, r.opac_eff, settings.tile_size, settings.width, settings.height)
     r.binning = _binning.bin_gaussians(tile_rect, tiles_touched, r.depths, settings.tiles_x, settings.tiles_y,
-                                       device, footprint=footprint)  # fmt: skip
+                                       device, footprint=footprint, launch_rows=_binning_rows)  # fmt: skip
 
     profiling.end(tok, "binning_sort")
     tok = profiling.begin(device)
