@@ -6,7 +6,7 @@
 
 Scenes: the random scene of bench_raster.py (``--size``, ``--gaussians``), and with ``--run`` every test view
 of a trained run (a quality_builtin run directory; its scene is found from the name). Variants: whole-rectangle
-and tight binning (kernels/binning.py step 0) at the first tile size, then tight binning at each further tile
+and tight binning (kernels/binning.py step 2) at the first tile size, then tight binning at each further tile
 size; with ``--key64`` also ``key64/<tile>``: tight binning sorted the way the Inria / gsplat rasterizers (and
 warpgs before session 13) do it, one radix sort of 64-bit ``tile << 32 | bits(depth)`` keys over 32 + tile bits,
 against warpgs' depth sort of the Gaussians then 32-bit tile-id sort of the entries (the same order). For
@@ -31,6 +31,7 @@ def key64_binning():
     """The single-sort binning (64-bit keys) as a drop-in for ``kernels.binning.bin_gaussians``: the baseline
     of ``--key64``. It reuses the library's tile test and returns the same :class:`Binning` (tile ids split off
     the sorted keys in the range pass)."""
+    import numpy as np
     import warp as wp
 
     from warpgs.kernels import binning as kb
@@ -82,12 +83,13 @@ def key64_binning():
         if k == count - 1 and real:
             ranges[tile, 1] = count
 
-    def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x, tiles_y, device, footprint=None):
+    def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x, tiles_y, device, footprint=None, launch_rows=None):
         n = tiles_touched.shape[0]
         num_tiles = tiles_x * tiles_y
         ranges = wp.zeros((num_tiles, 2), dtype=wp.int32, device=device)
         touched = wp.empty(n, dtype=wp.int64, device=device)
-        wp.launch(kb.count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[touched], device=device)
+        identity = wp.array(np.arange(n, dtype=np.int32), device=device)  # count_tiles takes a Gaussian order
+        wp.launch(kb.count_tiles, dim=n, inputs=[identity, tile_rect, *footprint], outputs=[touched], device=device)
         offsets = wp.empty(n, dtype=wp.int64, device=device)
         wp.utils.array_scan(touched, offsets, inclusive=True)
         count = kb._read_last(offsets, n, device) if n else 0

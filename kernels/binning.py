@@ -3,20 +3,20 @@
 For every visible Gaussian the projection stage gives a tile rectangle ``[x0, x1) x [y0, y1)`` (16x16-pixel
 tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
 
-0. (with the footprint, as the rasterizer always passes it) ``count_tiles``: only the tiles of the rectangle
+1. depth order: the Gaussians are sorted once by camera depth (a stable radix sort of N float32 keys, ties
+   by index), ``order[i]`` the Gaussian at depth rank ``i``; the per-Gaussian steps below run by rank.
+2. (with the footprint, as the rasterizer always passes it) ``count_tiles``: only the tiles of the rectangle
    the ellipse actually reaches count: tile ``t`` is kept iff the minimum of
    ``sigma(d) = 0.5 (a dx^2 + c dy^2) + b dx dy`` over the rectangle spanned by its pixel centres is at most
    ``tau = 0.5 extend^2`` (the level the projection's box is cut at, ``extend = min(3.33, sqrt(2 ln(255 o)))``;
    a relative margin of 1e-4 absorbs float32 rounding). A convex quadratic's minimum over a box is 0 when
    the centre lies inside, else on an edge, where it is a 1-D quadratic minimised in closed form: exact, so
    every pixel the blend would give alpha >= 1/255 keeps its tile, and the corners of the box around a
-   thin, tilted ellipse are dropped (fewer pairs to sort and to blend).
-1. depth order: the Gaussians are sorted once by camera depth (a stable radix sort of N float32 keys, ties
-   by index), ``order[i]`` the Gaussian at depth rank ``i``.
-2. ``offsets = inclusive_scan(tiles_touched[order])`` in int64 (so an overflow is detected, not wrapped);
-   the total is read back to the host once (the only host sync of a render).
-3. ``emit_tiles``: the Gaussian of rank ``i`` writes its entries at ``offsets[i] - tiles_touched``, tiles
-   row-major in its rectangle, ``key = tile id`` (int32), ``value = g``. It re-runs step 0's test, and two
+   thin, tilted ellipse are dropped (fewer pairs to sort and to blend). Without the footprint the
+   rectangle's area counts. Then ``offsets = inclusive_scan(counts by rank)`` in int64 (so an overflow is
+   detected, not wrapped); the total is read back to the host once (the only host sync of a render).
+3. ``emit_tiles``: the Gaussian of rank ``i`` writes its entries at ``offsets[i] - count[i]``, tiles
+   row-major in its rectangle, ``key = tile id`` (int32), ``value = g``. It re-runs step 2's test, and two
    compiled kernels need not round alike (on CUDA the compiler may fuse multiply-adds differently in each),
    so a Gaussian never writes outside its own slots: extra tiles are dropped, and missing ones are filled
    with the sentinel tile id ``num_tiles``, which sorts after every real tile and which ``tile_ranges``
@@ -88,6 +88,7 @@ def cut_level(o: float):
 
 @wp.kernel(enable_backward=False)
 def count_tiles(
+    order: wp.array(dtype=wp.int32),  # Gaussians by depth
     tile_rect: wp.array(dtype=wp.vec4i),
     means2d: wp.array(dtype=wp.vec2),
     conics: wp.array(dtype=wp.vec3),
@@ -95,9 +96,10 @@ def count_tiles(
     tile_size: int,
     width: int,
     height: int,
-    tiles_touched: wp.array(dtype=wp.int64),  # out
+    tiles_touched: wp.array(dtype=wp.int64),  # out, by depth rank
 ):
-    g = wp.tid()
+    i = wp.tid()
+    g = order[i]
     rect = tile_rect[g]
     count = wp.int64(0)
     if rect[2] > rect[0] and rect[3] > rect[1]:
@@ -108,7 +110,7 @@ def count_tiles(
             for tx in range(rect[0], rect[2]):
                 if tile_reached(m, con, tau, tx, ty, tile_size, width, height):
                     count += wp.int64(1)
-    tiles_touched[g] = count
+    tiles_touched[i] = count
 
 
 @wp.kernel(enable_backward=False)
@@ -128,8 +130,8 @@ def gather_counts(order: wp.array(dtype=wp.int32), tiles_touched: wp.array(dtype
 @wp.kernel(enable_backward=False)
 def emit_tiles(
     order: wp.array(dtype=wp.int32),  # Gaussians by depth
-    tiles_touched: wp.array(dtype=wp.int64),  # per Gaussian
-    offsets: wp.array(dtype=wp.int64),  # inclusive scan of tiles_touched[order]
+    tiles_touched: wp.array(dtype=wp.int64),  # by depth rank
+    offsets: wp.array(dtype=wp.int64),  # inclusive scan of tiles_touched
     tile_rect: wp.array(dtype=wp.vec4i),
     tiles_x: int,
     num_tiles: int,  # also the sentinel tile id of slots the re-run test left unfilled
@@ -145,7 +147,7 @@ def emit_tiles(
 ):
     i = wp.tid()
     g = order[i]
-    count = tiles_touched[g]
+    count = tiles_touched[i]
     if count == wp.int64(0):
         return
     end = offsets[i]
@@ -219,15 +221,15 @@ class Binning:
         self.count = count
 
 
-def _one_launch(kernel, n, inputs, outputs, per_row, device):
+def one_launch(kernel, n, inputs, outputs, per_row, device):
     launch(kernel, dim=n, inputs=inputs, outputs=outputs, device=device)
 
 
 def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, device, footprint=None,
-                  launch_rows=_one_launch) -> Binning:  # fmt: skip
+                  launch_rows=one_launch) -> Binning:  # fmt: skip
     """Build the per-tile depth-sorted lists (see the module docstring). Returns a :class:`Binning`.
     ``footprint = (means2d, conics, opacities, tile_size, width, height)`` keeps only the tiles the ellipse
-    reaches (step 0); without it every tile of the rectangle counts (``tiles_touched`` as given).
+    reaches (step 2); without it every tile of the rectangle counts (``tiles_touched`` as given).
     ``launch_rows(kernel, n, inputs, outputs, per_row, device)`` runs the two per-Gaussian kernels that test
     tiles (``count_tiles``, ``emit_tiles``); ``per_row`` lists the positions in ``inputs + outputs`` of the
     arguments whose row ``i`` belongs to thread ``i`` alone, so a CPU caller may split ``[0, n)`` over threads
@@ -237,10 +239,6 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     ranges = buffer("tile_ranges", (num_tiles, 2), wp.int32, device, zero=True)  # (pooled: reuse.py)
     count = 0
     tight = footprint is not None
-    if tight and n > 0:
-        tiles_touched = buffer("tight_tiles_touched", n, wp.int64, device)
-        # every array argument is per row: tile_rect, means2d, conics, opacities, tiles_touched
-        launch_rows(count_tiles, n, [tile_rect, *footprint], [tiles_touched], (0, 1, 2, 3, 7), device)
     if not tight:  # emit_tiles never reads these
         footprint = (placeholder("no_means2d", 1, wp.vec2, device), placeholder("no_conics", 1, wp.vec3, device),
                      placeholder("no_opacities", 1, float, device), 1, 1, 1)  # fmt: skip
@@ -252,7 +250,10 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         wp.utils.radix_sort_pairs(depth_keys, order, n)
         order = order[:n]  # (the second half was the sort's scratch)
         sorted_touched = buffer("sorted_tiles_touched", n, wp.int64, device)
-        launch(gather_counts, dim=n, inputs=[order, tiles_touched], outputs=[sorted_touched], device=device)
+        if tight:  # rank i reads order[i] and writes sorted_touched[i]
+            launch_rows(count_tiles, n, [order, tile_rect, *footprint], [sorted_touched], (0, 8), device)
+        else:
+            launch(gather_counts, dim=n, inputs=[order, tiles_touched], outputs=[sorted_touched], device=device)
         offsets = buffer("tile_offsets", n, wp.int64, device)
         wp.utils.array_scan(sorted_touched, offsets, inclusive=True)
         count = _read_last(offsets, n, device)
@@ -266,9 +267,9 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         return Binning(empty, empty, ranges, 0)
     keys = capacity_buffer("sort_tile_ids", 2 * count, wp.int32, device)
     values = capacity_buffer("sort_values", 2 * count, wp.int32, device)
-    # rank i reads order[i] and offsets[i] and writes only its own slots of keys / values
-    launch_rows(emit_tiles, n, [order, tiles_touched, offsets, tile_rect, tiles_x, num_tiles, int(tight), *footprint],
-                [keys, values], (0, 2), device)  # fmt: skip
+    # rank i reads order[i], sorted_touched[i] and offsets[i] and writes only its own slots of keys / values
+    launch_rows(emit_tiles, n, [order, sorted_touched, offsets, tile_rect, tiles_x, num_tiles, int(tight),
+                                *footprint], [keys, values], (0, 1, 2), device)  # fmt: skip
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=tile_key_bits(tiles_x, tiles_y))
     launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
     return Binning(keys[:count], values[:count], ranges, count)

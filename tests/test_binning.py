@@ -11,7 +11,7 @@ inside the rect, then stable-sorted by key.  tile_ranges[t] = (start, end)
 of tile t's run; for an empty tile only start == end is required (the spec
 does not fix its value).
 
-Tight binning (kernels/binning.py step 0): of the rect, a tile is kept only if
+Tight binning (kernels/binning.py step 2): of the rect, a tile is kept only if
 the minimum over the rectangle spanned by its pixel centres of
 sigma = 0.5 (a dx^2 + c dy^2) + b dx dy, d = mean - centre, is at most
 tau (1 + 1e-4) + 1e-4 with tau = 0.5 min(3.33, sqrt(2 ln(255 o_eff)))^2;
@@ -222,16 +222,16 @@ def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
     depth = rng.uniform(1, 5, n).astype(np.float32)
     a = lambda x, dt: wp.array(x, dtype=dt, device=dev)  # noqa: E731
     fp = (a(m, wp.vec2), a(conic, wp.vec3), a(opa, float), ts, W, H)
+    order = np.argsort(depth, kind="stable").astype(np.int32)  # count_tiles and emit_tiles run in depth order
     counted = wp.empty(n, dtype=wp.int64, device=dev)
-    wp.launch(kb.count_tiles, dim=n, inputs=[a(rect, wp.vec4i), *fp], outputs=[counted], device=dev)
-    exact = counted.numpy()
+    wp.launch(kb.count_tiles, dim=n, inputs=[a(order, wp.int32), a(rect, wp.vec4i), *fp], outputs=[counted], device=dev)
+    exact = counted.numpy()  # by depth rank
     perturbed = exact.copy()
     hit = np.nonzero(exact > 0)[0][::3]
     perturbed[hit] = np.maximum(perturbed[hit] + change, 0)
     touched = a(perturbed, wp.int64)
-    order = np.argsort(depth, kind="stable").astype(np.int32)  # emit_tiles runs in depth order
     offsets = wp.empty(n, dtype=wp.int64, device=dev)
-    wp.utils.array_scan(a(perturbed[order], wp.int64), offsets, inclusive=True)
+    wp.utils.array_scan(touched, offsets, inclusive=True)
     count = int(perturbed.sum())
     keys = wp.full(2 * count, -7, dtype=wp.int32, device=dev)  # -7: "never written"
     values = wp.full(2 * count, -7, dtype=wp.int32, device=dev)
@@ -241,8 +241,8 @@ def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
     v = values.numpy()[:count]
     assert not np.any(k == -7) and not np.any(v == -7), "a slot was left unwritten"
     assert np.all(keys.numpy()[count:] == -7), "an entry was written past the end"
-    start = np.cumsum(perturbed[order]) - perturbed[order]
-    assert all(np.all(v[start[i]:start[i] + perturbed[g]] == g) for i, g in enumerate(order)), \
+    start = np.cumsum(perturbed) - perturbed
+    assert all(np.all(v[start[i]:start[i] + perturbed[i]] == g) for i, g in enumerate(order)), \
         "a Gaussian wrote outside its slots"
     sentinels = int(np.count_nonzero(k == num_tiles))
     assert sentinels == (len(hit) if change > 0 else 0)
@@ -280,8 +280,8 @@ def test_depth_then_tile_sort_equals_the_64_bit_key_sort(device, tiles):
     touched = ((x1 - x0) * (y1 - y0)).astype(np.int64)
     depth = rng.choice(np.float32([0.5, 1.0, 1.0000001, 2.0, 7.25]), n).astype(np.float32)
     depth[3], depth[9] = 1e-30, 1e30
-    b = kb.bin_gaussians(wp.array(rect, dtype=wp.vec4i, device=device), wp.array(touched, dtype=wp.int64, device=device),
-                         wp.array(depth, dtype=float, device=device), tiles_x, tiles_y, device)  # fmt: skip
+    arr = lambda x, dt: wp.array(x, dtype=dt, device=device)  # noqa: E731
+    b = kb.bin_gaussians(arr(rect, wp.vec4i), arr(touched, wp.int64), arr(depth, float), tiles_x, tiles_y, device)
     keys, ids = [], []
     bits = depth.view(np.uint32).astype(np.int64)
     for g in range(n):

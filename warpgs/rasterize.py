@@ -413,7 +413,8 @@ def rasterize(
     # binning and sort
     footprint = (r.means2d, r.conics, r.opac_eff, settings.tile_size, settings.width, settings.height)
     r.binning = _binning.bin_gaussians(tile_rect, tiles_touched, r.depths, settings.tiles_x, settings.tiles_y,
-                                       device, footprint=footprint, launch_rows=_binning_rows)  # fmt: skip
+                                       device, footprint=footprint,
+                                       launch_rows=_binning.one_launch if device.is_cuda else _binning_rows)  # fmt: skip
 
     profiling.end(tok, "binning_sort")
     tok = profiling.begin(device)
