@@ -212,13 +212,27 @@ def _read_last(offsets, n: int, device) -> int:
 
 class Binning:
     """The sorted intersection list of one render: ``tile_ids``/``gaussian_ids`` of length ``count`` (int32,
-    by tile, then depth), ``ranges``."""
+    by tile, then depth), ``ranges``. Kernels take ``id_storage``, the sort's whole buffer (its first
+    ``count`` entries are ``gaussian_ids``): the same array every call while the capacity holds, so a recorded
+    launch does not repack it, and no view is made (a Warp slice costs ~30 us of Python)."""
 
-    def __init__(self, tile_ids, gaussian_ids, ranges, count):
-        self.tile_ids = tile_ids
-        self.gaussian_ids = gaussian_ids
+    def __init__(self, tile_storage, id_storage, ranges, count):
+        self.tile_storage = tile_storage
+        self.id_storage = id_storage
         self.ranges = ranges
         self.count = count
+
+    @property
+    def tile_ids(self):
+        return _prefix(self.tile_storage, self.count)
+
+    @property
+    def gaussian_ids(self):
+        return _prefix(self.id_storage, self.count)
+
+
+def _prefix(a, count: int):
+    return a if a.shape[0] == count else a[:count]  # (Warp refuses the slice [:0])
 
 
 def one_launch(kernel, n, inputs, outputs, per_row, device):
@@ -247,8 +261,7 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         depth_keys = buffer("depth_keys", 2 * n, float, device)
         order = buffer("depth_order", 2 * n, wp.int32, device)
         launch(depth_sort_input, dim=n, inputs=[depths], outputs=[depth_keys, order], device=device)
-        wp.utils.radix_sort_pairs(depth_keys, order, n)
-        order = order[:n]  # (the second half was the sort's scratch)
+        wp.utils.radix_sort_pairs(depth_keys, order, n)  # (order: 2n long, the second half the sort's scratch)
         sorted_touched = buffer("sorted_tiles_touched", n, wp.int64, device)
         if tight:  # rank i reads order[i] and writes sorted_touched[i]
             launch_rows(count_tiles, n, [order, tile_rect, *footprint], [sorted_touched], (0, 8), device)
@@ -272,7 +285,7 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
                                 *footprint], [keys, values], (0, 1, 2), device)  # fmt: skip
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=tile_key_bits(tiles_x, tiles_y))
     launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
-    return Binning(keys[:count], values[:count], ranges, count)
+    return Binning(keys, values, ranges, count)
 
 
 def tile_key_bits(tiles_x: int, tiles_y: int) -> int:

@@ -13,6 +13,7 @@ import numpy as np
 import warp as wp
 
 from ._warp import init_warp
+from . import cpu_parallel
 from .cpu_parallel import Rows, cpu_threads, launch_rows, pool
 from .kernels import binning as _binning
 from .kernels import blend as _blend
@@ -95,8 +96,11 @@ def tile_threads(settings: "RasterSettings", device) -> int:
 
 
 def _binning_rows(kernel, n, inputs, outputs, per_row, device):
-    """The binning's per-Gaussian tile tests over all CPU cores (see ``kernels.binning.bin_gaussians``)."""
-    args = [Rows(a) if i in per_row else a for i, a in enumerate([*inputs, *outputs])]
+    """The binning's per-Gaussian tile tests over all CPU cores (see ``kernels.binning.bin_gaussians``; a
+    per-row array may be longer than ``n``: the sort's buffers)."""
+    if min(cpu_threads(), n // max(cpu_parallel.MIN_ROWS_PER_THREAD, 1)) <= 1:  # one launch: skip the views
+        return _binning.one_launch(kernel, n, inputs, outputs, per_row, device)
+    args = [Rows(a[:n] if a.shape[0] != n else a) if i in per_row else a for i, a in enumerate([*inputs, *outputs])]
     launch_rows(kernel, n, args[: len(inputs)], args[len(inputs):], device=device)
 
 
@@ -155,7 +159,7 @@ class Rasterization:
         dev, count = self.device, self.binning.count
         n = self.inputs["means"].shape[0]
         keys = wp.empty(2 * count, dtype=wp.int32, device=dev)  # radix sort: second half is scratch
-        wp.copy(keys, self.binning.gaussian_ids, count=count)
+        wp.copy(keys, self.binning.id_storage, count=count)
         order = wp.empty(2 * count, dtype=wp.int32, device=dev)
         launch(_blend.iota, dim=count, outputs=[order], device=dev)  # filled on the device, not uploaded
         wp.utils.radix_sort_pairs(keys, order, count)  # stable: ties keep (tile, depth) order
@@ -202,7 +206,7 @@ class Rasterization:
         tok = profiling.begin(dev)
         _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.colors, self.packed_extra,
-                    self.depths, self.binning.ranges, self.binning.gaussian_ids, self.background, int(self.bg_per_pixel),
+                    self.depths, self.binning.ranges, self.binning.id_storage, self.background, int(self.bg_per_pixel),
                     W, H, s.tile_size, s.tiles_x, self.batch, min(int(stat_extra), num_e)]  # fmt: skip
         bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
         # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
@@ -429,7 +433,7 @@ def rasterize(
     blend_fwd, _, _ = _blend.blend_kernels(r.num_extra)
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
     fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.colors, r.packed_extra, r.depths,
-                  r.binning.ranges, r.binning.gaussian_ids, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
+                  r.binning.ranges, r.binning.id_storage, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
                   settings.tiles_x, r.batch, int(FORWARD_STAGES_PAYLOAD)]  # fmt: skip
     fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
     r.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
