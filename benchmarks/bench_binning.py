@@ -31,7 +31,6 @@ def key64_binning():
     """The single-sort binning (64-bit keys) as a drop-in for ``kernels.binning.bin_gaussians``: the baseline
     of ``--key64``. It reuses the library's tile test and returns the same :class:`Binning` (tile ids split off
     the sorted keys in the range pass)."""
-    import numpy as np
     import warp as wp
 
     from warpgs.kernels import binning as kb
@@ -88,8 +87,7 @@ def key64_binning():
         num_tiles = tiles_x * tiles_y
         ranges = wp.zeros((num_tiles, 2), dtype=wp.int32, device=device)
         touched = wp.empty(n, dtype=wp.int64, device=device)
-        identity = wp.array(np.arange(n, dtype=np.int32), device=device)  # count_tiles takes a Gaussian order
-        wp.launch(kb.count_tiles, dim=n, inputs=[identity, tile_rect, *footprint], outputs=[touched], device=device)
+        wp.launch(kb.count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[touched], device=device)
         offsets = wp.empty(n, dtype=wp.int64, device=device)
         wp.utils.array_scan(touched, offsets, inclusive=True)
         count = kb._read_last(offsets, n, device) if n else 0

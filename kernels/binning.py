@@ -3,9 +3,7 @@
 For every visible Gaussian the projection stage gives a tile rectangle ``[x0, x1) x [y0, y1)`` (16x16-pixel
 tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
 
-1. depth order: the Gaussians are sorted once by camera depth (a stable radix sort of N float32 keys, ties
-   by index), ``order[i]`` the Gaussian at depth rank ``i``; the per-Gaussian steps below run by rank.
-2. (with the footprint, as the rasterizer always passes it) ``count_tiles``: only the tiles of the rectangle
+1. (with the footprint, as the rasterizer always passes it) ``count_tiles``: only the tiles of the rectangle
    the ellipse actually reaches count: tile ``t`` is kept iff the minimum of
    ``sigma(d) = 0.5 (a dx^2 + c dy^2) + b dx dy`` over the rectangle spanned by its pixel centres is at most
    ``tau = 0.5 extend^2`` (the level the projection's box is cut at, ``extend = min(3.33, sqrt(2 ln(255 o)))``;
@@ -13,10 +11,14 @@ tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
    the centre lies inside, else on an edge, where it is a 1-D quadratic minimised in closed form: exact, so
    every pixel the blend would give alpha >= 1/255 keeps its tile, and the corners of the box around a
    thin, tilted ellipse are dropped (fewer pairs to sort and to blend). Without the footprint the
-   rectangle's area counts. Then ``offsets = inclusive_scan(counts by rank)`` in int64 (so an overflow is
-   detected, not wrapped); the total is read back to the host once (the only host sync of a render).
-3. ``emit_tiles``: the Gaussian of rank ``i`` writes its entries at ``offsets[i] - count[i]``, tiles
-   row-major in its rectangle, ``key = tile id`` (int32), ``value = g``. It re-runs step 2's test, and two
+   rectangle's area counts.
+2. depth order: the Gaussians are sorted once by camera depth (a stable radix sort of N float32 keys, ties
+   by index): ``order[i]`` is the Gaussian of depth rank ``i``, ``rank[g]`` the rank of Gaussian ``g``;
+   ``offsets = inclusive_scan(counts in rank order)`` in int64 (so an overflow is detected, not wrapped);
+   the total is read back to the host once (the only host sync of a render).
+3. ``emit_tiles``: Gaussian ``g`` writes its entries at ``offsets[rank[g]] - count[g]`` (reading its own
+   rows in index order, which keeps the loads coalesced on CUDA and cache-friendly on CPU), tiles
+   row-major in its rectangle, ``key = tile id`` (int32), ``value = g``. It re-runs step 1's test, and two
    compiled kernels need not round alike (on CUDA the compiler may fuse multiply-adds differently in each),
    so a Gaussian never writes outside its own slots: extra tiles are dropped, and missing ones are filled
    with the sentinel tile id ``num_tiles``, which sorts after every real tile and which ``tile_ranges``
@@ -24,9 +26,10 @@ tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
    write out of bounds: a CUDA illegal address, seen on an H200 in the first iterations of a 800x800
    training run.)
 4. a stable LSD radix sort of (tile id, value) pairs over the bits a tile id uses (ceil(log2(tiles + 1))).
-   The entries were emitted in depth order, so they end up by tile, then by depth, ties by index: the order
-   of sorting 64-bit ``tile << 32 | bits(depth)`` keys (the Inria / gsplat key), from a sort of 32-bit keys
-   over ~12 bits instead of 64-bit keys over ~44 (on CUDA 2 radix passes instead of 6, half the key bytes).
+   Step 3 laid the entries out in depth order, so they end up by tile, then by depth, ties by index: the
+   order of sorting 64-bit ``tile << 32 | bits(depth)`` keys (the Inria / gsplat key), from a sort of 32-bit
+   keys over ~12 bits instead of 64-bit keys over ~44 (half the key bytes; with 8-bit digits 2 passes
+   instead of 6).
    ``isect_keys`` (the 64-bit form) is rebuilt only where asked for (``warpgs.torch``'s ``meta``).
 5. ``tile_ranges``: ``ranges[tile] = (start, end)`` into the sorted list; empty tiles keep (0, 0).
 
@@ -88,7 +91,6 @@ def cut_level(o: float):
 
 @wp.kernel(enable_backward=False)
 def count_tiles(
-    order: wp.array(dtype=wp.int32),  # Gaussians by depth
     tile_rect: wp.array(dtype=wp.vec4i),
     means2d: wp.array(dtype=wp.vec2),
     conics: wp.array(dtype=wp.vec3),
@@ -96,10 +98,9 @@ def count_tiles(
     tile_size: int,
     width: int,
     height: int,
-    tiles_touched: wp.array(dtype=wp.int64),  # out, by depth rank
+    tiles_touched: wp.array(dtype=wp.int64),  # out
 ):
-    i = wp.tid()
-    g = order[i]
+    g = wp.tid()
     rect = tile_rect[g]
     count = wp.int64(0)
     if rect[2] > rect[0] and rect[3] > rect[1]:
@@ -110,7 +111,7 @@ def count_tiles(
             for tx in range(rect[0], rect[2]):
                 if tile_reached(m, con, tau, tx, ty, tile_size, width, height):
                     count += wp.int64(1)
-    tiles_touched[i] = count
+    tiles_touched[g] = count
 
 
 @wp.kernel(enable_backward=False)
@@ -121,17 +122,20 @@ def depth_sort_input(depths: wp.array(dtype=float), keys: wp.array(dtype=float),
 
 
 @wp.kernel(enable_backward=False)
-def gather_counts(order: wp.array(dtype=wp.int32), tiles_touched: wp.array(dtype=wp.int64),
-                  out: wp.array(dtype=wp.int64)):  # fmt: skip
+def rank_counts(order: wp.array(dtype=wp.int32), tiles_touched: wp.array(dtype=wp.int64),
+                counts_by_rank: wp.array(dtype=wp.int64), rank: wp.array(dtype=wp.int32)):  # fmt: skip
     i = wp.tid()
-    out[i] = tiles_touched[order[i]]
+    g = order[i]
+    counts_by_rank[i] = tiles_touched[g]
+    rank[g] = i
 
 
 @wp.kernel(enable_backward=False)
 def emit_tiles(
-    order: wp.array(dtype=wp.int32),  # Gaussians by depth
-    tiles_touched: wp.array(dtype=wp.int64),  # by depth rank
-    offsets: wp.array(dtype=wp.int64),  # inclusive scan of tiles_touched
+    rank: wp.array(dtype=wp.int32),  # each Gaussian's position in depth order
+    order: wp.array(dtype=wp.int32),  # the Gaussian at each position (so a CPU row range knows its global ids)
+    tiles_touched: wp.array(dtype=wp.int64),
+    offsets: wp.array(dtype=wp.int64),  # inclusive scan of the counts in depth order
     tile_rect: wp.array(dtype=wp.vec4i),
     tiles_x: int,
     num_tiles: int,  # also the sentinel tile id of slots the re-run test left unfilled
@@ -145,12 +149,13 @@ def emit_tiles(
     keys: wp.array(dtype=wp.int32),
     values: wp.array(dtype=wp.int32),
 ):
-    i = wp.tid()
-    g = order[i]
-    count = tiles_touched[i]
+    g = wp.tid()  # the row (in a CPU row range: relative to the range's start)
+    count = tiles_touched[g]
     if count == wp.int64(0):
         return
-    end = offsets[i]
+    r = rank[g]
+    gid = order[r]
+    end = offsets[r]
     pos = end - count
     rect = tile_rect[g]
     m = wp.vec2(0.0)
@@ -164,11 +169,11 @@ def emit_tiles(
         for tx in range(rect[0], rect[2]):
             if pos < end and (tight == 0 or tile_reached(m, con, tau, tx, ty, tile_size, width, height)):
                 keys[pos] = ty * tiles_x + tx
-                values[pos] = g
+                values[pos] = gid
                 pos += wp.int64(1)
     while pos < end:  # count_tiles counted a tile this run of the test did not reach
         keys[pos] = num_tiles
-        values[pos] = g
+        values[pos] = gid
         pos += wp.int64(1)
 
 
@@ -243,7 +248,7 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
                   launch_rows=one_launch) -> Binning:  # fmt: skip
     """Build the per-tile depth-sorted lists (see the module docstring). Returns a :class:`Binning`.
     ``footprint = (means2d, conics, opacities, tile_size, width, height)`` keeps only the tiles the ellipse
-    reaches (step 2); without it every tile of the rectangle counts (``tiles_touched`` as given).
+    reaches (step 1); without it every tile of the rectangle counts (``tiles_touched`` as given).
     ``launch_rows(kernel, n, inputs, outputs, per_row, device)`` runs the two per-Gaussian kernels that test
     tiles (``count_tiles``, ``emit_tiles``); ``per_row`` lists the positions in ``inputs + outputs`` of the
     arguments whose row ``i`` belongs to thread ``i`` alone, so a CPU caller may split ``[0, n)`` over threads
@@ -253,6 +258,10 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     ranges = buffer("tile_ranges", (num_tiles, 2), wp.int32, device, zero=True)  # (pooled: reuse.py)
     count = 0
     tight = footprint is not None
+    if tight and n > 0:
+        tiles_touched = buffer("tight_tiles_touched", n, wp.int64, device)
+        # every array argument is per row: tile_rect, means2d, conics, opacities, tiles_touched
+        launch_rows(count_tiles, n, [tile_rect, *footprint], [tiles_touched], (0, 1, 2, 3, 7), device)
     if not tight:  # emit_tiles never reads these
         footprint = (placeholder("no_means2d", 1, wp.vec2, device), placeholder("no_conics", 1, wp.vec3, device),
                      placeholder("no_opacities", 1, float, device), 1, 1, 1)  # fmt: skip
@@ -261,14 +270,12 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         depth_keys = buffer("depth_keys", 2 * n, float, device)
         order = buffer("depth_order", 2 * n, wp.int32, device)
         launch(depth_sort_input, dim=n, inputs=[depths], outputs=[depth_keys, order], device=device)
-        wp.utils.radix_sort_pairs(depth_keys, order, n)  # (order: 2n long, the second half the sort's scratch)
-        sorted_touched = buffer("sorted_tiles_touched", n, wp.int64, device)
-        if tight:  # rank i reads order[i] and writes sorted_touched[i]
-            launch_rows(count_tiles, n, [order, tile_rect, *footprint], [sorted_touched], (0, 8), device)
-        else:
-            launch(gather_counts, dim=n, inputs=[order, tiles_touched], outputs=[sorted_touched], device=device)
+        wp.utils.radix_sort_pairs(depth_keys, order, n)
+        counts_by_rank = buffer("counts_by_rank", n, wp.int64, device)
+        rank = buffer("depth_rank", n, wp.int32, device)
+        launch(rank_counts, dim=n, inputs=[order, tiles_touched], outputs=[counts_by_rank, rank], device=device)
         offsets = buffer("tile_offsets", n, wp.int64, device)
-        wp.utils.array_scan(sorted_touched, offsets, inclusive=True)
+        wp.utils.array_scan(counts_by_rank, offsets, inclusive=True)
         count = _read_last(offsets, n, device)
     if count > INT32_MAX // 2:
         raise IntersectionOverflowError(
@@ -280,9 +287,10 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
         return Binning(empty, empty, ranges, 0)
     keys = capacity_buffer("sort_tile_ids", 2 * count, wp.int32, device)
     values = capacity_buffer("sort_values", 2 * count, wp.int32, device)
-    # rank i reads order[i], sorted_touched[i] and offsets[i] and writes only its own slots of keys / values
-    launch_rows(emit_tiles, n, [order, sorted_touched, offsets, tile_rect, tiles_x, num_tiles, int(tight),
-                                *footprint], [keys, values], (0, 1, 2), device)  # fmt: skip
+    # Gaussian g reads row g of the per-Gaussian arrays and offsets[rank[g]], and writes only its own slots
+    per_row = (0, 2, 4) + ((8, 9, 10) if tight else ())  # rank, tiles_touched, tile_rect (+ the footprint's)
+    launch_rows(emit_tiles, n, [rank, order, tiles_touched, offsets, tile_rect, tiles_x, num_tiles, int(tight),
+                                *footprint], [keys, values], per_row, device)  # fmt: skip
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=tile_key_bits(tiles_x, tiles_y))
     launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
     return Binning(keys, values, ranges, count)

@@ -222,27 +222,29 @@ def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
     depth = rng.uniform(1, 5, n).astype(np.float32)
     a = lambda x, dt: wp.array(x, dtype=dt, device=dev)  # noqa: E731
     fp = (a(m, wp.vec2), a(conic, wp.vec3), a(opa, float), ts, W, H)
-    order = np.argsort(depth, kind="stable").astype(np.int32)  # count_tiles and emit_tiles run in depth order
     counted = wp.empty(n, dtype=wp.int64, device=dev)
-    wp.launch(kb.count_tiles, dim=n, inputs=[a(order, wp.int32), a(rect, wp.vec4i), *fp], outputs=[counted], device=dev)
-    exact = counted.numpy()  # by depth rank
+    wp.launch(kb.count_tiles, dim=n, inputs=[a(rect, wp.vec4i), *fp], outputs=[counted], device=dev)
+    exact = counted.numpy()
     perturbed = exact.copy()
     hit = np.nonzero(exact > 0)[0][::3]
     perturbed[hit] = np.maximum(perturbed[hit] + change, 0)
     touched = a(perturbed, wp.int64)
+    order = np.argsort(depth, kind="stable").astype(np.int32)  # the entries are laid out in depth order
+    rank = np.empty(n, np.int32)
+    rank[order] = np.arange(n, dtype=np.int32)
     offsets = wp.empty(n, dtype=wp.int64, device=dev)
-    wp.utils.array_scan(touched, offsets, inclusive=True)
+    wp.utils.array_scan(a(perturbed[order], wp.int64), offsets, inclusive=True)
     count = int(perturbed.sum())
     keys = wp.full(2 * count, -7, dtype=wp.int32, device=dev)  # -7: "never written"
     values = wp.full(2 * count, -7, dtype=wp.int32, device=dev)
-    wp.launch(kb.emit_tiles, dim=n, inputs=[a(order, wp.int32), touched, offsets, a(rect, wp.vec4i), tiles_x, num_tiles,
-                                            1, *fp], outputs=[keys, values], device=dev)  # fmt: skip
+    wp.launch(kb.emit_tiles, dim=n, inputs=[a(rank, wp.int32), a(order, wp.int32), touched, offsets, a(rect, wp.vec4i),
+                                            tiles_x, num_tiles, 1, *fp], outputs=[keys, values], device=dev)  # fmt: skip
     k = keys.numpy()[:count]
     v = values.numpy()[:count]
     assert not np.any(k == -7) and not np.any(v == -7), "a slot was left unwritten"
     assert np.all(keys.numpy()[count:] == -7), "an entry was written past the end"
-    start = np.cumsum(perturbed) - perturbed
-    assert all(np.all(v[start[i]:start[i] + perturbed[i]] == g) for i, g in enumerate(order)), \
+    start = np.cumsum(perturbed[order]) - perturbed[order]
+    assert all(np.all(v[start[i]:start[i] + perturbed[g]] == g) for i, g in enumerate(order)), \
         "a Gaussian wrote outside its slots"
     sentinels = int(np.count_nonzero(k == num_tiles))
     assert sentinels == (len(hit) if change > 0 else 0)
