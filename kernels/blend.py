@@ -53,8 +53,8 @@ partial buffer instead, and ``reduce_partials`` adds each Gaussian's rows in (so
 bit-reproducible without float atomics. On CPU each thread is its own leader; the math is the same.
 
 The densification statistic (the 2D-mean gradient of the colour channels only, as the reference
-implementation, or of the colour and the first ``stat_extra`` extra channels: ``dL/dalpha`` summed over those
-channels only) is accumulated separately when extra channels exist; with none it equals the full gradient.
+implementation, or of the colour and the first ``stat_extra`` extra channels, a compile-time constant:
+``dL/dalpha`` summed over those channels only) is accumulated separately when extra channels exist; with none it equals the full gradient.
 
 The channel count ``E`` is a compile-time constant: :func:`blend_kernels` builds (and caches) one kernel pair
 per ``E``, so a colour-only render does not pay for unused channels.
@@ -209,17 +209,21 @@ MAX_REGISTERS_FORWARD = None
 MAX_REGISTERS_BACKWARD = None
 
 
-def blend_kernels(num_extra: int, depth_grad: bool = True):
+def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0):
     """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
-    ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case).
-    Built with the register caps in force (``MAX_REGISTERS_FORWARD`` / ``MAX_REGISTERS_BACKWARD``)."""
-    return _blend_kernels(int(num_extra), bool(depth_grad), MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)
+    ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case);
+    ``stat_extra``: how many leading extra channels the densification statistic counts (compiled in, so the
+    colour-only statistic costs the adjoint nothing). Built with the register caps in force
+    (``MAX_REGISTERS_FORWARD`` / ``MAX_REGISTERS_BACKWARD``)."""
+    return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)),
+                          MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)  # fmt: skip
 
 
 @functools.lru_cache(maxsize=None)
-def _blend_kernels(num_extra: int, depth_grad: bool, max_regs_fwd, max_regs_bwd):
+def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_fwd, max_regs_bwd):
     E = int(num_extra)
     DEPTH = 1 if depth_grad else 0
+    STAT_E = int(stat_extra)
     vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
     vecP = wp.types.vector(length=PARTIAL_WIDTH + E, dtype=wp.float32)
 
@@ -340,7 +344,6 @@ def _blend_kernels(num_extra: int, depth_grad: bool, max_regs_fwd, max_regs_bwd)
         tile_size: int,
         tiles_x: int,
         batch: int,
-        stat_extra: int,  # leading extra channels that count in the densification statistic (0: colour only)
         schedule: wp.vec3i,
         out_alpha: wp.array2d(dtype=float),
         out_depth: wp.array2d(dtype=float),
@@ -473,7 +476,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, max_regs_fwd, max_regs_bwd)
                         g_ext[e] = w * ve[e]
                         va_e = (f * T_i - buf_e[e] / one_minus_a) * ve[e]
                         va += va_e
-                        if e < stat_extra:
+                        if e < STAT_E:
                             va_stat += va_e
                         buf_e[e] += w * f
                     buf_c += w * c

@@ -204,10 +204,10 @@ class Rasterization:
         v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
 
         tok = profiling.begin(dev)
-        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad)
+        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad, stat_extra)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.colors, self.packed_extra,
                     self.depths, self.binning.ranges, self.binning.id_storage, self.background, int(self.bg_per_pixel),
-                    W, H, s.tile_size, s.tiles_x, self.batch, min(int(stat_extra), num_e)]  # fmt: skip
+                    W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
         bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
         # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
         sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]
