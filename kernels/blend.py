@@ -54,7 +54,8 @@ bit-reproducible without float atomics. On CPU each thread is its own leader; th
 
 The densification statistic (the 2D-mean gradient of the colour channels only, as the reference
 implementation, or of the colour and the first ``stat_extra`` extra channels, a compile-time constant:
-``dL/dalpha`` summed over those channels only) is accumulated separately when extra channels exist; with none it equals the full gradient.
+``dL/dalpha`` summed over those channels only) is accumulated separately when extra channels exist; with
+none it equals the full gradient.
 
 The channel count ``E`` is a compile-time constant: :func:`blend_kernels` builds (and caches) one kernel pair
 per ``E``, so a colour-only render does not pay for unused channels.

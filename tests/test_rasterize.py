@@ -194,7 +194,8 @@ def test_unused_depth_skips_its_adjoint_terms(device, monkeypatch):
             loss = loss + 0.0 * out["depth"].sum()
         requested.clear()
         loss.backward()
-        assert requested == [(5, with_zero_depth, 0)], f"adjoint variant {requested}, expected depth_grad={with_zero_depth}"
+        assert requested == [(5, with_zero_depth, 0)], \
+            f"adjoint variant {requested}, expected depth_grad={with_zero_depth}"
         grads[with_zero_depth] = {k: v.grad.detach().cpu() for k, v in lv.items()}
     for k, g0 in grads[False].items():
         g1 = grads[True][k]
