@@ -28,6 +28,10 @@ from .kernels.reuse import launch
 # (Adam, 1M floats: 6.26 vs 6.10 ms best case; 200k: 1.88 vs 1.29), so they use MEMORY_BOUND_MIN_ROWS.
 MIN_ROWS_PER_THREAD = 16_384
 MEMORY_BOUND_MIN_ROWS = 1 << 20
+# [ours] the binning's tile tests (count_tiles / emit_tiles, ~125 ns a row) pay from fewer rows: trained 96 px
+# built-in scene, 27k Gaussians, binning per view 9.0-10.4 ms in one launch, 7.1-7.8 split at 8192 rows per
+# thread (6.6-7.7 at 4096 / 2048: within the noise, so the larger one)
+TILE_TEST_MIN_ROWS = 8192
 
 
 _CORES = max(1, os.cpu_count() or 1)  # (read once: cpu_threads() runs for every launch)
