@@ -6,7 +6,7 @@
 
 Scenes: the random scene of bench_raster.py (``--size``, ``--gaussians``), and with ``--run`` every test view
 of a trained run (a quality_builtin run directory; its scene is found from the name). Variants: whole-rectangle
-and tight binning (kernels/binning.py step 2) at the first tile size, then tight binning at each further tile
+and tight binning (kernels/binning.py step 1) at the first tile size, then tight binning at each further tile
 size; with ``--key64`` also ``key64/<tile>``: tight binning sorted the way the Inria / gsplat rasterizers (and
 warpgs before session 13) do it, one radix sort of 64-bit ``tile << 32 | bits(depth)`` keys over 32 + tile bits,
 against warpgs' depth sort of the Gaussians then 32-bit tile-id sort of the entries (the same order). For

@@ -11,7 +11,7 @@ inside the rect, then stable-sorted by key.  tile_ranges[t] = (start, end)
 of tile t's run; for an empty tile only start == end is required (the spec
 does not fix its value).
 
-Tight binning (kernels/binning.py step 2): of the rect, a tile is kept only if
+Tight binning (kernels/binning.py step 1): of the rect, a tile is kept only if
 the minimum over the rectangle spanned by its pixel centres of
 sigma = 0.5 (a dx^2 + c dy^2) + b dx dy, d = mean - centre, is at most
 tau (1 + 1e-4) + 1e-4 with tau = 0.5 min(3.33, sqrt(2 ln(255 o_eff)))^2;
@@ -262,7 +262,7 @@ def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
 
 @pytest.mark.parametrize("tiles", [(5, 3), (64, 40)], ids=["15_tiles", "2560_tiles"])
 def test_depth_then_tile_sort_equals_the_64_bit_key_sort(device, tiles):
-    """The binning sorts Gaussians by depth, then their entries by 32-bit tile id (kernels/binning.py steps 1-4).
+    """The binning sorts Gaussians by depth, then their entries by 32-bit tile id (kernels/binning.py steps 2-4).
     That must give exactly the order of a stable sort of ``tile << 32 | bits(depth)`` over entries emitted
     Gaussian by Gaussian: here with many exactly tied depths (ties by index), a 1e-30 and a 1e30 depth, and
     Gaussians that touch no tile."""
