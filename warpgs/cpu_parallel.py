@@ -84,8 +84,8 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
     slices still count rows). ``site``: see :func:`warpgs.kernels.reuse.launch`. Returns the number of
     launches."""
     device = wp.get_device(device)
-    for x in (*inputs, *outputs):
-        if isinstance(x, Rows) and x.array.shape[0] != n:
+    for x in (*inputs, *outputs):  # (longer is fine: a sort buffer's second half is scratch, left alone)
+        if isinstance(x, Rows) and x.array.shape[0] < n:
             raise ValueError(f"{kernel.key}: a per-row argument has {x.array.shape[0]} rows, the launch {n}")
     if min_rows is None:
         min_rows = MEMORY_BOUND_MIN_ROWS if memory_bound else MIN_ROWS_PER_THREAD

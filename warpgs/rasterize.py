@@ -96,13 +96,10 @@ def tile_threads(settings: "RasterSettings", device) -> int:
 
 
 def _binning_rows(kernel, n, inputs, outputs, per_row, device):
-    """The binning's per-Gaussian tile tests over all CPU cores (see ``kernels.binning.bin_gaussians``; a
-    per-row array may be longer than ``n``: the sort's buffers)."""
-    min_rows = cpu_parallel.TILE_TEST_MIN_ROWS
-    if min(cpu_threads(), n // max(min_rows, 1)) <= 1:  # one launch: skip the views
-        return _binning.one_launch(kernel, n, inputs, outputs, per_row, device)
-    args = [Rows(a[:n] if a.shape[0] != n else a) if i in per_row else a for i, a in enumerate([*inputs, *outputs])]
-    launch_rows(kernel, n, args[: len(inputs)], args[len(inputs):], device=device, min_rows=min_rows)
+    """The binning's per-Gaussian tile tests over all CPU cores (see ``kernels.binning.bin_gaussians``)."""
+    args = [Rows(a) if i in per_row else a for i, a in enumerate([*inputs, *outputs])]
+    launch_rows(kernel, n, args[: len(inputs)], args[len(inputs):], device=device,
+                min_rows=cpu_parallel.TILE_TEST_MIN_ROWS)  # fmt: skip
 
 
 def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread) -> int:

@@ -39,7 +39,7 @@ def main(argv=None):
         r = render(trainer.gaussians, view.camera, None, mode="color", sh_degree=0, background=ds.background)
         b = r.raster.binning
         s = r.raster.settings
-        tile_ids = b.tile_ids.numpy() if b.count else np.zeros(0, np.int32)
+        tile_ids = b.tile_ids.numpy()
         sentinel = int(np.count_nonzero(tile_ids == s.tiles_x * s.tiles_y))
         total += sentinel
         rows.append(dict(view=i, intersections=int(b.count), sentinel=sentinel))
