@@ -3,17 +3,22 @@
 
     python benchmarks/profile_train.py --device cuda --size 800 --views 100
     python benchmarks/profile_train.py --device cpu --size 64 --views 8 --steps 50
+    python benchmarks/profile_train.py --device cpu --data SCENE --ckpt RUN_DIR --steps 40   # a trained state
 
 Builds a trainer on the built-in reflective scene (or ``--data``) with the ``synthetic`` preset and its default
 initialisation (100k random points), then times two windows of ``--steps`` iterations each after ``--warmup``:
 one in the bootstrap phase (colour-only render) and one after switching the trainer to reflection discovery
 (deferred render). No densification event falls in the windows (the preset densifies from iteration 500), so
-they measure the steady-state step. For each window it reports:
+they measure the steady-state step. With ``--ckpt`` (a checkpoint, or the run directory of one trained on
+``--data``) it times one window from that checkpoint's state instead (its phase, Gaussians and config; the steps
+are training steps, events included). For each window it reports:
 
 * wall time per iteration (device synchronised at the window ends only, as in training);
 * host time per iteration with the device synchronised after every step (the step's own sync points kept);
 * device busy time per iteration: the sum of Warp's recorded CUDA activities (kernels, memsets, copies;
   ``wp.timing_begin``), grouped by name;
+* time per pipeline stage (``warpgs.profiling``: the device synchronised around every stage, so on CUDA the
+  stages add up to a slower total);
 * kernel launches (``wp.launch`` and replays of recorded launches) and Warp array allocations per iteration;
 * the top host functions by own time (cProfile).
 
@@ -44,13 +49,17 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--ckpt", default=None, help="time one window from this checkpoint's state (trained on --data)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    if args.ckpt and not args.data:
+        ap.error("--ckpt needs the --data it was trained on")
 
     import warp as wp
 
+    from warpgs import checkpoint, profiling
     from warpgs._warp import resolve_device
-    from warpgs.config import preset
+    from warpgs.config import TrainConfig, preset
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.train import Phase, Trainer
 
@@ -62,8 +71,12 @@ def main(argv=None):
         data = generate(os.path.join(tempfile.mkdtemp(prefix="warpgs_profile_"), "scene"), "reflective",
                         width=args.size, height=args.size, n_train=args.views, n_test=2)  # fmt: skip
     ds = load_dataset(data)
-    cfg = preset("synthetic")
-    trainer = Trainer(ds, cfg, device)
+    if args.ckpt:
+        meta, arrays = checkpoint.load(checkpoint.resolve(args.ckpt))
+        trainer = Trainer(ds, TrainConfig.from_dict(meta["config"]), device)
+        trainer.load_state(meta, arrays, source=args.ckpt)
+    else:
+        trainer = Trainer(ds, preset("synthetic"), device)
     sync = (lambda: wp.synchronize_device(device)) if device.is_cuda else (lambda: None)
 
     counts = collections.Counter()
@@ -93,6 +106,11 @@ def main(argv=None):
             trainer.step()
             host.append(time.perf_counter() - a)  # enqueue time up to the step's own sync points
         sync()
+        staged_steps = min(args.steps, 30)
+        with profiling.collect() as stages:
+            for _ in range(staged_steps):
+                trainer.step()
+        stage_ms = {k: 1e3 * v / staged_steps for k, v in sorted(stages.items(), key=lambda kv: -kv[1])}
         counts.clear()
         wp.launch, wp.Launch.launch = counting_launch, counting_replay
         allocs0 = _alloc_count()
@@ -122,20 +140,27 @@ def main(argv=None):
         pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(args.top)
         row = dict(phase=trainer.phase.value, mode=trainer.render_mode(), gaussians=trainer.gaussians.count,
                    wall_ms=1e3 * wall, host_ms_synced=1e3 * sorted(host)[len(host) // 2], device_ms=device_ms,
-                   launches=counts["launch"], allocations=allocs, device_by_name=by_name, cprofile=s.getvalue())
+                   launches=counts["launch"], allocations=allocs, device_by_name=by_name, stage_ms=stage_ms,
+                   iteration=trainer.iteration, cprofile=s.getvalue())
         print(f"== {label}: {row['mode']} render, {row['gaussians']} Gaussians: wall {row['wall_ms']:.2f} ms/it, "
               f"host (synced) {row['host_ms_synced']:.2f} ms, device busy "
               + (f"{device_ms:.2f} ms" if device_ms is not None else "n/a")
               + f", {row['launches']} launches, {allocs} allocations per iteration", flush=True)
+        print("   stages (synchronised): " + ", ".join(f"{k} {v:.2f}" for k, v in stage_ms.items())
+              + f"; sum {sum(stage_ms.values()):.2f} ms")
         for k, v in list(by_name.items())[:20]:
             print(f"     {v:8.3f} ms  {k}")
         print(s.getvalue()[:6000])
         return row
 
-    res = dict(device=str(device), device_name=device.name, size=args.size, views=args.views)
-    res["color"] = run_window("bootstrap")
-    trainer._enter(Phase.DISCOVERY, trainer.iteration + 1)
-    res["deferred"] = run_window("discovery")
+    res = dict(device=str(device), device_name=device.name, size=args.size, views=args.views, data=data,
+               ckpt=args.ckpt)
+    if args.ckpt:
+        res["checkpoint"] = run_window(f"checkpoint at iteration {trainer.iteration} ({trainer.phase.value})")
+    else:
+        res["color"] = run_window("bootstrap")
+        trainer._enter(Phase.DISCOVERY, trainer.iteration + 1)
+        res["deferred"] = run_window("discovery")
 
     periodic = {}
     for name, fn in (("nonfinite_check", trainer.nonfinite), ("snapshot", trainer.snapshot),

@@ -43,7 +43,14 @@ Inria and gsplat rasterizers: one coalesced gather per round instead of a depend
 warp). The forward rounds go front to back and stop once every pixel of the tile has saturated; the adjoint's
 go back to front from the tile's deepest last contributor, each warp skipping entries deeper than its own.
 With ``batch = 0`` (CPU, or a tile or channel count the buffer cannot hold) each thread reads the entries
-from global memory in one round. The per-pixel arithmetic and its order are the same either way.
+from global memory in one round, their geometry from ``geometry``: a copy of each sorted entry's mean, conic,
+opacity and sigma cut, one 32-byte row per entry in list order (:func:`pack_geometry`, made once per render and
+read by the forward and the adjoint), so a pixel walks its tile's list through one contiguous array instead of
+gathering from four arrays by Gaussian id. Colour, depth and extras, read only for the entries that pass the
+alpha test, are still gathered by id. The two ways are compiled as separate kernels (``blend_kernels(...,
+shared=)``), so neither carries the other's branches in its inner loop. Together, on CPU (2 threads, a step of
+the trained 96 px built-in scene, ``benchmarks/profile_train.py --ckpt``): forward 36-37 -> 22-23 ms (the
+packing included), adjoint 48-51 -> 32-33 ms. The per-pixel arithmetic and its order are the same either way.
 
 **CUDA atomics:** the adjoint's loop is warp-uniform (every lane of a 32-thread warp walks the same
 Gaussians, from the warp's deepest last contributor; lanes past their own add zeros), so each Gaussian's
@@ -98,6 +105,9 @@ F_DEPTH = wp.constant(10)
 F_CUT = wp.constant(11)
 BATCH_FIELDS = 12
 MAX_BATCH = 256
+# an entry's geometry in list order (batch 0): mean2d 2, conic 3, opacity, sigma cut, one unused float
+GEOMETRY_WIDTH = 8
+geometry_row = wp.types.vector(length=GEOMETRY_WIDTH, dtype=wp.float32)
 
 
 def batch_size(device, tile_size: int, num_extra: int) -> int:
@@ -170,25 +180,39 @@ def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.a
                 _put(smem, batch, slot, BATCH_FIELDS + e, extras[g, e])
 
 
-@wp.func
-def _fetch_geometry(smem: wp.uint64, batch: int, slot: int, k: int, ids: wp.array(dtype=wp.int32),
-                    means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3),
-                    opacities: wp.array(dtype=float), sigma_cuts: wp.array(dtype=float)):  # fmt: skip
-    """(id, mean2d, conic, opacity, sigma cut) of sorted entry ``k``: from the staged batch, or global memory
-    (batch 0)."""
-    if batch > 0:
-        m = wp.vec2(_get(smem, batch, slot, F_MEAN), _get(smem, batch, slot, F_MEAN + 1))
-        con = wp.vec3(_get(smem, batch, slot, F_CONIC), _get(smem, batch, slot, F_CONIC + 1),
-                      _get(smem, batch, slot, F_CONIC + 2))  # fmt: skip
-        return (shared_load_int(smem, slot), m, con, _get(smem, batch, slot, F_OPACITY),
-                _get(smem, batch, slot, F_CUT))  # fmt: skip
+@wp.kernel(enable_backward=False)
+def pack_geometry(ids: wp.array(dtype=wp.int32), means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3),
+                  opacities: wp.array(dtype=float), sigma_cuts: wp.array(dtype=float),
+                  geometry: wp.array(dtype=geometry_row)):  # fmt: skip
+    """geometry[k] = (mean2d, conic, opacity, sigma cut, 0) of sorted entry k (Gaussian ids[k])."""
+    k = wp.tid()
     g = ids[k]
-    return g, means2d[g], conics[g], opacities[g], sigma_cuts[g]
+    m = means2d[g]
+    con = conics[g]
+    geometry[k] = geometry_row(m[0], m[1], con[0], con[1], con[2], opacities[g], sigma_cuts[g], 0.0)
+
+
+@wp.func
+def _staged_geometry(smem: wp.uint64, batch: int, slot: int):
+    """(id, mean2d, conic, opacity, sigma cut) of the entry staged in ``slot`` of the shared batch."""
+    m = wp.vec2(_get(smem, batch, slot, F_MEAN), _get(smem, batch, slot, F_MEAN + 1))
+    con = wp.vec3(_get(smem, batch, slot, F_CONIC), _get(smem, batch, slot, F_CONIC + 1),
+                  _get(smem, batch, slot, F_CONIC + 2))  # fmt: skip
+    return (shared_load_int(smem, slot), m, con, _get(smem, batch, slot, F_OPACITY),
+            _get(smem, batch, slot, F_CUT))  # fmt: skip
+
+
+@wp.func
+def _listed_geometry(k: int, ids: wp.array(dtype=wp.int32), geometry: wp.array(dtype=geometry_row)):
+    """The same for sorted entry ``k``, from its packed ``geometry`` row (no shared batch)."""
+    p = geometry[k]
+    return ids[k], wp.vec2(p[0], p[1]), wp.vec3(p[2], p[3], p[4]), p[5], p[6]
 
 
 @wp.func
 def _fetch_color_depth(smem: wp.uint64, batch: int, slot: int, g: int, colors: wp.array(dtype=wp.vec3),
                        depths: wp.array(dtype=float)):  # fmt: skip
+    """Shared-batch kernels: from the batch (``batch > 0``), or global memory (the payload was not staged)."""
     if batch > 0:
         c = wp.vec3(_get(smem, batch, slot, F_COLOR), _get(smem, batch, slot, F_COLOR + 1),
                     _get(smem, batch, slot, F_COLOR + 2))  # fmt: skip
@@ -210,19 +234,22 @@ MAX_REGISTERS_FORWARD = None
 MAX_REGISTERS_BACKWARD = None
 
 
-def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0):
+def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, shared: bool = False):
     """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
     ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case);
     ``stat_extra``: how many leading extra channels the densification statistic counts (compiled in, so the
-    colour-only statistic costs the adjoint nothing). Built with the register caps in force
-    (``MAX_REGISTERS_FORWARD`` / ``MAX_REGISTERS_BACKWARD``)."""
-    return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)),
+    colour-only statistic costs the adjoint nothing); ``shared``: the CUDA variant that stages the entries in
+    shared-memory batches (launch it with ``batch = batch_size(...) > 0``), else the one that reads the packed
+    ``geometry`` rows (``batch = 0``; a compile-time switch, so neither path carries the other's branches).
+    Built with the register caps in force (``MAX_REGISTERS_FORWARD`` / ``MAX_REGISTERS_BACKWARD``)."""
+    return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)), bool(shared),
                           MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)  # fmt: skip
 
 
 @functools.lru_cache(maxsize=None)
-def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_fwd, max_regs_bwd):
+def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bool, max_regs_fwd, max_regs_bwd):
     E = int(num_extra)
+    SHARED = bool(shared)
     DEPTH = 1 if depth_grad else 0
     STAT_E = int(stat_extra)
     vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
@@ -234,6 +261,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
         conics: wp.array(dtype=wp.vec3),
         opacities: wp.array(dtype=float),
         sigma_cuts: wp.array(dtype=float),  # ln(255 o) + margin: beyond it alpha < 1/255 (skip without the exp)
+        geometry: wp.array(dtype=geometry_row),  # batch 0: pack_geometry's rows (else a stand-in, not read)
         colors: wp.array(dtype=wp.vec3),
         extras: wp.array2d(dtype=float),  # [N, E] (a dummy [1, 1] when E == 0)
         depths: wp.array(dtype=float),
@@ -278,7 +306,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
         payload_batch = batch * stage_payload  # batch size the colour/depth/extra fetches see (0: global)
         rounds = int(0)
         step = end - start  # batch 0: the whole list in one round, read from global memory
-        if batch > 0:
+        if wp.static(SHARED):
             smem = batch_buffer()
             step = batch
         if step > 0:
@@ -286,7 +314,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
         for rnd in range(rounds):
             lo = start + rnd * step
             n_here = wp.min(step, end - lo)
-            if batch > 0:
+            if wp.static(SHARED):
                 if block_all(done) != 0:  # every pixel of the tile has saturated
                     break
                 _stage(smem, batch, slot_self, lo + slot_self, int(slot_self < n_here), ids, means2d, conics,
@@ -295,7 +323,10 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
             if done == 0:
                 for j in range(n_here):
                     k = lo + j
-                    g, m, con, o, cut = _fetch_geometry(smem, batch, j, k, ids, means2d, conics, opacities, sigma_cuts)
+                    if wp.static(SHARED):
+                        g, m, con, o, cut = _staged_geometry(smem, batch, j)
+                    else:
+                        g, m, con, o, cut = _listed_geometry(k, ids, geometry)
                     sd = _sigma(m, con, cx, cy)
                     if sd[0] < 0.0 or sd[0] > cut:
                         continue
@@ -307,10 +338,16 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
                         done = 1
                         break
                     w = a * T
-                    c, z = _fetch_color_depth(smem, payload_batch, j, g, colors, depths)
+                    if wp.static(SHARED):
+                        c, z = _fetch_color_depth(smem, payload_batch, j, g, colors, depths)
+                        for e in range(E):
+                            acc_e[e] += w * _fetch_extra(smem, payload_batch, j, g, e, extras)
+                    else:
+                        c = colors[g]
+                        z = depths[g]
+                        for e in range(E):
+                            acc_e[e] += w * extras[g, e]
                     acc_c += w * c
-                    for e in range(E):
-                        acc_e[e] += w * _fetch_extra(smem, payload_batch, j, g, e, extras)
                     acc_d += w * z
                     T = next_T
                     last = k
@@ -333,6 +370,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
         conics: wp.array(dtype=wp.vec3),
         opacities: wp.array(dtype=float),
         sigma_cuts: wp.array(dtype=float),
+        geometry: wp.array(dtype=geometry_row),
         colors: wp.array(dtype=wp.vec3),
         extras: wp.array2d(dtype=float),
         depths: wp.array(dtype=float),
@@ -412,11 +450,10 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
         slot_self = tp[3]
         smem = wp.uint64(0)
         top = warp_top
-        if batch > 0:
+        step = top - start + 1
+        if wp.static(SHARED):
             smem = batch_buffer()
             top = block_max(last)
-        step = top - start + 1
-        if batch > 0:
             step = batch
         rounds = int(0)
         if top >= start:
@@ -429,7 +466,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
         for rnd in range(rounds):
             hi = top - rnd * step
             n_here = wp.min(step, hi - start + 1)
-            if batch > 0:
+            if wp.static(SHARED):
                 block_sync()  # the previous round's batch is no longer read
                 _stage(smem, batch, slot_self, hi - slot_self, int(slot_self < n_here), ids, means2d, conics,
                        opacities, sigma_cuts, colors, depths, extras, E, 1)  # fmt: skip
@@ -441,7 +478,10 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
                 G = float(0.0)
                 a_raw = float(0.0)
                 a = float(0.0)
-                g, m, con, o, cut = _fetch_geometry(smem, batch, j, k, ids, means2d, conics, opacities, sigma_cuts)
+                if wp.static(SHARED):
+                    g, m, con, o, cut = _staged_geometry(smem, batch, j)
+                else:
+                    g, m, con, o, cut = _listed_geometry(k, ids, geometry)
                 if k <= last:
                     sd = _sigma(m, con, cx, cy)
                     if sd[0] >= 0.0 and sd[0] <= cut:
@@ -463,7 +503,11 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
                     one_minus_a = 1.0 - a
                     T_i = T / one_minus_a
                     w = a * T_i
-                    c, z = _fetch_color_depth(smem, batch, j, g, colors, depths)
+                    if wp.static(SHARED):
+                        c, z = _fetch_color_depth(smem, batch, j, g, colors, depths)
+                    else:
+                        c = colors[g]
+                        z = depths[g]
                     g_col = w * vc
                     va_color = wp.dot(c * T_i - (buf_c + bg_term) / one_minus_a, vc)
                     va = va_color + v_alpha_total * T_final / one_minus_a
@@ -473,7 +517,10 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, max_regs_f
                         va += (z * T_i - buf_d / one_minus_a) * v_D
                         buf_d += w * z
                     for e in range(E):
-                        f = _fetch_extra(smem, batch, j, g, e, extras)
+                        if wp.static(SHARED):
+                            f = _fetch_extra(smem, batch, j, g, e, extras)
+                        else:
+                            f = extras[g, e]
                         g_ext[e] = w * ve[e]
                         va_e = (f * T_i - buf_e[e] / one_minus_a) * ve[e]
                         va += va_e

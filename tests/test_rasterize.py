@@ -182,7 +182,7 @@ def test_unused_depth_skips_its_adjoint_terms(device, monkeypatch):
 
     built = R._blend.blend_kernels
     requested = []
-    monkeypatch.setattr(R._blend, "blend_kernels", lambda *a: requested.append(a) or built(*a))
+    monkeypatch.setattr(R._blend, "blend_kernels", lambda *a, **kw: requested.append(a) or built(*a, **kw))
     scene = make_scene(seed=30, n=400, width=37, height=23, n_extra=2, normals="shortest_axis", background="rgb")
     grads = {}
     for with_zero_depth in (False, True):
@@ -194,7 +194,7 @@ def test_unused_depth_skips_its_adjoint_terms(device, monkeypatch):
             loss = loss + 0.0 * out["depth"].sum()
         requested.clear()
         loss.backward()
-        assert requested == [(5, with_zero_depth, 0)], \
+        assert [a[:3] for a in requested] == [(5, with_zero_depth, 0)], \
             f"adjoint variant {requested}, expected depth_grad={with_zero_depth}"
         grads[with_zero_depth] = {k: v.grad.detach().cpu() for k, v in lv.items()}
     for k, g0 in grads[False].items():
@@ -214,11 +214,12 @@ def test_sigma_cut_pretest_changes_no_decision(device):
     scene = make_scene(seed=31, n=1500, n_extra=2, normals="shortest_axis", opacity_range=(0.004, 0.99))
     out, _ = run_impl(scene, device, grad=False, return_meta=True)
     r = out["meta"]["rasterization"]
-    fwd, _, _ = R._blend.blend_kernels(r.num_extra)
+    fwd, _, _ = R._blend.blend_kernels(r.num_extra, shared=r.batch > 0)
     ins, outs = r.blend_forward_args
     before = [a.numpy().copy() for a in outs]
     no_cut = wp.full(r.sigma_cuts.shape[0], float("inf"), dtype=float, device=r.device)
-    ins = [no_cut if a is r.sigma_cuts else a for a in ins]
+    no_cut_geometry = R.pack_blend_geometry(r, sigma_cuts=no_cut)  # (CPU: the cuts are read from the packed rows)
+    ins = [no_cut if a is r.sigma_cuts else no_cut_geometry if a is r.geometry else a for a in ins]
     R._launch_tiles(fwd, r.settings, r.device, lambda t: ins, lambda t: outs)
     names = ("color", "extra", "alpha", "depth", "final_T", "last_contributor")
     for name, a, b in zip(names, before, (x.numpy() for x in outs)):

@@ -21,7 +21,7 @@ from .kernels import projection as _projection
 from .kernels import sh as _sh
 from .optim import flat_f32
 from . import profiling
-from .kernels.reuse import buffer, launch, placeholder
+from .kernels.reuse import buffer, capacity_buffer, launch, placeholder
 
 TILE_SIZE = 16  # CUDA: one 16x16 tile per thread block (gsplat, Inria)
 # [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations. Deferred render +
@@ -202,10 +202,10 @@ class Rasterization:
         v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
 
         tok = profiling.begin(dev)
-        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad, stat_extra)
-        bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.colors, self.packed_extra,
-                    self.depths, self.binning.ranges, self.binning.id_storage, self.background, int(self.bg_per_pixel),
-                    W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
+        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad, stat_extra, self.batch > 0)
+        bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
+                    self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
+                    int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
         bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
         # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
         sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]
@@ -428,9 +428,10 @@ def rasterize(
     r.depth = buffer("depth", (H, W), float, device)
     r.final_T = buffer("final_T", (H, W), float, device)
     r.last_contributor = buffer("last_contributor", (H, W), wp.int32, device)
-    blend_fwd, _, _ = _blend.blend_kernels(r.num_extra)
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
-    fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.colors, r.packed_extra, r.depths,
+    blend_fwd, _, _ = _blend.blend_kernels(r.num_extra, shared=r.batch > 0)
+    r.geometry = pack_blend_geometry(r)
+    fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.geometry, r.colors, r.packed_extra, r.depths,
                   r.binning.ranges, r.binning.id_storage, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
                   settings.tiles_x, r.batch, int(FORWARD_STAGES_PAYLOAD)]  # fmt: skip
     fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
@@ -438,6 +439,21 @@ def rasterize(
     _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs)
     profiling.end(tok, "blend_forward")
     return r
+
+
+def pack_blend_geometry(r: "Rasterization", sigma_cuts: wp.array | None = None) -> wp.array:
+    """The blend's per-entry geometry rows in list order (``kernels.blend.pack_geometry``), read when no
+    shared-memory batch stages the entries (``r.batch == 0``: CPU); else a stand-in the kernels do not read.
+    ``sigma_cuts`` replaces ``r.sigma_cuts`` (tests)."""
+    if r.batch > 0:
+        return placeholder("blend_geometry", 1, _blend.geometry_row, r.device)
+    count = r.binning.count
+    geometry = capacity_buffer("blend_geometry", max(count, 1), _blend.geometry_row, r.device)
+    launch_rows(_blend.pack_geometry, count,
+                inputs=[Rows(r.binning.id_storage), r.means2d, r.conics, r.opac_eff,
+                        r.sigma_cuts if sigma_cuts is None else sigma_cuts],
+                outputs=[Rows(geometry)], device=r.device, memory_bound=True)  # fmt: skip
+    return geometry
 
 
 def accumulate_densify_stats(means2d_color: wp.array, r: Rasterization, grad2d_sum: wp.array,
