@@ -20,7 +20,6 @@ def threads(monkeypatch):
         monkeypatch.setenv("WARPGS_CPU_THREADS", str(t))
         monkeypatch.setattr(cpu_parallel, "MIN_ROWS_PER_THREAD", min_rows)
         monkeypatch.setattr(cpu_parallel, "MEMORY_BOUND_MIN_ROWS", min_rows)
-        monkeypatch.setattr(cpu_parallel, "TILE_TEST_MIN_ROWS", min_rows)
 
     return set_threads
 

@@ -22,16 +22,15 @@ import warp as wp
 from .kernels.reuse import launch
 
 # [ours] rows per thread below which a split does not pay. A split costs ~0.5 ms on the 2-core VM (waking the
-# pool); compute-bound per-Gaussian kernels (projection, SH: 100-300 ns a row) gain from ~16k rows per thread
-# (100k Gaussians: projection + SH forward 26.95 -> 18.00 ms, backward 46.02 -> 28.58 ms); memory-bound
-# streaming kernels (Adam, ~11 ns a float, activations) gain nothing measurable below ~1M floats per thread
-# (Adam, 1M floats: 6.26 vs 6.10 ms best case; 200k: 1.88 vs 1.29), so they use MEMORY_BOUND_MIN_ROWS.
-MIN_ROWS_PER_THREAD = 16_384
+# pool); compute-bound per-Gaussian kernels (projection, SH, the binning's tile tests: 100-300 ns a row) gain from
+# ~8k rows per thread. A step of the trained 96 px built-in scene (29k Gaussians, frozen model): projection + SH
+# forward 6.3 -> 5.0 ms, backward 9.3 -> 7.2 at 8192 rows instead of 16384, 4096 no better; its binning per view
+# 9.0-10.4 ms in one launch, 7.1-7.8 split at 8192 (6.6-7.7 at 4096 / 2048: within the noise). 100k Gaussians at
+# 16384: projection + SH forward 26.95 -> 18.00 ms, backward 46.02 -> 28.58. Memory-bound streaming kernels
+# (Adam, ~11 ns a float, activations) gain nothing measurable below ~1M floats per thread (Adam, 1M floats: 6.26
+# vs 6.10 ms best case; 200k: 1.88 vs 1.29), so they use MEMORY_BOUND_MIN_ROWS.
+MIN_ROWS_PER_THREAD = 8192
 MEMORY_BOUND_MIN_ROWS = 1 << 20
-# [ours] the binning's tile tests (count_tiles / emit_tiles, ~125 ns a row) pay from fewer rows: trained 96 px
-# built-in scene, 27k Gaussians, binning per view 9.0-10.4 ms in one launch, 7.1-7.8 split at 8192 rows per
-# thread (6.6-7.7 at 4096 / 2048: within the noise, so the larger one)
-TILE_TEST_MIN_ROWS = 8192
 
 
 _CORES = max(1, os.cpu_count() or 1)  # (read once: cpu_threads() runs for every launch)

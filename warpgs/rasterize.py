@@ -98,8 +98,7 @@ def tile_threads(settings: "RasterSettings", device) -> int:
 def _binning_rows(kernel, n, inputs, outputs, per_row, device):
     """The binning's per-Gaussian tile tests over all CPU cores (see ``kernels.binning.bin_gaussians``)."""
     args = [Rows(a) if i in per_row else a for i, a in enumerate([*inputs, *outputs])]
-    launch_rows(kernel, n, args[: len(inputs)], args[len(inputs):], device=device,
-                min_rows=cpu_parallel.TILE_TEST_MIN_ROWS)  # fmt: skip
+    launch_rows(kernel, n, args[: len(inputs)], args[len(inputs):], device=device)
 
 
 def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread) -> int:
