@@ -189,10 +189,10 @@ class Adam:
                       int(g.lr_scale is not None), g.active or row]  # fmt: skip
             # row-aligned ranges: the kernel indexes the learning-rate pattern by the position in the row; a row
             # prefix launches `active` threads per row (split as the whole rows would be: a strided prefix costs
-            # more per float, its cache lines are what a thread streams)
-            # a group with a learning-rate pattern (the SH array) is not a plain stream: the position in the row
-            # costs an integer division per float, so it splits from the compute-bound threshold (CPU, trained
-            # 96 px built-in scene, SH 1.33M floats: 11.8-15.0 ms in one launch, 8.7-9.5 on 2 threads)
+            # more per float, its cache lines are what a thread streams). A group with a pattern (the SH array)
+            # is no plain stream: the position costs an integer division per float, so it splits from the
+            # compute-bound threshold (CPU, trained 96 px built-in scene, SH 1.33M floats: 11.8-15.0 ms in one
+            # launch, 8.7-9.5 on 2 threads)
             kernel = _adam.adam_step if g.active is None else _adam.adam_step_prefix
             self.launches += launch_rows(kernel, n, inputs=inputs, device=g.device, align=row,
                                          memory_bound=g.lr_scale is None, site=name,

@@ -13,7 +13,6 @@ import numpy as np
 import warp as wp
 
 from ._warp import init_warp
-from . import cpu_parallel
 from .cpu_parallel import Rows, cpu_threads, launch_rows, pool
 from .kernels import binning as _binning
 from .kernels import blend as _blend
