@@ -7,8 +7,8 @@
 The scene and the loss are bench_raster.py's (random Gaussians, ``sum(image * w)`` through the torch API). For
 each channel count, the variants (``--variants``, see ``_select``: ``batched`` (kernels/blend.py staging through
 shared memory, the default), ``batched_geometry`` (the forward stages only the geometry and reads
-colour/depth/extras of contributing entries from global memory), ``global`` (every entry read from global
-memory), ``noreuse`` (no recorded launches or pooled buffers), ``regs_f<F>_b<B>`` (blend register caps)) run in
+colour/depth/extras of contributing entries from global memory), ``global`` (no batches: every entry's
+geometry read from the packed list-order rows, as on CPU, colour/depth/extras by id), ``noreuse`` (no recorded launches or pooled buffers), ``regs_f<F>_b<B>`` (blend register caps)) run in
 alternating rounds (medians over rounds, so drift hits all alike). Per variant:
 
 * ``fb_ms``: forward + backward, synchronised, as bench_raster times it;
@@ -41,7 +41,7 @@ def _select(R, variant):
     """Set the module switches for ``variant`` (everything else at its default):
 
     * ``batched``: the defaults (shared-memory batches, the forward staging geometry and payload);
-    * ``batched_geometry``: the forward stages geometry only; ``global``: no batches;
+    * ``batched_geometry``: the forward stages geometry only; ``global``: no batches (packed geometry rows);
     * ``noreuse``: recorded launches and pooled buffers off (kernels/reuse.py), i.e. the host cost without them;
     * ``regs_f<F>_b<B>``: the blend kernels built with at most F (forward) / B (backward) registers per thread
       (``f-`` or ``b-``: uncapped), trading occupancy for spills (kernels/blend.py MAX_REGISTERS_*)."""

@@ -122,7 +122,7 @@ if has ab; then
     say "blend variants A/B (host reuse, register caps) + host/device split of the rasterizer f+b"
     timeout "$(cap 150)" python benchmarks/bench_blend_ab.py --device cuda --size 800 --gaussians ${RASTER_N:-300000} \
         --channels ${AB_CHANNELS:-0,4} --rounds 3 --iters 20 --json "$OUT/bench_blend_ab_cuda.json" \
-        --variants ${AB_VARIANTS:-batched,noreuse,regs_f40_b80,regs_f40_b64,regs_f32_b-} > "$OUT/ab.txt" 2>&1
+        --variants ${AB_VARIANTS:-batched,global,batched_geometry,noreuse} > "$OUT/ab.txt" 2>&1
     quiet < "$OUT/ab.txt" | grep "^C=" | cut -c1-150
 fi
 pack
