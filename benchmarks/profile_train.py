@@ -11,7 +11,8 @@ one in the bootstrap phase (colour-only render) and one after switching the trai
 (deferred render). No densification event falls in the windows (the preset densifies from iteration 500), so
 they measure the steady-state step. With ``--ckpt`` (a checkpoint, or the run directory of one trained on
 ``--data``) it times one window from that checkpoint's state instead (its phase, Gaussians and config; the steps
-are training steps, events included). For each window it reports:
+are training steps, events included; ``--frozen`` sets every learning rate to 0 and skips the training events,
+so every step does the same work, for comparing code versions step for step). For each window it reports:
 
 * wall time per iteration (device synchronised at the window ends only, as in training);
 * host time per iteration with the device synchronised after every step (the step's own sync points kept);
@@ -50,6 +51,7 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--ckpt", default=None, help="time one window from this checkpoint's state (trained on --data)")
+    ap.add_argument("--frozen", action="store_true", help="learning rates 0, no densification or other events")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if args.ckpt and not args.data:
@@ -77,6 +79,11 @@ def main(argv=None):
         trainer.load_state(meta, arrays, source=args.ckpt)
     else:
         trainer = Trainer(ds, preset("synthetic"), device)
+    if args.frozen:  # (Adam still advances its moments, so it still costs about as much; the model stays put)
+        trainer._update_lrs = lambda it: None
+        trainer._events = lambda it: None
+        for name in trainer.opt.groups:
+            trainer.opt.set_lr(name, 0.0)
     sync = (lambda: wp.synchronize_device(device)) if device.is_cuda else (lambda: None)
 
     counts = collections.Counter()
@@ -154,7 +161,7 @@ def main(argv=None):
         return row
 
     res = dict(device=str(device), device_name=device.name, size=args.size, views=args.views, data=data,
-               ckpt=args.ckpt)
+               ckpt=args.ckpt, frozen=args.frozen)
     if args.ckpt:
         res["checkpoint"] = run_window(f"checkpoint at iteration {trainer.iteration} ({trainer.phase.value})")
     else:
