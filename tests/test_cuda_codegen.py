@@ -47,7 +47,9 @@ def _package_kernels() -> list:
             if info.name == "warpgs.torch":  # torch is optional; it defines no kernels
                 continue
             mod = importlib.import_module(info.name)
-            kernels += [v for v in vars(mod).values() if isinstance(v, wp.Kernel) and v.module.name.startswith("warpgs")]
+            # (by the defining Python module: "unique"-module kernels have generated module names)
+            kernels += [v for v in vars(mod).values()
+                        if isinstance(v, wp.Kernel) and v.func.__module__.startswith("warpgs")]
     for args in BLEND_VARIANTS:
         kernels += list(blend._blend_kernels(*args))
     return kernels
