@@ -168,6 +168,28 @@ def capacity_buffer(role, length: int, dtype, device) -> wp.array:
     return buffer(role, cap, dtype, device)
 
 
+_views: dict = {}
+VIEWS_KEPT = 1024  # cached row views (cleared when full: the keys are addresses, a stale entry is just unused)
+
+
+def row_view(a: wp.array, start: int, stop: int) -> wp.array:
+    """``a[start:stop]`` along the first axis for a launch argument (``warpgs.cpu_parallel`` hands each CPU
+    thread its rows this way): the same memory and layout, but cached by address and layout and holding no
+    reference to ``a`` (a Warp slice references its parent, so a kept slice would pin a pooled buffer forever).
+    A slice costs ~13 us of Python on the 2-core VM, a cache hit ~0.5 us. Only for the call at hand: it stays
+    valid as long as ``a``'s memory does, which the caller keeps alive."""
+    if not POOLED:
+        return a[start:stop]
+    key = (a.ptr, start, stop, a.dtype, a.shape, a.strides, a.device.ordinal)
+    v = _views.get(key)
+    if v is None:
+        if len(_views) >= VIEWS_KEPT:
+            _views.clear()
+        v = _views[key] = wp.array(ptr=a.ptr + start * a.strides[0], dtype=a.dtype, shape=(stop - start, *a.shape[1:]),
+                                   strides=a.strides, device=a.device)  # fmt: skip
+    return v
+
+
 _placeholders: dict = {}
 
 
@@ -183,7 +205,9 @@ def placeholder(role, shape, dtype, device) -> wp.array:
 
 
 def clear() -> None:
-    """Drop every record and pooled buffer (tests; after kernels were rebuilt). Placeholders stay."""
+    """Drop every record, pooled buffer and cached row view (tests; after kernels were rebuilt). Placeholders
+    stay."""
     with _lock:
         _records.clear()
         _pool.clear()
+        _views.clear()

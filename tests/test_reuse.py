@@ -159,3 +159,23 @@ def test_pool_stays_bounded(device, fresh_reuse):
         del a
     assert reuse.capacity_buffer("c", cap + 1, wp.int32, device).shape[0] >= cap + 1  # grows
     assert reuse.capacity_buffer("c", 10, wp.int32, device).shape[0] < cap  # far too large: shrinks
+
+
+def test_row_view_is_the_slice_and_does_not_pin_its_buffer(device, fresh_reuse):
+    """``reuse.row_view`` (the CPU threads' per-row arguments) reads and writes the same memory as the Warp
+    slice, comes back as the same cached object for the same rows, and, unlike a Warp slice (which references
+    its parent), leaves a pooled buffer free to be handed out again."""
+    a = reuse.buffer("row_view_test", (10, 3), float, device)
+    a.assign(np.arange(30, dtype=np.float32).reshape(10, 3))
+    v = reuse.row_view(a, 2, 7)
+    assert v.shape == (5, 3) and np.array_equal(v.numpy(), a[2:7].numpy())
+    assert reuse.row_view(a, 2, 7) is v
+    v.fill_(-1.0)
+    assert np.array_equal(a.numpy()[2:7], np.full((5, 3), -1.0, np.float32))
+    a_ptr = a.ptr
+    del a
+    again = reuse.buffer("row_view_test", (10, 3), float, device)
+    assert again.ptr == a_ptr, "a row view pinned the pooled buffer"
+    pinned = again[2:7]  # the Warp slice, by contrast, keeps it referenced
+    assert reuse.buffer("row_view_test", (10, 3), float, device).ptr != again.ptr
+    del pinned

@@ -19,7 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
-from .kernels.reuse import launch
+from .kernels.reuse import launch, row_view
 
 # [ours] rows per thread below which a split does not pay. A split costs ~0.5 ms on the 2-core VM (waking the
 # pool); compute-bound per-Gaussian kernels (projection, SH, the binning's tile tests: 100-300 ns a row) gain from
@@ -66,7 +66,7 @@ def _bind(args, a: int, b: int, split: bool):
     out = []
     for x in args:
         if isinstance(x, Rows):
-            out.append(x.array[a:b] if split else x.array)
+            out.append(row_view(x.array, a, b) if split else x.array)
         else:
             out.append(x)
     return out
