@@ -8,8 +8,9 @@ The scene and the loss are bench_raster.py's (random Gaussians, ``sum(image * w)
 each channel count, the variants (``--variants``, see ``_select``: ``batched`` (kernels/blend.py staging through
 shared memory, the default), ``batched_geometry`` (the forward stages only the geometry and reads
 colour/depth/extras of contributing entries from global memory), ``global`` (no batches: every entry's
-geometry read from the packed list-order rows, as on CPU, colour/depth/extras by id), ``noreuse`` (no recorded launches or pooled buffers), ``regs_f<F>_b<B>`` (blend register caps)) run in
-alternating rounds (medians over rounds, so drift hits all alike). Per variant:
+geometry read from the packed list-order rows, as on CPU, colour/depth/extras by id), ``noreuse`` (no recorded
+launches or pooled buffers), ``regs_f<F>_b<B>`` (blend register caps)) run in alternating rounds (medians
+over rounds, so drift hits all alike). Per variant:
 
 * ``fb_ms``: forward + backward, synchronised, as bench_raster times it;
 * ``host_ms``: the same call until Python returns, without the final sync (host-side cost; the binning's one

@@ -117,6 +117,9 @@ def train_step_row(args, points: int) -> dict:
     from warpgs.data_tools.synthetic import generate
     from warpgs.train import Phase, Trainer
 
+    sys.path.insert(0, HERE)
+    from profile_train import freeze_learning_rates
+
     os.environ.pop("WARPGS_CPU_THREADS", None)  # all cores
     scene = os.path.join(tempfile.mkdtemp(prefix="warpgs_threads_"), "scene")
     generate(scene, "reflective", width=args.train_size, height=args.train_size)
@@ -124,11 +127,8 @@ def train_step_row(args, points: int) -> dict:
     cfg.init.random_points = points
     trainer = Trainer(load_dataset(scene), cfg, "cpu")
     trainer._enter(Phase.DISCOVERY, trainer.iteration + 1)
-    # frozen model (every learning rate 0; Adam still runs its full kernel): each step costs the same, so the
-    # two settings see the same work whatever order they run in
-    trainer._update_lrs = lambda it: None
-    for name in trainer.opt.groups:
-        trainer.opt.set_lr(name, 0.0)
+    # frozen model: each step costs the same, so the two settings see the same work whatever order they run in
+    freeze_learning_rates(trainer)
     default = (cpu_parallel.MIN_ROWS_PER_THREAD, cpu_parallel.MEMORY_BOUND_MIN_ROWS)
     settings = {"split": default, "whole": (1 << 62, 1 << 62)}
     times = {k: [] for k in settings}

@@ -79,11 +79,9 @@ def main(argv=None):
         trainer.load_state(meta, arrays, source=args.ckpt)
     else:
         trainer = Trainer(ds, preset("synthetic"), device)
-    if args.frozen:  # (Adam still advances its moments, so it still costs about as much; the model stays put)
-        trainer._update_lrs = lambda it: None
+    if args.frozen:
+        freeze_learning_rates(trainer)
         trainer._events = lambda it: None
-        for name in trainer.opt.groups:
-            trainer.opt.set_lr(name, 0.0)
     sync = (lambda: wp.synchronize_device(device)) if device.is_cuda else (lambda: None)
 
     counts = collections.Counter()
@@ -187,6 +185,14 @@ def main(argv=None):
         json.dump(res, f, indent=2)
     os.replace(path + ".tmp", path)
     return 0
+
+
+def freeze_learning_rates(trainer) -> None:
+    """Every learning rate 0 from now on: the model stays put while each step does the same work (Adam still
+    advances its moments), so timings of code versions or settings compare step for step."""
+    trainer._update_lrs = lambda it: None
+    for name in trainer.opt.groups:
+        trainer.opt.set_lr(name, 0.0)
 
 
 def _alloc_count() -> int:

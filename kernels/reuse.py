@@ -185,8 +185,8 @@ def row_view(a: wp.array, start: int, stop: int) -> wp.array:
     if v is None:
         if len(_views) >= VIEWS_KEPT:
             _views.clear()
-        v = _views[key] = wp.array(ptr=a.ptr + start * a.strides[0], dtype=a.dtype, shape=(stop - start, *a.shape[1:]),
-                                   strides=a.strides, device=a.device)  # fmt: skip
+        v = _views[key] = wp.array(ptr=a.ptr + start * a.strides[0], dtype=a.dtype,
+                                   shape=(stop - start, *a.shape[1:]), strides=a.strides, device=a.device)
     return v
 
 

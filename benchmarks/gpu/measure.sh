@@ -119,7 +119,7 @@ if has host; then
 fi
 pack
 if has ab; then
-    say "blend variants A/B (host reuse, register caps) + host/device split of the rasterizer f+b"
+    say "blend variants A/B (shared batches vs packed rows, host reuse) + host/device split of the rasterizer f+b"
     timeout "$(cap 150)" python benchmarks/bench_blend_ab.py --device cuda --size 800 --gaussians ${RASTER_N:-300000} \
         --channels ${AB_CHANNELS:-0,4} --rounds 3 --iters 20 --json "$OUT/bench_blend_ab_cuda.json" \
         --variants ${AB_VARIANTS:-batched,global,batched_geometry,noreuse} > "$OUT/ab.txt" 2>&1
