@@ -8,6 +8,7 @@
 - :mod:`.deferred` -- the per-pixel deferred reflection pass (and per-Gaussian forward shading)
 - :mod:`.loss` -- fused L1 + SSIM loss and its gradient
 - :mod:`.adam` -- Adam and the row bookkeeping of densification
+- :mod:`.order` -- Morton codes of the means: the Gaussians' storage order
 - :mod:`.activations` -- exp / sigmoid parameter activations
 - :mod:`.knn` -- k-nearest-neighbour distances (initial scales)
 - :mod:`.reuse` -- host side: recorded launches and the buffer pool kept between iterations

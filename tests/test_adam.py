@@ -294,6 +294,36 @@ def test_compact_and_extend(device):
 
 
 @pytest.mark.parametrize("device", DEVICES)
+def test_reorder_moves_params_and_moments_together(device):
+    names = ["means", "opacities", "sh"]
+    opt, arrays, rng = _new_opt(device, seed=5, names=names)
+    env = wp.array(rng.standard_normal((6, 8)).astype(np.float32), dtype=float, device=device)
+    opt.add_group("env", env, 0.01, per_gaussian=False)
+    for _ in range(2):
+        _, g_wp = _grads(opt, rng)
+        opt.step(g_wp)
+    state = {k: (opt.param(k).numpy().copy(), *(a.numpy().copy() for a in opt.moments(k))) for k in opt.groups}
+    order = rng.permutation(N)
+    new = opt.reorder(order)
+    assert set(new) == set(names) and opt.param("env") is env
+    for k in names:
+        row = SPECS[k][2]
+        p_old, m_old, v_old = state[k]
+        np.testing.assert_array_equal(new[k].numpy(), p_old[order])
+        np.testing.assert_array_equal(opt.moments(k)[0].numpy(), m_old.reshape(N, row)[order].reshape(-1))
+        np.testing.assert_array_equal(opt.moments(k)[1].numpy(), v_old.reshape(N, row)[order].reshape(-1))
+        assert opt.step_count(k) == 2
+    back = np.argsort(order)  # a device permutation (a sort's output) restores the first order exactly
+    new = opt.reorder(wp.array(back.astype(np.int32), dtype=wp.int32, device=device))
+    for k in names:
+        np.testing.assert_array_equal(new[k].numpy(), state[k][0])
+    with pytest.raises(ValueError, match="permutation"):
+        opt.reorder(np.zeros(N, np.int64))  # not a permutation
+    with pytest.raises(ValueError, match="int32"):
+        opt.reorder(wp.zeros(N - 1, dtype=wp.int32, device=device))
+
+
+@pytest.mark.parametrize("device", DEVICES)
 def test_state_dict_round_trip(device):
     opt, arrays, rng = _new_opt(device, seed=5, names=["means", "sh"])
     opt.add_group("env", wp.array(rng.standard_normal(10).astype(np.float32), dtype=float, device=device), 0.01,

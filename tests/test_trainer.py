@@ -441,3 +441,28 @@ def test_densify_statistic_channels(mirror_data):
     assert np.abs(deferred_a - deferred_c).max() > 0.5 * deferred_c.max()
     assert np.abs(deferred_n - deferred_c).max() > 1e-3 * deferred_c.max()
     assert np.abs(deferred_n - deferred_a).max() > 1e-3 * deferred_c.max()
+
+
+def test_spatial_order_only_moves_storage(mirror_data):
+    # cfg.densify.spatial_order stores the rows in Morton order of the means (kernels/order.py): the same
+    # Gaussians, rendered the same, only their rows move
+    from test_order import _reference_codes
+
+    trainers = {}
+    for on in (False, True):
+        cfg = _tiny_config()
+        cfg.densify.spatial_order = on
+        trainers[on] = Trainer(mirror_data, cfg, "cpu")
+    plain, ordered = (trainers[k]._params_np() for k in (False, True))
+    means = ordered["means"]
+    lo = means.min(axis=0).astype(np.float64)
+    codes = _reference_codes(means, lo, 1.0 / np.maximum(means.max(axis=0) - lo, 1e-12))
+    assert np.all(np.diff(codes) >= 0)
+    assert not np.array_equal(plain["means"], ordered["means"])  # the random init was not already in order
+    order = np.lexsort(plain["means"].T)
+    again = np.lexsort(ordered["means"].T)
+    for name in plain:
+        np.testing.assert_array_equal(plain[name][order], ordered[name][again])
+    cam = mirror_data.test[0].camera
+    images = [trainers[k].render_view(cam, "deferred").image.numpy() for k in (False, True)]
+    np.testing.assert_allclose(images[0], images[1], rtol=0, atol=1e-6)

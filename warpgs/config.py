@@ -120,6 +120,11 @@ class Densification:
     # channels) or "all" ([ours]: every splatted channel, the normal and strength ones included, i.e. the
     # gradient of the final deferred image).
     grad_channels: str = "color"
+    # [ours] after every densification (and at the start) the Gaussians are stored in Morton (Z-curve) order of
+    # their means, so the Gaussians of one tile lie near each other in memory and the blend's gathers and
+    # gradient adds hit the cache (the math is unchanged: only the storage order moves). False keeps the order
+    # the densification appends in.
+    spatial_order: bool = True
 
 
 @dataclass

@@ -38,6 +38,7 @@ from .model import PARAM_NAMES, SH_C0, Gaussians, logit
 from .optim import Adam, expon_lr
 from .rasterize import accumulate_densify_stats
 from .render import render
+from .kernels import order as _order
 from .kernels import robust as _robust
 from .kernels import scope as _scope
 from .kernels.reuse import launch
@@ -107,6 +108,7 @@ class Trainer:
             self.envmap = EnvMap.random(cfg.reflection.envmap_resolution, seed=cfg.seed, device=self.device,
                                         activation=cfg.reflection.envmap_activation)  # fmt: skip
         self._build_optimizer()
+        self._store_in_spatial_order(self.gaussians.means.numpy())
         self._reset_stats()
 
     # ------------------------------------------------------------------ setup
@@ -131,6 +133,23 @@ class Trainer:
         for name, arr in params.items():
             if name in PARAM_NAMES:
                 setattr(self.gaussians, name, arr)
+
+    def _store_in_spatial_order(self, means: np.ndarray):
+        """Move every Gaussian's rows (parameters and Adam moments) into Morton order of the means
+        (``cfg.densify.spatial_order``, kernels/order.py): a storage change only, nothing renders differently.
+        ``means``: a host copy giving the bounding box (rows added since clamp to its faces)."""
+        n = self.gaussians.count
+        finite = means[np.isfinite(means).all(axis=1)] if len(means) else means
+        if not self.cfg.densify.spatial_order or n < 2 or len(finite) == 0:
+            return
+        lo = finite.min(axis=0).astype(np.float64)
+        scale = 1.0 / np.maximum(finite.max(axis=0) - lo, 1e-12)
+        codes = wp.empty(2 * n, dtype=wp.int32, device=self.device)  # radix sort: second half is scratch
+        rows = wp.empty(2 * n, dtype=wp.int32, device=self.device)
+        launch(_order.morton_codes, dim=n, inputs=[self.gaussians.means, wp.vec3(*lo), wp.vec3(*scale)],
+               outputs=[codes, rows], device=self.device)  # fmt: skip
+        wp.utils.radix_sort_pairs(codes, rows, n)
+        self._rebind(self.opt.reorder(rows[:n]))
 
     def _reset_stats(self):
         n = self.gaussians.count
@@ -525,6 +544,7 @@ class Trainer:
         keep = np.concatenate([~prune_old, new_opac >= d.min_opacity])
         if not keep.all():
             self._rebind(self.opt.compact(keep))
+        self._store_in_spatial_order(p["means"])
         self._reset_stats()
         self.log(dict(event="densify", iteration=it, cloned=int(len(ci)), split=int(len(si)),
                       pruned=int((~keep).sum()), count=self.gaussians.count,
