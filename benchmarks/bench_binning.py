@@ -87,7 +87,8 @@ def key64_binning():
         num_tiles = tiles_x * tiles_y
         ranges = wp.zeros((num_tiles, 2), dtype=wp.int32, device=device)
         touched = wp.empty(n, dtype=wp.int64, device=device)
-        wp.launch(kb.count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[touched], device=device)
+        reached = wp.empty(n, dtype=wp.uint64, device=device)  # (not read: emit_keys64 re-runs the test)
+        wp.launch(kb.count_tiles, dim=n, inputs=[tile_rect, *footprint], outputs=[touched, reached], device=device)
         offsets = wp.empty(n, dtype=wp.int64, device=device)
         wp.utils.array_scan(touched, offsets, inclusive=True)
         count = kb._read_last(offsets, n, device) if n else 0

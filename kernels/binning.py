@@ -18,7 +18,11 @@ tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
    the total is read back to the host once (the only host sync of a render).
 3. ``emit_tiles``: Gaussian ``g`` writes its entries at ``offsets[rank[g]] - count[g]`` (reading its own
    rows in index order, which keeps the loads coalesced on CUDA and cache-friendly on CPU), tiles
-   row-major in its rectangle, ``key = tile id`` (int32), ``value = g``. It re-runs step 1's test, and two
+   row-major in its rectangle, ``key = tile id`` (int32), ``value = g``. For a rectangle of at most
+   ``MASK_TILES`` (64) tiles it replays step 1's decisions, which ``count_tiles`` stored as one bit per tile
+   (``reached``, bit ``i`` = the rectangle's ``i``-th tile in row-major order): the ellipse test runs once
+   per tile instead of twice (the 96 px built-in scene on 2 CPU threads: the binning 7.4-8.1 -> 6.3 ms per
+   view, the same lists). A larger rectangle re-runs the test, and two
    compiled kernels need not round alike (on CUDA the compiler may fuse multiply-adds differently in each),
    so a Gaussian never writes outside its own slots: extra tiles are dropped, and missing ones are filled
    with the sentinel tile id ``num_tiles``, which sorts after every real tile and which ``tile_ranges``
@@ -52,6 +56,7 @@ class IntersectionOverflowError(RuntimeError):
 
 
 TILE_MARGIN = wp.constant(1.0e-4)
+MASK_TILES = wp.constant(64)  # rectangles of at most this many tiles pass count_tiles' decisions to emit_tiles
 
 
 @wp.func
@@ -99,19 +104,26 @@ def count_tiles(
     width: int,
     height: int,
     tiles_touched: wp.array(dtype=wp.int64),  # out
+    reached: wp.array(dtype=wp.uint64),  # out: the decisions, bit i = i-th tile of the rectangle (row-major)
 ):
     g = wp.tid()
     rect = tile_rect[g]
     count = wp.int64(0)
+    bits = wp.uint64(0)
     if rect[2] > rect[0] and rect[3] > rect[1]:
         m = means2d[g]
         con = conics[g]
         tau = cut_level(opacities[g])
+        i = int(0)
         for ty in range(rect[1], rect[3]):
             for tx in range(rect[0], rect[2]):
                 if tile_reached(m, con, tau, tx, ty, tile_size, width, height):
                     count += wp.int64(1)
+                    if i < MASK_TILES:
+                        bits = bits | (wp.uint64(1) << wp.uint64(i))
+                i += 1
     tiles_touched[g] = count
+    reached[g] = bits
 
 
 @wp.kernel(enable_backward=False)
@@ -146,6 +158,7 @@ def emit_tiles(
     tile_size: int,
     width: int,
     height: int,
+    reached: wp.array(dtype=wp.uint64),  # count_tiles' decisions (read when tight and the rectangle fits the mask)
     keys: wp.array(dtype=wp.int32),
     values: wp.array(dtype=wp.int32),
 ):
@@ -161,16 +174,29 @@ def emit_tiles(
     m = wp.vec2(0.0)
     con = wp.vec3(0.0)
     tau = float(0.0)
+    bits = wp.uint64(0)
+    masked = int(0)  # 1: replay count_tiles' decisions instead of re-running the test
     if tight != 0:
-        m = means2d[g]
-        con = conics[g]
-        tau = cut_level(opacities[g])
+        if (rect[2] - rect[0]) * (rect[3] - rect[1]) <= MASK_TILES:
+            bits = reached[g]
+            masked = 1
+        else:
+            m = means2d[g]
+            con = conics[g]
+            tau = cut_level(opacities[g])
+    i = int(0)
     for ty in range(rect[1], rect[3]):
         for tx in range(rect[0], rect[2]):
-            if pos < end and (tight == 0 or tile_reached(m, con, tau, tx, ty, tile_size, width, height)):
+            keep = tight == 0
+            if masked != 0:
+                keep = ((bits >> wp.uint64(i)) & wp.uint64(1)) != wp.uint64(0)
+            elif tight != 0:
+                keep = tile_reached(m, con, tau, tx, ty, tile_size, width, height)
+            if pos < end and keep:
                 keys[pos] = ty * tiles_x + tx
                 values[pos] = gid
                 pos += wp.int64(1)
+            i += 1
     while pos < end:  # count_tiles counted a tile this run of the test did not reach
         keys[pos] = num_tiles
         values[pos] = gid
@@ -258,10 +284,12 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     ranges = buffer("tile_ranges", (num_tiles, 2), wp.int32, device, zero=True)  # (pooled: reuse.py)
     count = 0
     tight = footprint is not None
+    reached = placeholder("no_reached", 1, wp.uint64, device)
     if tight and n > 0:
         tiles_touched = buffer("tight_tiles_touched", n, wp.int64, device)
-        # every array argument is per row: tile_rect, means2d, conics, opacities, tiles_touched
-        launch_rows(count_tiles, n, [tile_rect, *footprint], [tiles_touched], (0, 1, 2, 3, 7), device)
+        reached = buffer("tiles_reached", n, wp.uint64, device)
+        # every array argument is per row: tile_rect, means2d, conics, opacities, tiles_touched, reached
+        launch_rows(count_tiles, n, [tile_rect, *footprint], [tiles_touched, reached], (0, 1, 2, 3, 7, 8), device)
     if not tight:  # emit_tiles never reads these
         footprint = (placeholder("no_means2d", 1, wp.vec2, device), placeholder("no_conics", 1, wp.vec3, device),
                      placeholder("no_opacities", 1, float, device), 1, 1, 1)  # fmt: skip
@@ -288,9 +316,9 @@ def bin_gaussians(tile_rect, tiles_touched, depths, tiles_x: int, tiles_y: int, 
     keys = capacity_buffer("sort_tile_ids", 2 * count, wp.int32, device)
     values = capacity_buffer("sort_values", 2 * count, wp.int32, device)
     # Gaussian g reads row g of the per-Gaussian arrays and offsets[rank[g]], and writes only its own slots
-    per_row = (0, 2, 4) + ((8, 9, 10) if tight else ())  # rank, tiles_touched, tile_rect (+ the footprint's)
+    per_row = (0, 2, 4) + ((8, 9, 10, 14) if tight else ())  # rank, tiles_touched, tile_rect (+ the footprint's)
     launch_rows(emit_tiles, n, [rank, order, tiles_touched, offsets, tile_rect, tiles_x, num_tiles, int(tight),
-                                *footprint], [keys, values], per_row, device)  # fmt: skip
+                                *footprint, reached], [keys, values], per_row, device)  # fmt: skip
     wp.utils.radix_sort_pairs(keys, values, count, end_bit=tile_key_bits(tiles_x, tiles_y))
     launch(tile_ranges, dim=count, inputs=[keys, count, num_tiles], outputs=[ranges], device=device)
     return Binning(keys, values, ranges, count)

@@ -194,9 +194,12 @@ def test_tight_binning_changes_nothing_but_the_pair_count(case, monkeypatch):
         assert torch.equal(g, g_rect[k]), (k, float((g - g_rect[k]).abs().max()))
 
 
+@pytest.mark.parametrize("ts", [8, 2], ids=["masked", "retested"])
 @pytest.mark.parametrize("change", [+1, -1], ids=["count_more", "count_fewer"])
-def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
-    """emit_tiles re-runs count_tiles' test; if the two ever round differently (two compiled kernels, see
+def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change, ts):
+    """emit_tiles replays count_tiles' decisions (rectangles of at most MASK_TILES tiles: ``masked``, 8 px
+    tiles here) or re-runs its test (larger ones: ``retested``, 2 px tiles, most rectangles here); if a count
+    ever disagrees with what emit_tiles finds (two compiled kernels may round differently, see
     kernels/binning.py) a Gaussian must still write only its own slots: missing tiles become sentinel entries
     (tile id = num_tiles, outside every range), extra ones are dropped. Here the counts are perturbed by hand."""
     import warp as wp
@@ -206,7 +209,6 @@ def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
     wp.init()
     dev = "cpu"
     W = H = 40
-    ts = 8
     tiles_x = tiles_y = W // ts
     num_tiles = tiles_x * tiles_y
     rng = np.random.default_rng(3)
@@ -223,8 +225,14 @@ def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
     a = lambda x, dt: wp.array(x, dtype=dt, device=dev)  # noqa: E731
     fp = (a(m, wp.vec2), a(conic, wp.vec3), a(opa, float), ts, W, H)
     counted = wp.empty(n, dtype=wp.int64, device=dev)
-    wp.launch(kb.count_tiles, dim=n, inputs=[a(rect, wp.vec4i), *fp], outputs=[counted], device=dev)
+    reached = wp.empty(n, dtype=wp.uint64, device=dev)
+    wp.launch(kb.count_tiles, dim=n, inputs=[a(rect, wp.vec4i), *fp], outputs=[counted, reached], device=dev)
     exact = counted.numpy()
+    area = (rect[:, 2] - rect[:, 0]) * (rect[:, 3] - rect[:, 1])
+    masked = area <= kb.MASK_TILES
+    assert masked.all() if ts == 8 else (~masked).sum() > n // 2  # the path this case is meant to take
+    bits = reached.numpy()
+    assert np.all([bin(int(b)).count("1") == c for b, c in zip(bits[masked], exact[masked])])
     perturbed = exact.copy()
     hit = np.nonzero(exact > 0)[0][::3]
     perturbed[hit] = np.maximum(perturbed[hit] + change, 0)
@@ -238,7 +246,8 @@ def test_emit_tiles_stays_in_its_slots_when_the_counts_disagree(change):
     keys = wp.full(2 * count, -7, dtype=wp.int32, device=dev)  # -7: "never written"
     values = wp.full(2 * count, -7, dtype=wp.int32, device=dev)
     wp.launch(kb.emit_tiles, dim=n, inputs=[a(rank, wp.int32), a(order, wp.int32), touched, offsets, a(rect, wp.vec4i),
-                                            tiles_x, num_tiles, 1, *fp], outputs=[keys, values], device=dev)  # fmt: skip
+                                            tiles_x, num_tiles, 1, *fp, reached],
+              outputs=[keys, values], device=dev)  # fmt: skip
     k = keys.numpy()[:count]
     v = values.numpy()[:count]
     assert not np.any(k == -7) and not np.any(v == -7), "a slot was left unwritten"
