@@ -40,14 +40,17 @@ symmetric), so with ``U = G*(dS/dmx)``, ``V = G*(dS/dexx)``, ``W = G*(dS/dexy)``
 1. :func:`ssim_forward_h` ``dim=(H, W)``: horizontal pass of x, y, x^2, y^2, xy -> ``hbuf[0..4]``.
 2. :func:`ssim_forward_v` ``dim=(ceil(H/R), W)``: vertical pass, the SSIM map and, if ``want_grad``, the three
    per-pixel partials -> ``coef[0..2]``; each thread owns ``R = ROWS_PER_THREAD`` rows of one column and adds
-   its partial sums of ``|x - y|`` and ``S`` to ``sums`` (float64) with one ``atomic_add`` each.
-   On CUDA that is one atomic per R pixels; on CPU ``atomic_add`` is a plain add, which is correct because a
-   CPU launch runs serially on one thread (never launch these on CPU from several Python threads at once).
-3. :func:`loss_finalize` ``dim=1``: ``values = (L, L1, SSIM)`` (float32) from ``sums``.
-4. :func:`filter_h` ``dim=(3, H, W)``: horizontal pass of ``coef`` -> ``hbuf[0..2]``.
+   its partial sums of ``|x - y|`` and ``S`` to its launch's row ``slot`` of ``sums`` (float64) with one
+   ``atomic_add`` each. On CUDA that is one atomic per R pixels; on CPU ``atomic_add`` is a plain add, which
+   is correct because a CPU launch runs serially on one thread and concurrent launches add to different slots.
+3. :func:`loss_finalize` ``dim=1``: ``values = (L, L1, SSIM)`` (float32) from ``sums`` (slots added in order).
+4. :func:`filter_h` ``dim=(H, W)``: horizontal pass of ``coef``'s 3 planes -> ``hbuf[0..2]``.
 5. :func:`ssim_backward_v` ``dim=(H, W)``: vertical pass and the combination above -> ``grad`` [H, W] vec3.
 
-``sums`` must be zeroed before step 2. Host-side orchestration and buffer reuse: ``warpgs.losses``.
+``sums`` must be zeroed before step 2. Every pass writes only the rows its threads own and reads the previous
+pass's output anywhere, so on CPU each pass may run as bands of rows on several threads (``row0`` /
+``strip0`` offset a launch's rows; one ``slot`` per band), the passes one after another. Host-side
+orchestration and buffer reuse: ``warpgs.losses``.
 """
 
 import numpy as np
@@ -102,9 +105,11 @@ def ssim_forward_h(
     taps: wp.array(dtype=float),  # [2r + 1]
     radius: int,
     width: int,
+    row0: int,  # first image row of this launch (CPU threads take bands of rows)
     hbuf: wp.array3d(dtype=wp.vec3),  # out [5, H, W]: x, y, x^2, y^2, xy filtered along rows
 ):
     i, j = wp.tid()
+    i += row0
     mx = wp.vec3(0.0)
     my = wp.vec3(0.0)
     mxx = wp.vec3(0.0)
@@ -140,10 +145,13 @@ def ssim_forward_v(
     C1: float,
     C2: float,
     want_grad: int,
+    strip0: int,  # first strip (of rows_per_thread rows) of this launch
+    slot: int,  # the row of ``sums`` this launch adds to
     coef: wp.array3d(dtype=wp.vec3),  # out [3, H, W]: dS/dmx, dS/dexx, dS/dexy (written if want_grad)
-    sums: wp.array(dtype=wp.float64),  # in/out [2]: += sum |x - y|, += sum S
+    sums: wp.array2d(dtype=wp.float64),  # in/out [slots, 2]: += sum |x - y|, += sum S
 ):
     s, j = wp.tid()
+    s += strip0
     i0 = s * rows_per_thread
     i1 = wp.min(i0 + rows_per_thread, height)
     l1_sum = float(0.0)
@@ -179,19 +187,24 @@ def ssim_forward_v(
         diff = x[i, j] - y[i, j]
         l1_sum += wp.abs(diff[0]) + wp.abs(diff[1]) + wp.abs(diff[2])
     if i1 > i0:
-        wp.atomic_add(sums, 0, wp.float64(l1_sum))
-        wp.atomic_add(sums, 1, wp.float64(s_sum))
+        wp.atomic_add(sums, slot, 0, wp.float64(l1_sum))
+        wp.atomic_add(sums, slot, 1, wp.float64(s_sum))
 
 
 @wp.kernel(enable_backward=False)
 def loss_finalize(
-    sums: wp.array(dtype=wp.float64),  # [2]: sum |x - y|, sum S
+    sums: wp.array2d(dtype=wp.float64),  # [slots, 2]: sum |x - y|, sum S (added up in slot order)
     inv_n: wp.float64,  # 1 / (3 H W)
     lam: wp.float64,
     values: wp.array(dtype=float),  # out [3]: L, L1, SSIM
 ):
-    l1 = sums[0] * inv_n
-    ssim = sums[1] * inv_n
+    l1_sum = wp.float64(0.0)
+    s_sum = wp.float64(0.0)
+    for t in range(sums.shape[0]):
+        l1_sum += sums[t, 0]
+        s_sum += sums[t, 1]
+    l1 = l1_sum * inv_n
+    ssim = s_sum * inv_n
     values[0] = float((wp.float64(1.0) - lam) * l1 + lam * (wp.float64(1.0) - ssim))
     values[1] = float(l1)
     values[2] = float(ssim)
@@ -203,15 +216,19 @@ def filter_h(
     taps: wp.array(dtype=float),
     radius: int,
     width: int,
+    planes: int,  # K
+    row0: int,
     dst: wp.array3d(dtype=wp.vec3),  # out [>= K, H, W]
 ):
-    q, i, j = wp.tid()
-    acc = wp.vec3(0.0)
-    for k in range(-radius, radius + 1):
-        jj = j + k
-        if jj >= 0 and jj < width:
-            acc += taps[k + radius] * src[q, i, jj]
-    dst[q, i, j] = acc
+    i, j = wp.tid()
+    i += row0
+    for q in range(planes):
+        acc = wp.vec3(0.0)
+        for k in range(-radius, radius + 1):
+            jj = j + k
+            if jj >= 0 and jj < width:
+                acc += taps[k + radius] * src[q, i, jj]
+        dst[q, i, j] = acc
 
 
 @wp.kernel(enable_backward=False)
@@ -224,9 +241,11 @@ def ssim_backward_v(
     height: int,
     l1_scale: float,  # (1 - lam) / N
     ssim_scale: float,  # -lam / N
+    row0: int,
     grad: wp.array2d(dtype=wp.vec3),  # out [H, W]: dL/dx
 ):
     i, j = wp.tid()
+    i += row0
     u = wp.vec3(0.0)
     v = wp.vec3(0.0)
     w_ = wp.vec3(0.0)

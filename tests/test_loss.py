@@ -187,6 +187,30 @@ def test_buffers_reused_and_options(device):
         image_loss(_wp(x2, device), _wp(y2[:-1], device))
 
 
+@pytest.mark.parametrize("shape", [(37, 23), (64, 40)])
+def test_cpu_bands_match_one_launch(monkeypatch, shape):
+    # CPU passes run as bands of rows on several threads (warpgs/losses.py): the gradient equals the one-launch
+    # gradient bit for bit (every pixel's arithmetic is the same), the values to float64-sum rounding; 37 rows
+    # = 3 strips of 16, the last one short
+    import warpgs.losses as L
+
+    h, w = shape
+    x, y = _images(h, w, seed=5)
+    monkeypatch.setattr(L, "MIN_PIXELS_PER_THREAD", 1)
+    out = {}
+    for threads in (1, 3):
+        monkeypatch.setattr(L, "cpu_threads", lambda: threads)
+        loss = ImageLoss(h, w, "cpu")
+        assert len(loss.bands) == threads
+        values, grad = loss(_wp(x, "cpu"), _wp(y, "cpu"))
+        out[threads] = (values.numpy().copy(), grad.numpy().copy())
+    np.testing.assert_array_equal(out[3][1], out[1][1])
+    np.testing.assert_allclose(out[3][0], out[1][0], rtol=1e-6)
+    r, gr = ref.loss_and_grad(torch.from_numpy(x), torch.from_numpy(y), LAM)
+    _check_values(dict(zip(("loss", "l1", "ssim"), out[3][0].tolist())), r)
+    _check_grad(out[3][1], gr, "bands")
+
+
 def test_psnr():
     x, y = _images(16, 9, seed=4)
     mse = np.mean((x.astype(np.float64) - y) ** 2)

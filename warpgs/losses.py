@@ -17,10 +17,14 @@ import warp as wp
 
 from ._warp import init_warp
 from . import profiling
+from .cpu_parallel import cpu_threads, pool
 from .kernels import loss as _loss
 from .kernels.reuse import launch
 
 DEFAULT_LAMBDA = 0.2
+# [ours] CPU: the passes split into bands of rows from this many pixels per thread (a pass costs ~0.4 us per
+# pixel, a thread hand-off tens of us)
+MIN_PIXELS_PER_THREAD = 1024
 
 VALUE_NAMES = ("loss", "l1", "ssim")
 
@@ -29,8 +33,11 @@ class ImageLoss:
     """Fused L1 + SSIM loss (forward and gradient) for ``height x width`` vec3 images on one device.
 
     Scratch (allocated once): ``hbuf`` [5, H, W] vec3 (row-filtered moments, reused by the backward's row
-    pass), ``coef`` [3, H, W] vec3 (per-pixel SSIM partials), ``sums`` [2] float64, ``values`` [3] float32,
-    ``grad`` [H, W] vec3.
+    pass), ``coef`` [3, H, W] vec3 (per-pixel SSIM partials), ``sums`` [bands, 2] float64, ``values`` [3]
+    float32, ``grad`` [H, W] vec3. On CPU every pass runs as bands of whole ``ROWS_PER_THREAD``-row strips on
+    ``cpu_threads()`` threads (one launch each; the next pass starts when all are done); the values' float64
+    sums are added band by band, so they depend on the thread count only in their last bits, the gradient not at
+    all.
     """
 
     def __init__(self, height: int, width: int, device=None, window_size: int = _loss.WINDOW_SIZE,
@@ -48,7 +55,13 @@ class ImageLoss:
         H, W = self.height, self.width
         self.hbuf = wp.empty((5, H, W), dtype=wp.vec3, device=self.device)
         self.coef = wp.empty((3, H, W), dtype=wp.vec3, device=self.device)
-        self.sums = wp.zeros(2, dtype=wp.float64, device=self.device)
+        strip = _loss.ROWS_PER_THREAD
+        strips = (H + strip - 1) // strip
+        bands = 1 if self.device.is_cuda else max(1, min(cpu_threads(), strips, H * W // MIN_PIXELS_PER_THREAD))
+        cuts = [strips * t // bands for t in range(bands + 1)]
+        # (first row, rows, first strip, strips) of each band
+        self.bands = [(a * strip, min(b * strip, H) - a * strip, a, b - a) for a, b in zip(cuts, cuts[1:])]
+        self.sums = wp.zeros((bands, 2), dtype=wp.float64, device=self.device)
         self.values = wp.zeros(3, dtype=float, device=self.device)
         self.grad = wp.empty((H, W), dtype=wp.vec3, device=self.device)
 
@@ -70,12 +83,14 @@ class ImageLoss:
         n = 3 * H * W
         lam = float(lam)
         self.sums.zero_()
-        launch(_loss.ssim_forward_h, dim=(H, W), inputs=[x, y, self.taps, r, W], outputs=[self.hbuf],
-               device=dev)  # fmt: skip
         rows = _loss.ROWS_PER_THREAD
-        launch(_loss.ssim_forward_v, dim=((H + rows - 1) // rows, W),
-               inputs=[self.hbuf, x, y, self.taps, r, H, rows, _loss.SSIM_C1, _loss.SSIM_C2, int(want_grad)],
-               outputs=[self.coef, self.sums], device=dev)  # fmt: skip
+        self._bands(lambda t, row0, n_rows, strip0, n_strips: launch(
+            _loss.ssim_forward_h, dim=(n_rows, W), inputs=[x, y, self.taps, r, W, row0], outputs=[self.hbuf],
+            device=dev))  # fmt: skip
+        self._bands(lambda t, row0, n_rows, strip0, n_strips: launch(
+            _loss.ssim_forward_v, dim=(n_strips, W),
+            inputs=[self.hbuf, x, y, self.taps, r, H, rows, _loss.SSIM_C1, _loss.SSIM_C2, int(want_grad), strip0, t],
+            outputs=[self.coef, self.sums], device=dev))  # fmt: skip
         launch(_loss.loss_finalize, dim=1, inputs=[self.sums, 1.0 / n, lam], outputs=[self.values],
                device=dev)  # fmt: skip
         if not want_grad:
@@ -83,12 +98,23 @@ class ImageLoss:
         if grad_out is not None:
             self._check(grad_out, "grad_out")
         grad = self.grad if grad_out is None else grad_out
-        launch(_loss.filter_h, dim=(3, H, W), inputs=[self.coef, self.taps, r, W], outputs=[self.hbuf],
-               device=dev)  # fmt: skip
-        launch(_loss.ssim_backward_v, dim=(H, W),
-               inputs=[self.hbuf, x, y, self.taps, r, H, (1.0 - lam) / n, -lam / n], outputs=[grad],
-               device=dev)  # fmt: skip
+        self._bands(lambda t, row0, n_rows, strip0, n_strips: launch(
+            _loss.filter_h, dim=(n_rows, W), inputs=[self.coef, self.taps, r, W, 3, row0], outputs=[self.hbuf],
+            device=dev))  # fmt: skip
+        self._bands(lambda t, row0, n_rows, strip0, n_strips: launch(
+            _loss.ssim_backward_v, dim=(n_rows, W),
+            inputs=[self.hbuf, x, y, self.taps, r, H, (1.0 - lam) / n, -lam / n, row0], outputs=[grad],
+            device=dev))  # fmt: skip
         return self.values, grad
+
+    def _bands(self, launch_band):
+        """``launch_band(t, first row, rows, first strip, strips)`` for every band ``t``, on one CPU thread each;
+        returns when all are done (the next pass reads their rows)."""
+        if len(self.bands) == 1:
+            launch_band(0, *self.bands[0])
+            return
+        for f in [pool(len(self.bands)).submit(launch_band, t, *b) for t, b in enumerate(self.bands)]:
+            f.result()
 
 
 _CACHE: OrderedDict = OrderedDict()
