@@ -228,16 +228,22 @@ def test_reset_moments(device, kind):
     _check_against(opt, tref)
 
 
-@pytest.mark.parametrize("device", DEVICES)
-def test_compact_and_extend(device):
+def _stepped_opt_with_env(device, seed):
+    """Three per-Gaussian groups and a global one ("env"), stepped twice; with a copy of every group's state."""
     names = ["means", "opacities", "sh"]
-    opt, arrays, rng = _new_opt(device, seed=4, names=names)
+    opt, arrays, rng = _new_opt(device, seed=seed, names=names)
     env = wp.array(rng.standard_normal((6, 8)).astype(np.float32), dtype=float, device=device)
     opt.add_group("env", env, 0.01, per_gaussian=False)
     for _ in range(2):
         _, g_wp = _grads(opt, rng)
         opt.step(g_wp)
     state = {k: (opt.param(k).numpy().copy(), *(a.numpy().copy() for a in opt.moments(k))) for k in opt.groups}
+    return opt, arrays, rng, names, env, state
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_compact_and_extend(device):
+    opt, arrays, rng, names, env, state = _stepped_opt_with_env(device, seed=4)
     keep = rng.random(N) < 0.6
     k_n = int(keep.sum())
     new = opt.compact(wp.array(keep, dtype=wp.bool, device=device))
@@ -295,14 +301,7 @@ def test_compact_and_extend(device):
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_reorder_moves_params_and_moments_together(device):
-    names = ["means", "opacities", "sh"]
-    opt, arrays, rng = _new_opt(device, seed=5, names=names)
-    env = wp.array(rng.standard_normal((6, 8)).astype(np.float32), dtype=float, device=device)
-    opt.add_group("env", env, 0.01, per_gaussian=False)
-    for _ in range(2):
-        _, g_wp = _grads(opt, rng)
-        opt.step(g_wp)
-    state = {k: (opt.param(k).numpy().copy(), *(a.numpy().copy() for a in opt.moments(k))) for k in opt.groups}
+    opt, arrays, rng, names, env, state = _stepped_opt_with_env(device, seed=5)
     order = rng.permutation(N)
     new = opt.reorder(order)
     assert set(new) == set(names) and opt.param("env") is env
