@@ -190,6 +190,23 @@ def row_view(a: wp.array, start: int, stop: int) -> wp.array:
     return v
 
 
+def flat_float_view(a: wp.array) -> wp.array:
+    """A 1-D float32 view of all of contiguous float32-based ``a`` (vectors and matrices flattened), cached like
+    :func:`row_view` (by address and layout, holding no reference to ``a``): Warp's ``flatten`` + ``view`` cost
+    ~18 us of Python for a vector array on the 2-core VM. Only for the call at hand, as :func:`row_view`."""
+    n = a.size * getattr(a.dtype, "_length_", 1)
+    if not POOLED:
+        f = a.flatten()
+        return f if f.dtype is wp.float32 else f.view(wp.float32).flatten()
+    key = ("flat", a.ptr, a.dtype, a.shape, a.strides, a.device.ordinal)
+    v = _views.get(key)
+    if v is None:
+        if len(_views) >= VIEWS_KEPT:
+            _views.clear()
+        v = _views[key] = wp.array(ptr=a.ptr, dtype=wp.float32, shape=(n,), device=a.device)
+    return v
+
+
 _placeholders: dict = {}
 
 

@@ -179,3 +179,20 @@ def test_row_view_is_the_slice_and_does_not_pin_its_buffer(device, fresh_reuse):
     pinned = again[2:7]  # the Warp slice, by contrast, keeps it referenced
     assert reuse.buffer("row_view_test", (10, 3), float, device).ptr != again.ptr
     del pinned
+
+
+def test_flat_float_view_is_the_flattened_array_and_does_not_pin_it(device, fresh_reuse):
+    """``reuse.flat_float_view`` (Adam's flat float views) covers the same floats as Warp's flatten + view, in
+    order, comes back as the same cached object, and leaves a pooled buffer free to be handed out again."""
+    a = reuse.buffer("flat_view_test", (4, 5), wp.vec3, device)
+    a.assign(np.arange(60, dtype=np.float32).reshape(4, 5, 3))
+    f = reuse.flat_float_view(a)
+    assert f.dtype is wp.float32 and f.shape == (60,)
+    assert np.array_equal(f.numpy(), a.flatten().view(wp.float32).numpy().reshape(-1))
+    assert reuse.flat_float_view(a) is f
+    f.fill_(2.0)
+    assert np.all(a.numpy() == 2.0)
+    a_ptr = a.ptr
+    del a
+    again = reuse.buffer("flat_view_test", (4, 5), wp.vec3, device)
+    assert again.ptr == a_ptr, "a flat view pinned the pooled buffer"

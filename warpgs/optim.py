@@ -33,7 +33,7 @@ from ._warp import init_warp
 from . import profiling
 from .cpu_parallel import Rows, launch_rows
 from .kernels import adam as _adam
-from .kernels.reuse import launch
+from .kernels.reuse import flat_float_view, launch
 
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
 PREFIX_MAX_SHARE = 4  # [ours] set_row_prefix steps a prefix on its own only when it is at most 1/4 of the row
@@ -49,10 +49,7 @@ def flat_f32(a: wp.array) -> wp.array:
         raise TypeError(f"expected a float32-based array, got dtype {a.dtype.__name__}")
     if not a.is_contiguous:
         raise ValueError("array must be contiguous")
-    f = a.flatten()
-    if f.dtype is not wp.float32:
-        f = f.view(wp.float32).flatten()
-    return f
+    return flat_float_view(a)
 
 
 def _np_shape(a: wp.array) -> tuple:
