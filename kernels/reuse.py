@@ -180,14 +180,8 @@ def row_view(a: wp.array, start: int, stop: int) -> wp.array:
     valid as long as ``a``'s memory does, which the caller keeps alive."""
     if not POOLED:
         return a[start:stop]
-    key = (a.ptr, start, stop, a.dtype, a.shape, a.strides, a.device.ordinal)
-    v = _views.get(key)
-    if v is None:
-        if len(_views) >= VIEWS_KEPT:
-            _views.clear()
-        v = _views[key] = wp.array(ptr=a.ptr + start * a.strides[0], dtype=a.dtype,
-                                   shape=(stop - start, *a.shape[1:]), strides=a.strides, device=a.device)
-    return v
+    return _cached_view((a.ptr, start, stop, a.dtype, a.shape, a.strides, a.device.ordinal),
+                        a.ptr + start * a.strides[0], a.dtype, (stop - start, *a.shape[1:]), a.strides, a.device)
 
 
 def flat_float_view(a: wp.array) -> wp.array:
@@ -198,12 +192,17 @@ def flat_float_view(a: wp.array) -> wp.array:
     if not POOLED:
         f = a.flatten()
         return f if f.dtype is wp.float32 else f.view(wp.float32).flatten()
-    key = ("flat", a.ptr, a.dtype, a.shape, a.strides, a.device.ordinal)
+    return _cached_view(("flat", a.ptr, a.dtype, a.shape, a.strides, a.device.ordinal), a.ptr, wp.float32, (n,),
+                        None, a.device)
+
+
+def _cached_view(key, ptr: int, dtype, shape: tuple, strides, device) -> wp.array:
+    """The non-owning array at ``ptr`` for ``key`` (made once per key, see :func:`row_view`)."""
     v = _views.get(key)
     if v is None:
         if len(_views) >= VIEWS_KEPT:
             _views.clear()
-        v = _views[key] = wp.array(ptr=a.ptr, dtype=wp.float32, shape=(n,), device=a.device)
+        v = _views[key] = wp.array(ptr=ptr, dtype=dtype, shape=shape, strides=strides, device=device)
     return v
 
 

@@ -53,6 +53,13 @@ def pool(n: int) -> ThreadPoolExecutor:
     return _POOL
 
 
+def run_threads(work, n: int) -> None:
+    """``work(t)`` for ``t = 0 .. n-1``, each on its own pool thread; returns when all are done (re-raising the
+    first error)."""
+    for f in [pool(n).submit(work, t) for t in range(n)]:
+        f.result()
+
+
 class Rows:
     """Marks a launch argument of :func:`launch_rows` as per-row: row ``i`` of it belongs to thread ``i``."""
 
@@ -109,6 +116,5 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
             launch(kernel, dim=dim(a, b), inputs=_bind(inputs, a, b, True), outputs=_bind(outputs, a, b, True),
                    device=device, site=site)  # fmt: skip
 
-    for f in [pool(threads).submit(work, t) for t in range(threads)]:
-        f.result()
+    run_threads(work, threads)
     return threads

@@ -17,7 +17,7 @@ import warp as wp
 
 from ._warp import init_warp
 from . import profiling
-from .cpu_parallel import cpu_threads, pool
+from .cpu_parallel import cpu_threads, run_threads
 from .kernels import loss as _loss
 from .kernels.reuse import launch
 
@@ -113,8 +113,7 @@ class ImageLoss:
         if len(self.bands) == 1:
             launch_band(0, *self.bands[0])
             return
-        for f in [pool(len(self.bands)).submit(launch_band, t, *b) for t, b in enumerate(self.bands)]:
-            f.result()
+        run_threads(lambda t: launch_band(t, *self.bands[t]), len(self.bands))
 
 
 _CACHE: OrderedDict = OrderedDict()

@@ -273,7 +273,7 @@ class Adam:
         kept = wp.empty(k, dtype=wp.int32, device=dev)
         if n > 0:
             launch(_adam.scatter_kept_rows, dim=n, inputs=[flags, offsets], outputs=[kept], device=dev)
-        return self._gather_rows(kept)
+        return self._gather_rows(gs, kept)
 
     def reorder(self, order) -> dict[str, wp.array]:
         """Store every per-Gaussian group's rows (params and moments) in ``order``, a permutation of the rows
@@ -286,17 +286,18 @@ class Adam:
         if isinstance(order, wp.array):
             if order.dtype != wp.int32 or order.shape != (n,):
                 raise ValueError(f"reorder needs [{n}] int32 rows, got {order.dtype.__name__} {tuple(order.shape)}")
-            return self._gather_rows(order)
+            return self._gather_rows(gs, order)
         order = np.asarray(order)
         if order.shape != (n,) or not np.array_equal(np.sort(order), np.arange(n)):
             raise ValueError(f"reorder needs a permutation of the {n} rows")
-        return self._gather_rows(wp.array(order.astype(np.int32), dtype=wp.int32, device=gs[0].device))
+        return self._gather_rows(gs, wp.array(order.astype(np.int32), dtype=wp.int32, device=gs[0].device))
 
-    def _gather_rows(self, kept: wp.array) -> dict[str, wp.array]:
-        """Every per-Gaussian group's rows ``kept`` (device int32 row indices), params and moments, rebound."""
+    @staticmethod
+    def _gather_rows(gs: list[_Group], kept: wp.array) -> dict[str, wp.array]:
+        """The rows ``kept`` (device int32 row indices) of the groups ``gs``, params and moments, rebound."""
         dev, k = kept.device, kept.shape[0]
         out = {}
-        for g in self._gaussian_groups():
+        for g in gs:
             p = wp.empty((k,) + tuple(g.param.shape[1:]), dtype=g.param.dtype, device=dev)
             pf = flat_f32(p)
             m = wp.empty(pf.shape[0], dtype=float, device=dev)

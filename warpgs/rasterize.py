@@ -13,7 +13,7 @@ import numpy as np
 import warp as wp
 
 from ._warp import init_warp
-from .cpu_parallel import Rows, cpu_threads, launch_rows, pool
+from .cpu_parallel import Rows, cpu_threads, launch_rows, run_threads
 from .kernels import binning as _binning
 from .kernels import blend as _blend
 from .kernels import projection as _projection
@@ -123,8 +123,7 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
         launch(kernel, dim=tiles * px_per_tile, inputs=[*inputs_for_thread(t), wp.vec3i(chunk, threads, t)],
                outputs=outputs_for_thread(t), device=device)  # fmt: skip
 
-    for f in [pool(threads).submit(work, t) for t in range(threads)]:
-        f.result()
+    run_threads(work, threads)
     return threads
 
 
