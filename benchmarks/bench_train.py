@@ -31,6 +31,7 @@ def main(argv=None):
     ap.add_argument("--deterministic", action="store_true")
     ap.add_argument("--psnr-levels", default="20,25,30")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--work", default=None, help="folder for the run (checkpoints kept; default: a new temp folder)")
     args = ap.parse_args(argv)
 
     import warp as wp
@@ -43,7 +44,7 @@ def main(argv=None):
     if args.deterministic:
         set_deterministic(True)
     device = resolve_device(args.device)
-    work = tempfile.mkdtemp(prefix="warpgs_bench_train_")
+    work = args.work or tempfile.mkdtemp(prefix="warpgs_bench_train_")
     data = args.data
     gen_s = None
     if data is None:

@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster reuseoff hostab host ab tight rte trace train" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster reuseoff hostab host ab tight rte trace train rprofile" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -151,10 +151,19 @@ pack
 if has train; then
     say "train 800x800"
     # SIGINT at the cap: the runner checkpoints and bench_train reports the iterations done so far
+    rm -rf /root/wp/train_run
     timeout -s INT -k 30 "$(cap ${TRAIN_CAP:-160})" python benchmarks/bench_train.py --device cuda --data "$SCENE" \
-        ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} ${TRAIN_ARGS:-} --json "$OUT/bench_train_cuda.json" \
+        ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} ${TRAIN_ARGS:-} --json "$OUT/bench_train_cuda.json" --work /root/wp/train_run \
         > "$OUT/train.txt" 2>&1
     quiet < "$OUT/train.txt" | tail -12
+fi
+pack
+if has rprofile; then  # a refinement step of the train step's run (its checkpoint at RPROFILE_AT, kept on the machine)
+    CK=/root/wp/train_run/run/checkpoints/ckpt_$(printf %08d ${RPROFILE_AT:-40000}).npz
+    say "profile a refinement step ($CK)"
+    timeout "$(cap ${PROFILE_CAP:-150})" python benchmarks/profile_train.py --device cuda --data "$SCENE" --ckpt "$CK" \
+        --frozen --steps 100 --warmup 10 --json "$OUT/profile_train_cuda_refinement.json" > "$OUT/rprofile.txt" 2>&1
+    grep "^==\|^ *[0-9.]* ms \|^periodic" "$OUT/rprofile.txt" | head -50
 fi
 pack
 say "done"
