@@ -62,7 +62,8 @@ bit-reproducible without float atomics. On CPU each thread is its own leader; th
 The densification statistic (the 2D-mean gradient of the colour channels only, as the reference
 implementation, or of the colour and the first ``stat_extra`` extra channels, a compile-time constant:
 ``dL/dalpha`` summed over those channels only) is accumulated separately when extra channels exist; with
-none it equals the full gradient.
+none it equals the full gradient Once densification has ended nothing reads it: ``color_stat=False``
+compiles the adjoint without it (one vec2 lane sum and atomic fewer per Gaussian and warp).
 
 The channel count ``E`` is a compile-time constant: :func:`blend_kernels` builds (and caches) one kernel pair
 per ``E``, so a colour-only render does not pay for unused channels.
@@ -234,24 +235,29 @@ MAX_REGISTERS_FORWARD = None
 MAX_REGISTERS_BACKWARD = None
 
 
-def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, shared: bool = False):
+def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, shared: bool = False,
+                  color_stat: bool = True):
     """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
     ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case);
     ``stat_extra``: how many leading extra channels the densification statistic counts (compiled in, so the
-    colour-only statistic costs the adjoint nothing); ``shared``: the CUDA variant that stages the entries in
+    colour-only statistic costs the adjoint nothing); ``color_stat=False``: no separate statistic at all
+    (``v_means2d_color`` is then neither read nor written); ``shared``: the CUDA variant that stages the entries in
     shared-memory batches (launch it with ``batch = batch_size(...) > 0``), else the one that reads the packed
     ``geometry`` rows (``batch = 0``; a compile-time switch, so neither path carries the other's branches).
     Built with the register caps in force (``MAX_REGISTERS_FORWARD`` / ``MAX_REGISTERS_BACKWARD``)."""
+    stat = bool(color_stat) and int(num_extra) > 0  # (with no extra channel the statistic is v_means2d itself)
     return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)), bool(shared),
-                          MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)  # fmt: skip
+                          stat, MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)  # fmt: skip
 
 
 @functools.lru_cache(maxsize=None)
-def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bool, max_regs_fwd, max_regs_bwd):
+def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bool, color_stat: bool, max_regs_fwd,
+                   max_regs_bwd):  # fmt: skip
     E = int(num_extra)
     SHARED = bool(shared)
     DEPTH = 1 if depth_grad else 0
     STAT_E = int(stat_extra)
+    STAT = 1 if color_stat else 0  # the separate colour statistic is accumulated (only ever with E > 0)
     vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
     vecP = wp.types.vector(length=PARTIAL_WIDTH + E, dtype=wp.float32)
 
@@ -400,7 +406,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
         v_colors: wp.array(dtype=wp.vec3),
         v_extras: wp.array2d(dtype=float),
         v_depths: wp.array(dtype=float),
-        v_means2d_color: wp.array(dtype=wp.vec2),  # colour-only statistic (written only when E > 0)
+        v_means2d_color: wp.array(dtype=wp.vec2),  # colour-only statistic (written only when STAT)
         v_background: wp.array2d(dtype=wp.vec3),  # per pixel: T_final dL/dcolor
         # deterministic mode (slots > 0): instead of atomics each warp leader writes its sums to its own row
         # k * slots + slot of ``partials`` ([isect * slots, PARTIAL_WIDTH + E], zeroed), summed afterwards per
@@ -537,7 +543,8 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                         g_opa = G * va
                         g_con = v_sigma * wp.vec3(0.5 * dx * dx, dx * dy, 0.5 * dy * dy)
                         g_m2d = v_sigma * dsig
-                        g_m2d_col = (-o * G * va_stat) * dsig
+                        if STAT != 0:
+                            g_m2d_col = (-o * G * va_stat) * dsig
                 g_col = lane_sum3(g_col)
                 if DEPTH != 0:
                     g_dep = lane_sum(g_dep)
@@ -546,7 +553,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                 g_opa = lane_sum(g_opa)
                 g_con = lane_sum3(g_con)
                 g_m2d = lane_sum2(g_m2d)
-                if E > 0:
+                if STAT != 0:
                     g_m2d_col = lane_sum2(g_m2d_col)
                 if lane_leader() == 0:
                     continue
@@ -564,7 +571,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                     wp.atomic_add(v_opacities, g, g_opa)
                     wp.atomic_add(v_conics, g, g_con)
                     wp.atomic_add(v_means2d, g, g_m2d)
-                    if E > 0:
+                    if STAT != 0:
                         wp.atomic_add(v_means2d_color, g, g_m2d_col)
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -596,7 +603,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
         v_opacities[g] = acc[4]
         v_conics[g] = wp.vec3(acc[5], acc[6], acc[7])
         v_means2d[g] = wp.vec2(acc[8], acc[9])
-        if E > 0:
+        if STAT != 0:
             v_means2d_color[g] = wp.vec2(acc[10], acc[11])
         for e in range(E):
             v_extras[g, e] = acc[PARTIAL_WIDTH + e]

@@ -38,11 +38,17 @@ symmetric), so with ``U = G*(dS/dmx)``, ``V = G*(dS/dexx)``, ``W = G*(dS/dexy)``
 **Kernels** (launch order; ``hbuf`` [5, H, W] vec3 is reused for the backward's horizontal pass):
 
 1. :func:`ssim_forward_h` ``dim=(H, W)``: horizontal pass of x, y, x^2, y^2, xy -> ``hbuf[0..4]``.
-2. :func:`ssim_forward_v` ``dim=(ceil(H/R), W)``: vertical pass, the SSIM map and, if ``want_grad``, the three
-   per-pixel partials -> ``coef[0..2]``; each thread owns ``R = ROWS_PER_THREAD`` rows of one column and adds
-   its partial sums of ``|x - y|`` and ``S`` to its launch's row ``slot`` of ``sums`` (float64) with one
-   ``atomic_add`` each. On CUDA that is one atomic per R pixels; on CPU ``atomic_add`` is a plain add, which
-   is correct because a CPU launch runs serially on one thread and concurrent launches add to different slots.
+2. :func:`ssim_forward_v` ``dim=(ceil(H/R), Wp)``: vertical pass, the SSIM map and, if ``want_grad``, the
+   three per-pixel partials -> ``coef[0..2]``; each thread owns ``R`` rows of one column, sums its ``|x - y|``
+   and ``S`` (float32), the sums are added across the warp's lanes (``warp_lanes``), and the lane leader adds
+   them to row ``slot + (strip + column // 32) % spread`` of ``sums`` (float64) with one ``atomic_add`` each. CPU:
+   ``R = ROWS_PER_THREAD``, ``Wp = W``, ``spread = 1`` (lane sums are the identity, every thread a leader;
+   ``atomic_add`` is a plain add, correct because a CPU launch runs serially on one thread and concurrent
+   launches add to different slots). CUDA: ``R = CUDA_ROWS_PER_THREAD`` (enough threads to hide the loads'
+   latency: 16 rows per thread left an 800x800 image's pass at 40k threads, 0.21 ms on an H200, against
+   0.04 ms for the one-row vertical pass of the adjoint), ``Wp`` = W rounded up to 32 (a warp never spans two
+   strips, and every lane exists for the shuffles; the padding lanes add zeros), ``spread = CUDA_SUM_SLOTS``
+   rows of ``sums``, so the leaders' atomics do not queue on two addresses.
 3. :func:`loss_finalize` ``dim=1``: ``values = (L, L1, SSIM)`` (float32) from ``sums`` (slots added in order).
 4. :func:`filter_h` ``dim=(H, W)``: horizontal pass of ``coef``'s 3 planes -> ``hbuf[0..2]``.
 5. :func:`ssim_backward_v` ``dim=(H, W)``: vertical pass and the combination above -> ``grad`` [H, W] vec3.
@@ -56,11 +62,15 @@ orchestration and buffer reuse: ``warpgs.losses``.
 import numpy as np
 import warp as wp
 
+from .warp_lanes import lane_leader, lane_sum
+
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
 WINDOW_SIZE = 11
 WINDOW_SIGMA = 1.5
-ROWS_PER_THREAD = 16
+ROWS_PER_THREAD = 16  # CPU (and the CPU bands' unit)
+CUDA_ROWS_PER_THREAD = 1
+CUDA_SUM_SLOTS = 32
 
 
 def gaussian_taps(window_size: int = WINDOW_SIZE, sigma: float = WINDOW_SIGMA) -> np.ndarray:
@@ -145,8 +155,10 @@ def ssim_forward_v(
     C1: float,
     C2: float,
     want_grad: int,
+    width: int,  # columns of the image (the launch may have more: padding lanes)
     strip0: int,  # first strip (of rows_per_thread rows) of this launch
-    slot: int,  # the row of ``sums`` this launch adds to
+    slot: int,  # the first row of ``sums`` this launch adds to
+    spread: int,  # ... and how many rows from there its warps take turns on
     coef: wp.array3d(dtype=wp.vec3),  # out [3, H, W]: dS/dmx, dS/dexx, dS/dexy (written if want_grad)
     sums: wp.array2d(dtype=wp.float64),  # in/out [slots, 2]: += sum |x - y|, += sum S
 ):
@@ -154,6 +166,8 @@ def ssim_forward_v(
     s += strip0
     i0 = s * rows_per_thread
     i1 = wp.min(i0 + rows_per_thread, height)
+    if j >= width:
+        i1 = i0  # a padding lane: no pixels, zeros into the lane sums
     l1_sum = float(0.0)
     s_sum = float(0.0)
     for i in range(i0, i1):
@@ -186,9 +200,12 @@ def ssim_forward_v(
             coef[2, i, j] = d_exy
         diff = x[i, j] - y[i, j]
         l1_sum += wp.abs(diff[0]) + wp.abs(diff[1]) + wp.abs(diff[2])
-    if i1 > i0:
-        wp.atomic_add(sums, slot, 0, wp.float64(l1_sum))
-        wp.atomic_add(sums, slot, 1, wp.float64(s_sum))
+    l1_sum = lane_sum(l1_sum)  # (every lane reaches this: no early return above)
+    s_sum = lane_sum(s_sum)
+    if lane_leader() != 0:
+        row = slot + (s + j // 32) % spread  # warp-uniform on CUDA (a warp is 32 columns of one strip)
+        wp.atomic_add(sums, row, 0, wp.float64(l1_sum))
+        wp.atomic_add(sums, row, 1, wp.float64(s_sum))
 
 
 @wp.kernel(enable_backward=False)

@@ -83,6 +83,31 @@ def test_statistic_with_the_normal_channels(device):
     assert np.abs(want - stat.means2d.numpy()).max() > 1e-3 * scale  # the user channels do not
 
 
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("num_extra", [0, 2])
+def test_adjoint_without_the_statistic(device, num_extra):
+    """``color_stat=False`` (after densification): the adjoint compiled without the separate statistic gives
+    every other gradient bit for bit, and no statistic (with no extra channel it is ``means2d`` either way)."""
+    rng = np.random.default_rng(2)
+    arrs, extra, viewmat, K = _scene(rng, device=device)
+    W, H = 41, 27
+    r = warpgs.rasterize(**arrs, viewmat=viewmat, K=K, width=W, height=H, extra=extra if num_extra else None,
+                         normals=bool(num_extra))  # fmt: skip
+    v_color = wp.array(rng.normal(size=(H, W, 3)).astype(np.float32), dtype=wp.vec3, device=device)
+    e = r.extra.shape[2]
+    v_extra = wp.array(rng.normal(size=(H, W, e)).astype(np.float32), dtype=float, device=device) if num_extra else None
+    with_stat = r.backward(v_color=v_color, v_extra=v_extra)
+    without = r.backward(v_color=v_color, v_extra=v_extra, color_stat=False)
+    for name in ("means", "quats", "scales", "opacities", "colors_or_sh", "means2d"):
+        np.testing.assert_array_equal(getattr(without, name).numpy(), getattr(with_stat, name).numpy(), err_msg=name)
+    if num_extra:
+        np.testing.assert_array_equal(without.extra.numpy(), with_stat.extra.numpy())
+        assert without.means2d_color is None
+        assert np.abs(with_stat.means2d_color.numpy()).max() > 0
+    else:
+        np.testing.assert_array_equal(without.means2d_color.numpy(), with_stat.means2d.numpy())
+
+
 def test_intersection_overflow_is_a_clear_error():
     """More Gaussian-tile pairs than the int32 sort can index: a clear error before any huge allocation."""
     n = 3

@@ -211,6 +211,28 @@ def test_cpu_bands_match_one_launch(monkeypatch, shape):
     _check_grad(out[3][1], gr, "bands")
 
 
+@pytest.mark.parametrize("shape", [(37, 45), (20, 64)])
+def test_cuda_forward_layout_on_cpu(monkeypatch, shape):
+    # CUDA's ssim_forward_v layout (one row per thread, columns padded to 32, the sums spread over 32 rows)
+    # run on CPU, where the lane sums are the identity: the same gradient bit for bit, the same values to
+    # float64-sum rounding, and the padding lanes add nothing (45 columns -> 64)
+    import warpgs.losses as L
+
+    h, w = shape
+    x, y = _images(h, w, seed=6)
+    plain = ImageLoss(h, w, "cpu")
+    v0, g0 = plain(_wp(x, "cpu"), _wp(y, "cpu"))
+    v0, g0 = v0.numpy().copy(), g0.numpy().copy()
+    cpu_layout = L.forward_v_layout
+    monkeypatch.setattr(L, "forward_v_layout", lambda width, cuda: cpu_layout(width, True))
+    cuda_like = ImageLoss(h, w, "cpu")
+    assert cuda_like.rows_per_thread == 1 and cuda_like.launch_width % 32 == 0 and cuda_like.sums.shape[0] >= 32
+    v1, g1 = cuda_like(_wp(x, "cpu"), _wp(y, "cpu"))
+    np.testing.assert_array_equal(g1.numpy(), g0)
+    np.testing.assert_allclose(v1.numpy(), v0, rtol=1e-6)
+    assert np.count_nonzero(cuda_like.sums.numpy()[:, 1]) > 1  # the sums did spread over rows
+
+
 def test_psnr():
     x, y = _images(16, 9, seed=4)
     mse = np.mean((x.astype(np.float64) - y) ** 2)

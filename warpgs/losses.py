@@ -29,11 +29,20 @@ MIN_PIXELS_PER_THREAD = 1024
 VALUE_NAMES = ("loss", "l1", "ssim")
 
 
+def forward_v_layout(width: int, cuda: bool) -> tuple[int, int, int]:
+    """``ssim_forward_v``'s launch layout (kernels/loss.py): (rows per thread, launch columns, rows of ``sums``
+    per launch)."""
+    if cuda:
+        return _loss.CUDA_ROWS_PER_THREAD, -(-width // 32) * 32, _loss.CUDA_SUM_SLOTS
+    return _loss.ROWS_PER_THREAD, width, 1
+
+
 class ImageLoss:
     """Fused L1 + SSIM loss (forward and gradient) for ``height x width`` vec3 images on one device.
 
     Scratch (allocated once): ``hbuf`` [5, H, W] vec3 (row-filtered moments, reused by the backward's row
-    pass), ``coef`` [3, H, W] vec3 (per-pixel SSIM partials), ``sums`` [bands, 2] float64, ``values`` [3]
+    pass), ``coef`` [3, H, W] vec3 (per-pixel SSIM partials), ``sums`` [bands * spread, 2] float64 (CUDA: one
+    band, its warps' sums spread over ``CUDA_SUM_SLOTS`` rows), ``values`` [3]
     float32, ``grad`` [H, W] vec3. On CPU every pass runs as bands of whole ``ROWS_PER_THREAD``-row strips on
     ``cpu_threads()`` threads (one launch each; the next pass starts when all are done); the values' float64
     sums are added band by band, so they depend on the thread count only in their last bits, the gradient not at
@@ -55,13 +64,15 @@ class ImageLoss:
         H, W = self.height, self.width
         self.hbuf = wp.empty((5, H, W), dtype=wp.vec3, device=self.device)
         self.coef = wp.empty((3, H, W), dtype=wp.vec3, device=self.device)
-        strip = _loss.ROWS_PER_THREAD
+        cuda = self.device.is_cuda
+        self.rows_per_thread, self.launch_width, self.spread = forward_v_layout(W, cuda)
+        strip = self.rows_per_thread
         strips = (H + strip - 1) // strip
-        bands = 1 if self.device.is_cuda else max(1, min(cpu_threads(), strips, H * W // MIN_PIXELS_PER_THREAD))
+        bands = 1 if cuda else max(1, min(cpu_threads(), strips, H * W // MIN_PIXELS_PER_THREAD))
         cuts = [strips * t // bands for t in range(bands + 1)]
         # (first row, rows, first strip, strips) of each band
         self.bands = [(a * strip, min(b * strip, H) - a * strip, a, b - a) for a, b in zip(cuts, cuts[1:])]
-        self.sums = wp.zeros((bands, 2), dtype=wp.float64, device=self.device)
+        self.sums = wp.zeros((bands * self.spread, 2), dtype=wp.float64, device=self.device)
         self.values = wp.zeros(3, dtype=float, device=self.device)
         self.grad = wp.empty((H, W), dtype=wp.vec3, device=self.device)
 
@@ -83,13 +94,14 @@ class ImageLoss:
         n = 3 * H * W
         lam = float(lam)
         self.sums.zero_()
-        rows = _loss.ROWS_PER_THREAD
+        rows, spread = self.rows_per_thread, self.spread
         self._bands(lambda t, row0, n_rows, strip0, n_strips: launch(
             _loss.ssim_forward_h, dim=(n_rows, W), inputs=[x, y, self.taps, r, W, row0], outputs=[self.hbuf],
             device=dev))  # fmt: skip
         self._bands(lambda t, row0, n_rows, strip0, n_strips: launch(
-            _loss.ssim_forward_v, dim=(n_strips, W),
-            inputs=[self.hbuf, x, y, self.taps, r, H, rows, _loss.SSIM_C1, _loss.SSIM_C2, int(want_grad), strip0, t],
+            _loss.ssim_forward_v, dim=(n_strips, self.launch_width),
+            inputs=[self.hbuf, x, y, self.taps, r, H, rows, _loss.SSIM_C1, _loss.SSIM_C2, int(want_grad), W, strip0,
+                    t * spread, spread],
             outputs=[self.coef, self.sums], device=dev))  # fmt: skip
         launch(_loss.loss_finalize, dim=1, inputs=[self.sums, 1.0 / n, lam], outputs=[self.values],
                device=dev)  # fmt: skip

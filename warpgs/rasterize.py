@@ -63,7 +63,7 @@ class RasterGradients:
     extra: wp.array | None  # [N, C] user extra channels
     background: wp.array | None  # [1] vec3 (summed) or [H, W] vec3, matching the input; None if not requested
     means2d: wp.array  # pixel units, all channels
-    means2d_color: wp.array  # pixel units, colour (+ the first ``stat_extra`` extra) channels: the statistic
+    means2d_color: wp.array | None  # pixels, colour (+ the first ``stat_extra`` extra) channels: the statistic
 
 
 SHARED_BATCHES = True  # CUDA blend stages Gaussians through shared memory (False: global loads; tests, A/B)
@@ -165,13 +165,14 @@ class Rasterization:
                outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
 
     def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
-                 background_grad: bool = True, stat_extra: int = 0) -> RasterGradients:
+                 background_grad: bool = True, stat_extra: int = 0, color_stat: bool = True) -> RasterGradients:
         """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
         ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
         v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
         colours and may add to ``v_means`` and ``v_normals``. ``background_grad=False``: the background is a
         constant (the trainer's case), its gradient is not reduced and ``RasterGradients.background`` is None
-        for a uniform background."""
+        for a uniform background. ``color_stat=False``: no separate densification statistic
+        (``RasterGradients.means2d_color`` is None when there are extra channels; with none it is ``means2d``)."""
         s = self.settings
         dev = self.device
         H, W = s.height, s.width
@@ -195,18 +196,19 @@ class Rasterization:
         v_colors = buffer("v_colors", n, wp.vec3, dev, zero=True)
         v_packed = buffer("v_packed", (n, max(num_e, 1)), float, dev, zero=True)
         v_depths = buffer("v_depths", n, float, dev, zero=True)
-        v_means2d_color = buffer("v_means2d_color", n, wp.vec2, dev, zero=True) if num_e > 0 else v_means2d
+        color_stat = bool(color_stat) and num_e > 0  # (with no extra channel the statistic is v_means2d)
+        v_means2d_color = buffer("v_means2d_color", n, wp.vec2, dev, zero=True) if color_stat else None
         v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
 
         tok = profiling.begin(dev)
-        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad, stat_extra, self.batch > 0)
+        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad, stat_extra, self.batch > 0, color_stat)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
                     self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
                     int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
         bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
         # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
         sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]
-        if num_e > 0:
+        if color_stat:
             sums.append(v_means2d_color)
         per_thread = {0: sums}
         no_stat = placeholder("colour_stat", 1, wp.vec2, dev)
@@ -223,10 +225,11 @@ class Rasterization:
                 per_thread[t] = [buffer(("blend_sums", t, i), a.shape, a.dtype, dev, zero=True)
                                  for i, a in enumerate(sums)]
             bufs = per_thread[t]
-            # with no extra channels the kernel never writes the colour-only statistic (it equals v_means2d):
-            # a 1-element stand-in keeps the two arguments from aliasing (Warp's deterministic mode refuses that)
-            color_stat = bufs[6] if num_e > 0 else no_stat
-            return [*bwd_tail, *bufs[:6], color_stat, v_bg_image, slots, lanes, partials]  # follow the schedule
+            # without the separate statistic the kernel never writes it (with no extra channel it equals
+            # v_means2d): a 1-element stand-in keeps the arguments from aliasing (Warp's deterministic mode
+            # refuses that)
+            stat = bufs[6] if color_stat else no_stat
+            return [*bwd_tail, *bufs[:6], stat, v_bg_image, slots, lanes, partials]  # follow the schedule
 
         for t in range(tile_threads(s, dev)):
             outputs_for(t)  # allocate before the threads start
@@ -238,7 +241,7 @@ class Rasterization:
                 launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dev)
 
         if fixed_order:
-            self._reduce_partials(reduce_partials, partials, slots, sums, v_means2d_color if num_e > 0 else no_stat)
+            self._reduce_partials(reduce_partials, partials, slots, sums, v_means2d_color if color_stat else no_stat)
         profiling.end(tok, "blend_backward")
         if self.bg_per_pixel:
             v_background = v_bg_image
@@ -291,7 +294,8 @@ class Rasterization:
         profiling.end(tok, "projection_sh_backward")
         return RasterGradients(
             means=v_means, quats=v_quats, scales=v_scales, opacities=v_opacities, colors_or_sh=v_colors_or_sh,
-            extra=v_user_extra, background=v_background, means2d=v_means2d, means2d_color=v_means2d_color,
+            extra=v_user_extra, background=v_background, means2d=v_means2d,
+            means2d_color=v_means2d if num_e == 0 else v_means2d_color,
         )  # fmt: skip
 
 

@@ -44,7 +44,8 @@ class RenderGradients:
     sh: wp.array
     refl_logits: wp.array | None  # None in "color" mode
     envmap: wp.array | None  # None without an env map (or when not requested)
-    means2d_color: wp.array  # 2D-mean gradient of the base colour (+ normals: stat_normals), pixels (statistic)
+    means2d_color: wp.array | None  # 2D-mean gradient of the base colour (+ normals: stat_normals), pixels
+    # (the statistic; None when backward(statistic=False) had extra channels)
     means2d: wp.array  # the same over every splatted channel (the other densification statistic)
 
     def as_dict(self) -> dict:
@@ -95,11 +96,13 @@ class Render:
             out["reflection"] = self.refl_color.numpy()
         return out
 
-    def backward(self, v_image: wp.array, envmap_grad: bool = True, stat_normals: bool = False) -> RenderGradients:
+    def backward(self, v_image: wp.array, envmap_grad: bool = True, stat_normals: bool = False,
+                 statistic: bool = True) -> RenderGradients:
         """Adjoint of the render for ``dL/dimage`` [H, W] vec3. ``envmap_grad=False`` skips the texel
         gradient (e.g. while the env map is frozen) but still trains normals and strengths. ``stat_normals``:
         ``means2d_color`` (the densification statistic) counts the normal channels' gradient as well as the
-        base colour's (deferred mode)."""
+        base colour's (deferred mode). ``statistic=False``: the statistic is not needed (densification is over):
+        the adjoint skips it and ``means2d_color`` is None in the deferred and forward modes."""
         g = self.gaussians
         r = self.raster
         dev = g.device
@@ -139,7 +142,8 @@ class Render:
             shade_adjoint = forward_shade_adjoint
 
         grads = r.backward(v_color=v_color, v_extra=v_extra, v_alpha=v_alpha, shade_adjoint=shade_adjoint,
-                           background_grad=False, stat_extra=3 * int(stat_normals and r.with_normals))  # fmt: skip
+                           background_grad=False, stat_extra=3 * int(stat_normals and r.with_normals),
+                           color_stat=statistic)  # fmt: skip
         if self.mode == "deferred" and grads.extra is not None:
             v_refl = grads.extra.flatten()
         elif self.mode == "forward" and grads.extra is not None:

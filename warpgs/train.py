@@ -379,8 +379,10 @@ class Trainer:
         mode = self.render_mode()
         r = self.render_view(view.camera, mode)
         values, v_image = image_loss(r.image, view.image_on(self.device), lam=self.cfg.loss.ssim_weight, sync=False)
+        densifying = it < self.schedule.densify_until  # (the statistic is read only while densifying)
         grads = r.backward(v_image, envmap_grad=mode != "color",
-                           stat_normals=self.cfg.densify.grad_channels == "color_normal")  # fmt: skip
+                           stat_normals=self.cfg.densify.grad_channels == "color_normal",
+                           statistic=densifying and self.cfg.densify.grad_channels != "all")  # fmt: skip
         step_grads = {name: getattr(grads, name) for name in PARAM_NAMES}
         if mode == "color":
             step_grads["refl_logits"] = None  # bootstrap / diffuse: refl frozen, costs nothing
@@ -391,7 +393,7 @@ class Trainer:
         # SH bands above the degree in use have no gradient yet: Adam skips them (bit-identical, see optim)
         self.opt.set_row_prefix("sh", 3 * num_sh_coeffs(self.sh_degree))
         self.opt.step(step_grads)
-        if it < self.schedule.densify_until:
+        if densifying:
             stat = grads.means2d if self.cfg.densify.grad_channels == "all" else grads.means2d_color
             accumulate_densify_stats(stat, r.raster, self.grad2d_sum, self.visible_count,
                                      self.max_radius)  # fmt: skip
