@@ -59,10 +59,10 @@ fi
 pack
 if has tests; then
     say "pytest cuda (kernels)"
-    timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda tests/test_rasterize.py \
+    timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda ${TEST_FILES:-tests/test_rasterize.py \
         tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py tests/test_projection.py \
         tests/test_coarse_to_fine.py tests/test_fixed_order_adjoint.py tests/test_binning.py tests/test_reuse.py \
-        tests/test_loss.py > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
+        tests/test_loss.py} > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
 fi
 pack
 if has profile; then
