@@ -7,7 +7,8 @@
 The scene and the loss are bench_raster.py's (random Gaussians, ``sum(image * w)`` through the torch API). For
 each channel count, the variants (``--variants``, see ``_select``: ``batched`` (kernels/blend.py staging through
 shared memory, the default), ``batched_geometry`` (the forward stages only the geometry and reads
-colour/depth/extras of contributing entries from global memory), ``global`` (no batches: every entry's
+colour/depth/extras of contributing entries from global memory), ``lanesums`` (the adjoint without the
+reduce-scatter), ``global`` (no batches: every entry's
 geometry read from the packed list-order rows, as on CPU, colour/depth/extras by id), ``noreuse`` (no recorded
 launches or pooled buffers), ``regs_f<F>_b<B>`` (blend register caps)) run in alternating rounds (medians
 over rounds, so drift hits all alike). Per variant:
@@ -34,7 +35,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_raster as BR  # noqa: E402
 
 
-VARIANTS = ("batched", "batched_geometry", "global")
+VARIANTS = ("batched", "batched_geometry", "global", "lanesums")
 DEFAULT_VARIANTS = "batched,batched_geometry,global,noreuse"
 
 
@@ -43,6 +44,8 @@ def _select(R, variant):
 
     * ``batched``: the defaults (shared-memory batches, the forward staging geometry and payload);
     * ``batched_geometry``: the forward stages geometry only; ``global``: no batches (packed geometry rows);
+    * ``lanesums``: the adjoint sums every field across the warp and lane 0 adds them (no reduce-scatter,
+      warpgs.rasterize.LANE_SCATTER = False);
     * ``noreuse``: recorded launches and pooled buffers off (kernels/reuse.py), i.e. the host cost without them;
     * ``regs_f<F>_b<B>``: the blend kernels built with at most F (forward) / B (backward) registers per thread
       (``f-`` or ``b-``: uncapped), trading occupancy for spills (kernels/blend.py MAX_REGISTERS_*)."""
@@ -50,6 +53,7 @@ def _select(R, variant):
 
     R.SHARED_BATCHES = variant != "global"
     R.FORWARD_STAGES_PAYLOAD = variant != "batched_geometry"
+    R.LANE_SCATTER = variant != "lanesums"
     reuse.RECORDED = reuse.POOLED = variant != "noreuse"
     blend.MAX_REGISTERS_FORWARD = blend.MAX_REGISTERS_BACKWARD = None
     if variant.startswith("regs_"):

@@ -61,7 +61,7 @@ def main(argv=None):
                          a(sh, wp.vec3), viewmat, K, W, W, sh_degree=3)  # fmt: skip
     v_color = a(rng.uniform(size=(W, W, 3)).astype(np.float32), wp.vec3)
     counts = [int(x) for x in args.threads.split(",")]
-    fwd, _, _ = _blend.blend_kernels(0)
+    fwd = _blend.blend_kernels(0)[0]
     ins, outs = r.blend_forward_args
 
     def time_once(t):

@@ -80,11 +80,15 @@ from .warp_lanes import (
     block_max,
     block_sync,
     lane_any,
+    lane_component16,
+    lane_component32,
     lane_leader,
     lane_max,
     lane_sum,
     lane_sum2,
     lane_sum3,
+    lane_scatter16,
+    lane_scatter32,
     shared_load,
     shared_load_int,
     shared_store,
@@ -236,23 +240,35 @@ MAX_REGISTERS_BACKWARD = None
 
 
 def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, shared: bool = False,
-                  color_stat: bool = True):
+                  color_stat: bool = True, scatter: bool = False):
     """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
     ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case);
     ``stat_extra``: how many leading extra channels the densification statistic counts (compiled in, so the
     colour-only statistic costs the adjoint nothing); ``color_stat=False``: no separate statistic at all
-    (``v_means2d_color`` is then neither read nor written); ``shared``: the CUDA variant that stages the entries in
+    (``v_means2d_color`` is then neither read nor written); ``scatter``: the shared (CUDA) adjoint reduces
+    each Gaussian's gradients across the warp with one reduce-scatter into ``v_lanes`` rows instead of a lane
+    sum per field and lane 0's atomics (see :func:`lane_row_width`; unpack with the returned
+    ``unpack_lanes``); ``shared``: the CUDA variant that stages the entries in
     shared-memory batches (launch it with ``batch = batch_size(...) > 0``), else the one that reads the packed
     ``geometry`` rows (``batch = 0``; a compile-time switch, so neither path carries the other's branches).
     Built with the register caps in force (``MAX_REGISTERS_FORWARD`` / ``MAX_REGISTERS_BACKWARD``)."""
     stat = bool(color_stat) and int(num_extra) > 0  # (with no extra channel the statistic is v_means2d itself)
+    lanes = lane_row_width(num_extra) if scatter and shared else 0
     return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)), bool(shared),
-                          stat, MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)  # fmt: skip
+                          stat, lanes, MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)  # fmt: skip
+
+
+def lane_row_width(num_extra: int) -> int:
+    """Floats per Gaussian of the reduce-scatter's ``v_lanes`` rows (the partial-row layout: colour 3, depth,
+    opacity, conic 3, mean2d 2, colour mean2d 2, then the extras, padded to 16 or 32), or 0 when the fields
+    do not fit in 31 (the kernel's mask of used fields is an int32)."""
+    k = PARTIAL_WIDTH + int(num_extra)
+    return 16 if k <= 16 else (32 if k <= 31 else 0)
 
 
 @functools.lru_cache(maxsize=None)
-def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bool, color_stat: bool, max_regs_fwd,
-                   max_regs_bwd):  # fmt: skip
+def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bool, color_stat: bool, lanes: int,
+                   max_regs_fwd, max_regs_bwd):  # fmt: skip
     E = int(num_extra)
     SHARED = bool(shared)
     DEPTH = 1 if depth_grad else 0
@@ -260,6 +276,10 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
     STAT = 1 if color_stat else 0  # the separate colour statistic is accumulated (only ever with E > 0)
     vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
     vecP = wp.types.vector(length=PARTIAL_WIDTH + E, dtype=wp.float32)
+    LANES = int(lanes)  # reduce-scatter row width (16 / 32), 0: lane sums and lane 0's atomics
+    vecL = wp.types.vector(length=max(LANES, 1), dtype=wp.float32)
+    # the row's fields that carry a gradient in this configuration (depth and the statistic may not)
+    USED = sum(1 << c for c in range(PARTIAL_WIDTH + E) if (c != 3 or DEPTH) and (c not in (10, 11) or STAT))
 
     @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs_fwd)
     def blend_forward(
@@ -414,6 +434,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
         slots: int,
         lanes: int,
         partials: wp.array2d(dtype=float),
+        v_lanes: wp.array2d(dtype=float),  # LANES > 0 and slots == 0: [N, LANES] rows, zeroed (else a stand-in)
     ):
         # Warp-uniform loop (see warp_lanes): every lane of a CUDA warp walks the same Gaussians, from the
         # warp's deepest last contributor to the front, so per-Gaussian gradients can be summed across lanes
@@ -545,6 +566,35 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                         g_m2d = v_sigma * dsig
                         if STAT != 0:
                             g_m2d_col = (-o * G * va_stat) * dsig
+                if wp.static(LANES > 0):
+                    if slots == 0:  # (kernel argument: warp-uniform)
+                        row_v = vecL()
+                        row_v[0] = g_col[0]
+                        row_v[1] = g_col[1]
+                        row_v[2] = g_col[2]
+                        row_v[3] = g_dep
+                        row_v[4] = g_opa
+                        row_v[5] = g_con[0]
+                        row_v[6] = g_con[1]
+                        row_v[7] = g_con[2]
+                        row_v[8] = g_m2d[0]
+                        row_v[9] = g_m2d[1]
+                        row_v[10] = g_m2d_col[0]
+                        row_v[11] = g_m2d_col[1]
+                        for e in range(E):
+                            row_v[PARTIAL_WIDTH + e] = g_ext[e]
+                        total = float(0.0)
+                        comp = int(-1)
+                        if wp.static(LANES == 16):
+                            total = lane_scatter16(row_v)
+                            comp = lane_component16()
+                        else:
+                            total = lane_scatter32(row_v)
+                            comp = lane_component32()
+                        if comp >= 0:
+                            if ((USED >> comp) & 1) != 0:
+                                wp.atomic_add(v_lanes, g, comp, total)
+                        continue
                 g_col = lane_sum3(g_col)
                 if DEPTH != 0:
                     g_dep = lane_sum(g_dep)
@@ -608,7 +658,31 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
         for e in range(E):
             v_extras[g, e] = acc[PARTIAL_WIDTH + e]
 
-    return blend_forward, blend_backward, reduce_partials
+    @wp.kernel(enable_backward=False, module="unique")
+    def unpack_lanes(
+        v_lanes: wp.array2d(dtype=float),  # [N, LANES] from the reduce-scatter adjoint
+        v_means2d: wp.array(dtype=wp.vec2),
+        v_conics: wp.array(dtype=wp.vec3),
+        v_opacities: wp.array(dtype=float),
+        v_colors: wp.array(dtype=wp.vec3),
+        v_extras: wp.array2d(dtype=float),
+        v_depths: wp.array(dtype=float),
+        v_means2d_color: wp.array(dtype=wp.vec2),
+    ):
+        """The reduce-scatter adjoint's rows into the per-field gradients (overwritten)."""
+        g = wp.tid()
+        v_colors[g] = wp.vec3(v_lanes[g, 0], v_lanes[g, 1], v_lanes[g, 2])
+        if DEPTH != 0:
+            v_depths[g] = v_lanes[g, 3]
+        v_opacities[g] = v_lanes[g, 4]
+        v_conics[g] = wp.vec3(v_lanes[g, 5], v_lanes[g, 6], v_lanes[g, 7])
+        v_means2d[g] = wp.vec2(v_lanes[g, 8], v_lanes[g, 9])
+        if STAT != 0:
+            v_means2d_color[g] = wp.vec2(v_lanes[g, 10], v_lanes[g, 11])
+        for e in range(E):
+            v_extras[g, e] = v_lanes[g, PARTIAL_WIDTH + e]
+
+    return blend_forward, blend_backward, reduce_partials, unpack_lanes
 
 
 @wp.func

@@ -8,6 +8,14 @@ kernel written with them means the same thing on both devices.
 Contract on CUDA: every lane of the warp must call a reducing helper together (warp-uniform control flow; full
 mask). Kernels using them launch 1-D with block sizes that are multiples of 32 and never ``return`` early.
 
+**Reduce-scatter** (``lane_scatter16`` / ``lane_scatter32``): P values per lane summed over the warp in
+P - 1 shuffles (plus one) instead of ``5 P``: at each step a lane keeps one half of its values and swaps the
+other half with the partner ``lane ^ offset`` (offset 16 for P = 32, then 8, 4, 2, 1), adding what it gets;
+afterwards lane L holds the warp's total of component ``L & (P - 1)`` (for P = 16 also on lane L + 16, after a
+last ``+= shfl(16)``). ``lane_component16`` / ``lane_component32`` give that component (-1 on a duplicate lane),
+so P lanes can issue P atomics to P neighbouring addresses in one instruction instead of lane 0 issuing P
+one after another. On CPU there are no lanes: never called there (the component is -1; the sum 0).
+
 Block helpers (``block_sync``, ``block_max``, ``block_all``) are barriers: every thread of the block must reach
 them together (block-uniform control flow). ``batch_buffer()`` is the address of one static shared-memory
 array of ``BATCH_BUFFER_FLOATS`` floats per block, read and written with ``shared_load``/``shared_store`` (and
@@ -202,3 +210,152 @@ def lane_sum2(v: wp.vec2):
 @wp.func
 def lane_sum3(v: wp.vec3):
     return wp.vec3(lane_sum(v[0]), lane_sum(v[1]), lane_sum(v[2]))
+
+_SCATTER16 = """
+#if defined(__CUDA_ARCH__)
+    const unsigned lane = threadIdx.x & 31;
+    float v[16];
+    #pragma unroll
+    for (int i = 0; i < 16; ++i) v[i] = x.c[i];
+    {
+        const bool up = (lane & 8) != 0;
+        #pragma unroll
+        for (int i = 0; i < 8; ++i) {
+            const float send = up ? v[i] : v[i + 8];
+            const float keep = up ? v[i + 8] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 8);
+        }
+    }
+    {
+        const bool up = (lane & 4) != 0;
+        #pragma unroll
+        for (int i = 0; i < 4; ++i) {
+            const float send = up ? v[i] : v[i + 4];
+            const float keep = up ? v[i + 4] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 4);
+        }
+    }
+    {
+        const bool up = (lane & 2) != 0;
+        #pragma unroll
+        for (int i = 0; i < 2; ++i) {
+            const float send = up ? v[i] : v[i + 2];
+            const float keep = up ? v[i + 2] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 2);
+        }
+    }
+    {
+        const bool up = (lane & 1) != 0;
+        #pragma unroll
+        for (int i = 0; i < 1; ++i) {
+            const float send = up ? v[i] : v[i + 1];
+            const float keep = up ? v[i + 1] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 1);
+        }
+    }
+    v[0] += __shfl_xor_sync(0xffffffffu, v[0], 16);
+    return v[0];
+#else
+    return 0.0f;
+#endif
+"""
+
+_SCATTER32 = """
+#if defined(__CUDA_ARCH__)
+    const unsigned lane = threadIdx.x & 31;
+    float v[32];
+    #pragma unroll
+    for (int i = 0; i < 32; ++i) v[i] = x.c[i];
+    {
+        const bool up = (lane & 16) != 0;
+        #pragma unroll
+        for (int i = 0; i < 16; ++i) {
+            const float send = up ? v[i] : v[i + 16];
+            const float keep = up ? v[i + 16] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 16);
+        }
+    }
+    {
+        const bool up = (lane & 8) != 0;
+        #pragma unroll
+        for (int i = 0; i < 8; ++i) {
+            const float send = up ? v[i] : v[i + 8];
+            const float keep = up ? v[i + 8] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 8);
+        }
+    }
+    {
+        const bool up = (lane & 4) != 0;
+        #pragma unroll
+        for (int i = 0; i < 4; ++i) {
+            const float send = up ? v[i] : v[i + 4];
+            const float keep = up ? v[i + 4] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 4);
+        }
+    }
+    {
+        const bool up = (lane & 2) != 0;
+        #pragma unroll
+        for (int i = 0; i < 2; ++i) {
+            const float send = up ? v[i] : v[i + 2];
+            const float keep = up ? v[i + 2] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 2);
+        }
+    }
+    {
+        const bool up = (lane & 1) != 0;
+        #pragma unroll
+        for (int i = 0; i < 1; ++i) {
+            const float send = up ? v[i] : v[i + 1];
+            const float keep = up ? v[i + 1] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 1);
+        }
+    }
+    return v[0];
+#else
+    return 0.0f;
+#endif
+"""
+
+_COMPONENT16 = """
+#if defined(__CUDA_ARCH__)
+    return (threadIdx.x & 16) ? -1 : (int)(threadIdx.x & 15);
+#else
+    return -1;
+#endif
+"""
+
+_COMPONENT32 = """
+#if defined(__CUDA_ARCH__)
+    return (int)(threadIdx.x & 31);
+#else
+    return -1;
+#endif
+"""
+
+vec16f = wp.types.vector(length=16, dtype=wp.float32)
+vec32f = wp.types.vector(length=32, dtype=wp.float32)
+
+
+@wp.func_native(_SCATTER16)
+def lane_scatter16(x: vec16f) -> float:
+    """The warp's total of component ``lane_component16()`` of ``x`` (a reduce-scatter; CUDA only)."""
+    ...
+
+
+@wp.func_native(_SCATTER32)
+def lane_scatter32(x: vec32f) -> float:
+    """The warp's total of component ``lane_component32()`` of ``x`` (a reduce-scatter; CUDA only)."""
+    ...
+
+
+@wp.func_native(_COMPONENT16)
+def lane_component16() -> int:
+    """The component of :func:`lane_scatter16`'s result on this lane, -1 on lanes 16-31 (duplicates)."""
+    ...
+
+
+@wp.func_native(_COMPONENT32)
+def lane_component32() -> int:
+    """The component of :func:`lane_scatter32`'s result on this lane."""
+    ...

@@ -138,9 +138,12 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
 
     scene = make_scene(**cfg)
     runs = {}
-    # benchmarks/bench_blend_ab.py's variants; "capped": batched, the blend built with register caps (spills)
-    for variant in ("batched", "batched_geometry", "capped", "global"):
+    # benchmarks/bench_blend_ab.py's variants; "capped": batched, the blend built with register caps (spills);
+    # "lanesums": batched, the adjoint's per-field lane sums instead of the reduce-scatter (16-float rows for 1-4
+    # extra channels, 32 for 7: both kinds are among the cases)
+    for variant in ("batched", "batched_geometry", "capped", "lanesums", "global"):
         monkeypatch.setattr(R, "SHARED_BATCHES", variant != "global")
+        monkeypatch.setattr(R, "LANE_SCATTER", variant != "lanesums")
         monkeypatch.setattr(R, "FORWARD_STAGES_PAYLOAD", variant != "batched_geometry")
         monkeypatch.setattr(B, "MAX_REGISTERS_FORWARD", 32 if variant == "capped" else None)
         monkeypatch.setattr(B, "MAX_REGISTERS_BACKWARD", 64 if variant == "capped" else None)
@@ -162,7 +165,7 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
         ranges = meta_b["tile_ranges"]
         longest = (ranges[:, 1] - ranges[:, 0]).max().item()
         assert longest > batch, f"longest tile list {longest}: the case no longer needs several rounds"
-    for variant in ("batched", "batched_geometry", "capped"):
+    for variant in ("batched", "batched_geometry", "capped", "lanesums"):
         out_b, g_b, _ = runs[variant]
         for k in IMAGE_KEYS:
             if k in out_b:
@@ -214,7 +217,7 @@ def test_sigma_cut_pretest_changes_no_decision(device):
     scene = make_scene(seed=31, n=1500, n_extra=2, normals="shortest_axis", opacity_range=(0.004, 0.99))
     out, _ = run_impl(scene, device, grad=False, return_meta=True)
     r = out["meta"]["rasterization"]
-    fwd, _, _ = R._blend.blend_kernels(r.num_extra, shared=r.batch > 0)
+    fwd = R._blend.blend_kernels(r.num_extra, shared=r.batch > 0)[0]
     ins, outs = r.blend_forward_args
     before = [a.numpy().copy() for a in outs]
     no_cut = wp.full(r.sigma_cuts.shape[0], float("inf"), dtype=float, device=r.device)

@@ -7,6 +7,7 @@ wraps this in an autograd function). Conventions: ``docs/conventions.md`` and th
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,6 +72,10 @@ SHARED_BATCHES = True  # CUDA blend stages Gaussians through shared memory (Fals
 # entries that contribute, as Inria's forward does; A/B in benchmarks/bench_blend_ab.py)
 FORWARD_STAGES_PAYLOAD = True
 FORCE_FIXED_ORDER_ADJOINT = False  # tests: take the deterministic-mode adjoint path on any device
+# the CUDA adjoint (shared batches) sums each Gaussian's gradients across a warp with one reduce-scatter and
+# one atomic instruction of 16 lanes (kernels/warp_lanes.py) instead of a lane sum per field and lane 0's
+# atomics; False (or WARPGS_LANE_SCATTER=0): the lane sums (A/B, fallback)
+LANE_SCATTER = os.environ.get("WARPGS_LANE_SCATTER", "1") != "0"
 
 
 def fixed_order_adjoint(device) -> bool:
@@ -201,7 +206,14 @@ class Rasterization:
         v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
 
         tok = profiling.begin(dev)
-        _, blend_bwd, reduce_partials = _blend.blend_kernels(num_e, depth_grad, stat_extra, self.batch > 0, color_stat)
+        # deterministic CUDA mode: per-warp partial rows + a fixed-order sum instead of atomics (Warp's
+        # deterministic atomics cannot bound this kernel's data-dependent atomic count)
+        fixed_order = fixed_order_adjoint(dev) and self.binning.count > 0
+        scatter = LANE_SCATTER and self.batch > 0 and not fixed_order and _blend.lane_row_width(num_e) > 0
+        _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, stat_extra,
+                                                                           self.batch > 0, color_stat, scatter)
+        v_lanes = (buffer("v_lanes", (n, _blend.lane_row_width(num_e)), float, dev, zero=True) if scatter
+                   else placeholder("v_lanes", (1, 1), float, dev))  # fmt: skip
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
                     self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
                     int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
@@ -212,9 +224,6 @@ class Rasterization:
             sums.append(v_means2d_color)
         per_thread = {0: sums}
         no_stat = placeholder("colour_stat", 1, wp.vec2, dev)
-        # deterministic CUDA mode: per-warp partial rows + a fixed-order sum instead of atomics (Warp's
-        # deterministic atomics cannot bound this kernel's data-dependent atomic count)
-        fixed_order = fixed_order_adjoint(dev) and self.binning.count > 0
         lanes = 32 if dev.is_cuda else 1
         slots = (s.tile_size * s.tile_size) // lanes if fixed_order else 0
         partials = (wp.zeros((self.binning.count * slots, _blend.PARTIAL_WIDTH + num_e), dtype=float, device=dev)
@@ -229,7 +238,7 @@ class Rasterization:
             # v_means2d): a 1-element stand-in keeps the arguments from aliasing (Warp's deterministic mode
             # refuses that)
             stat = bufs[6] if color_stat else no_stat
-            return [*bwd_tail, *bufs[:6], stat, v_bg_image, slots, lanes, partials]  # follow the schedule
+            return [*bwd_tail, *bufs[:6], stat, v_bg_image, slots, lanes, partials, v_lanes]  # the schedule next
 
         for t in range(tile_threads(s, dev)):
             outputs_for(t)  # allocate before the threads start
@@ -240,6 +249,9 @@ class Rasterization:
                 flat_dst, flat_src = flat_f32(dst), flat_f32(src)
                 launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dev)
 
+        if scatter and n > 0:
+            launch(unpack_lanes, dim=n, inputs=[v_lanes],
+                   outputs=[*sums[:6], v_means2d_color if color_stat else no_stat], device=dev)  # fmt: skip
         if fixed_order:
             self._reduce_partials(reduce_partials, partials, slots, sums, v_means2d_color if color_stat else no_stat)
         profiling.end(tok, "blend_backward")
@@ -430,7 +442,7 @@ def rasterize(
     r.final_T = buffer("final_T", (H, W), float, device)
     r.last_contributor = buffer("last_contributor", (H, W), wp.int32, device)
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
-    blend_fwd, _, _ = _blend.blend_kernels(r.num_extra, shared=r.batch > 0)
+    blend_fwd = _blend.blend_kernels(r.num_extra, shared=r.batch > 0)[0]
     r.geometry = pack_blend_geometry(r)
     fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.geometry, r.colors, r.packed_extra, r.depths,
                   r.binning.ranges, r.binning.id_storage, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,

@@ -63,6 +63,11 @@ if has tests; then
         tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py tests/test_projection.py \
         tests/test_coarse_to_fine.py tests/test_fixed_order_adjoint.py tests/test_binning.py tests/test_reuse.py \
         tests/test_loss.py} > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
+    # a wrong reduce-scatter adjoint (warpgs/rasterize.py LANE_SCATTER) must not spoil the timings that follow
+    if grep -q "^FAILED.*shared_batches" "$OUT/pytest.txt"; then
+        export WARPGS_LANE_SCATTER=0; say "shared-batch test failed: WARPGS_LANE_SCATTER=0 from here on"
+        grep "^FAILED" "$OUT/pytest.txt" | head -8
+    fi
 fi
 pack
 if has profile; then
