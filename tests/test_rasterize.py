@@ -128,6 +128,19 @@ BATCH_CASES = [
 ]
 
 
+def _poison_pool():
+    """Fill every float buffer of the host-reuse pool (kernels/reuse.py) with NaN (also those still viewed by
+    earlier results: keep copies)."""
+    import warp as wp
+
+    from warpgs.kernels import reuse
+
+    for _shape, dtype, arrays in reuse._pool.values():
+        if getattr(dtype, "_wp_scalar_type_", dtype) in (float, wp.float32):
+            for a in arrays:
+                a.fill_(float("nan"))
+
+
 @pytest.mark.cuda
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 @pytest.mark.parametrize("cfg,kw", [c[1:] for c in BATCH_CASES], ids=[c[0] for c in BATCH_CASES])
@@ -142,6 +155,7 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
     # "lanesums": batched, the adjoint's per-field lane sums instead of the reduce-scatter (16-float rows for 1-4
     # extra channels, 32 for 7: both kinds are among the cases)
     for variant in ("batched", "batched_geometry", "capped", "lanesums", "global"):
+        _poison_pool()  # a gradient buffer the adjoint leaves unwritten must not pass on the last run's values
         monkeypatch.setattr(R, "SHARED_BATCHES", variant != "global")
         monkeypatch.setattr(R, "LANE_SCATTER", variant != "lanesums")
         monkeypatch.setattr(R, "FORWARD_STAGES_PAYLOAD", variant != "batched_geometry")
@@ -152,7 +166,8 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
         loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
                    for k in IMAGE_KEYS if k in out)  # fmt: skip
         loss.backward()
-        runs[variant] = (out, {k: v.grad.detach().cpu() for k, v in lv.items()}, out["meta"])
+        images = {k: out[k].detach().clone() for k in IMAGE_KEYS if k in out}  # (the pool is poisoned next)
+        runs[variant] = (images, {k: v.grad.detach().cpu() for k, v in lv.items()}, out["meta"])
     out_g, g_g, meta_g = runs["global"]
     meta_b = runs["batched"][2]
     batch = meta_b["rasterization"].batch

@@ -194,26 +194,28 @@ class Rasterization:
         v_alpha = image_grad(v_alpha, "v_alpha", (H, W), float)
         v_depth = image_grad(v_depth, "v_depth", (H, W), float)
 
-        # (pooled buffers: kernels/reuse.py; the atomically accumulated ones zeroed)
-        v_means2d = buffer("v_means2d", n, wp.vec2, dev, zero=True)
-        v_conics = buffer("v_conics", n, wp.vec3, dev, zero=True)
-        v_opac_eff = buffer("v_opac_eff", n, float, dev, zero=True)
-        v_colors = buffer("v_colors", n, wp.vec3, dev, zero=True)
-        v_packed = buffer("v_packed", (n, max(num_e, 1)), float, dev, zero=True)
-        v_depths = buffer("v_depths", n, float, dev, zero=True)
         color_stat = bool(color_stat) and num_e > 0  # (with no extra channel the statistic is v_means2d)
-        v_means2d_color = buffer("v_means2d_color", n, wp.vec2, dev, zero=True) if color_stat else None
-        v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
-
-        tok = profiling.begin(dev)
         # deterministic CUDA mode: per-warp partial rows + a fixed-order sum instead of atomics (Warp's
         # deterministic atomics cannot bound this kernel's data-dependent atomic count)
         fixed_order = fixed_order_adjoint(dev) and self.binning.count > 0
         scatter = LANE_SCATTER and self.batch > 0 and not fixed_order and _blend.lane_row_width(num_e) > 0
-        _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, stat_extra,
-                                                                           self.batch > 0, color_stat, scatter)
+        # (pooled buffers: kernels/reuse.py; the atomically accumulated ones zeroed, unless the reduce-scatter's
+        # rows are: then unpack_lanes overwrites every field it has, and only a depth gradient it lacks must be 0)
+        acc = not scatter
+        v_means2d = buffer("v_means2d", n, wp.vec2, dev, zero=acc)
+        v_conics = buffer("v_conics", n, wp.vec3, dev, zero=acc)
+        v_opac_eff = buffer("v_opac_eff", n, float, dev, zero=acc)
+        v_colors = buffer("v_colors", n, wp.vec3, dev, zero=acc)
+        v_packed = buffer("v_packed", (n, max(num_e, 1)), float, dev, zero=acc or num_e == 0)
+        v_depths = buffer("v_depths", n, float, dev, zero=acc or not depth_grad)
+        v_means2d_color = buffer("v_means2d_color", n, wp.vec2, dev, zero=acc) if color_stat else None
+        v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
         v_lanes = (buffer("v_lanes", (n, _blend.lane_row_width(num_e)), float, dev, zero=True) if scatter
                    else placeholder("v_lanes", (1, 1), float, dev))  # fmt: skip
+
+        tok = profiling.begin(dev)
+        _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, stat_extra,
+                                                                           self.batch > 0, color_stat, scatter)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
                     self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
                     int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
