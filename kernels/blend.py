@@ -624,6 +624,22 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                     if STAT != 0:
                         wp.atomic_add(v_means2d_color, g, g_m2d_col)
 
+    @wp.func
+    def _store_fields(acc: vecP, g: int, v_means2d: wp.array(dtype=wp.vec2), v_conics: wp.array(dtype=wp.vec3),
+                      v_opacities: wp.array(dtype=float), v_colors: wp.array(dtype=wp.vec3),
+                      v_extras: wp.array2d(dtype=float), v_depths: wp.array(dtype=float),
+                      v_means2d_color: wp.array(dtype=wp.vec2)):  # fmt: skip
+        """Gaussian g's gradients from one row in the partial-row layout (PARTIAL_WIDTH fields, then extras)."""
+        v_colors[g] = wp.vec3(acc[0], acc[1], acc[2])
+        v_depths[g] = acc[3]
+        v_opacities[g] = acc[4]
+        v_conics[g] = wp.vec3(acc[5], acc[6], acc[7])
+        v_means2d[g] = wp.vec2(acc[8], acc[9])
+        if STAT != 0:
+            v_means2d_color[g] = wp.vec2(acc[10], acc[11])
+        for e in range(E):
+            v_extras[g, e] = acc[PARTIAL_WIDTH + e]
+
     @wp.kernel(enable_backward=False, module="unique")
     def reduce_partials(
         seg_start: wp.array(dtype=wp.int32),
@@ -648,15 +664,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
             for sl in range(slots):
                 for c in range(PARTIAL_WIDTH + E):
                     acc[c] += partials[base + sl, c]
-        v_colors[g] = wp.vec3(acc[0], acc[1], acc[2])
-        v_depths[g] = acc[3]
-        v_opacities[g] = acc[4]
-        v_conics[g] = wp.vec3(acc[5], acc[6], acc[7])
-        v_means2d[g] = wp.vec2(acc[8], acc[9])
-        if STAT != 0:
-            v_means2d_color[g] = wp.vec2(acc[10], acc[11])
-        for e in range(E):
-            v_extras[g, e] = acc[PARTIAL_WIDTH + e]
+        _store_fields(acc, g, v_means2d, v_conics, v_opacities, v_colors, v_extras, v_depths, v_means2d_color)
 
     @wp.kernel(enable_backward=False, module="unique")
     def unpack_lanes(
@@ -669,18 +677,13 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
         v_depths: wp.array(dtype=float),
         v_means2d_color: wp.array(dtype=wp.vec2),
     ):
-        """The reduce-scatter adjoint's rows into the per-field gradients (overwritten)."""
+        """The reduce-scatter adjoint's rows into the per-field gradients (overwritten; an unused field's
+        column, e.g. the depth without a depth gradient, is zero)."""
         g = wp.tid()
-        v_colors[g] = wp.vec3(v_lanes[g, 0], v_lanes[g, 1], v_lanes[g, 2])
-        if DEPTH != 0:
-            v_depths[g] = v_lanes[g, 3]
-        v_opacities[g] = v_lanes[g, 4]
-        v_conics[g] = wp.vec3(v_lanes[g, 5], v_lanes[g, 6], v_lanes[g, 7])
-        v_means2d[g] = wp.vec2(v_lanes[g, 8], v_lanes[g, 9])
-        if STAT != 0:
-            v_means2d_color[g] = wp.vec2(v_lanes[g, 10], v_lanes[g, 11])
-        for e in range(E):
-            v_extras[g, e] = v_lanes[g, PARTIAL_WIDTH + e]
+        acc = vecP()
+        for c in range(PARTIAL_WIDTH + E):
+            acc[c] = v_lanes[g, c]
+        _store_fields(acc, g, v_means2d, v_conics, v_opacities, v_colors, v_extras, v_depths, v_means2d_color)
 
     return blend_forward, blend_backward, reduce_partials, unpack_lanes
 

@@ -211,111 +211,38 @@ def lane_sum2(v: wp.vec2):
 def lane_sum3(v: wp.vec3):
     return wp.vec3(lane_sum(v[0]), lane_sum(v[1]), lane_sum(v[2]))
 
-_SCATTER16 = """
+def _scatter_snippet(width: int) -> str:
+    """CUDA source of the reduce-scatter of ``width`` (16 or 32) floats ``x`` (see the module docstring)."""
+    steps = []
+    half = width // 2
+    while half >= 1:  # keep one half, swap the other with lane ^ half, add
+        steps.append(f"""
+    {{
+        const bool up = (lane & {half}) != 0;
+        #pragma unroll
+        for (int i = 0; i < {half}; ++i) {{
+            const float send = up ? v[i] : v[i + {half}];
+            const float keep = up ? v[i + {half}] : v[i];
+            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, {half});
+        }}
+    }}""")
+        half //= 2
+    last = "\n    v[0] += __shfl_xor_sync(0xffffffffu, v[0], 16);" if width == 16 else ""
+    return f"""
 #if defined(__CUDA_ARCH__)
     const unsigned lane = threadIdx.x & 31;
-    float v[16];
+    float v[{width}];
     #pragma unroll
-    for (int i = 0; i < 16; ++i) v[i] = x.c[i];
-    {
-        const bool up = (lane & 8) != 0;
-        #pragma unroll
-        for (int i = 0; i < 8; ++i) {
-            const float send = up ? v[i] : v[i + 8];
-            const float keep = up ? v[i + 8] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 8);
-        }
-    }
-    {
-        const bool up = (lane & 4) != 0;
-        #pragma unroll
-        for (int i = 0; i < 4; ++i) {
-            const float send = up ? v[i] : v[i + 4];
-            const float keep = up ? v[i + 4] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 4);
-        }
-    }
-    {
-        const bool up = (lane & 2) != 0;
-        #pragma unroll
-        for (int i = 0; i < 2; ++i) {
-            const float send = up ? v[i] : v[i + 2];
-            const float keep = up ? v[i + 2] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 2);
-        }
-    }
-    {
-        const bool up = (lane & 1) != 0;
-        #pragma unroll
-        for (int i = 0; i < 1; ++i) {
-            const float send = up ? v[i] : v[i + 1];
-            const float keep = up ? v[i + 1] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 1);
-        }
-    }
-    v[0] += __shfl_xor_sync(0xffffffffu, v[0], 16);
+    for (int i = 0; i < {width}; ++i) v[i] = x.c[i];{"".join(steps)}{last}
     return v[0];
 #else
     return 0.0f;
 #endif
 """
 
-_SCATTER32 = """
-#if defined(__CUDA_ARCH__)
-    const unsigned lane = threadIdx.x & 31;
-    float v[32];
-    #pragma unroll
-    for (int i = 0; i < 32; ++i) v[i] = x.c[i];
-    {
-        const bool up = (lane & 16) != 0;
-        #pragma unroll
-        for (int i = 0; i < 16; ++i) {
-            const float send = up ? v[i] : v[i + 16];
-            const float keep = up ? v[i + 16] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 16);
-        }
-    }
-    {
-        const bool up = (lane & 8) != 0;
-        #pragma unroll
-        for (int i = 0; i < 8; ++i) {
-            const float send = up ? v[i] : v[i + 8];
-            const float keep = up ? v[i + 8] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 8);
-        }
-    }
-    {
-        const bool up = (lane & 4) != 0;
-        #pragma unroll
-        for (int i = 0; i < 4; ++i) {
-            const float send = up ? v[i] : v[i + 4];
-            const float keep = up ? v[i + 4] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 4);
-        }
-    }
-    {
-        const bool up = (lane & 2) != 0;
-        #pragma unroll
-        for (int i = 0; i < 2; ++i) {
-            const float send = up ? v[i] : v[i + 2];
-            const float keep = up ? v[i + 2] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 2);
-        }
-    }
-    {
-        const bool up = (lane & 1) != 0;
-        #pragma unroll
-        for (int i = 0; i < 1; ++i) {
-            const float send = up ? v[i] : v[i + 1];
-            const float keep = up ? v[i + 1] : v[i];
-            v[i] = keep + __shfl_xor_sync(0xffffffffu, send, 1);
-        }
-    }
-    return v[0];
-#else
-    return 0.0f;
-#endif
-"""
+
+_SCATTER16 = _scatter_snippet(16)
+_SCATTER32 = _scatter_snippet(32)
 
 _COMPONENT16 = """
 #if defined(__CUDA_ARCH__)
