@@ -31,6 +31,7 @@ def main(argv=None):
     ap.add_argument("--deterministic", action="store_true")
     ap.add_argument("--psnr-levels", default="20,25,30")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--checkpoint-every", type=int, default=None, help="default: the preset's")
     ap.add_argument("--work", default=None, help="folder for the run (checkpoints kept; default: a new temp folder)")
     args = ap.parse_args(argv)
 
@@ -58,6 +59,8 @@ def main(argv=None):
     cfg = preset(args.preset, args.iterations)
     cfg.reflection.mode = args.reflection
     cfg.schedule.eval_every = max(1, cfg.schedule.total // 10)
+    if args.checkpoint_every is not None:
+        cfg.schedule.checkpoint_every = args.checkpoint_every
     out = os.path.join(work, "run")
     if device.is_cuda:
         wp.synchronize_device(device)
