@@ -130,6 +130,14 @@ if has ab; then
         --channels ${AB_CHANNELS:-0,4} --rounds 3 --iters 20 --json "$OUT/bench_blend_ab_cuda.json" \
         --variants ${AB_VARIANTS:-batched,global,batched_geometry,noreuse} > "$OUT/ab.txt" 2>&1
     quiet < "$OUT/ab.txt" | grep "^C=" | cut -c1-150
+    if [ -n "${AB_PICK_SCATTER:-}" ] && [ "${WARPGS_LANE_SCATTER:-1}" != 0 ]; then  # the training steps that follow take the faster adjoint reduction
+        PICK=$(python -c "
+import json, sys
+rows = json.load(open(sys.argv[1]))['rows']
+fb = {r['variant']: r['fb_ms'] for r in rows if r['channels'] == max(x['channels'] for x in rows)}
+print('0' if fb.get('lanesums', 1e9) < fb.get('batched', 1e9) else '1')" "$OUT/bench_blend_ab_cuda.json" 2>/dev/null || echo 1)
+        export WARPGS_LANE_SCATTER=$PICK; say "WARPGS_LANE_SCATTER=$PICK for the steps that follow"
+    fi
 fi
 pack
 if has tight; then
