@@ -42,10 +42,11 @@ DEFAULT_VARIANTS = "batched,batched_geometry,global,noreuse"
 def _select(R, variant):
     """Set the module switches for ``variant`` (everything else at its default):
 
-    * ``batched``: the defaults (shared-memory batches, the forward staging geometry and payload);
+    * ``batched``: shared-memory batches, the forward staging geometry and payload, the reduce-scatter adjoint
+      (warpgs.rasterize.LANE_SCATTER = True);
     * ``batched_geometry``: the forward stages geometry only; ``global``: no batches (packed geometry rows);
-    * ``lanesums``: the adjoint sums every field across the warp and lane 0 adds them (no reduce-scatter,
-      warpgs.rasterize.LANE_SCATTER = False);
+    * ``lanesums``: ``batched`` with the adjoint summing every field across the warp and lane 0 adding them
+      (LANE_SCATTER = False, the default until the reduce-scatter is measured);
     * ``noreuse``: recorded launches and pooled buffers off (kernels/reuse.py), i.e. the host cost without them;
     * ``regs_f<F>_b<B>``: the blend kernels built with at most F (forward) / B (backward) registers per thread
       (``f-`` or ``b-``: uncapped), trading occupancy for spills (kernels/blend.py MAX_REGISTERS_*)."""
@@ -53,7 +54,7 @@ def _select(R, variant):
 
     R.SHARED_BATCHES = variant != "global"
     R.FORWARD_STAGES_PAYLOAD = variant != "batched_geometry"
-    R.LANE_SCATTER = variant != "lanesums"
+    R.LANE_SCATTER = variant != "lanesums"  # (every other variant with the reduce-scatter)
     reuse.RECORDED = reuse.POOLED = variant != "noreuse"
     blend.MAX_REGISTERS_FORWARD = blend.MAX_REGISTERS_BACKWARD = None
     if variant.startswith("regs_"):

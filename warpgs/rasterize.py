@@ -72,10 +72,12 @@ SHARED_BATCHES = True  # CUDA blend stages Gaussians through shared memory (Fals
 # entries that contribute, as Inria's forward does; A/B in benchmarks/bench_blend_ab.py)
 FORWARD_STAGES_PAYLOAD = True
 FORCE_FIXED_ORDER_ADJOINT = False  # tests: take the deterministic-mode adjoint path on any device
-# the CUDA adjoint (shared batches) sums each Gaussian's gradients across a warp with one reduce-scatter and
-# one atomic instruction of 16 lanes (kernels/warp_lanes.py) instead of a lane sum per field and lane 0's
-# atomics; False (or WARPGS_LANE_SCATTER=0): the lane sums (A/B, fallback)
-LANE_SCATTER = os.environ.get("WARPGS_LANE_SCATTER", "1") != "0"
+# True (or WARPGS_LANE_SCATTER=1): the CUDA adjoint (shared batches) sums each Gaussian's gradients across a
+# warp with one reduce-scatter and one atomic instruction of 16 lanes (kernels/warp_lanes.py) instead of a lane
+# sum per field and lane 0's atomics. Off until it has run on a GPU (it is compiled for sm_90 in the tests and
+# compared with the lane sums by the CUDA tests, but not yet measured): benchmarks/gpu/measure.sh's ab step
+# times both (AB_PICK_SCATTER=1 takes the faster for the steps after it)
+LANE_SCATTER = os.environ.get("WARPGS_LANE_SCATTER", "0") == "1"
 
 
 def fixed_order_adjoint(device) -> bool:
