@@ -200,19 +200,20 @@ class Rasterization:
         # deterministic CUDA mode: per-warp partial rows + a fixed-order sum instead of atomics (Warp's
         # deterministic atomics cannot bound this kernel's data-dependent atomic count)
         fixed_order = fixed_order_adjoint(dev) and self.binning.count > 0
-        scatter = LANE_SCATTER and self.batch > 0 and not fixed_order and _blend.lane_row_width(num_e) > 0
+        lane_width = _blend.lane_row_width(num_e)
+        scatter = LANE_SCATTER and self.batch > 0 and not fixed_order and lane_width > 0
         # (pooled buffers: kernels/reuse.py; the atomically accumulated ones zeroed, unless the reduce-scatter's
         # rows are: then unpack_lanes overwrites every field)
-        acc = not scatter
-        v_means2d = buffer("v_means2d", n, wp.vec2, dev, zero=acc)
-        v_conics = buffer("v_conics", n, wp.vec3, dev, zero=acc)
-        v_opac_eff = buffer("v_opac_eff", n, float, dev, zero=acc)
-        v_colors = buffer("v_colors", n, wp.vec3, dev, zero=acc)
-        v_packed = buffer("v_packed", (n, max(num_e, 1)), float, dev, zero=acc or num_e == 0)
-        v_depths = buffer("v_depths", n, float, dev, zero=acc)
-        v_means2d_color = buffer("v_means2d_color", n, wp.vec2, dev, zero=acc) if color_stat else None
+        zero_sums = not scatter
+        v_means2d = buffer("v_means2d", n, wp.vec2, dev, zero=zero_sums)
+        v_conics = buffer("v_conics", n, wp.vec3, dev, zero=zero_sums)
+        v_opac_eff = buffer("v_opac_eff", n, float, dev, zero=zero_sums)
+        v_colors = buffer("v_colors", n, wp.vec3, dev, zero=zero_sums)
+        v_packed = buffer("v_packed", (n, max(num_e, 1)), float, dev, zero=zero_sums or num_e == 0)
+        v_depths = buffer("v_depths", n, float, dev, zero=zero_sums)
+        v_means2d_color = buffer("v_means2d_color", n, wp.vec2, dev, zero=zero_sums) if color_stat else None
         v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
-        v_lanes = (buffer("v_lanes", (n, _blend.lane_row_width(num_e)), float, dev, zero=True) if scatter
+        v_lanes = (buffer("v_lanes", (n, lane_width), float, dev, zero=True) if scatter
                    else placeholder("v_lanes", (1, 1), float, dev))  # fmt: skip
 
         tok = profiling.begin(dev)

@@ -139,8 +139,10 @@ class Trainer:
         (``cfg.densify.spatial_order``, kernels/order.py): a storage change only, nothing renders differently.
         ``means``: a host copy giving the bounding box (rows added since clamp to its faces)."""
         n = self.gaussians.count
-        finite = means[np.isfinite(means).all(axis=1)] if len(means) else means
-        if not self.cfg.densify.spatial_order or n < 2 or len(finite) == 0:
+        if not self.cfg.densify.spatial_order or n < 2:
+            return
+        finite = means[np.isfinite(means).all(axis=1)]
+        if len(finite) == 0:
             return
         lo = finite.min(axis=0).astype(np.float64)
         scale = 1.0 / np.maximum(finite.max(axis=0) - lo, 1e-12)
