@@ -83,6 +83,74 @@ adam_step = _adam_kernel(False)
 adam_step_prefix = _adam_kernel(True)
 
 
+# ------------------------------------------------------------------------------------------- grouped step
+MAX_GROUPS = 8  # groups one adam_step_groups launch covers (the trainer has 6-7)
+group_ptrs = wp.types.vector(length=MAX_GROUPS, dtype=wp.uint64)
+group_ints = wp.types.vector(length=MAX_GROUPS, dtype=wp.int32)
+group_floats = wp.types.vector(length=MAX_GROUPS, dtype=wp.float32)
+
+
+@wp.kernel(enable_backward=False)
+def adam_step_groups(
+    params: group_ptrs,  # addresses of each group's flat float32 param, grad, m, v
+    grads: group_ptrs,
+    ms: group_ptrs,
+    vs: group_ptrs,
+    lr_scales: group_ptrs,  # the group's per-position factors [row], or 0: none
+    first: group_ints,  # first thread of group k (increasing; threads first[k] .. first[k+1]-1 are group k's)
+    floats: group_ints,  # floats in group k's arrays
+    rows: group_ints,  # floats per row
+    actives: group_ints,  # floats stepped at the start of every row (the prefix step), or 0: the whole array
+    step_sizes: group_floats,  # lr / (1 - beta1^t) of group k
+    sqrt_bc2s: group_floats,  # sqrt(1 - beta2^t)
+    update_params: group_ints,
+    num_groups: int,
+    beta1: float,
+    one_minus_beta1: float,
+    beta2: float,
+    one_minus_beta2: float,
+    eps: float,
+):
+    """:func:`adam_step` / :func:`adam_step_prefix` for up to :data:`MAX_GROUPS` groups in one launch (the
+    same arithmetic, so the same bits): thread ``t`` belongs to the last group ``k`` with ``first[k] <= t``,
+    and updates float ``t - first[k]`` of it (or, with ``actives[k] > 0``, float ``(l // active) row +
+    l % active`` for ``l = t - first[k]``). One launch instead of one per group: on CUDA a step is host-bound
+    (benchmarks/profile_train.py: 6 group launches 0.5-0.9 ms of host time against ~0.05 ms of kernels)."""
+    t = wp.tid()
+    k = int(0)
+    for q in range(1, MAX_GROUPS):
+        if q < num_groups and t >= first[q]:
+            k = q
+    local = t - first[k]
+    row = rows[k]
+    active = actives[k]
+    has_lr_scale = lr_scales[k] != wp.uint64(0)
+    i = local
+    j = int(0)  # position within the row
+    if active > 0:
+        r = local // active
+        j = local - r * active
+        i = r * row + j
+    elif has_lr_scale:
+        j = local % row
+    n = floats[k]
+    param = wp.array(ptr=params[k], shape=(n,), dtype=float)
+    grad = wp.array(ptr=grads[k], shape=(n,), dtype=float)
+    m = wp.array(ptr=ms[k], shape=(n,), dtype=float)
+    v = wp.array(ptr=vs[k], shape=(n,), dtype=float)
+    g = grad[i]
+    mi = beta1 * m[i] + one_minus_beta1 * g
+    vi = beta2 * v[i] + one_minus_beta2 * g * g
+    m[i] = mi
+    v[i] = vi
+    if update_params[k] != 0:
+        step = step_sizes[k]
+        if has_lr_scale:
+            scale = wp.array(ptr=lr_scales[k], shape=(row,), dtype=float)
+            step = step * scale[j]
+        param[i] = param[i] - step * mi / (wp.sqrt(vi) / sqrt_bc2s[k] + eps)
+
+
 @wp.kernel(enable_backward=False)
 def mask_to_flags(mask: wp.array(dtype=Any), flags: wp.array(dtype=wp.int32)):
     i = wp.tid()

@@ -373,3 +373,46 @@ def test_expon_lr():
     mid = expon_lr(50, init, final, steps, delay_steps=100, delay_mult=0.01)
     assert mid == pytest.approx((0.01 + 0.99 * math.sin(math.pi / 4)) * expon_lr(50, init, final, steps))
     assert expon_lr(200, init, final, steps, 100, 0.01) == pytest.approx(expon_lr(200, init, final, steps))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_one_launch_for_all_groups_matches_a_launch_per_group(device):
+    """``Adam.fused`` (kernels/adam.py ``adam_step_groups``, the CUDA default) against one launch per group,
+    every bit of params and moments: 11 groups (two launches of at most 8), one with a per-position learning
+    rate and a row prefix (the trainer's SH group), one with lr 0, one empty, one without a gradient, and a
+    gradient shape change of the prefix between steps. A wrong group boundary or a misplaced prefix index
+    changes bits of some group; a missing update leaves a group's params unchanged while the reference moves."""
+    rng = np.random.default_rng(7)
+    k = 16
+    scale = np.full(k * 3, 0.05, np.float32)
+    scale[:3] = 1.0
+    specs = [(wp.vec3, (N,), 1e-2), (wp.float32, (N,), 5e-2), (wp.vec4, (N,), 1e-3), (wp.vec3, (N, k), 2.5e-3),
+             (wp.float32, (N, 5), 0.0), (wp.vec3, (0,), 1e-2), (wp.float32, (7, 3), 1e-2), (wp.vec3, (3,), 1e-1),
+             (wp.float32, (N,), 2e-2), (wp.vec2, (N,), 1e-2), (wp.float32, (11,), 3e-3)]  # fmt: skip
+    inits = [rng.standard_normal(shape + ((d._length_,) if d is not wp.float32 else ())).astype(np.float32)
+             for d, shape, _ in specs]  # fmt: skip
+
+    def run(fused):
+        opt = Adam(eps=EPS)
+        opt.fused = fused
+        arrays = []
+        for i, ((dtype, _, lr), init) in enumerate(zip(specs, inits)):
+            arrays.append(wp.array(init, dtype=dtype, device=device))
+            opt.add_group(f"g{i}", arrays[-1], lr, row_lr_scale=scale if i == 3 else None)
+        g_rng = np.random.default_rng(3)
+        for it, bands in enumerate([1, 1, 4, 16]):
+            opt.set_row_prefix("g3", 3 * bands)
+            _, grads = _grads(opt, g_rng)
+            grads["g6"] = None if it == 1 else grads["g6"]  # a group without a gradient this step
+            opt.step(grads)
+        return opt, [(_flat_np(a), *(m.numpy() for m in opt.moments(f"g{i}"))) for i, a in enumerate(arrays)]
+
+    fused_opt, fused = run(True)
+    plain_opt, plain = run(False)
+    for i, (a, b) in enumerate(zip(fused, plain)):
+        for what, x, y in zip(("param", "m", "v"), a, b):
+            np.testing.assert_array_equal(x, y, err_msg=f"group {i} {what}")
+    assert fused_opt.launches == 4 * 2  # 10 groups with floats -> 8 + 2 (or 8 + 1 without g6's gradient)
+    assert [fused_opt.step_count(f"g{i}") for i in range(len(specs))] == [plain_opt.step_count(f"g{i}")
+                                                                         for i in range(len(specs))]
+    assert np.abs(fused[0][0] - inits[0].reshape(-1)).min() > 0  # the steps moved the params

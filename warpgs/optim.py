@@ -24,6 +24,7 @@ Semantics follow ``torch.optim.Adam`` (``betas=(0.9, 0.999)``, ``eps=1e-15`` as 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +38,16 @@ from .kernels.reuse import flat_float_view, launch
 
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
 PREFIX_MAX_SHARE = 4  # [ours] set_row_prefix steps a prefix on its own only when it is at most 1/4 of the row
+# CUDA: every group of a step in one launch (kernels/adam.py adam_step_groups), as the step is host-bound there;
+# CPU keeps one launch per group, split over the cores (launch_rows), where the kernels are the cost
+FUSED_ON_CUDA = True
+INT32_MAX = 2**31 - 1
+
+
+def _vector(vtype, code: str, values) -> "wp.types.vector":
+    """A Warp vector argument from Python numbers (``struct`` code ``code``): ~0.6 us, against ~5 us for
+    ``vtype(*values)`` on the 2-core VM (a fused Adam step passes 12)."""
+    return vtype.from_buffer_copy(struct.pack(f"{len(values)}{code}", *values))
 
 
 def _scalar_type(dtype):
@@ -81,7 +92,7 @@ class _Group:
     @property
     def row(self) -> int:
         """floats per row (first-dimension index)."""
-        return int(np.prod(self.param.shape[1:], dtype=np.int64)) * wp.types.type_size(self.param.dtype)
+        return math.prod(self.param.shape[1:]) * wp.types.type_size(self.param.dtype)
 
     def rebind(self, param, m, v):
         self.param, self.flat, self.m, self.v = param, flat_f32(param), m, v
@@ -96,6 +107,7 @@ class Adam:
         self.eps = float(eps)
         self.groups: dict[str, _Group] = {}
         self.launches = 0  # Adam-step kernel launches so far (tests and profiling)
+        self.fused: bool | None = None  # one launch for all groups (None: on CUDA, see FUSED_ON_CUDA)
 
     # ------------------------------------------------------------------ groups
     def add_group(self, name: str, param: wp.array, lr: float, per_gaussian: bool = True,
@@ -162,6 +174,7 @@ class Adam:
         profiling.end(tok, "adam")
 
     def _step(self, grads: dict) -> None:
+        stepped = []  # (group, flat gradient), checked before any group advances
         for name, grad in grads.items():
             if name not in self.groups:
                 raise KeyError(f"gradient for unknown group {name!r}")
@@ -173,17 +186,24 @@ class Adam:
                 raise ValueError(f"{name}: gradient has {gf.shape[0]} floats, parameter {g.flat.shape[0]}")
             if grad.device != g.device:
                 raise ValueError(f"{name}: gradient on {grad.device}, parameter on {g.device}")
+            stepped.append((g, gf))
+        for g, _ in stepped:
             g.step += 1
-            b1, b2 = self.beta1, self.beta2
-            bc1 = 1.0 - b1**g.step
-            bc2 = 1.0 - b2**g.step
-            n = g.flat.shape[0]
-            if n == 0:
-                continue
+        stepped = [(g, gf) for g, gf in stepped if g.flat.shape[0] > 0]
+        if not stepped:
+            return
+        fused = self.fused if self.fused is not None else (FUSED_ON_CUDA and stepped[0][0].device.is_cuda)
+        if fused:
+            for at in range(0, len(stepped), _adam.MAX_GROUPS):
+                self._step_fused(stepped[at: at + _adam.MAX_GROUPS])
+            return
+        for g, gf in stepped:
+            step_size, sqrt_bc2 = self._bias_corrected(g)
             row = max(g.row, 1)
-            inputs = [Rows(g.flat), Rows(gf), Rows(g.m), Rows(g.v), b1, 1.0 - b1, b2, 1.0 - b2, g.lr / bc1,
-                      math.sqrt(bc2), self.eps, int(g.lr != 0.0), g.lr_scale if g.lr_scale is not None else gf, row,
-                      int(g.lr_scale is not None), g.active or row]  # fmt: skip
+            inputs = [Rows(g.flat), Rows(gf), Rows(g.m), Rows(g.v), self.beta1, 1.0 - self.beta1, self.beta2,
+                      1.0 - self.beta2, step_size, sqrt_bc2, self.eps, int(g.lr != 0.0),
+                      g.lr_scale if g.lr_scale is not None else gf, row, int(g.lr_scale is not None),
+                      g.active or row]  # fmt: skip
             # row-aligned ranges: the kernel indexes the learning-rate pattern by the position in the row; a row
             # prefix launches `active` threads per row (split as the whole rows would be: a strided prefix costs
             # more per float, its cache lines are what a thread streams). A group with a pattern (the SH array)
@@ -191,9 +211,41 @@ class Adam:
             # compute-bound threshold (CPU, trained 96 px built-in scene, SH 1.33M floats: 11.8-15.0 ms in one
             # launch, 8.7-9.5 on 2 threads)
             kernel = _adam.adam_step if g.active is None else _adam.adam_step_prefix
-            self.launches += launch_rows(kernel, n, inputs=inputs, device=g.device, align=row,
-                                         memory_bound=g.lr_scale is None, site=name,
+            self.launches += launch_rows(kernel, g.flat.shape[0], inputs=inputs, device=g.device, align=row,
+                                         memory_bound=g.lr_scale is None, site=g.name,
                                          threads_per_align=g.active)  # fmt: skip
+
+    def _bias_corrected(self, g: _Group) -> tuple[float, float]:
+        """(lr / (1 - beta1^t), sqrt(1 - beta2^t)) for the group's step count t, in float64."""
+        return g.lr / (1.0 - self.beta1**g.step), math.sqrt(1.0 - self.beta2**g.step)
+
+    def _step_fused(self, stepped: list) -> None:
+        """Up to ``MAX_GROUPS`` groups in one ``adam_step_groups`` launch (one thread per float stepped)."""
+        k = _adam.MAX_GROUPS
+        ptrs = {role: [0] * k for role in ("param", "grad", "m", "v", "scale")}
+        first, floats, rows, actives, update = ([0] * k for _ in range(5))
+        step_sizes, sqrt_bc2s = [0.0] * k, [1.0] * k
+        threads = 0
+        for i, (g, gf) in enumerate(stepped):
+            ptrs["param"][i], ptrs["grad"][i], ptrs["m"][i], ptrs["v"][i] = g.flat.ptr, gf.ptr, g.m.ptr, g.v.ptr
+            ptrs["scale"][i] = g.lr_scale.ptr if g.lr_scale is not None else 0
+            row = max(g.row, 1)
+            first[i], floats[i], rows[i], actives[i] = threads, g.flat.shape[0], row, g.active or 0
+            update[i] = int(g.lr != 0.0)
+            step_sizes[i], sqrt_bc2s[i] = self._bias_corrected(g)
+            threads += g.flat.shape[0] if g.active is None else g.flat.shape[0] // row * g.active
+        for i in range(len(stepped), k):
+            first[i] = threads
+        if threads > INT32_MAX:
+            raise ValueError(f"an Adam step of {threads} floats exceeds one launch's {INT32_MAX} threads")
+        vp, vi, vf = _adam.group_ptrs, _adam.group_ints, _adam.group_floats
+        launch(_adam.adam_step_groups, dim=threads,
+               inputs=[*(_vector(vp, "Q", ptrs[r]) for r in ("param", "grad", "m", "v", "scale")),
+                       *(_vector(vi, "i", x) for x in (first, floats, rows, actives)), _vector(vf, "f", step_sizes),
+                       _vector(vf, "f", sqrt_bc2s), _vector(vi, "i", update), len(stepped), self.beta1,
+                       1.0 - self.beta1, self.beta2, 1.0 - self.beta2, self.eps],
+               device=stepped[0][0].device)  # fmt: skip
+        self.launches += 1
 
     # ------------------------------------------------------------------ row surgery
     def _flags(self, mask, n: int, device) -> wp.array:
