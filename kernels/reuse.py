@@ -12,7 +12,9 @@ later calls compare each argument's *signature* with the one last packed and rep
 
 * an array's signature is what its packed descriptor holds: data and gradient pointers, shape, strides, dtype,
   device. A different array object at the same address with the same shape packs to the same bytes;
-* a scalar compares by value, a vector or matrix by its bytes.
+* a scalar compares by value, a vector or matrix by its bytes;
+* an array that is the very object packed last matches at once (a weak reference: pooled buffers and cached
+  views come back as the same objects), without building its signature.
 
 A site keeps up to :data:`RECORDS_PER_SITE` records and replays the one whose signatures match best, so
 buffers that alternate between iterations (the previous render is still alive while the next one is made)
@@ -38,6 +40,7 @@ import math
 import os
 import sys
 import threading
+import weakref
 
 import warp as wp
 
@@ -67,11 +70,37 @@ def _same(s, old) -> bool:
     return s is old or (type(s) is type(old) and s == old)
 
 
-class _Record:
-    __slots__ = ("cmd", "sigs", "dim")
+def _ref(v):
+    """A weak reference to an array argument (the record's fast check: the same object has the same
+    descriptor), else None."""
+    return weakref.ref(v) if isinstance(v, wp.array) else None
 
-    def __init__(self, cmd, sigs, dim):
-        self.cmd, self.sigs, self.dim = cmd, sigs, dim
+
+class _Record:
+    __slots__ = ("cmd", "sigs", "refs", "dim")
+
+    def __init__(self, cmd, args, dim):
+        self.cmd, self.dim = cmd, dim
+        self.sigs = [_signature(a) for a in args]
+        self.refs = [_ref(a) for a in args]
+
+    def misses(self, args, limit: int) -> list:
+        """(index, signature) of the arguments that differ from what was packed last, or None when more
+        than ``limit`` do. An array argument that is the very object packed last matches without its
+        signature (pooled buffers and cached views come back as the same objects)."""
+        out = []
+        for i, (a, ref, old) in enumerate(zip(args, self.refs, self.sigs)):
+            if ref is not None and ref() is a:
+                continue
+            sig = _signature(a)
+            if _same(sig, old):
+                if ref is not None:  # an equal array in another object: check that one by identity next time
+                    self.refs[i] = _ref(a)
+                continue
+            out.append((i, sig))
+            if len(out) > limit:
+                return None
+        return out
 
 
 def launch(kernel, dim, inputs=(), outputs=(), device=None, block_dim=None, site=None) -> None:
@@ -83,35 +112,31 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None, block_dim=None, site
         return
     device = wp.get_device(device)
     args = (*inputs, *outputs)
-    sigs = [_signature(a) for a in args]
     key = (kernel, device.ordinal, block_dim, site, threading.get_ident())
     records = _records.get(key)
     if records is None:
         records = _records[key] = []
-    best, best_miss = None, len(args) + 1
+    best, best_misses = None, None
     for rec in records:
-        if len(rec.sigs) != len(sigs):
+        if len(rec.sigs) != len(args):
             continue
-        miss = sum(not _same(s, o) for s, o in zip(sigs, rec.sigs))
-        if miss < best_miss:
-            best, best_miss = rec, miss
-            if miss == 0:
+        misses = rec.misses(args, len(args) if best_misses is None else len(best_misses) - 1)
+        if misses is not None:
+            best, best_misses = rec, misses
+            if not misses:
                 break
-    if best is None or (best_miss > 0 and len(records) < RECORDS_PER_SITE):
+    if best is None or (best_misses and len(records) < RECORDS_PER_SITE):
         with _lock:  # (recording loads the module: two CPU threads doing that at once crash Warp)
             cmd = wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=device, block_dim=block_dim,
                             record_cmd=True)  # fmt: skip
         cmd.fwd_args = None  # kept by Warp only for CPU graph capture (unused here): do not hold the arrays
-        records.append(_Record(cmd, sigs, dim))
+        records.append(_Record(cmd, args, dim))
         cmd.launch()
         return
     cmd = best.cmd
-    if best_miss:
-        old = best.sigs
-        for i, s in enumerate(sigs):
-            if not _same(s, old[i]):
-                cmd.set_param_at_index(i, args[i])
-        best.sigs = sigs
+    for i, sig in best_misses:
+        cmd.set_param_at_index(i, args[i])
+        best.sigs[i], best.refs[i] = sig, _ref(args[i])
     if dim != best.dim:
         cmd.set_dim(dim)
         best.dim = dim
