@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster reuseoff hostab host ab tight rte trace train rprofile" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster reuseoff hostab host hostops ab tight rte trace train rprofile" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -122,6 +122,13 @@ if has host; then
     timeout "$(cap 90)" python benchmarks/gpu/diag_host.py --device cuda --gaussians ${RASTER_N:-300000} --size 800 \
         --iters 50 > "$OUT/host.txt" 2>&1
     quiet < "$OUT/host.txt" | head -45
+fi
+pack
+if has hostops; then  # the host cost of each kind of operation (conversions, buffers, launches, sort, readback)
+    say "host cost per operation"
+    timeout "$(cap 90)" python benchmarks/gpu/diag_host_ops.py --device cuda --json "$OUT/diag_host_ops_cuda.json" \
+        > "$OUT/hostops.txt" 2>&1
+    quiet < "$OUT/hostops.txt" | tail -20
 fi
 pack
 if has ab; then
