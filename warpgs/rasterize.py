@@ -172,16 +172,19 @@ class Rasterization:
                outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
 
     def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
-                 background_grad: bool = True, stat_extra: int = 0, color_stat: bool = True) -> RasterGradients:
+                 background_grad: bool = True, stat_extra: int = 0, color_stat: bool = True,
+                 allocate=None) -> RasterGradients:
         """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
         ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
         v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
         colours and may add to ``v_means`` and ``v_normals``. ``background_grad=False``: the background is a
         constant (the trainer's case), its gradient is not reduced and ``RasterGradients.background`` is None
         for a uniform background. ``color_stat=False``: no separate densification statistic
-        (``RasterGradients.means2d_color`` is None when there are extra channels; with none it is ``means2d``)."""
+        (``RasterGradients.means2d_color`` is None when there are extra channels; with none it is ``means2d``).
+        ``allocate``: see :func:`rasterize` (here the gradients of the Gaussian inputs)."""
         s = self.settings
         dev = self.device
+        out_buffer = allocate or buffer
         H, W = s.height, s.width
         inp = self.inputs
         n = inp["means"].shape[0]
@@ -272,7 +275,7 @@ class Rasterization:
         v_user_extra = None
         if num_e > 0:
             num_user = self.num_user_extra
-            v_user_extra = buffer("v_user_extra", (n, max(num_user, 1)), float, dev, zero=True)
+            v_user_extra = out_buffer("v_user_extra", (n, max(num_user, 1)), float, dev, zero=True)
             launch(
                 _blend.unpack_extras_grad, dim=n,
                 inputs=[v_packed, int(self.with_normals), num_user], outputs=[v_normals, v_user_extra], device=dev,
@@ -281,11 +284,11 @@ class Rasterization:
                 v_user_extra = None
 
         tok = profiling.begin(dev)
-        v_means = buffer("v_means", n, wp.vec3, dev, zero=True)
+        v_means = out_buffer("v_means", n, wp.vec3, dev, zero=True)
         if shade_adjoint is not None:
             v_colors = shade_adjoint(self, v_colors, v_means, v_normals)
         if self.sh_degree is not None:
-            v_colors_or_sh = buffer("v_sh", inp["colors_or_sh"].shape, wp.vec3, dev, zero=True)
+            v_colors_or_sh = out_buffer("v_sh", inp["colors_or_sh"].shape, wp.vec3, dev, zero=True)
             launch_rows(
                 _sh.sh_backward, n,
                 inputs=[Rows(inp["means"]), Rows(inp["colors_or_sh"]), self.sh_degree, self.campos, Rows(self.radii),
@@ -295,9 +298,9 @@ class Rasterization:
         else:
             v_colors_or_sh = v_colors
 
-        v_quats = buffer("v_quats", n, wp.vec4, dev)
-        v_scales = buffer("v_scales", n, wp.vec3, dev)
-        v_opacities = buffer("v_opacities", n, float, dev)
+        v_quats = out_buffer("v_quats", n, wp.vec4, dev)
+        v_scales = out_buffer("v_scales", n, wp.vec3, dev)
+        v_opacities = out_buffer("v_opacities", n, float, dev)
         launch_rows(
             _projection.project_backward, n,
             inputs=[
@@ -337,6 +340,7 @@ def rasterize(
     antialiased: bool = False,
     tile_size: int | None = None,
     shade=None,
+    allocate=None,
 ) -> Rasterization:
     """Render N Gaussians into a ``height x width`` image.
 
@@ -348,8 +352,12 @@ def rasterize(
     ``shade(r)``, if given, maps the evaluated colours to the colours that get blended (see
     ``Rasterization.backward``'s ``shade_adjoint``). ``tile_size``: None = :func:`default_tile_size`; on
     CUDA its square must be a multiple of 32 (the adjoint is warp-uniform per tile).
+    ``allocate(role, shape, dtype, device, zero=False)``, if given, makes the arrays handed back to the caller
+    (images and per-Gaussian outputs; default :func:`warpgs.kernels.reuse.buffer`): ``warpgs.torch`` has torch
+    allocate them, so returning them needs no conversion.
     """
     init_warp()
+    out_buffer = allocate or buffer
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
     device = means.device
@@ -377,10 +385,10 @@ def rasterize(
     tok = profiling.begin(device)
     # projection
     # (pooled buffers, kernels/reuse.py: an array comes back once nothing references it)
-    r.means2d = buffer("means2d", n, wp.vec2, device)
-    r.conics = buffer("conics", n, wp.vec3, device)
-    r.depths = buffer("depths", n, float, device)
-    r.radii = buffer("radii", n, wp.vec2i, device)
+    r.means2d = out_buffer("means2d", n, wp.vec2, device)
+    r.conics = out_buffer("conics", n, wp.vec3, device)
+    r.depths = out_buffer("depths", n, float, device)
+    r.radii = out_buffer("radii", n, wp.vec2i, device)
     r.opac_eff = buffer("opac_eff", n, float, device)
     r.normals = buffer("normals", n, wp.vec3, device)
     tile_rect = buffer("tile_rect", n, wp.vec4i, device)
@@ -440,10 +448,10 @@ def rasterize(
     tok = profiling.begin(device)
     # blend
     H, W = settings.height, settings.width
-    r.color = buffer("color", (H, W), wp.vec3, device)
-    r.extra = buffer("extra", (H, W, max(r.num_extra, 1)), float, device)
-    r.alpha = buffer("alpha", (H, W), float, device)
-    r.depth = buffer("depth", (H, W), float, device)
+    r.color = out_buffer("color", (H, W), wp.vec3, device)
+    r.extra = out_buffer("extra", (H, W, max(r.num_extra, 1)), float, device)
+    r.alpha = out_buffer("alpha", (H, W), float, device)
+    r.depth = out_buffer("depth", (H, W), float, device)
     r.final_T = buffer("final_T", (H, W), float, device)
     r.last_contributor = buffer("last_contributor", (H, W), wp.int32, device)
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
