@@ -203,3 +203,27 @@ def test_flat_float_view_is_the_flattened_array_and_does_not_pin_it(device, fres
     del a
     again = reuse.buffer("flat_view_test", (4, 5), wp.vec3, device)
     assert again.ptr == a_ptr, "a flat view pinned the pooled buffer"
+
+
+def test_camera_host_copy_is_reused_only_for_the_same_unmodified_tensor():
+    """warpgs.torch keeps the host copy of a CUDA camera matrix per tensor object (each copy waits for the
+    stream): the same object, unmodified, gives the kept copy; an in-place change, another tensor (also one
+    made after the first died, which may reuse its id) or an inference tensor get a fresh copy."""
+    wgt._HOST_COPIES.clear()
+    a = torch.eye(4)
+    first = wgt._cached_host_copy(a)
+    assert wgt._cached_host_copy(a) is first
+    a[0, 3] = 2.5  # in place: the version counter moves
+    again = wgt._cached_host_copy(a)
+    assert again is not first and again[0, 3] == 2.5
+    with pytest.raises(ValueError):
+        again[0, 0] = 7.0  # shared by later calls: read-only
+    b = torch.full((4, 4), 3.0)
+    assert (wgt._cached_host_copy(b) == 3.0).all()
+    for _ in range(3):  # a new object whose id may be a dead one's
+        del b
+        b = torch.full((4, 4), 4.0)
+        assert (wgt._cached_host_copy(b) == 4.0).all()
+    with torch.inference_mode():
+        c = torch.full((3, 3), 5.0)
+    assert (wgt._cached_host_copy(c) == 5.0).all()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import weakref
 
 import torch
 import warp as wp
@@ -51,6 +52,33 @@ def _wp(t: torch.Tensor | None, dtype=None):
 
 def _torch(a: wp.array) -> torch.Tensor:
     return wp.to_torch(a, requires_grad=False)
+
+
+_HOST_COPIES: dict = {}
+_HOST_COPIES_MAX = 64
+
+
+def _host(t: torch.Tensor):
+    """``t`` as a numpy array on the host (a camera matrix). On CUDA each copy waits for the stream (everything
+    queued before it), so the copy is kept per tensor object and reused while that object is alive and
+    unmodified (torch's version counter); a weak reference tells the object from a later one with its id."""
+    return t.detach().numpy() if t.device.type != "cuda" else _cached_host_copy(t)
+
+
+def _cached_host_copy(t: torch.Tensor):
+    try:
+        version = t._version
+    except RuntimeError:  # an inference-mode tensor has no version counter: copy every time
+        return t.detach().cpu().numpy()
+    hit = _HOST_COPIES.get(id(t))
+    if hit is not None and hit[0]() is t and hit[1] == version:
+        return hit[2]
+    a = t.detach().cpu().numpy()
+    a.flags.writeable = False  # shared by later calls
+    if len(_HOST_COPIES) >= _HOST_COPIES_MAX:
+        _HOST_COPIES.clear()
+    _HOST_COPIES[id(t)] = (weakref.ref(t), version, a)
+    return a
 
 
 # Warp dtype -> (torch dtype, trailing shape) of the arrays the rasterizer hands back
@@ -135,7 +163,7 @@ class _Rasterize(torch.autograd.Function):
         with _stream_scope(device):
             r = _rasterize(
                 _wp(means, wp.vec3), _wp(quats, wp.vec4), _wp(scales, wp.vec3), _wp(opacities, wp.float32),
-                _wp(colors_or_sh, wp.vec3), viewmat.detach().cpu().numpy(), K.detach().cpu().numpy(),
+                _wp(colors_or_sh, wp.vec3), _host(viewmat), _host(K),
                 options["width"], options["height"],
                 sh_degree=options["sh_degree"] if sh else None, extra=_wp(extra), background=bg,
                 normals=options["normals"], near_plane=options["near_plane"], far_plane=options["far_plane"],
@@ -293,7 +321,7 @@ def deferred_shading(color, normal, strength, alpha, envmap_raw, viewmat, K, *, 
     pass ``color`` through. ``background`` [3] or [H,W,3] (default black) is what ``color`` was composited on; only the
     coverage blend reads it. Returns ``image`` and ``reflection`` [H,W,3]."""
     H, W = color.shape[0], color.shape[1]
-    camera = Camera(viewmat.detach().cpu().numpy(), K.detach().cpu().numpy(), W, H)
+    camera = Camera(_host(viewmat), _host(K), W, H)
     extra = torch.cat([normal, strength[..., None]], dim=-1)
     bg = (torch.zeros(3, device=color.device) if background is None else background).detach().float()
     if blend == "reference":
