@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster reuseoff hostab host hostops ab tight rte trace train rprofile" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster reuseoff hostab host hostops timeline ab tight rte trace train rprofile" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -129,6 +129,13 @@ if has hostops; then  # the host cost of each kind of operation (conversions, bu
     timeout "$(cap 90)" python benchmarks/gpu/diag_host_ops.py --device cuda --json "$OUT/diag_host_ops_cuda.json" \
         > "$OUT/hostops.txt" 2>&1
     quiet < "$OUT/hostops.txt" | tail -20
+fi
+pack
+if has timeline; then  # when each launch, sort, the readback happen on the host, and when the GPU gets through them
+    say "host/device timeline of one f+b"
+    timeout "$(cap 90)" python benchmarks/gpu/diag_timeline.py --device cuda --gaussians ${RASTER_N:-300000} --size 800 \
+        --json "$OUT/diag_timeline_cuda.json" > "$OUT/timeline.txt" 2>&1
+    quiet < "$OUT/timeline.txt" | head -60
 fi
 pack
 if has ab; then
