@@ -88,10 +88,14 @@ MAX_GROUPS = 8  # groups one adam_step_groups launch covers (the trainer has 6-7
 group_ptrs = wp.types.vector(length=MAX_GROUPS, dtype=wp.uint64)
 group_ints = wp.types.vector(length=MAX_GROUPS, dtype=wp.int32)
 group_floats = wp.types.vector(length=MAX_GROUPS, dtype=wp.float32)
+# columns of the group table (adam_group_table writes it, adam_step_groups reads it)
+PTR_PARAM, PTR_GRAD, PTR_M, PTR_V, PTR_LR_SCALE = range(5)  # addresses; lr scale 0: none
+INT_FIRST, INT_FLOATS, INT_ROW, INT_ACTIVE, INT_UPDATE = range(5)
+FLOAT_STEP_SIZE, FLOAT_SQRT_BC2 = range(2)
 
 
 @wp.kernel(enable_backward=False)
-def adam_step_groups(
+def adam_group_table(
     params: group_ptrs,  # addresses of each group's flat float32 param, grad, m, v
     grads: group_ptrs,
     ms: group_ptrs,
@@ -101,9 +105,36 @@ def adam_step_groups(
     floats: group_ints,  # floats in group k's arrays
     rows: group_ints,  # floats per row
     actives: group_ints,  # floats stepped at the start of every row (the prefix step), or 0: the whole array
+    update_params: group_ints,
     step_sizes: group_floats,  # lr / (1 - beta1^t) of group k
     sqrt_bc2s: group_floats,  # sqrt(1 - beta2^t)
-    update_params: group_ints,
+    ptr_table: wp.array2d(dtype=wp.uint64),  # [MAX_GROUPS, 5]
+    int_table: wp.array2d(dtype=wp.int32),  # [MAX_GROUPS, 5]
+    float_table: wp.array2d(dtype=wp.float32),  # [MAX_GROUPS, 2]
+):
+    """dim = MAX_GROUPS: row ``k`` of the group table from the launch's vectors. The step kernel reads the
+    table from memory: indexing a vector argument by a per-thread group number would make every thread copy
+    all the vectors (~600 bytes) first (Warp's generated code copies each argument into a local)."""
+    k = wp.tid()
+    ptr_table[k, PTR_PARAM] = params[k]
+    ptr_table[k, PTR_GRAD] = grads[k]
+    ptr_table[k, PTR_M] = ms[k]
+    ptr_table[k, PTR_V] = vs[k]
+    ptr_table[k, PTR_LR_SCALE] = lr_scales[k]
+    int_table[k, INT_FIRST] = first[k]
+    int_table[k, INT_FLOATS] = floats[k]
+    int_table[k, INT_ROW] = rows[k]
+    int_table[k, INT_ACTIVE] = actives[k]
+    int_table[k, INT_UPDATE] = update_params[k]
+    float_table[k, FLOAT_STEP_SIZE] = step_sizes[k]
+    float_table[k, FLOAT_SQRT_BC2] = sqrt_bc2s[k]
+
+
+@wp.kernel(enable_backward=False)
+def adam_step_groups(
+    ptr_table: wp.array2d(dtype=wp.uint64),
+    int_table: wp.array2d(dtype=wp.int32),
+    float_table: wp.array2d(dtype=wp.float32),
     num_groups: int,
     beta1: float,
     one_minus_beta1: float,
@@ -112,19 +143,21 @@ def adam_step_groups(
     eps: float,
 ):
     """:func:`adam_step` / :func:`adam_step_prefix` for up to :data:`MAX_GROUPS` groups in one launch (the
-    same arithmetic, so the same bits): thread ``t`` belongs to the last group ``k`` with ``first[k] <= t``,
-    and updates float ``t - first[k]`` of it (or, with ``actives[k] > 0``, float ``(l // active) row +
-    l % active`` for ``l = t - first[k]``). One launch instead of one per group: on CUDA a step is host-bound
-    (benchmarks/profile_train.py: 6 group launches 0.5-0.9 ms of host time against ~0.05 ms of kernels)."""
+    same arithmetic, so the same bits), described by the group table (:func:`adam_group_table`): thread ``t``
+    belongs to the last group ``k`` with ``first[k] <= t`` and updates float ``l = t - first[k]`` of it (with
+    ``active > 0``, float ``(l // active) row + l % active``). One launch instead of one per group: on CUDA the
+    step is host-bound (benchmarks/profile_train.py, H200: the 6-7 group launches 0.5-0.9 ms of host time
+    against ~0.05 ms of kernels)."""
     t = wp.tid()
     k = int(0)
-    for q in range(1, MAX_GROUPS):
-        if q < num_groups and t >= first[q]:
+    for q in range(1, num_groups):
+        if t >= int_table[q, INT_FIRST]:
             k = q
-    local = t - first[k]
-    row = rows[k]
-    active = actives[k]
-    has_lr_scale = lr_scales[k] != wp.uint64(0)
+    local = t - int_table[k, INT_FIRST]
+    row = int_table[k, INT_ROW]
+    active = int_table[k, INT_ACTIVE]
+    scale_ptr = ptr_table[k, PTR_LR_SCALE]
+    has_lr_scale = scale_ptr != wp.uint64(0)
     i = local
     j = int(0)  # position within the row
     if active > 0:
@@ -133,22 +166,22 @@ def adam_step_groups(
         i = r * row + j
     elif has_lr_scale:
         j = local % row
-    n = floats[k]
-    param = wp.array(ptr=params[k], shape=(n,), dtype=float)
-    grad = wp.array(ptr=grads[k], shape=(n,), dtype=float)
-    m = wp.array(ptr=ms[k], shape=(n,), dtype=float)
-    v = wp.array(ptr=vs[k], shape=(n,), dtype=float)
+    n = int_table[k, INT_FLOATS]
+    param = wp.array(ptr=ptr_table[k, PTR_PARAM], shape=(n,), dtype=float)
+    grad = wp.array(ptr=ptr_table[k, PTR_GRAD], shape=(n,), dtype=float)
+    m = wp.array(ptr=ptr_table[k, PTR_M], shape=(n,), dtype=float)
+    v = wp.array(ptr=ptr_table[k, PTR_V], shape=(n,), dtype=float)
     g = grad[i]
     mi = beta1 * m[i] + one_minus_beta1 * g
     vi = beta2 * v[i] + one_minus_beta2 * g * g
     m[i] = mi
     v[i] = vi
-    if update_params[k] != 0:
-        step = step_sizes[k]
+    if int_table[k, INT_UPDATE] != 0:
+        step = float_table[k, FLOAT_STEP_SIZE]
         if has_lr_scale:
-            scale = wp.array(ptr=lr_scales[k], shape=(row,), dtype=float)
+            scale = wp.array(ptr=scale_ptr, shape=(row,), dtype=float)
             step = step * scale[j]
-        param[i] = param[i] - step * mi / (wp.sqrt(vi) / sqrt_bc2s[k] + eps)
+        param[i] = param[i] - step * mi / (wp.sqrt(vi) / float_table[k, FLOAT_SQRT_BC2] + eps)
 
 
 @wp.kernel(enable_backward=False)

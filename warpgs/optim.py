@@ -108,6 +108,7 @@ class Adam:
         self.groups: dict[str, _Group] = {}
         self.launches = 0  # Adam-step kernel launches so far (tests and profiling)
         self.fused: bool | None = None  # one launch for all groups (None: on CUDA, see FUSED_ON_CUDA)
+        self._group_tables: dict = {}  # device alias -> the fused step's group tables
 
     # ------------------------------------------------------------------ groups
     def add_group(self, name: str, param: wp.array, lr: float, per_gaussian: bool = True,
@@ -220,7 +221,8 @@ class Adam:
         return g.lr / (1.0 - self.beta1**g.step), math.sqrt(1.0 - self.beta2**g.step)
 
     def _step_fused(self, stepped: list) -> None:
-        """Up to ``MAX_GROUPS`` groups in one ``adam_step_groups`` launch (one thread per float stepped)."""
+        """Up to ``MAX_GROUPS`` groups in one ``adam_step_groups`` launch (one thread per float stepped), after
+        the launch that writes their table."""
         k = _adam.MAX_GROUPS
         ptrs = {role: [0] * k for role in ("param", "grad", "m", "v", "scale")}
         first, floats, rows, actives, update = ([0] * k for _ in range(5))
@@ -238,13 +240,22 @@ class Adam:
             first[i] = threads
         if threads > INT32_MAX:
             raise ValueError(f"an Adam step of {threads} floats exceeds one launch's {INT32_MAX} threads")
+        device = stepped[0][0].device
+        tables = self._group_tables.get(device.alias)
+        if tables is None:  # [ptr, int, float] group tables, kept per device (stream-ordered: written, then read)
+            k = _adam.MAX_GROUPS
+            tables = self._group_tables[device.alias] = [wp.zeros((k, 5), dtype=wp.uint64, device=device),
+                                                         wp.zeros((k, 5), dtype=wp.int32, device=device),
+                                                         wp.zeros((k, 2), dtype=float, device=device)]  # fmt: skip
         vp, vi, vf = _adam.group_ptrs, _adam.group_ints, _adam.group_floats
-        launch(_adam.adam_step_groups, dim=threads,
+        launch(_adam.adam_group_table, dim=_adam.MAX_GROUPS,
                inputs=[*(_vector(vp, "Q", ptrs[r]) for r in ("param", "grad", "m", "v", "scale")),
-                       *(_vector(vi, "i", x) for x in (first, floats, rows, actives)), _vector(vf, "f", step_sizes),
-                       _vector(vf, "f", sqrt_bc2s), _vector(vi, "i", update), len(stepped), self.beta1,
-                       1.0 - self.beta1, self.beta2, 1.0 - self.beta2, self.eps],
-               device=stepped[0][0].device)  # fmt: skip
+                       *(_vector(vi, "i", x) for x in (first, floats, rows, actives, update)),
+                       _vector(vf, "f", step_sizes), _vector(vf, "f", sqrt_bc2s)],
+               outputs=tables, device=device)  # fmt: skip
+        launch(_adam.adam_step_groups, dim=threads,
+               inputs=[*tables, len(stepped), self.beta1, 1.0 - self.beta1, self.beta2, 1.0 - self.beta2, self.eps],
+               device=device)  # fmt: skip
         self.launches += 1
 
     # ------------------------------------------------------------------ row surgery
