@@ -24,18 +24,12 @@ import bench_raster as BR  # noqa: E402
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--device", default="cuda")
-    ap.add_argument("--gaussians", type=int, default=300000)
-    ap.add_argument("--size", type=int, default=800)
-    ap.add_argument("--channels", type=int, default=0)
+    BR.add_diag_scene_args(ap)
     ap.add_argument("--iters", type=int, default=50)
     ap.add_argument("--top", type=int, default=35)
     args = ap.parse_args(argv)
 
-    import warpgs.torch as wgt
-
-    s = BR.make_scene(args.gaussians, args.size, args.size, args.channels, 3, 0, args.device)
-    run = BR.ours_fn(wgt, s)
+    s, run = BR.diag_scene(args)
 
     def loop(n):
         for _ in range(n):

@@ -31,10 +31,7 @@ import bench_raster as BR  # noqa: E402
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--device", default="cuda")
-    ap.add_argument("--gaussians", type=int, default=300000)
-    ap.add_argument("--size", type=int, default=800)
-    ap.add_argument("--channels", type=int, default=0)
+    BR.add_diag_scene_args(ap)
     ap.add_argument("--calls", type=int, default=5)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -44,8 +41,7 @@ def main(argv=None):
     import warpgs.torch as wgt
     from warpgs.kernels import binning, reuse
 
-    s = BR.make_scene(args.gaussians, args.size, args.size, args.channels, 3, 0, args.device)
-    run = BR.ours_fn(wgt, s)
+    s, run = BR.diag_scene(args)
     dev = wp.get_device(args.device)
     cuda = dev.is_cuda
 
