@@ -33,6 +33,9 @@ SH_C3_5 = wp.constant(1.445305721320277)
 SH_C3_6 = wp.constant(-0.5900435899266435)
 
 
+MAX_COEFFS = 16  # degree 3
+
+
 def num_sh_coeffs(degree: int) -> int:
     return (degree + 1) * (degree + 1)
 
@@ -83,49 +86,60 @@ def sh_forward(
     colors[i] = wp.vec3(wp.max(c[0], 0.0), wp.max(c[1], 0.0), wp.max(c[2], 0.0))
 
 
-@wp.kernel(enable_backward=False)
-def sh_backward(
-    means: wp.array(dtype=wp.vec3),
-    sh: wp.array2d(dtype=wp.vec3),
-    degree: int,
-    campos: wp.vec3,
-    radii: wp.array(dtype=wp.vec2i),
-    colors: wp.array(dtype=wp.vec3),  # sh_forward's output: its zeros are the clamped channels
-    v_colors: wp.array(dtype=wp.vec3),
-    # outputs (overwritten, one writer per Gaussian)
-    v_sh: wp.array2d(dtype=wp.vec3),
-    v_means: wp.array(dtype=wp.vec3),
-):
-    i = wp.tid()
-    if radii[i][0] == 0:
-        return
-    delta = means[i] - campos
-    dist = wp.length(delta)
-    d = delta / dist
-    g = v_colors[i]
-    # clamp mask: max(raw, 0) passes the gradient only where raw > 0, i.e. where the forward's colour is > 0
-    # (read from it instead of evaluating the SH again: one pass over the coefficients, not two)
-    c = colors[i]
-    g = wp.vec3(wp.where(c[0] > 0.0, g[0], 0.0), wp.where(c[1] > 0.0, g[1], 0.0), wp.where(c[2] > 0.0, g[2], 0.0))
+@wp.func
+def _sh_basis(k: int, x: float, y: float, z: float):
+    """``Y_k(d)`` for ``d = (x, y, z)``: the factor of ``sh[k]`` in :func:`_sh_raw` (the same expressions, so
+    the adjoint's ``Y_k v_color`` has the bits the explicit form would)."""
+    xx = x * x
+    yy = y * y
+    zz = z * z
+    b = SH_C0
+    if k == 1:
+        b = -SH_C1 * y
+    elif k == 2:
+        b = SH_C1 * z
+    elif k == 3:
+        b = -SH_C1 * x
+    elif k == 4:
+        b = SH_C2_0 * x * y
+    elif k == 5:
+        b = SH_C2_1 * y * z
+    elif k == 6:
+        b = SH_C2_2 * (2.0 * zz - xx - yy)
+    elif k == 7:
+        b = SH_C2_3 * x * z
+    elif k == 8:
+        b = SH_C2_4 * (xx - yy)
+    elif k == 9:
+        b = SH_C3_0 * y * (3.0 * xx - yy)
+    elif k == 10:
+        b = SH_C3_1 * x * y * z
+    elif k == 11:
+        b = SH_C3_2 * y * (4.0 * zz - xx - yy)
+    elif k == 12:
+        b = SH_C3_3 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy)
+    elif k == 13:
+        b = SH_C3_4 * x * (4.0 * zz - xx - yy)
+    elif k == 14:
+        b = SH_C3_5 * z * (xx - yy)
+    elif k == 15:
+        b = SH_C3_6 * x * (xx - 3.0 * yy)
+    return b
+
+
+@wp.func
+def _sh_direction_grad(sh: wp.array2d(dtype=wp.vec3), i: int, degree: int, d: wp.vec3, g: wp.vec3):
+    """``sum_k (sh[i, k] . g) dY_k/dd`` (before the normalisation's projection)."""
     x = d[0]
     y = d[1]
     z = d[2]
-    v_sh[i, 0] = SH_C0 * g
     v_d = wp.vec3(0.0)
     if degree >= 1:
-        v_sh[i, 1] = -SH_C1 * y * g
-        v_sh[i, 2] = SH_C1 * z * g
-        v_sh[i, 3] = -SH_C1 * x * g
         v_d += SH_C1 * wp.vec3(-wp.dot(sh[i, 3], g), -wp.dot(sh[i, 1], g), wp.dot(sh[i, 2], g))
     if degree >= 2:
         xx = x * x
         yy = y * y
         zz = z * z
-        v_sh[i, 4] = SH_C2_0 * x * y * g
-        v_sh[i, 5] = SH_C2_1 * y * z * g
-        v_sh[i, 6] = SH_C2_2 * (2.0 * zz - xx - yy) * g
-        v_sh[i, 7] = SH_C2_3 * x * z * g
-        v_sh[i, 8] = SH_C2_4 * (xx - yy) * g
         s4 = SH_C2_0 * wp.dot(sh[i, 4], g)
         s5 = SH_C2_1 * wp.dot(sh[i, 5], g)
         s6 = SH_C2_2 * wp.dot(sh[i, 6], g)
@@ -137,13 +151,6 @@ def sh_backward(
         v_d += s7 * wp.vec3(z, 0.0, x)
         v_d += s8 * wp.vec3(2.0 * x, -2.0 * y, 0.0)
         if degree >= 3:
-            v_sh[i, 9] = SH_C3_0 * y * (3.0 * xx - yy) * g
-            v_sh[i, 10] = SH_C3_1 * x * y * z * g
-            v_sh[i, 11] = SH_C3_2 * y * (4.0 * zz - xx - yy) * g
-            v_sh[i, 12] = SH_C3_3 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * g
-            v_sh[i, 13] = SH_C3_4 * x * (4.0 * zz - xx - yy) * g
-            v_sh[i, 14] = SH_C3_5 * z * (xx - yy) * g
-            v_sh[i, 15] = SH_C3_6 * x * (xx - 3.0 * yy) * g
             t9 = SH_C3_0 * wp.dot(sh[i, 9], g)
             t10 = SH_C3_1 * wp.dot(sh[i, 10], g)
             t11 = SH_C3_2 * wp.dot(sh[i, 11], g)
@@ -158,5 +165,97 @@ def sh_backward(
             v_d += t13 * wp.vec3(4.0 * zz - 3.0 * xx - yy, -2.0 * x * y, 8.0 * x * z)
             v_d += t14 * wp.vec3(2.0 * x * z, -2.0 * y * z, xx - yy)
             v_d += t15 * wp.vec3(3.0 * xx - 3.0 * yy, -6.0 * x * y, 0.0)
+    return v_d
+
+
+@wp.func
+def _passed_color_grad(colors: wp.array(dtype=wp.vec3), v_colors: wp.array(dtype=wp.vec3), i: int):
+    """``v_color`` where the channel was not clamped: max(raw, 0) passes the gradient only where raw > 0, i.e.
+    where the forward's colour is > 0 (read from it instead of evaluating the SH again)."""
+    g = v_colors[i]
+    c = colors[i]
+    return wp.vec3(wp.where(c[0] > 0.0, g[0], 0.0), wp.where(c[1] > 0.0, g[1], 0.0), wp.where(c[2] > 0.0, g[2], 0.0))
+
+
+@wp.kernel(enable_backward=False)
+def sh_backward(
+    means: wp.array(dtype=wp.vec3),
+    sh: wp.array2d(dtype=wp.vec3),
+    degree: int,
+    campos: wp.vec3,
+    radii: wp.array(dtype=wp.vec2i),
+    colors: wp.array(dtype=wp.vec3),  # sh_forward's output: its zeros are the clamped channels
+    v_colors: wp.array(dtype=wp.vec3),
+    # outputs (overwritten, one writer per Gaussian; v_sh's rows whole, zeros past the degree and where culled)
+    v_sh: wp.array2d(dtype=wp.vec3),
+    v_means: wp.array(dtype=wp.vec3),
+):
+    """One thread per Gaussian (CPU). CUDA runs :func:`sh_backward_coefficients` + :func:`sh_backward_direction`
+    instead: a thread's 16 coefficients are 192 contiguous bytes, so a warp's writes here touch 32 lines at
+    once."""
+    i = wp.tid()
+    K = v_sh.shape[1]
+    if radii[i][0] == 0:
+        for k in range(K):
+            v_sh[i, k] = wp.vec3(0.0)
+        return
+    delta = means[i] - campos
+    dist = wp.length(delta)
+    d = delta / dist
+    g = _passed_color_grad(colors, v_colors, i)
+    used = (degree + 1) * (degree + 1)
+    for k in range(MAX_COEFFS):  # constant bounds: unrolled, so each _sh_basis(k) folds to its one expression
+        if k < K:
+            if k < used:
+                v_sh[i, k] = _sh_basis(k, d[0], d[1], d[2]) * g
+            else:
+                v_sh[i, k] = wp.vec3(0.0)
+    v_d = _sh_direction_grad(sh, i, degree, d, g)
     # through the normalisation d = delta/|delta|
+    v_means[i] = v_means[i] + (v_d - wp.dot(v_d, d) * d) / dist
+
+
+@wp.kernel(enable_backward=False)
+def sh_backward_coefficients(
+    means: wp.array(dtype=wp.vec3),
+    degree: int,
+    campos: wp.vec3,
+    radii: wp.array(dtype=wp.vec2i),
+    colors: wp.array(dtype=wp.vec3),
+    v_colors: wp.array(dtype=wp.vec3),
+    v_sh: wp.array2d(dtype=wp.vec3),  # output, every element written
+):
+    """dim = N * K: thread ``t`` writes ``v_sh[t // K, t % K]``, so consecutive threads write consecutive
+    coefficients (CUDA; the same values as :func:`sh_backward`)."""
+    t = wp.tid()
+    K = v_sh.shape[1]
+    i = t // K
+    k = t - i * K
+    if radii[i][0] == 0 or k >= (degree + 1) * (degree + 1):
+        v_sh[i, k] = wp.vec3(0.0)
+        return
+    delta = means[i] - campos
+    d = delta / wp.length(delta)
+    v_sh[i, k] = _sh_basis(k, d[0], d[1], d[2]) * _passed_color_grad(colors, v_colors, i)
+
+
+@wp.kernel(enable_backward=False)
+def sh_backward_direction(
+    means: wp.array(dtype=wp.vec3),
+    sh: wp.array2d(dtype=wp.vec3),
+    degree: int,
+    campos: wp.vec3,
+    radii: wp.array(dtype=wp.vec2i),
+    colors: wp.array(dtype=wp.vec3),
+    v_colors: wp.array(dtype=wp.vec3),
+    v_means: wp.array(dtype=wp.vec3),  # added to
+):
+    """The direction part of :func:`sh_backward` alone (CUDA, after :func:`sh_backward_coefficients`)."""
+    i = wp.tid()
+    if radii[i][0] == 0:
+        return
+    delta = means[i] - campos
+    dist = wp.length(delta)
+    d = delta / dist
+    v_d = _sh_direction_grad(sh, i, degree, d, _passed_color_grad(colors, v_colors, i))
     v_means[i] = v_means[i] + (v_d - wp.dot(v_d, d) * d) / dist

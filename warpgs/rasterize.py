@@ -80,6 +80,13 @@ FORCE_FIXED_ORDER_ADJOINT = False  # tests: take the deterministic-mode adjoint 
 LANE_SCATTER = os.environ.get("WARPGS_LANE_SCATTER", "0") == "1"
 
 
+# CUDA: the SH adjoint as two launches, one thread per coefficient (coalesced writes of v_sh) and one per Gaussian
+# for the direction term (kernels/sh.py), instead of one thread per Gaussian writing its 16 coefficients (H200,
+# 300k Gaussians, degree 3: sh_backward 0.25 ms against sh_forward's 0.056 over the same coefficients;
+# bench_blend_ab_cuda_h200_s15.txt). False: the one-thread-per-Gaussian kernel (A/B)
+SPLIT_SH_ADJOINT = os.environ.get("WARPGS_SPLIT_SH_ADJOINT", "1") != "0"
+
+
 def fixed_order_adjoint(device) -> bool:
     """The blend adjoint sums per-warp partials in a fixed order (no float atomics): in Warp's deterministic
     mode on CUDA, or when forced (tests). CPU launches are deterministic anyway."""
@@ -288,13 +295,17 @@ class Rasterization:
         if shade_adjoint is not None:
             v_colors = shade_adjoint(self, v_colors, v_means, v_normals)
         if self.sh_degree is not None:
-            v_colors_or_sh = out_buffer("v_sh", inp["colors_or_sh"].shape, wp.vec3, dev, zero=True)
-            launch_rows(
-                _sh.sh_backward, n,
-                inputs=[Rows(inp["means"]), Rows(inp["colors_or_sh"]), self.sh_degree, self.campos, Rows(self.radii),
-                        Rows(self.base_colors), Rows(v_colors)],
-                outputs=[Rows(v_colors_or_sh), Rows(v_means)], device=dev,
-            )  # fmt: skip
+            sh_shape = inp["colors_or_sh"].shape  # (the kernels write every coefficient up to MAX_COEFFS)
+            v_colors_or_sh = out_buffer("v_sh", sh_shape, wp.vec3, dev, zero=sh_shape[1] > _sh.MAX_COEFFS)
+            sh_inputs = [inp["means"], inp["colors_or_sh"], self.sh_degree, self.campos, self.radii, self.base_colors,
+                         v_colors]  # fmt: skip
+            if dev.is_cuda and SPLIT_SH_ADJOINT and n > 0:  # coalesced coefficient writes, then the direction term
+                launch(_sh.sh_backward_coefficients, dim=n * sh_shape[1],
+                       inputs=[sh_inputs[0], *sh_inputs[2:]], outputs=[v_colors_or_sh], device=dev)  # fmt: skip
+                launch(_sh.sh_backward_direction, dim=n, inputs=sh_inputs, outputs=[v_means], device=dev)
+            else:
+                launch_rows(_sh.sh_backward, n, inputs=[Rows(a) if isinstance(a, wp.array) else a for a in sh_inputs],
+                            outputs=[Rows(v_colors_or_sh), Rows(v_means)], device=dev)  # fmt: skip
         else:
             v_colors_or_sh = v_colors
 
