@@ -4,13 +4,15 @@ The CPU test run never compiles the CUDA-only code paths (the blend's shared-mem
 the register caps, ``wp.static`` branches taken only on CUDA). ``wp.compile_aot_module(..., device=None,
 arch=90)`` builds a module ahead of time for an H100 with the NVRTC that Warp's wheel ships, without a driver,
 so a CUDA-only syntax or type error fails here instead of on the GPU machine. It checks that the code builds,
-not what it computes (the ``[cuda]`` tests do that on a GPU).
+not what it computes (the ``[cuda]`` tests do that on a GPU), and that no kernel outside
+``LOCAL_MEMORY_ALLOWED`` keeps per-thread arrays in local memory (read from the PTX).
 """
 
 from __future__ import annotations
 
 import importlib
 import pkgutil
+import re
 
 import pytest
 import warp as wp
@@ -67,14 +69,55 @@ def _modules() -> dict:
     return mods
 
 
+# kernels whose PTX keeps an array in local (per-thread stack) memory, and why that is fine: a vector or matrix
+# indexed at run time (Warp copies every argument and most values into locals, and a run-time index keeps the
+# copy in memory). A hot kernel doing so costs local-memory traffic per thread (an Adam step that indexed its
+# group vectors per thread: ~600 bytes each), so a kernel not listed here fails the test.
+LOCAL_MEMORY_ALLOWED = {
+    "adam_group_table": "MAX_GROUPS threads copy the launch's vectors into the group table",
+    "deferred_forward": "cube-map face tables indexed by the face; one thread per pixel, 0.02 ms at 800x800",
+    "deferred_backward": "as deferred_forward",
+    "forward_shading_forward": "the deferred pass's lookups per Gaussian",
+    "forward_shading_backward": "as forward_shading_forward",
+    "lookup_forward": "cube-map lookup (tests, tools)",
+    "lookup_backward": "as lookup_forward",
+    "cube_to_latlong": "env-map conversion (export)",
+    "latlong_to_cube": "env-map conversion (import)",
+    "knn_mean_sq_dist": "initialisation, once per run",
+    "project_forward": "the 3x3 covariance built by rows; 0.04 ms at 300k Gaussians",
+    "project_backward": "as project_forward",
+}
+
+
+def _local_memory_kernels(ptx: str) -> set:
+    """Kernel names (without Warp's hash suffix) whose PTX loads or stores local memory."""
+    found = set()
+    for entry in re.split(r"\n(?=\.visible \.entry|\.entry)", ptx):
+        m = re.match(r"\.(?:visible )?\.?entry (\S+)\(", entry.strip())
+        if m and re.search(r"\b(?:ld|st)\.local", entry):
+            name = m.group(1).split("_cuda_kernel_")[0]
+            found.add(re.sub(r"_[0-9a-f]{8}$", "", name).split("_locals__")[-1])
+    return found
+
+
 @pytest.mark.skipif(ARCH not in _nvrtc_archs(), reason=f"this Warp build has no NVRTC for sm_{ARCH}")
 def test_every_kernel_module_compiles_for_cuda(tmp_path):
+    """Builds PTX (NVRTC's front end: every syntax and type error) and checks it for local-memory use."""
     mods = _modules()
     assert len(mods) >= 20, f"only {len(mods)} kernel modules found: the discovery misses some"
     failed = []
+    local = set()
     for name, module in sorted(mods.items()):
         try:
-            wp.compile_aot_module(module, device=None, arch=ARCH, module_dir=str(tmp_path / "aot"))
+            paths = wp.compile_aot_module(module, device=None, arch=ARCH, module_dir=str(tmp_path / "aot"),
+                                          use_ptx=True)  # fmt: skip
         except Exception as e:  # report every module that fails, not just the first
             failed.append(f"{name}: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
+            continue
+        for path in paths:
+            if str(path).endswith(".ptx"):
+                local |= _local_memory_kernels(open(path).read())
     assert not failed, "CUDA build failed:\n" + "\n".join(failed)
+    assert "adam_group_table" in local, f"the PTX scan found no local memory where it is known: {sorted(local)}"
+    unexpected = sorted(local - set(LOCAL_MEMORY_ALLOWED))
+    assert not unexpected, f"kernels using local memory (see LOCAL_MEMORY_ALLOWED): {unexpected}"
