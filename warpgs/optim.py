@@ -24,6 +24,7 @@ Semantics follow ``torch.optim.Adam`` (``betas=(0.9, 0.999)``, ``eps=1e-15`` as 
 from __future__ import annotations
 
 import math
+import os
 import struct
 from dataclasses import dataclass
 
@@ -39,8 +40,9 @@ from .kernels.reuse import flat_float_view, launch
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
 PREFIX_MAX_SHARE = 4  # [ours] set_row_prefix steps a prefix on its own only when it is at most 1/4 of the row
 # CUDA: every group of a step in one launch (kernels/adam.py adam_step_groups), as the step is host-bound there;
-# CPU keeps one launch per group, split over the cores (launch_rows), where the kernels are the cost
-FUSED_ON_CUDA = True
+# CPU keeps one launch per group, split over the cores (launch_rows), where the kernels are the cost. Opt-in
+# (WARPGS_FUSED_ADAM=1) until it has run on a GPU: benchmarks/gpu/measure.sh turns it on and tests it there
+FUSED_ON_CUDA = os.environ.get("WARPGS_FUSED_ADAM", "0") == "1"
 INT32_MAX = 2**31 - 1
 
 

@@ -83,8 +83,9 @@ LANE_SCATTER = os.environ.get("WARPGS_LANE_SCATTER", "0") == "1"
 # CUDA: the SH adjoint as two launches, one thread per coefficient (coalesced writes of v_sh) and one per Gaussian
 # for the direction term (kernels/sh.py), instead of one thread per Gaussian writing its 16 coefficients (H200,
 # 300k Gaussians, degree 3: sh_backward 0.25 ms against sh_forward's 0.056 over the same coefficients;
-# bench_blend_ab_cuda_h200_s15.txt). False: the one-thread-per-Gaussian kernel (A/B)
-SPLIT_SH_ADJOINT = os.environ.get("WARPGS_SPLIT_SH_ADJOINT", "1") != "0"
+# bench_blend_ab_cuda_h200_s15.txt). Opt-in (WARPGS_SPLIT_SH_ADJOINT=1) until it has run on a GPU
+# (benchmarks/gpu/measure.sh turns it on); False: the one-thread-per-Gaussian kernel
+SPLIT_SH_ADJOINT = os.environ.get("WARPGS_SPLIT_SH_ADJOINT", "0") == "1"
 
 
 def fixed_order_adjoint(device) -> bool:

@@ -87,10 +87,11 @@ _TORCH_LAYOUT = {float: (torch.float32, ()), wp.float32: (torch.float32, ()), wp
                  wp.vec2i: (torch.int32, (2,))}  # fmt: skip
 
 
-# CUDA: the arrays handed back are allocated by torch (_TorchOutputs); WARPGS_TORCH_OUTPUTS=0 turns it off (A/B).
+# CUDA: the arrays handed back are allocated by torch (_TorchOutputs). Opt-in (WARPGS_TORCH_OUTPUTS=1) until it has
+# run on a GPU (benchmarks/gpu/measure.sh turns it on).
 # Not on CPU: torch's CPU allocator returns new addresses every call, so the cached views and recorded launches
 # miss (tiny-scene forward+backward on the 2-core VM 1.8 -> 3.6 ms)
-TORCH_OUTPUTS_ON_CUDA = os.environ.get("WARPGS_TORCH_OUTPUTS", "1") != "0"
+TORCH_OUTPUTS_ON_CUDA = os.environ.get("WARPGS_TORCH_OUTPUTS", "0") == "1"
 FORCE_TORCH_OUTPUTS = False  # tests: on any device
 
 

@@ -28,6 +28,10 @@ bash benchmarks/gpu/setup.sh > "$OUT/setup.txt" 2>&1 || { tail -20 "$OUT/setup.t
     >> "$OUT/setup.txt" 2>&1
 export PYTHONPATH=/root/wp/exr${PYTHONPATH:+:$PYTHONPATH}
 export WARP_CACHE_PATH=/root/.cache/warp PYTHONUNBUFFERED=1 TORCH_CUDA_ARCH_LIST=9.0 MAX_JOBS=12
+# this session's CUDA-only paths (opt-in until they have run on a GPU): on for every step here; a failing test of
+# one turns it off for the steps after the tests
+export WARPGS_FUSED_ADAM=${WARPGS_FUSED_ADAM:-1} WARPGS_SPLIT_SH_ADJOINT=${WARPGS_SPLIT_SH_ADJOINT:-1} \
+    WARPGS_TORCH_OUTPUTS=${WARPGS_TORCH_OUTPUTS:-1}
 nvidia-smi -L | tee "$OUT/gpu.txt"
 say "setup done"
 
@@ -59,10 +63,13 @@ fi
 pack
 if has tests; then
     say "pytest cuda (kernels)"
-    timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda ${TEST_FILES:-tests/test_rasterize.py \
+    timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda ${TEST_FILES:-tests/test_rasterize.py tests/test_adam.py tests/test_sh_adjoint.py \
         tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py tests/test_projection.py \
         tests/test_coarse_to_fine.py tests/test_fixed_order_adjoint.py tests/test_binning.py tests/test_reuse.py \
         tests/test_loss.py} > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
+    grep -q "^FAILED.*test_adam.py" "$OUT/pytest.txt" && { export WARPGS_FUSED_ADAM=0; say "Adam test failed: WARPGS_FUSED_ADAM=0"; }
+    grep -q "^FAILED.*test_sh_adjoint.py" "$OUT/pytest.txt" && { export WARPGS_SPLIT_SH_ADJOINT=0; say "SH adjoint test failed: WARPGS_SPLIT_SH_ADJOINT=0"; }
+    grep -q "^FAILED.*test_reuse.py" "$OUT/pytest.txt" && { export WARPGS_TORCH_OUTPUTS=0; say "reuse test failed: WARPGS_TORCH_OUTPUTS=0"; }
     # a wrong reduce-scatter adjoint (warpgs/rasterize.py LANE_SCATTER) must not spoil the timings that follow
     if grep -q "^FAILED.*shared_batches" "$OUT/pytest.txt"; then
         export WARPGS_LANE_SCATTER=0; say "shared-batch test failed: WARPGS_LANE_SCATTER=0 from here on"
