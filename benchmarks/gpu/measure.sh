@@ -63,13 +63,16 @@ fi
 pack
 if has tests; then
     say "pytest cuda (kernels)"
-    timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda ${TEST_FILES:-tests/test_rasterize.py tests/test_adam.py tests/test_sh_adjoint.py \
-        tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py tests/test_projection.py \
+    timeout "$(cap 150)" python -m pytest -q -p no:cacheprovider -k cuda ${TEST_FILES:-tests/test_rasterize.py \
+        tests/test_adam.py tests/test_sh_adjoint.py tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py tests/test_projection.py \
         tests/test_coarse_to_fine.py tests/test_fixed_order_adjoint.py tests/test_binning.py tests/test_reuse.py \
         tests/test_loss.py} > "$OUT/pytest.txt" 2>&1; echo "rc $?"; tail -3 "$OUT/pytest.txt"
-    grep -q "^FAILED.*test_adam.py" "$OUT/pytest.txt" && { export WARPGS_FUSED_ADAM=0; say "Adam test failed: WARPGS_FUSED_ADAM=0"; }
-    grep -q "^FAILED.*test_sh_adjoint.py" "$OUT/pytest.txt" && { export WARPGS_SPLIT_SH_ADJOINT=0; say "SH adjoint test failed: WARPGS_SPLIT_SH_ADJOINT=0"; }
-    grep -q "^FAILED.*test_reuse.py" "$OUT/pytest.txt" && { export WARPGS_TORCH_OUTPUTS=0; say "reuse test failed: WARPGS_TORCH_OUTPUTS=0"; }
+    off_if_failed() {  # $1: test file, $2: the switch its failure turns off
+        grep -q "^FAILED.*$1" "$OUT/pytest.txt" && { export "$2=0"; say "$1 failed: $2=0 from here on"; }
+    }
+    off_if_failed test_adam.py WARPGS_FUSED_ADAM
+    off_if_failed test_sh_adjoint.py WARPGS_SPLIT_SH_ADJOINT
+    off_if_failed test_reuse.py WARPGS_TORCH_OUTPUTS
     # a wrong reduce-scatter adjoint (warpgs/rasterize.py LANE_SCATTER) must not spoil the timings that follow
     if grep -q "^FAILED.*shared_batches" "$OUT/pytest.txt"; then
         export WARPGS_LANE_SCATTER=0; say "shared-batch test failed: WARPGS_LANE_SCATTER=0 from here on"
