@@ -128,8 +128,9 @@ def _sh_basis(k: int, x: float, y: float, z: float):
 
 
 @wp.func
-def _sh_direction_grad(sh: wp.array2d(dtype=wp.vec3), i: int, degree: int, d: wp.vec3, g: wp.vec3):
-    """``sum_k (sh[i, k] . g) dY_k/dd`` (before the normalisation's projection)."""
+def _sh_mean_grad(sh: wp.array2d(dtype=wp.vec3), i: int, degree: int, d: wp.vec3, dist: float, g: wp.vec3):
+    """The mean's gradient: ``v_d = sum_k (sh[i, k] . g) dY_k/dd`` taken through the normalisation
+    ``d = delta / dist``."""
     x = d[0]
     y = d[1]
     z = d[2]
@@ -165,7 +166,7 @@ def _sh_direction_grad(sh: wp.array2d(dtype=wp.vec3), i: int, degree: int, d: wp
             v_d += t13 * wp.vec3(4.0 * zz - 3.0 * xx - yy, -2.0 * x * y, 8.0 * x * z)
             v_d += t14 * wp.vec3(2.0 * x * z, -2.0 * y * z, xx - yy)
             v_d += t15 * wp.vec3(3.0 * xx - 3.0 * yy, -6.0 * x * y, 0.0)
-    return v_d
+    return (v_d - wp.dot(v_d, d) * d) / dist
 
 
 @wp.func
@@ -210,9 +211,7 @@ def sh_backward(
                 v_sh[i, k] = _sh_basis(k, d[0], d[1], d[2]) * g
             else:
                 v_sh[i, k] = wp.vec3(0.0)
-    v_d = _sh_direction_grad(sh, i, degree, d, g)
-    # through the normalisation d = delta/|delta|
-    v_means[i] = v_means[i] + (v_d - wp.dot(v_d, d) * d) / dist
+    v_means[i] = v_means[i] + _sh_mean_grad(sh, i, degree, d, dist, g)
 
 
 @wp.kernel(enable_backward=False)
@@ -257,5 +256,4 @@ def sh_backward_direction(
     delta = means[i] - campos
     dist = wp.length(delta)
     d = delta / dist
-    v_d = _sh_direction_grad(sh, i, degree, d, _passed_color_grad(colors, v_colors, i))
-    v_means[i] = v_means[i] + (v_d - wp.dot(v_d, d) * d) / dist
+    v_means[i] = v_means[i] + _sh_mean_grad(sh, i, degree, d, dist, _passed_color_grad(colors, v_colors, i))

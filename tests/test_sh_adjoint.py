@@ -2,7 +2,7 @@
 ``sh_backward_coefficients`` + ``sh_backward_direction`` (one thread per coefficient, then one per Gaussian:
 the CUDA path, warpgs.rasterize.SPLIT_SH_ADJOINT).
 
-Both compute each value with the same expressions (``_sh_basis`` and ``_sh_direction_grad``), so on CPU they
+Both compute each value with the same expressions (``_sh_basis`` and ``_sh_mean_grad``), so on CPU they
 agree bit for bit; on CUDA the compiler may contract the two kernels' arithmetic differently: 1e-6 of each
 output's largest value. Cases: degrees 0-3, rows of exactly the used coefficients and of 16, culled Gaussians
 (``radii == 0``: zero rows, ``v_means`` untouched), clamped colour channels; the outputs start filled with a

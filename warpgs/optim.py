@@ -245,7 +245,6 @@ class Adam:
         device = stepped[0][0].device
         tables = self._group_tables.get(device.alias)
         if tables is None:  # [ptr, int, float] group tables, kept per device (stream-ordered: written, then read)
-            k = _adam.MAX_GROUPS
             tables = self._group_tables[device.alias] = [wp.zeros((k, 5), dtype=wp.uint64, device=device),
                                                          wp.zeros((k, 5), dtype=wp.int32, device=device),
                                                          wp.zeros((k, 2), dtype=float, device=device)]  # fmt: skip
