@@ -16,8 +16,6 @@ import numpy as np
 import pytest
 import warp as wp
 
-from conftest import DEVICES  # noqa: F401  (the device fixture's parameters)
-
 from warpgs._warp import init_warp
 from warpgs.kernels import sh as ksh
 

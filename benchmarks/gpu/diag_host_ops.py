@@ -15,11 +15,15 @@ call (benchmarks/profile_train.py counts launches) to see where the host time go
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
 import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, ".."))
+
+import bench_raster as BR  # noqa: E402
 
 
 def main(argv=None):
@@ -27,7 +31,7 @@ def main(argv=None):
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--n", type=int, default=300000)
     ap.add_argument("--reps", type=int, default=2000)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=os.path.join(HERE, "..", "results", "diag_host_ops.json"))
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -120,14 +124,8 @@ def main(argv=None):
             sync()
         rows.append(dict(op=name, median_us=statistics.median(per), best_us=min(per)))
         print(f"{name:40s} {statistics.median(per):8.2f} us  (best {min(per):.2f})", flush=True)
-    if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json + ".tmp", "w") as f:
-            json.dump(dict(device=args.device, n=n, reps=args.reps, rows=rows,
-                           device_name=dev.name, numpy=np.__version__, torch=torch.__version__,
-                           warp=wp.config.version), f, indent=1)  # fmt: skip
-        os.replace(args.json + ".tmp", args.json)
-        print("wrote", args.json)
+    BR.write_results(args.json, dict(device=args.device, device_name=dev.name, n=n, reps=args.reps, rows=rows,
+                                     numpy=np.__version__, torch=torch.__version__, warp=wp.config.version))
     return 0
 
 

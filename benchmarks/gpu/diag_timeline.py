@@ -18,9 +18,7 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
-import statistics
 import sys
 import time
 
@@ -33,7 +31,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     BR.add_diag_scene_args(ap)
     ap.add_argument("--calls", type=int, default=5)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "results",
+                                                   "diag_timeline.json"))
     args = ap.parse_args(argv)
 
     import warp as wp
@@ -155,10 +154,8 @@ def main(argv=None):
         print(f"  {k:24s} {v['count']:4d} calls  {v['host_ms']:7.3f} ms")
     traced_ms = sum(r["host_ms"] or 0.0 for r in med["rows"])
     print(f"traced ops' own host time {traced_ms:.3f} ms of {med['host_return_ms']:.3f}")
-    if args.json:
-        out = dict(args=vars(args), device_name=BR.device_name(args.device), untraced_ms=plain_ms, median=med,
-                   walls_ms=[t["wall_ms"] for t in traces])  # fmt: skip
-        BR.write_results(args.json, out)
+    BR.write_results(args.json, dict(args=vars(args), device_name=BR.device_name(args.device), untraced_ms=plain_ms,
+                                     median=med, walls_ms=[t["wall_ms"] for t in traces]))
     return 0
 
 
