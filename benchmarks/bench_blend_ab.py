@@ -46,7 +46,7 @@ def _select(R, variant):
       (warpgs.rasterize.LANE_SCATTER = True);
     * ``batched_geometry``: the forward stages geometry only; ``global``: no batches (packed geometry rows);
     * ``lanesums``: ``batched`` with the adjoint summing every field across the warp and lane 0 adding them
-      (LANE_SCATTER = False, the default until the reduce-scatter is measured);
+      (LANE_SCATTER = False; the reduce-scatter is the default since session 18's H200 A/B);
     * ``noreuse``: recorded launches and pooled buffers off (kernels/reuse.py), i.e. the host cost without them;
     * ``regs_f<F>_b<B>``: the blend kernels built with at most F (forward) / B (backward) registers per thread
       (``f-`` or ``b-``: uncapped), trading occupancy for spills (kernels/blend.py MAX_REGISTERS_*)."""

@@ -6,9 +6,8 @@
 A scene so small that the kernels take next to no time (bench_raster.py's random scene with 64 Gaussians at
 32x32 by default, SH degree 3, one CPU thread), so the time per call is what the host spends: argument packing,
 allocations, torch interop, autograd. ``kernels/reuse.py`` (recorded launches and the buffer pool) is switched
-off and on in alternating rounds (``reuse.RECORDED`` / ``reuse.POOLED``), on CUDA also with the outputs made by
-Warp instead of torch (``warpgs.torch.TORCH_OUTPUTS_ON_CUDA``); each round times ``--iters`` calls and the table
-gives the median and the best round. Prints a table, writes JSON.
+off and on in alternating rounds (``reuse.RECORDED`` / ``reuse.POOLED``); each round times ``--iters`` calls and
+the table gives the median and the best round. Prints a table, writes JSON.
 """
 
 from __future__ import annotations
@@ -42,24 +41,20 @@ def main(argv=None):
 
     s = BR.make_scene(args.gaussians, args.size, args.size, args.channels, 3, 0, args.device)
     run = BR.ours_fn(wgt, s)
-    # (reuse, torch-allocated outputs: warpgs.torch.TORCH_OUTPUTS_ON_CUDA, CUDA only)
-    variants = {"reuse off": (False, False), "reuse on": (True, True)}
-    if args.device.startswith("cuda"):
-        variants["reuse on, outputs by Warp"] = (True, False)
+    variants = {"reuse off": False, "reuse on": True}
     per_call = {v: [] for v in variants}
 
-    def select(on, torch_outputs):
+    def select(on):
         reuse.RECORDED = reuse.POOLED = on
-        wgt.TORCH_OUTPUTS_ON_CUDA = torch_outputs
 
     for v in variants.values():  # warm-up: compile, record, fill the pool
-        select(*v)
+        select(v)
         for _ in range(20):
             BR._zero(s["params"])
             run(True)
     for _ in range(args.rounds):
         for name, v in variants.items():
-            select(*v)
+            select(v)
             BR._sync(args.device)
             t0 = time.perf_counter()
             for _ in range(args.iters):
@@ -67,7 +62,7 @@ def main(argv=None):
                 run(True)
             BR._sync(args.device)
             per_call[name].append((time.perf_counter() - t0) / args.iters * 1e3)
-    select(True, True)
+    select(True)
     rows = [dict(variant=v, median_ms=statistics.median(t), best_ms=min(t), rounds_ms=t) for v, t in per_call.items()]
     print(f"forward+backward through warpgs.torch, {args.gaussians} Gaussians at {args.size}x{args.size}, "
           f"C={args.channels}, {BR.device_name(args.device)}: ms per call")

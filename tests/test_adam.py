@@ -167,8 +167,10 @@ def test_lr_zero_advances_moments_only(device):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_group_without_grad(device):
+@pytest.mark.parametrize("fused", [None, True])  # None: the device's default (fused only with WARPGS_FUSED_ADAM=1)
+def test_group_without_grad(device, fused):
     opt, arrays, rng = _new_opt(device, seed=2, names=["means", "sh", "extra"])
+    opt.fused = fused
     tref = TorchAdam(opt)
     before = _flat_np(arrays["sh"])
     for it in range(4):
@@ -180,7 +182,8 @@ def test_group_without_grad(device):
             g_wp.pop("extra")  # ... or missing
         n0 = opt.launches
         opt.step(g_wp)
-        assert opt.launches - n0 == len(g_np)  # no work for the skipped groups
+        # no work for the skipped groups (one launch for all groups where the step is fused)
+        assert opt.launches - n0 == (1 if opt.fuses(wp.get_device(device)) else len(g_np))
         tref.step(g_np)
     assert opt.step_count("sh") == 0 and opt.step_count("extra") == 2 and opt.step_count("means") == 4
     np.testing.assert_array_equal(_flat_np(arrays["sh"]), before)

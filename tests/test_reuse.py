@@ -6,8 +6,7 @@
   reused once it is free;
 * renders through ``warpgs.torch`` with reuse on equal those with reuse off, bit for bit, over a sequence of
   calls that changes the camera, the Gaussian count and the image size, while earlier outputs are still held
-  (an output of call k must not be overwritten by call k+1); on CPU with 1 and 2 threads, and with the outputs
-  made by torch. Images are compared
+  (an output of call k must not be overwritten by call k+1); on CPU with 1 and 2 threads. Images are compared
   bit for bit; gradients too on CPU, and to 1e-5 of their largest value on CUDA (float atomics).
 """
 
@@ -114,21 +113,16 @@ def _run_sequence(device):
              {k: v.cpu().numpy().copy() for k, v in grads.items()}) for out, grads in kept]  # fmt: skip
 
 
-@pytest.mark.parametrize("threads,torch_outputs", [(1, False), (2, False), (1, True)])
-def test_renders_with_reuse_equal_renders_without(device, threads, torch_outputs, fresh_reuse, monkeypatch):
-    """``torch_outputs``: the outputs and gradients handed back are made by torch (warpgs.torch._TorchOutputs,
-    the CUDA default) in the reused runs, by the rasterizer in the reference run."""
+@pytest.mark.parametrize("threads", [1, 2])
+def test_renders_with_reuse_equal_renders_without(device, threads, fresh_reuse, monkeypatch):
     if device == "cuda" and threads > 1:
         pytest.skip("CPU threading only")
     monkeypatch.setenv("WARPGS_CPU_THREADS", str(threads))
     monkeypatch.setattr(reuse, "RECORDED", False)
     monkeypatch.setattr(reuse, "POOLED", False)
-    monkeypatch.setattr(wgt, "TORCH_OUTPUTS_ON_CUDA", False)
     want = _run_sequence(device)
     monkeypatch.setattr(reuse, "RECORDED", True)
     monkeypatch.setattr(reuse, "POOLED", True)
-    monkeypatch.setattr(wgt, "TORCH_OUTPUTS_ON_CUDA", torch_outputs)
-    monkeypatch.setattr(wgt, "FORCE_TORCH_OUTPUTS", torch_outputs)
     got = _run_sequence(device)
     got_again = _run_sequence(device)  # now every site has records and every role pooled buffers
     for run in (got, got_again):

@@ -41,7 +41,8 @@ _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
 PREFIX_MAX_SHARE = 4  # [ours] set_row_prefix steps a prefix on its own only when it is at most 1/4 of the row
 # CUDA: every group of a step in one launch (kernels/adam.py adam_step_groups), as the step is host-bound there;
 # CPU keeps one launch per group, split over the cores (launch_rows), where the kernels are the cost. Opt-in
-# (WARPGS_FUSED_ADAM=1) until it has run on a GPU: benchmarks/gpu/measure.sh turns it on and tests it there
+# (WARPGS_FUSED_ADAM=1) until its host saving is timed: it matched the per-group launches on an H200 (session 18,
+# tests/test_adam.py), benchmarks/gpu/measure.sh turns it on
 FUSED_ON_CUDA = os.environ.get("WARPGS_FUSED_ADAM", "0") == "1"
 INT32_MAX = 2**31 - 1
 
@@ -195,8 +196,7 @@ class Adam:
         stepped = [(g, gf) for g, gf in stepped if g.flat.shape[0] > 0]
         if not stepped:
             return
-        fused = self.fused if self.fused is not None else (FUSED_ON_CUDA and stepped[0][0].device.is_cuda)
-        if fused:
+        if self.fuses(stepped[0][0].device):
             for at in range(0, len(stepped), _adam.MAX_GROUPS):
                 self._step_fused(stepped[at: at + _adam.MAX_GROUPS])
             return
@@ -217,6 +217,10 @@ class Adam:
             self.launches += launch_rows(kernel, g.flat.shape[0], inputs=inputs, device=g.device, align=row,
                                          memory_bound=g.lr_scale is None, site=g.name,
                                          threads_per_align=g.active)  # fmt: skip
+
+    def fuses(self, device) -> bool:
+        """Whether a step on ``device`` launches once for up to MAX_GROUPS groups (else once per group)."""
+        return self.fused if self.fused is not None else (FUSED_ON_CUDA and device.is_cuda)
 
     def _bias_corrected(self, g: _Group) -> tuple[float, float]:
         """(lr / (1 - beta1^t), sqrt(1 - beta2^t)) for the group's step count t, in float64."""

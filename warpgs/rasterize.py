@@ -72,20 +72,20 @@ SHARED_BATCHES = True  # CUDA blend stages Gaussians through shared memory (Fals
 # entries that contribute, as Inria's forward does; A/B in benchmarks/bench_blend_ab.py)
 FORWARD_STAGES_PAYLOAD = True
 FORCE_FIXED_ORDER_ADJOINT = False  # tests: take the deterministic-mode adjoint path on any device
-# True (or WARPGS_LANE_SCATTER=1): the CUDA adjoint (shared batches) sums each Gaussian's gradients across a
-# warp with one reduce-scatter and one atomic instruction of 16 lanes (kernels/warp_lanes.py) instead of a lane
-# sum per field and lane 0's atomics. Off until it has run on a GPU (it is compiled for sm_90 in the tests and
-# compared with the lane sums by the CUDA tests, but not yet measured): benchmarks/gpu/measure.sh's ab step
-# times both (AB_PICK_SCATTER=1 takes the faster for the steps after it)
-LANE_SCATTER = os.environ.get("WARPGS_LANE_SCATTER", "0") == "1"
+# The CUDA adjoint (shared batches) sums each Gaussian's gradients across a warp with one reduce-scatter and one
+# atomic instruction of 16 lanes (kernels/warp_lanes.py) instead of a lane sum per field and lane 0's atomics.
+# H200, 300k Gaussians at 800x800, f+b (bench_blend_ab_cuda_h200_s18.txt, 3 rounds): 4 extra channels (the
+# trainer's deferred render) 6.48 -> 6.20 ms, device busy 3.43 -> 3.09 ms; colour only 5.09 -> 5.06 ms.
+# WARPGS_LANE_SCATTER=0: the lane sums (A/B)
+LANE_SCATTER = os.environ.get("WARPGS_LANE_SCATTER", "1") != "0"
 
 
 # CUDA: the SH adjoint as two launches, one thread per coefficient (coalesced writes of v_sh) and one per Gaussian
-# for the direction term (kernels/sh.py), instead of one thread per Gaussian writing its 16 coefficients (H200,
-# 300k Gaussians, degree 3: sh_backward 0.25 ms against sh_forward's 0.056 over the same coefficients;
-# bench_blend_ab_cuda_h200_s15.txt). Opt-in (WARPGS_SPLIT_SH_ADJOINT=1) until it has run on a GPU
-# (benchmarks/gpu/measure.sh turns it on); False: the one-thread-per-Gaussian kernel
-SPLIT_SH_ADJOINT = os.environ.get("WARPGS_SPLIT_SH_ADJOINT", "0") == "1"
+# for the direction term (kernels/sh.py), instead of one thread per Gaussian writing its 16 coefficients. H200,
+# 300k Gaussians, degree 3: the projection+SH adjoint stage 0.39 ms (session 15, one kernel; sh_backward alone
+# 0.25) -> 0.25-0.27 ms (bench_raster_cuda_h200_s18.json). WARPGS_SPLIT_SH_ADJOINT=0: the one-thread-per-Gaussian
+# kernel (the CPU's form)
+SPLIT_SH_ADJOINT = os.environ.get("WARPGS_SPLIT_SH_ADJOINT", "1") != "0"
 
 
 def fixed_order_adjoint(device) -> bool:
@@ -180,19 +180,16 @@ class Rasterization:
                outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
 
     def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
-                 background_grad: bool = True, stat_extra: int = 0, color_stat: bool = True,
-                 allocate=None) -> RasterGradients:
+                 background_grad: bool = True, stat_extra: int = 0, color_stat: bool = True) -> RasterGradients:
         """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
         ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
         v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
         colours and may add to ``v_means`` and ``v_normals``. ``background_grad=False``: the background is a
         constant (the trainer's case), its gradient is not reduced and ``RasterGradients.background`` is None
         for a uniform background. ``color_stat=False``: no separate densification statistic
-        (``RasterGradients.means2d_color`` is None when there are extra channels; with none it is ``means2d``).
-        ``allocate``: see :func:`rasterize` (here the gradients of the Gaussian inputs)."""
+        (``RasterGradients.means2d_color`` is None when there are extra channels; with none it is ``means2d``)."""
         s = self.settings
         dev = self.device
-        out_buffer = allocate or buffer
         H, W = s.height, s.width
         inp = self.inputs
         n = inp["means"].shape[0]
@@ -283,7 +280,7 @@ class Rasterization:
         v_user_extra = None
         if num_e > 0:
             num_user = self.num_user_extra
-            v_user_extra = out_buffer("v_user_extra", (n, max(num_user, 1)), float, dev, zero=True)
+            v_user_extra = buffer("v_user_extra", (n, max(num_user, 1)), float, dev, zero=True)
             launch(
                 _blend.unpack_extras_grad, dim=n,
                 inputs=[v_packed, int(self.with_normals), num_user], outputs=[v_normals, v_user_extra], device=dev,
@@ -292,12 +289,12 @@ class Rasterization:
                 v_user_extra = None
 
         tok = profiling.begin(dev)
-        v_means = out_buffer("v_means", n, wp.vec3, dev, zero=True)
+        v_means = buffer("v_means", n, wp.vec3, dev, zero=True)
         if shade_adjoint is not None:
             v_colors = shade_adjoint(self, v_colors, v_means, v_normals)
         if self.sh_degree is not None:
             sh_shape = inp["colors_or_sh"].shape  # (the kernels write every coefficient up to MAX_COEFFS)
-            v_colors_or_sh = out_buffer("v_sh", sh_shape, wp.vec3, dev, zero=sh_shape[1] > _sh.MAX_COEFFS)
+            v_colors_or_sh = buffer("v_sh", sh_shape, wp.vec3, dev, zero=sh_shape[1] > _sh.MAX_COEFFS)
             sh_inputs = [inp["means"], inp["colors_or_sh"], self.sh_degree, self.campos, self.radii, self.base_colors,
                          v_colors]  # fmt: skip
             if dev.is_cuda and SPLIT_SH_ADJOINT and n > 0:  # coalesced coefficient writes, then the direction term
@@ -310,9 +307,9 @@ class Rasterization:
         else:
             v_colors_or_sh = v_colors
 
-        v_quats = out_buffer("v_quats", n, wp.vec4, dev)
-        v_scales = out_buffer("v_scales", n, wp.vec3, dev)
-        v_opacities = out_buffer("v_opacities", n, float, dev)
+        v_quats = buffer("v_quats", n, wp.vec4, dev)
+        v_scales = buffer("v_scales", n, wp.vec3, dev)
+        v_opacities = buffer("v_opacities", n, float, dev)
         launch_rows(
             _projection.project_backward, n,
             inputs=[
@@ -352,7 +349,6 @@ def rasterize(
     antialiased: bool = False,
     tile_size: int | None = None,
     shade=None,
-    allocate=None,
 ) -> Rasterization:
     """Render N Gaussians into a ``height x width`` image.
 
@@ -364,12 +360,8 @@ def rasterize(
     ``shade(r)``, if given, maps the evaluated colours to the colours that get blended (see
     ``Rasterization.backward``'s ``shade_adjoint``). ``tile_size``: None = :func:`default_tile_size`; on
     CUDA its square must be a multiple of 32 (the adjoint is warp-uniform per tile).
-    ``allocate(role, shape, dtype, device, zero=False)``, if given, makes the arrays handed back to the caller
-    (images and per-Gaussian outputs; default :func:`warpgs.kernels.reuse.buffer`): ``warpgs.torch`` has torch
-    allocate them, so returning them needs no conversion.
     """
     init_warp()
-    out_buffer = allocate or buffer
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
     device = means.device
@@ -397,10 +389,10 @@ def rasterize(
     tok = profiling.begin(device)
     # projection
     # (pooled buffers, kernels/reuse.py: an array comes back once nothing references it)
-    r.means2d = out_buffer("means2d", n, wp.vec2, device)
-    r.conics = out_buffer("conics", n, wp.vec3, device)
-    r.depths = out_buffer("depths", n, float, device)
-    r.radii = out_buffer("radii", n, wp.vec2i, device)
+    r.means2d = buffer("means2d", n, wp.vec2, device)
+    r.conics = buffer("conics", n, wp.vec3, device)
+    r.depths = buffer("depths", n, float, device)
+    r.radii = buffer("radii", n, wp.vec2i, device)
     r.opac_eff = buffer("opac_eff", n, float, device)
     r.normals = buffer("normals", n, wp.vec3, device)
     tile_rect = buffer("tile_rect", n, wp.vec4i, device)
@@ -460,10 +452,10 @@ def rasterize(
     tok = profiling.begin(device)
     # blend
     H, W = settings.height, settings.width
-    r.color = out_buffer("color", (H, W), wp.vec3, device)
-    r.extra = out_buffer("extra", (H, W, max(r.num_extra, 1)), float, device)
-    r.alpha = out_buffer("alpha", (H, W), float, device)
-    r.depth = out_buffer("depth", (H, W), float, device)
+    r.color = buffer("color", (H, W), wp.vec3, device)
+    r.extra = buffer("extra", (H, W, max(r.num_extra, 1)), float, device)
+    r.alpha = buffer("alpha", (H, W), float, device)
+    r.depth = buffer("depth", (H, W), float, device)
     r.final_T = buffer("final_T", (H, W), float, device)
     r.last_contributor = buffer("last_contributor", (H, W), wp.int32, device)
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0

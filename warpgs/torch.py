@@ -7,7 +7,6 @@ and the kernels run on torch's current CUDA stream.
 from __future__ import annotations
 
 import contextlib
-import os
 import weakref
 
 import torch
@@ -81,50 +80,6 @@ def _cached_host_copy(t: torch.Tensor):
     return a
 
 
-# Warp dtype -> (torch dtype, trailing shape) of the arrays the rasterizer hands back
-_TORCH_LAYOUT = {float: (torch.float32, ()), wp.float32: (torch.float32, ()), wp.int32: (torch.int32, ()),
-                 wp.vec2: (torch.float32, (2,)), wp.vec3: (torch.float32, (3,)), wp.vec4: (torch.float32, (4,)),
-                 wp.vec2i: (torch.int32, (2,))}  # fmt: skip
-
-
-# CUDA: the arrays handed back are allocated by torch (_TorchOutputs). Opt-in (WARPGS_TORCH_OUTPUTS=1) until it has
-# run on a GPU (benchmarks/gpu/measure.sh turns it on).
-# Not on CPU: torch's CPU allocator returns new addresses every call, so the cached views and recorded launches
-# miss (tiny-scene forward+backward on the 2-core VM 1.8 -> 3.6 ms)
-TORCH_OUTPUTS_ON_CUDA = os.environ.get("WARPGS_TORCH_OUTPUTS", "0") == "1"
-FORCE_TORCH_OUTPUTS = False  # tests: on any device
-
-
-class _TorchOutputs:
-    """The rasterizer's ``allocate``: the arrays it hands back are made by torch (its caching allocator, on its
-    current stream, which the kernels run on) and the kernels write them through cached Warp views
-    (:func:`_wp`), so returning them needs no ``wp.to_torch`` (~9 us a call on the 2-core VM, through the
-    CUDA array interface on CUDA; a forward+backward returns 13-15 arrays). Holds the tensors: whoever holds
-    this object keeps the memory the views point at alive."""
-
-    def __init__(self, device: torch.device):
-        self.tensors: dict = {}
-        self.active = FORCE_TORCH_OUTPUTS or (device.type == "cuda" and TORCH_OUTPUTS_ON_CUDA)
-
-    @property
-    def allocate(self):
-        """The rasterizer's ``allocate`` argument: this object, or None (its pooled buffers) where off."""
-        return self if self.active else None
-
-    def __call__(self, role, shape, dtype, device, zero: bool = False) -> wp.array:
-        tdtype, trail = _TORCH_LAYOUT[dtype]
-        shape = (int(shape),) if isinstance(shape, int) else tuple(int(x) for x in shape)
-        make = torch.zeros if zero else torch.empty
-        t = make(shape + trail, dtype=tdtype, device=wp.device_to_torch(device))
-        self.tensors[role] = t
-        return _wp(t, wp.float32 if dtype is float else dtype)
-
-    def tensor(self, role: str, a: wp.array) -> torch.Tensor:
-        """The tensor made for ``role`` (``a`` is its view), or ``a`` converted if the rasterizer made it."""
-        t = self.tensors.get(role)
-        return t if t is not None else _torch(a)
-
-
 def _isect_keys(binning, r) -> torch.Tensor:
     """The sorted intersections as gsplat's / Inria's 64-bit keys ``tile << 32 | float32 bits of depth``
     (the binning sorts 32-bit tile ids of depth-ordered entries, the same order)."""
@@ -160,7 +115,6 @@ class _Rasterize(torch.autograd.Function):
         bg = None
         if background is not None:
             bg = _wp(background.reshape(-1, 3) if background.dim() == 1 else background, wp.vec3)
-        outputs = _TorchOutputs(device)
         with _stream_scope(device):
             r = _rasterize(
                 _wp(means, wp.vec3), _wp(quats, wp.vec4), _wp(scales, wp.vec3), _wp(opacities, wp.float32),
@@ -169,12 +123,10 @@ class _Rasterize(torch.autograd.Function):
                 sh_degree=options["sh_degree"] if sh else None, extra=_wp(extra), background=bg,
                 normals=options["normals"], near_plane=options["near_plane"], far_plane=options["far_plane"],
                 eps2d=options["eps2d"], antialiased=options["antialiased"], tile_size=options["tile_size"],
-                allocate=outputs.allocate,
             )  # fmt: skip
         # the cached Warp views of the inputs hold no reference (see _wp): whoever holds ``r`` (this node, or
         # ``meta["rasterization"]``) keeps the tensors alive with it
         r.torch_inputs = (means, quats, scales, opacities, colors_or_sh, extra, background)
-        r.torch_outputs = outputs
         ctx.r = r
         ctx.set_materialize_grads(False)  # an unused output's gradient stays None: its adjoint terms are skipped
         if options["meta"] is not None:
@@ -185,10 +137,9 @@ class _Rasterize(torch.autograd.Function):
                 rasterization=r,
             )
         ctx.bg_shape = None if background is None else background.shape
-        out = outputs.tensor
-        outs = (out("color", r.color), out("extra", r.extra)[..., : r.num_extra], out("alpha", r.alpha),
-                out("depth", r.depth), out("radii", r.radii), out("means2d", r.means2d), out("conics", r.conics),
-                out("depths", r.depths))  # fmt: skip
+        extra_img = _torch(r.extra)[..., : r.num_extra]
+        outs = (_torch(r.color), extra_img, _torch(r.alpha), _torch(r.depth), _torch(r.radii), _torch(r.means2d),
+                _torch(r.conics), _torch(r.depths))  # fmt: skip
         ctx.mark_non_differentiable(*outs[4:])
         return outs
 
@@ -207,12 +158,10 @@ class _Rasterize(torch.autograd.Function):
                 v_extra=_wp(v_extra) if v_extra is not None else None,
                 v_alpha=_wp(v_alpha) if v_alpha is not None else None,
                 v_depth=_wp(v_depth) if v_depth is not None else None,
-                background_grad=ctx.bg_shape is not None, allocate=(grad_outputs := _TorchOutputs(device)).allocate,
+                background_grad=ctx.bg_shape is not None,
             )
-        out = grad_outputs.tensor
-        grads = [out("v_means", g.means), out("v_quats", g.quats), out("v_scales", g.scales),
-                 out("v_opacities", g.opacities), out("v_sh", g.colors_or_sh)]  # fmt: skip
-        grads.append(out("v_user_extra", g.extra)[:, : r.num_user_extra] if g.extra is not None else None)
+        grads = [_torch(g.means), _torch(g.quats), _torch(g.scales), _torch(g.opacities), _torch(g.colors_or_sh)]
+        grads.append(_torch(g.extra)[:, : r.num_user_extra] if g.extra is not None else None)
         if ctx.bg_shape is None:
             grads.append(None)
         else:

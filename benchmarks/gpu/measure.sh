@@ -28,10 +28,9 @@ bash benchmarks/gpu/setup.sh > "$OUT/setup.txt" 2>&1 || { tail -20 "$OUT/setup.t
     >> "$OUT/setup.txt" 2>&1
 export PYTHONPATH=/root/wp/exr${PYTHONPATH:+:$PYTHONPATH}
 export WARP_CACHE_PATH=/root/.cache/warp PYTHONUNBUFFERED=1 TORCH_CUDA_ARCH_LIST=9.0 MAX_JOBS=12
-# this session's CUDA-only paths (opt-in until they have run on a GPU): on for every step here; a failing test of
-# one turns it off for the steps after the tests
-export WARPGS_FUSED_ADAM=${WARPGS_FUSED_ADAM:-1} WARPGS_SPLIT_SH_ADJOINT=${WARPGS_SPLIT_SH_ADJOINT:-1} \
-    WARPGS_TORCH_OUTPUTS=${WARPGS_TORCH_OUTPUTS:-1}
+# the CUDA-only path still opt-in (the fused Adam step, warpgs/optim.py FUSED_ON_CUDA: its host saving is not
+# yet timed): on for every step here; a failing test turns it off, or a default-on path, for the steps after it
+export WARPGS_FUSED_ADAM=${WARPGS_FUSED_ADAM:-1}
 nvidia-smi -L | tee "$OUT/gpu.txt"
 say "setup done"
 
@@ -72,7 +71,6 @@ if has tests; then
     }
     off_if_failed test_adam.py WARPGS_FUSED_ADAM
     off_if_failed test_sh_adjoint.py WARPGS_SPLIT_SH_ADJOINT
-    off_if_failed test_reuse.py WARPGS_TORCH_OUTPUTS
     # a wrong reduce-scatter adjoint (warpgs/rasterize.py LANE_SCATTER) must not spoil the timings that follow
     if grep -q "^FAILED.*shared_batches" "$OUT/pytest.txt"; then
         export WARPGS_LANE_SCATTER=0; say "shared-batch test failed: WARPGS_LANE_SCATTER=0 from here on"
