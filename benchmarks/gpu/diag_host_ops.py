@@ -8,7 +8,9 @@ after 2.8 ms, the GPU is busy 2.5 ms) and cProfile inflates small calls too much
 This times each operation alone, ``--reps`` times after a warm-up, with no sync inside the loop (the sync
 readback is timed as its own row): Warp <-> torch conversions, pooled buffers with and without zeroing,
 launches (plain, recorded and replayed with 4 and 36 arguments), the radix sort and scan on a small input (all
-host), the one-int readback, and the torch operations of a loss and its backward. Multiply by the counts per
+host), the one-int readback, the torch operations of a loss and its backward, and an Adam step of the
+trainer's seven parameter groups (``--adam-rows`` Gaussians) with one launch per group and with the fused
+launch (``warpgs/optim.py FUSED_ON_CUDA``, opt-in until this row is timed on a GPU). Multiply by the counts per
 call (benchmarks/profile_train.py counts launches) to see where the host time goes. Prints a table, writes JSON.
 """
 
@@ -31,6 +33,7 @@ def main(argv=None):
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--n", type=int, default=300000)
     ap.add_argument("--reps", type=int, default=2000)
+    ap.add_argument("--adam-rows", type=int, default=1000, help="Gaussians per Adam group (host cost: keep small)")
     ap.add_argument("--json", default=os.path.join(HERE, "..", "results", "diag_host_ops.json"))
     args = ap.parse_args(argv)
 
@@ -40,6 +43,7 @@ def main(argv=None):
 
     from warpgs._warp import init_warp
     from warpgs.kernels import binning, blend, reuse
+    from warpgs.optim import Adam
 
     init_warp()
     dev = wp.get_device(args.device)
@@ -81,6 +85,19 @@ def main(argv=None):
     rec4 = wp.launch(four, dim=16, inputs=[sixteen, sixteen, 1.0, 16], device=dev, record_cmd=True)
     rec36 = wp.launch(thirty_six, dim=16, inputs=many, device=dev, record_cmd=True)
 
+    # the trainer's groups: means, quats, scales, opacities, SH (16 vec3), reflection logits, env map
+    adam_shapes = {"means": (wp.vec3, 1), "quats": (wp.vec4, 1), "scales": (wp.vec3, 1), "opacities": (float, 1),
+                   "sh": (wp.vec3, 16), "refl_logits": (float, 1), "envmap": (wp.vec3, 6 * 16 * 16)}  # fmt: skip
+    adam_steps, adam_grads = {}, {}
+    for fused in (False, True):
+        opt = adam_steps[fused] = Adam()
+        opt.fused = fused
+        for name, (dtype, per_row) in adam_shapes.items():
+            rows = 1 if name == "envmap" else args.adam_rows
+            shape = (rows,) if per_row == 1 else (rows, per_row)
+            opt.add_group(name, wp.zeros(shape, dtype=dtype, device=dev), 1e-3, per_gaussian=name != "envmap")
+            adam_grads[name] = wp.full(shape, 1e-3, dtype=dtype, device=dev)
+
     def sync():
         wp.synchronize_device(dev)
         if tdev.type == "cuda":
@@ -109,6 +126,8 @@ def main(argv=None):
         "count readback (sync + 1 int)": lambda: binning._read_last(scan_out, 1024, dev),
         "torch loss (img*w).sum().backward()": loss_backward,
         "blend_kernels lookup": lambda: blend.blend_kernels(0, False, 0, True, False, False),
+        "Adam step, 7 groups, a launch each": lambda: adam_steps[False].step(adam_grads),
+        "Adam step, 7 groups, fused": lambda: adam_steps[True].step(adam_grads),
     }
     rows = []
     for name, fn in ops.items():
