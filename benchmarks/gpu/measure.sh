@@ -29,7 +29,8 @@ bash benchmarks/gpu/setup.sh > "$OUT/setup.txt" 2>&1 || { tail -20 "$OUT/setup.t
 export PYTHONPATH=/root/wp/exr${PYTHONPATH:+:$PYTHONPATH}
 export WARP_CACHE_PATH=/root/.cache/warp PYTHONUNBUFFERED=1 TORCH_CUDA_ARCH_LIST=9.0 MAX_JOBS=12
 # the CUDA-only path still opt-in (the fused Adam step, warpgs/optim.py FUSED_ON_CUDA: its host saving is not
-# yet timed): on for every step here; a failing test turns it off, or a default-on path, for the steps after it
+# yet timed): on for every step here; a failing CUDA test turns its path off (this one or a default-on one) for
+# the steps after the tests
 export WARPGS_FUSED_ADAM=${WARPGS_FUSED_ADAM:-1}
 nvidia-smi -L | tee "$OUT/gpu.txt"
 say "setup done"
