@@ -7,7 +7,8 @@
 * renders through ``warpgs.torch`` with reuse on equal those with reuse off, bit for bit, over a sequence of
   calls that changes the camera, the Gaussian count and the image size, while earlier outputs are still held
   (an output of call k must not be overwritten by call k+1); on CPU with 1 and 2 threads. Images are compared
-  bit for bit; gradients too on CPU, and to 1e-5 of their largest value on CUDA (float atomics).
+  bit for bit; gradients too on CPU, and to 1e-5 of their largest value on CUDA (float atomics);
+* the camera's Warp values are kept by value (a changed matrix entry or intrinsic gives new ones).
 """
 
 from __future__ import annotations
@@ -221,3 +222,29 @@ def test_camera_host_copy_is_reused_only_for_the_same_unmodified_tensor():
     with torch.inference_mode():
         c = torch.full((3, 3), 5.0)
     assert (wgt._cached_host_copy(c) == 5.0).all()
+
+
+def test_camera_constants_are_kept_by_value():
+    """warpgs.rasterize._camera_constants: the same camera values give the kept Warp values, any changed entry
+    new ones (the centre -R^T t recomputed)."""
+    from warpgs.rasterize import _camera_constants
+
+    init_warp()
+    rng = np.random.default_rng(3)
+    q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    view = np.eye(4, dtype=np.float32)
+    view[:3, :3], view[:3, 3] = q, rng.normal(size=3)
+    K = np.array([[300.0, 0, 20.5], [0, 310.0, 15.5], [0, 0, 1]])
+    first = _camera_constants(view, K)
+    assert _camera_constants(view.copy(), K.copy()) is first
+    np.testing.assert_allclose(np.array(first[2]), -q.T.astype(np.float32).astype(np.float64) @ view[:3, 3],
+                               rtol=1e-6, atol=1e-6)  # fmt: skip
+    assert list(first[1]) == [300.0, 310.0, 20.5, 15.5]
+    moved = view.copy()
+    moved[2, 3] += 1.0
+    other = _camera_constants(moved, K)
+    assert other is not first and np.array(other[0]).reshape(4, 4)[2, 3] == moved[2, 3]
+    assert not np.allclose(np.array(other[2]), np.array(first[2]))
+    K2 = K.copy()
+    K2[0, 2] = 21.0
+    assert list(_camera_constants(view, K2)[1]) == [300.0, 310.0, 21.0, 15.5]

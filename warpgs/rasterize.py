@@ -142,15 +142,26 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
     return threads
 
 
-def _intrinsics(K) -> wp.vec4:
+_CAMERA_CONSTANTS: dict = {}
+_CAMERA_CONSTANTS_MAX = 256  # (a training set's views; cleared when full)
+
+
+def _camera_constants(viewmat: np.ndarray, K) -> tuple:
+    """(world-to-camera ``wp.mat44``, intrinsics ``wp.vec4(fx, fy, cx, cy)``, camera centre ``wp.vec3`` =
+    -R^T t) of a float32 4x4 ``viewmat`` and a 3x3 ``K``, kept per camera by value: building the three Warp
+    values costs ~36 us of Python a render on the 2-core VM (before the first launch), the lookup ~2 us."""
     K = np.asarray(K, dtype=np.float64)
-    return wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
-
-
-def _camera_center(viewmat: np.ndarray) -> wp.vec3:
-    R = viewmat[:3, :3].astype(np.float64)
-    t = viewmat[:3, 3].astype(np.float64)
-    return wp.vec3(*(-(R.T @ t)).tolist())
+    key = (viewmat.tobytes(), K.tobytes())
+    hit = _CAMERA_CONSTANTS.get(key)
+    if hit is None:
+        R, t = viewmat[:3, :3].astype(np.float64), viewmat[:3, 3].astype(np.float64)
+        hit = (wp.mat44(*viewmat.flatten().tolist()),
+               wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
+               wp.vec3(*(-(R.T @ t)).tolist()))  # fmt: skip
+        if len(_CAMERA_CONSTANTS) >= _CAMERA_CONSTANTS_MAX:
+            _CAMERA_CONSTANTS.clear()
+        _CAMERA_CONSTANTS[key] = hit
+    return hit
 
 
 class Rasterization:
@@ -376,9 +387,7 @@ def rasterize(
         dict(means=means, quats=quats, scales=scales, opacities=opacities, colors_or_sh=colors_or_sh, extra=extra),
         settings, device,
     )  # fmt: skip
-    r.viewmat = wp.mat44(*viewmat.flatten().tolist())
-    r.intr = _intrinsics(K)
-    r.campos = _camera_center(viewmat)
+    r.viewmat, r.intr, r.campos = _camera_constants(viewmat, K)
     r.sh_degree = None if sh_degree is None and colors_or_sh.ndim == 1 else int(sh_degree or 0)
     if r.sh_degree is not None and colors_or_sh.ndim != 2:
         raise ValueError("SH coefficients must be an [N, K] array of vec3 when sh_degree is given")
