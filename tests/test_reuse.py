@@ -8,7 +8,8 @@
   calls that changes the camera, the Gaussian count and the image size, while earlier outputs are still held
   (an output of call k must not be overwritten by call k+1); on CPU with 1 and 2 threads. Images are compared
   bit for bit; gradients too on CPU, and to 1e-5 of their largest value on CUDA (float atomics);
-* the camera's Warp values are kept by value (a changed matrix entry or intrinsic gives new ones).
+* the camera's Warp values (rasterizer, deferred pass) are kept by value: a changed matrix entry or intrinsic
+  gives new ones.
 """
 
 from __future__ import annotations
@@ -248,3 +249,20 @@ def test_camera_constants_are_kept_by_value():
     K2 = K.copy()
     K2[0, 2] = 21.0
     assert list(_camera_constants(view, K2)[1]) == [300.0, 310.0, 21.0, 15.5]
+
+
+def test_camera_warp_values_follow_the_camera():
+    """warpgs.camera.Camera's kept rotation and intrinsics change with the matrices they come from."""
+    from warpgs.camera import Camera
+
+    init_warp()
+    cam = Camera.look_at([0.0, 0.5, -3.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0], 0.8, 64, 48)
+    first = cam.cam_to_world_rotation
+    assert cam.cam_to_world_rotation is first
+    np.testing.assert_allclose(np.array(first).reshape(3, 3), cam.viewmat[:3, :3].T, atol=1e-7)
+    turned = Camera.look_at([3.0, 0.5, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0], 0.8, 64, 48)
+    np.testing.assert_allclose(np.array(turned.cam_to_world_rotation).reshape(3, 3), turned.viewmat[:3, :3].T,
+                               atol=1e-7)  # fmt: skip
+    cam.K = cam.K.copy()
+    cam.K[0, 2] = 30.0
+    assert list(cam.intrinsics)[2] == 30.0

@@ -8,6 +8,10 @@ import numpy as np
 import warp as wp
 
 
+_WARP_VALUES: dict = {}
+_WARP_VALUES_MAX = 256  # (a training set's views; cleared when full)
+
+
 @dataclass
 class Camera:
     viewmat: np.ndarray  # [4, 4] world-to-camera
@@ -35,11 +39,24 @@ class Camera:
 
     @property
     def cam_to_world_rotation(self) -> wp.mat33:
-        return wp.mat33(*self.viewmat[:3, :3].T.astype(np.float32).flatten().tolist())
+        return self._warp_values()[0]
 
     @property
     def intrinsics(self) -> wp.vec4:
-        return wp.vec4(float(self.K[0, 0]), float(self.K[1, 1]), float(self.K[0, 2]), float(self.K[1, 2]))
+        return self._warp_values()[1]
+
+    def _warp_values(self) -> tuple:
+        """(camera-to-world rotation ``wp.mat33``, ``wp.vec4(fx, fy, cx, cy)``), kept per camera by value (the
+        deferred pass asks for them every render; building them costs ~22 us of Python on the 2-core VM)."""
+        key = (self.viewmat.tobytes(), self.K.tobytes())
+        hit = _WARP_VALUES.get(key)
+        if hit is None:
+            hit = (wp.mat33(*self.viewmat[:3, :3].T.astype(np.float32).flatten().tolist()),
+                   wp.vec4(float(self.K[0, 0]), float(self.K[1, 1]), float(self.K[0, 2]), float(self.K[1, 2])))
+            if len(_WARP_VALUES) >= _WARP_VALUES_MAX:
+                _WARP_VALUES.clear()
+            _WARP_VALUES[key] = hit
+        return hit
 
     @staticmethod
     def look_at(eye, target, up, fov_x: float, width: int, height: int, name: str = "") -> "Camera":
