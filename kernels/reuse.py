@@ -231,6 +231,18 @@ def _cached_view(key, ptr: int, dtype, shape: tuple, strides, device) -> wp.arra
     return v
 
 
+def kept(cache: dict, key, make, limit: int = 256):
+    """``cache[key]``, made by ``make()`` the first time (host values derived from inputs that repeat, such as a
+    training set's cameras; the cache is cleared when it holds ``limit`` entries). ``key`` must capture every
+    input of ``make`` by value."""
+    hit = cache.get(key)
+    if hit is None:
+        if len(cache) >= limit:
+            cache.clear()
+        hit = cache[key] = make()
+    return hit
+
+
 _placeholders: dict = {}
 
 

@@ -7,9 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .kernels.reuse import kept
 
-_WARP_VALUES: dict = {}
-_WARP_VALUES_MAX = 256  # (a training set's views; cleared when full)
+
+_WARP_VALUES: dict = {}  # see Camera._warp_values
 
 
 @dataclass
@@ -48,15 +49,12 @@ class Camera:
     def _warp_values(self) -> tuple:
         """(camera-to-world rotation ``wp.mat33``, ``wp.vec4(fx, fy, cx, cy)``), kept per camera by value (the
         deferred pass asks for them every render; building them costs ~22 us of Python on the 2-core VM)."""
-        key = (self.viewmat.tobytes(), self.K.tobytes())
-        hit = _WARP_VALUES.get(key)
-        if hit is None:
-            hit = (wp.mat33(*self.viewmat[:3, :3].T.astype(np.float32).flatten().tolist()),
-                   wp.vec4(float(self.K[0, 0]), float(self.K[1, 1]), float(self.K[0, 2]), float(self.K[1, 2])))
-            if len(_WARP_VALUES) >= _WARP_VALUES_MAX:
-                _WARP_VALUES.clear()
-            _WARP_VALUES[key] = hit
-        return hit
+
+        def make():
+            return (wp.mat33(*self.viewmat[:3, :3].T.astype(np.float32).flatten().tolist()),
+                    wp.vec4(float(self.K[0, 0]), float(self.K[1, 1]), float(self.K[0, 2]), float(self.K[1, 2])))
+
+        return kept(_WARP_VALUES, (self.viewmat.tobytes(), self.K.tobytes()), make)
 
     @staticmethod
     def look_at(eye, target, up, fov_x: float, width: int, height: int, name: str = "") -> "Camera":

@@ -21,7 +21,7 @@ from .kernels import projection as _projection
 from .kernels import sh as _sh
 from .optim import flat_f32
 from . import profiling
-from .kernels.reuse import buffer, capacity_buffer, launch, placeholder
+from .kernels.reuse import buffer, capacity_buffer, kept, launch, placeholder
 
 TILE_SIZE = 16  # CUDA: one 16x16 tile per thread block (gsplat, Inria)
 # [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations. Deferred render +
@@ -143,25 +143,21 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
 
 
 _CAMERA_CONSTANTS: dict = {}
-_CAMERA_CONSTANTS_MAX = 256  # (a training set's views; cleared when full)
 
 
 def _camera_constants(viewmat: np.ndarray, K) -> tuple:
     """(world-to-camera ``wp.mat44``, intrinsics ``wp.vec4(fx, fy, cx, cy)``, camera centre ``wp.vec3`` =
     -R^T t) of a float32 4x4 ``viewmat`` and a 3x3 ``K``, kept per camera by value: building the three Warp
-    values costs ~36 us of Python a render on the 2-core VM (before the first launch), the lookup ~2 us."""
+    values costs ~36 us of Python a render on the 2-core VM (before the first launch), the lookup ~1.5 us."""
     K = np.asarray(K, dtype=np.float64)
-    key = (viewmat.tobytes(), K.tobytes())
-    hit = _CAMERA_CONSTANTS.get(key)
-    if hit is None:
+
+    def make():
         R, t = viewmat[:3, :3].astype(np.float64), viewmat[:3, 3].astype(np.float64)
-        hit = (wp.mat44(*viewmat.flatten().tolist()),
-               wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
-               wp.vec3(*(-(R.T @ t)).tolist()))  # fmt: skip
-        if len(_CAMERA_CONSTANTS) >= _CAMERA_CONSTANTS_MAX:
-            _CAMERA_CONSTANTS.clear()
-        _CAMERA_CONSTANTS[key] = hit
-    return hit
+        return (wp.mat44(*viewmat.flatten().tolist()),
+                wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
+                wp.vec3(*(-(R.T @ t)).tolist()))  # fmt: skip
+
+    return kept(_CAMERA_CONSTANTS, (viewmat.tobytes(), K.tobytes()), make)
 
 
 class Rasterization:
