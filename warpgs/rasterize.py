@@ -157,7 +157,7 @@ def _camera_constants(viewmat: np.ndarray, K) -> tuple:
                 wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
                 wp.vec3(*(-(R.T @ t)).tolist()))  # fmt: skip
 
-    return kept(_CAMERA_CONSTANTS, (viewmat.tobytes(), K.tobytes()), make)
+    return kept(_CAMERA_CONSTANTS, (viewmat.tobytes(), K.shape, K.tobytes()), make)
 
 
 class Rasterization:
