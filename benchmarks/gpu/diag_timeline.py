@@ -60,34 +60,36 @@ def main(argv=None):
     summed = collections.defaultdict(lambda: [0, 0.0])  # kind -> [count, host seconds]
     state = {"on": False}
 
-    def traced(name_of, fn):
+    def timed(fn, record):
+        """``fn`` that, while tracing is on, hands its host start and end to ``record(args, kwargs, h0, h1)``."""
+
         def wrapper(*a, **k):
             if not state["on"]:
                 return fn(*a, **k)
             h0 = time.perf_counter()
             out = fn(*a, **k)
-            h1 = time.perf_counter()
+            record(a, k, h0, time.perf_counter())
+            return out
+
+        return wrapper
+
+    def traced(name_of, fn):  # an event row, with a CUDA event for when the GPU got through it
+        def record(a, k, h0, h1):
             ev = None
             if cuda:
                 ev = wp.Event(dev, enable_timing=True)
                 wp.record_event(ev)
             events.append((name_of(a, k), h0, h1, ev))
-            return out
 
-        return wrapper
+        return timed(fn, record)
 
-    def summed_as(kind, fn):
-        def wrapper(*a, **k):
-            if not state["on"]:
-                return fn(*a, **k)
-            h0 = time.perf_counter()
-            out = fn(*a, **k)
+    def summed_as(kind, fn):  # counted and summed per kind
+        def record(a, k, h0, h1):
             acc = summed[kind]
             acc[0] += 1
-            acc[1] += time.perf_counter() - h0
-            return out
+            acc[1] += h1 - h0
 
-        return wrapper
+        return timed(fn, record)
 
     def mark(name, fn):
         def wrapper(*a, **k):
