@@ -70,6 +70,7 @@ per ``E``, so a colour-only render does not pay for unused channels.
 """
 
 import functools
+import os
 
 import warp as wp
 
@@ -94,6 +95,22 @@ from .warp_lanes import (
     shared_store,
     shared_store_int,
 )
+
+_FAST_EXP = """
+#if defined(__CUDA_ARCH__)
+    return __expf(x);
+#else
+    return expf(x);
+#endif
+"""
+
+
+@wp.func_native(_FAST_EXP)
+def fast_exp(x: float) -> float:
+    """``exp(x)`` by the GPU's exp2 unit (``__expf``: a multiply and one MUFU.EX2, 2 ulp plus ~2^-22 |x|
+    relative) on CUDA, ``expf`` (the same as ``wp.exp``) on CPU."""
+    ...
+
 
 ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
 MAX_ALPHA = wp.constant(0.99)
@@ -215,10 +232,10 @@ def _listed_geometry(k: int, ids: wp.array(dtype=wp.int32), geometry: wp.array(d
 
 
 @wp.func
-def _fetch_color_depth(smem: wp.uint64, batch: int, slot: int, g: int, colors: wp.array(dtype=wp.vec3),
-                       depths: wp.array(dtype=float)):  # fmt: skip
-    """Shared-batch kernels: from the batch (``batch > 0``), or global memory (the payload was not staged)."""
-    if batch > 0:
+def _fetch_color_depth(smem: wp.uint64, batch: int, staged: int, slot: int, g: int,
+                       colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float)):  # fmt: skip
+    """Shared-batch kernels: from the batch (``staged``), or global memory (the payload was not staged)."""
+    if staged != 0:
         c = wp.vec3(_get(smem, batch, slot, F_COLOR), _get(smem, batch, slot, F_COLOR + 1),
                     _get(smem, batch, slot, F_COLOR + 2))  # fmt: skip
         return c, _get(smem, batch, slot, F_DEPTH)
@@ -226,20 +243,28 @@ def _fetch_color_depth(smem: wp.uint64, batch: int, slot: int, g: int, colors: w
 
 
 @wp.func
-def _fetch_extra(smem: wp.uint64, batch: int, slot: int, g: int, e: int, extras: wp.array2d(dtype=float)):
-    if batch > 0:
+def _fetch_extra(smem: wp.uint64, batch: int, staged: int, slot: int, g: int, e: int,
+                 extras: wp.array2d(dtype=float)):  # fmt: skip
+    if staged != 0:
         return _get(smem, batch, slot, BATCH_FIELDS + e)
     return extras[g, e]
 
 
-# [ours] CUDA register caps (``__maxnreg__``; None: the compiler's choice). Uncapped, sm_90 builds use 48 / 56
-# registers for the forward (E = 0 / 4) and 96 / 126 for the adjoint: a 256-thread block then fits 5 / 4 and
-# 2 / 2 times per SM (65536 registers). A cap trades occupancy for spills; benchmarks/bench_blend_ab.py measures it.
+# [ours] CUDA register caps (``__maxnreg__``; None: the compiler's choice). Uncapped, sm_90 builds of the adjoint
+# (the reduce-scatter, E = 0 / 4 extra channels) take 72 / 96 registers: a 256-thread block fits 3 / 2 times per
+# SM (65536 registers; the 20 KiB shared batch buffer allows 4). Capped at 80 the E = 4 build fits 3 (72 bytes of
+# spills). Before the constant batch offsets and the one-path scatter kernel (96 / 128 registers), the cap at 80
+# took the H200's colour-only adjoint from 1.52 to 1.28 ms and with 4 extras from 2.14 to 2.00 ms (64: 1.28 /
+# 2.20, 48: 1.59 / 3.08; benchmarks/results/bench_blend_ab_regs_cuda_h200_s19.txt). The forward takes 32 / 40.
 MAX_REGISTERS_FORWARD = None
-MAX_REGISTERS_BACKWARD = None
+MAX_REGISTERS_BACKWARD = 80
+# [ours] the Gaussian falloff exp(-sigma) by the GPU's fast exponential (``fast_exp``; gsplat does the same):
+# forward and adjoint use the same one, so both make the same alpha-test decisions. ``WARPGS_FAST_EXP=0``: the
+# accurate ``expf`` (9 more instructions per visited entry). CPU builds are the same either way.
+FAST_EXP = os.environ.get("WARPGS_FAST_EXP", "1") != "0"
 
 
-def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, shared: bool = False,
+def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, batch: int = 0,
                   color_stat: bool = True, scatter: bool = False):
     """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
     ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case);
@@ -248,14 +273,15 @@ def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, 
     (``v_means2d_color`` is then neither read nor written); ``scatter``: the shared (CUDA) adjoint reduces
     each Gaussian's gradients across the warp with one reduce-scatter into ``v_lanes`` rows instead of a lane
     sum per field and lane 0's atomics (see :func:`lane_row_width`; unpack with the returned
-    ``unpack_lanes``); ``shared``: the CUDA variant that stages the entries in
-    shared-memory batches (launch it with ``batch = batch_size(...) > 0``), else the one that reads the packed
-    ``geometry`` rows (``batch = 0``; a compile-time switch, so neither path carries the other's branches).
-    Built with the register caps in force (``MAX_REGISTERS_FORWARD`` / ``MAX_REGISTERS_BACKWARD``)."""
+    ``unpack_lanes``); ``batch > 0``: the CUDA variant that stages ``batch`` entries a round in
+    shared-memory (``batch_size(...)``, the launch's ``batch`` argument must equal it), else (0) the one that
+    reads the packed ``geometry`` rows. Both are compile-time, so neither path carries the other's branches
+    and the shared buffer's field offsets are constants. Built with the register caps (``MAX_REGISTERS_FORWARD``
+    / ``MAX_REGISTERS_BACKWARD``) and the exponential (``FAST_EXP``) in force."""
     stat = bool(color_stat) and int(num_extra) > 0  # (with no extra channel the statistic is v_means2d itself)
-    lanes = lane_row_width(num_extra) if scatter and shared else 0
-    return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)), bool(shared),
-                          stat, lanes, MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD)  # fmt: skip
+    lanes = lane_row_width(num_extra) if scatter and batch > 0 else 0
+    return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)), int(batch),
+                          stat, lanes, MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD, bool(FAST_EXP))  # fmt: skip
 
 
 def lane_row_width(num_extra: int) -> int:
@@ -267,10 +293,12 @@ def lane_row_width(num_extra: int) -> int:
 
 
 @functools.lru_cache(maxsize=None)
-def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bool, color_stat: bool, lanes: int,
-                   max_regs_fwd, max_regs_bwd):  # fmt: skip
+def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int, color_stat: bool, lanes: int,
+                   max_regs_fwd, max_regs_bwd, fast_falloff: bool = False):  # fmt: skip
     E = int(num_extra)
-    SHARED = bool(shared)
+    BATCH = int(batch)  # entries staged per round (a constant: the shared buffer's offsets fold), 0: no staging
+    SHARED = BATCH > 0
+    FAST = bool(fast_falloff)  # exp(-sigma) by fast_exp
     DEPTH = 1 if depth_grad else 0
     STAT_E = int(stat_extra)
     STAT = 1 if color_stat else 0  # the separate colour statistic is accumulated (only ever with E > 0)
@@ -299,7 +327,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
         height: int,
         tile_size: int,
         tiles_x: int,
-        batch: int,  # CUDA: Gaussians staged per round in shared memory (= pixels per tile); 0: none (CPU)
+        batch: int,  # entries staged per round (the compiled BATCH; the kernel uses the constant), 0: none (CPU)
         stage_payload: int,  # 1: stage colour/depth/extras too; 0: read them from global memory when used
         schedule: wp.vec3i,  # which tiles this launch covers (CPU threads: see _pixel_of)
         # outputs
@@ -329,12 +357,11 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
             done = 1
         slot_self = tp[3]
         smem = wp.uint64(0)
-        payload_batch = batch * stage_payload  # batch size the colour/depth/extra fetches see (0: global)
         rounds = int(0)
         step = end - start  # batch 0: the whole list in one round, read from global memory
         if wp.static(SHARED):
             smem = batch_buffer()
-            step = batch
+            step = BATCH
         if step > 0:
             rounds = (end - start + step - 1) // step
         for rnd in range(rounds):
@@ -343,20 +370,25 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
             if wp.static(SHARED):
                 if block_all(done) != 0:  # every pixel of the tile has saturated
                     break
-                _stage(smem, batch, slot_self, lo + slot_self, int(slot_self < n_here), ids, means2d, conics,
+                _stage(smem, BATCH, slot_self, lo + slot_self, int(slot_self < n_here), ids, means2d, conics,
                        opacities, sigma_cuts, colors, depths, extras, E, stage_payload)  # fmt: skip
                 block_sync()
             if done == 0:
                 for j in range(n_here):
                     k = lo + j
                     if wp.static(SHARED):
-                        g, m, con, o, cut = _staged_geometry(smem, batch, j)
+                        g, m, con, o, cut = _staged_geometry(smem, BATCH, j)
                     else:
                         g, m, con, o, cut = _listed_geometry(k, ids, geometry)
                     sd = _sigma(m, con, cx, cy)
                     if sd[0] < 0.0 or sd[0] > cut:
                         continue
-                    a = wp.min(MAX_ALPHA, o * wp.exp(-sd[0]))
+                    G = float(0.0)
+                    if wp.static(FAST):
+                        G = fast_exp(-sd[0])
+                    else:
+                        G = wp.exp(-sd[0])
+                    a = wp.min(MAX_ALPHA, o * G)
                     if a < ALPHA_THRESHOLD:
                         continue
                     next_T = T * (1.0 - a)
@@ -365,9 +397,9 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                         break
                     w = a * T
                     if wp.static(SHARED):
-                        c, z = _fetch_color_depth(smem, payload_batch, j, g, colors, depths)
+                        c, z = _fetch_color_depth(smem, BATCH, stage_payload, j, g, colors, depths)
                         for e in range(E):
-                            acc_e[e] += w * _fetch_extra(smem, payload_batch, j, g, e, extras)
+                            acc_e[e] += w * _fetch_extra(smem, BATCH, stage_payload, j, g, e, extras)
                     else:
                         c = colors[g]
                         z = depths[g]
@@ -481,7 +513,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
         if wp.static(SHARED):
             smem = batch_buffer()
             top = block_max(last)
-            step = batch
+            step = BATCH
         rounds = int(0)
         if top >= start:
             rounds = (top - start + step) // step
@@ -495,7 +527,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
             n_here = wp.min(step, hi - start + 1)
             if wp.static(SHARED):
                 block_sync()  # the previous round's batch is no longer read
-                _stage(smem, batch, slot_self, hi - slot_self, int(slot_self < n_here), ids, means2d, conics,
+                _stage(smem, BATCH, slot_self, hi - slot_self, int(slot_self < n_here), ids, means2d, conics,
                        opacities, sigma_cuts, colors, depths, extras, E, 1)  # fmt: skip
                 block_sync()
             for j in range(wp.max(0, hi - warp_top), n_here):  # warp-uniform: skips what no lane needs
@@ -506,13 +538,16 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                 a_raw = float(0.0)
                 a = float(0.0)
                 if wp.static(SHARED):
-                    g, m, con, o, cut = _staged_geometry(smem, batch, j)
+                    g, m, con, o, cut = _staged_geometry(smem, BATCH, j)
                 else:
                     g, m, con, o, cut = _listed_geometry(k, ids, geometry)
                 if k <= last:
                     sd = _sigma(m, con, cx, cy)
                     if sd[0] >= 0.0 and sd[0] <= cut:
-                        G = wp.exp(-sd[0])
+                        if wp.static(FAST):
+                            G = fast_exp(-sd[0])
+                        else:
+                            G = wp.exp(-sd[0])
                         a_raw = o * G
                         a = wp.min(MAX_ALPHA, a_raw)
                         if a >= ALPHA_THRESHOLD:
@@ -527,29 +562,29 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                 g_m2d = wp.vec2(0.0)
                 g_m2d_col = wp.vec2(0.0)
                 if contributes != 0:
-                    one_minus_a = 1.0 - a
-                    T_i = T / one_minus_a
+                    inv_one_minus_a = 1.0 / (1.0 - a)  # (one division; the terms below multiply)
+                    T_i = T * inv_one_minus_a
                     w = a * T_i
                     if wp.static(SHARED):
-                        c, z = _fetch_color_depth(smem, batch, j, g, colors, depths)
+                        c, z = _fetch_color_depth(smem, BATCH, 1, j, g, colors, depths)
                     else:
                         c = colors[g]
                         z = depths[g]
                     g_col = w * vc
-                    va_color = wp.dot(c * T_i - (buf_c + bg_term) / one_minus_a, vc)
-                    va = va_color + v_alpha_total * T_final / one_minus_a
+                    va_color = wp.dot(c * T_i - (buf_c + bg_term) * inv_one_minus_a, vc)
+                    va = va_color + v_alpha_total * T_final * inv_one_minus_a
                     va_stat = va_color
                     if DEPTH != 0:
                         g_dep = w * v_D
-                        va += (z * T_i - buf_d / one_minus_a) * v_D
+                        va += (z * T_i - buf_d * inv_one_minus_a) * v_D
                         buf_d += w * z
                     for e in range(E):
                         if wp.static(SHARED):
-                            f = _fetch_extra(smem, batch, j, g, e, extras)
+                            f = _fetch_extra(smem, BATCH, 1, j, g, e, extras)
                         else:
                             f = extras[g, e]
                         g_ext[e] = w * ve[e]
-                        va_e = (f * T_i - buf_e[e] / one_minus_a) * ve[e]
+                        va_e = (f * T_i - buf_e[e] * inv_one_minus_a) * ve[e]
                         va += va_e
                         if e < STAT_E:
                             va_stat += va_e
@@ -566,63 +601,62 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, shared: bo
                         g_m2d = v_sigma * dsig
                         if STAT != 0:
                             g_m2d_col = (-o * G * va_stat) * dsig
-                if wp.static(LANES > 0):
-                    if slots == 0:  # (kernel argument: warp-uniform)
-                        row_v = vecL()
-                        row_v[0] = g_col[0]
-                        row_v[1] = g_col[1]
-                        row_v[2] = g_col[2]
-                        row_v[3] = g_dep
-                        row_v[4] = g_opa
-                        row_v[5] = g_con[0]
-                        row_v[6] = g_con[1]
-                        row_v[7] = g_con[2]
-                        row_v[8] = g_m2d[0]
-                        row_v[9] = g_m2d[1]
-                        row_v[10] = g_m2d_col[0]
-                        row_v[11] = g_m2d_col[1]
-                        for e in range(E):
-                            row_v[PARTIAL_WIDTH + e] = g_ext[e]
-                        total = float(0.0)
-                        comp = int(-1)
-                        if wp.static(LANES == 16):
-                            total = lane_scatter16(row_v)
-                            comp = lane_component16()
-                        else:
-                            total = lane_scatter32(row_v)
-                            comp = lane_component32()
-                        if comp >= 0:
-                            if ((USED >> comp) & 1) != 0:
-                                wp.atomic_add(v_lanes, g, comp, total)
-                        continue
-                g_col = lane_sum3(g_col)
-                if DEPTH != 0:
-                    g_dep = lane_sum(g_dep)
-                for e in range(E):
-                    g_ext[e] = lane_sum(g_ext[e])
-                g_opa = lane_sum(g_opa)
-                g_con = lane_sum3(g_con)
-                g_m2d = lane_sum2(g_m2d)
-                if STAT != 0:
-                    g_m2d_col = lane_sum2(g_m2d_col)
-                if lane_leader() == 0:
-                    continue
-                if slots > 0:
-                    row = k * slots + slot_self // lanes
-                    _write_partial(partials, row, g_col, g_dep, g_opa, g_con, g_m2d, g_m2d_col)
+                if wp.static(LANES > 0):  # (the host never pairs it with the deterministic mode: slots == 0)
+                    row_v = vecL()
+                    row_v[0] = g_col[0]
+                    row_v[1] = g_col[1]
+                    row_v[2] = g_col[2]
+                    row_v[3] = g_dep
+                    row_v[4] = g_opa
+                    row_v[5] = g_con[0]
+                    row_v[6] = g_con[1]
+                    row_v[7] = g_con[2]
+                    row_v[8] = g_m2d[0]
+                    row_v[9] = g_m2d[1]
+                    row_v[10] = g_m2d_col[0]
+                    row_v[11] = g_m2d_col[1]
                     for e in range(E):
-                        partials[row, PARTIAL_WIDTH + e] = g_ext[e]
+                        row_v[PARTIAL_WIDTH + e] = g_ext[e]
+                    total = float(0.0)
+                    comp = int(-1)
+                    if wp.static(LANES == 16):
+                        total = lane_scatter16(row_v)
+                        comp = lane_component16()
+                    else:
+                        total = lane_scatter32(row_v)
+                        comp = lane_component32()
+                    if comp >= 0:
+                        if ((USED >> comp) & 1) != 0:
+                            wp.atomic_add(v_lanes, g, comp, total)
                 else:
-                    wp.atomic_add(v_colors, g, g_col)
+                    g_col = lane_sum3(g_col)
                     if DEPTH != 0:
-                        wp.atomic_add(v_depths, g, g_dep)
+                        g_dep = lane_sum(g_dep)
                     for e in range(E):
-                        wp.atomic_add(v_extras, g, e, g_ext[e])
-                    wp.atomic_add(v_opacities, g, g_opa)
-                    wp.atomic_add(v_conics, g, g_con)
-                    wp.atomic_add(v_means2d, g, g_m2d)
+                        g_ext[e] = lane_sum(g_ext[e])
+                    g_opa = lane_sum(g_opa)
+                    g_con = lane_sum3(g_con)
+                    g_m2d = lane_sum2(g_m2d)
                     if STAT != 0:
-                        wp.atomic_add(v_means2d_color, g, g_m2d_col)
+                        g_m2d_col = lane_sum2(g_m2d_col)
+                    if lane_leader() == 0:
+                        continue
+                    if slots > 0:
+                        row = k * slots + slot_self // lanes
+                        _write_partial(partials, row, g_col, g_dep, g_opa, g_con, g_m2d, g_m2d_col)
+                        for e in range(E):
+                            partials[row, PARTIAL_WIDTH + e] = g_ext[e]
+                    else:
+                        wp.atomic_add(v_colors, g, g_col)
+                        if DEPTH != 0:
+                            wp.atomic_add(v_depths, g, g_dep)
+                        for e in range(E):
+                            wp.atomic_add(v_extras, g, e, g_ext[e])
+                        wp.atomic_add(v_opacities, g, g_opa)
+                        wp.atomic_add(v_conics, g, g_con)
+                        wp.atomic_add(v_means2d, g, g_m2d)
+                        if STAT != 0:
+                            wp.atomic_add(v_means2d_color, g, g_m2d_col)
 
     @wp.func
     def _store_fields(acc: vecP, g: int, v_means2d: wp.array(dtype=wp.vec2), v_conics: wp.array(dtype=wp.vec3),

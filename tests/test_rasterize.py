@@ -151,16 +151,18 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
 
     scene = make_scene(**cfg)
     runs = {}
-    # benchmarks/bench_blend_ab.py's variants; "capped": batched, the blend built with register caps (spills);
+    # benchmarks/bench_blend_ab.py's variants (each with the default register caps, kernels/blend.py); "capped":
+    # batched, the blend built with tighter caps (spills);
     # "lanesums": batched, the adjoint's per-field lane sums instead of the reduce-scatter (16-float rows for 1-4
     # extra channels, 32 for 7: both kinds are among the cases)
+    default_caps = (B.MAX_REGISTERS_FORWARD, B.MAX_REGISTERS_BACKWARD)
     for variant in ("batched", "batched_geometry", "capped", "lanesums", "global"):
         _poison_pool()  # a gradient buffer the adjoint leaves unwritten must not pass on the last run's values
         monkeypatch.setattr(R, "SHARED_BATCHES", variant != "global")
         monkeypatch.setattr(R, "LANE_SCATTER", variant != "lanesums")
         monkeypatch.setattr(R, "FORWARD_STAGES_PAYLOAD", variant != "batched_geometry")
-        monkeypatch.setattr(B, "MAX_REGISTERS_FORWARD", 32 if variant == "capped" else None)
-        monkeypatch.setattr(B, "MAX_REGISTERS_BACKWARD", 64 if variant == "capped" else None)
+        monkeypatch.setattr(B, "MAX_REGISTERS_FORWARD", 32 if variant == "capped" else default_caps[0])
+        monkeypatch.setattr(B, "MAX_REGISTERS_BACKWARD", 64 if variant == "capped" else default_caps[1])
         out, lv = run_impl(scene, "cuda", return_meta=True, **kw)
         gen = torch.Generator().manual_seed(5)
         loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
@@ -232,7 +234,7 @@ def test_sigma_cut_pretest_changes_no_decision(device):
     scene = make_scene(seed=31, n=1500, n_extra=2, normals="shortest_axis", opacity_range=(0.004, 0.99))
     out, _ = run_impl(scene, device, grad=False, return_meta=True)
     r = out["meta"]["rasterization"]
-    fwd = R._blend.blend_kernels(r.num_extra, shared=r.batch > 0)[0]
+    fwd = R._blend.blend_kernels(r.num_extra, batch=r.batch)[0]
     ins, outs = r.blend_forward_args
     before = [a.numpy().copy() for a in outs]
     no_cut = wp.full(r.sigma_cuts.shape[0], float("inf"), dtype=float, device=r.device)

@@ -233,7 +233,7 @@ class Rasterization:
 
         tok = profiling.begin(dev)
         _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, stat_extra,
-                                                                           self.batch > 0, color_stat, scatter)
+                                                                           self.batch, color_stat, scatter)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
                     self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
                     int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
@@ -464,7 +464,7 @@ def rasterize(
     r.final_T = buffer("final_T", (H, W), float, device)
     r.last_contributor = buffer("last_contributor", (H, W), wp.int32, device)
     r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
-    blend_fwd = _blend.blend_kernels(r.num_extra, shared=r.batch > 0)[0]
+    blend_fwd = _blend.blend_kernels(r.num_extra, batch=r.batch)[0]
     r.geometry = pack_blend_geometry(r)
     fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.geometry, r.colors, r.packed_extra, r.depths,
                   r.binning.ranges, r.binning.id_storage, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,

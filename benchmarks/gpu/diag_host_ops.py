@@ -125,7 +125,7 @@ def main(argv=None):
         "array_scan (1024 int64)": lambda: wp.utils.array_scan(scan_in, scan_out, inclusive=True),
         "count readback (sync + 1 int)": lambda: binning._read_last(scan_out, 1024, dev),
         "torch loss (img*w).sum().backward()": loss_backward,
-        "blend_kernels lookup": lambda: blend.blend_kernels(0, False, 0, True, False, False),
+        "blend_kernels lookup": lambda: blend.blend_kernels(0, False, 0, 256, False, False),
         "Adam step, 7 groups, a launch each": lambda: adam_steps[False].step(adam_grads),
         "Adam step, 7 groups, fused": lambda: adam_steps[True].step(adam_grads),
     }

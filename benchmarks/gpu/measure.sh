@@ -72,6 +72,14 @@ if has tests; then
     }
     off_if_failed test_adam.py WARPGS_FUSED_ADAM
     off_if_failed test_sh_adjoint.py WARPGS_SPLIT_SH_ADJOINT
+    # the blend's fast falloff exponential (kernels/blend.py FAST_EXP): failed blend tests that pass with the
+    # accurate one turn it off for the steps that follow
+    FAILED_BLEND=$(grep -o "^FAILED tests/test_\(rasterize\|hard_cases\|deferred\)\.py::[^ ]*" "$OUT/pytest.txt" | cut -c8- | head -8)
+    if [ -n "$FAILED_BLEND" ]; then
+        WARPGS_FAST_EXP=0 timeout "$(cap 90)" python -m pytest -q -p no:cacheprovider $FAILED_BLEND \
+            > "$OUT/pytest_accurate_exp.txt" 2>&1 && { export WARPGS_FAST_EXP=0; say "blend tests pass only with the accurate exp: WARPGS_FAST_EXP=0 from here on"; }
+        tail -2 "$OUT/pytest_accurate_exp.txt"
+    fi
     # a wrong reduce-scatter adjoint (warpgs/rasterize.py LANE_SCATTER) must not spoil the timings that follow
     if grep -q "^FAILED.*shared_batches" "$OUT/pytest.txt"; then
         export WARPGS_LANE_SCATTER=0; say "shared-batch test failed: WARPGS_LANE_SCATTER=0 from here on"
