@@ -1,0 +1,105 @@
+#!/usr/bin/env python
+"""Registers, spills and SASS instruction counts of the blend kernels for sm_90, without a GPU.
+
+    python benchmarks/kernel_resources.py [--channels 0,4] [--caps -,64,80] [--json PATH]
+
+Warp's wheel builds PTX through its own NVRTC with no driver (``wp.compile_aot_module(..., device=None,
+arch=90)``, as ``tests/test_cuda_codegen.py`` does); the CUDA toolkit's ``ptxas`` assembles it for sm_90 and
+reports registers and spills, and ``cuobjdump -sass`` lists the machine instructions (counted by opcode). Needs
+``ptxas`` and ``cuobjdump`` on PATH (``cuobjdump`` also comes in PyPI's ``nvidia-cuda-cuobjdump`` wheel). When
+the toolkit's ptxas is older than Warp's NVRTC, the PTX header's version is lowered to what ptxas accepts
+(``--ptx-version``, default 9.0 for CUDA 13.0), which works while the code uses nothing newer.
+
+Per variant (the adjoint with the reduce-scatter or the lane sums, the forward; the trainer's settings: no
+depth gradient, the colour statistic): registers, spill bytes, static SASS instructions, the most frequent
+opcodes, and the blocks an SM fits by registers alone (a 256-thread block needs ``256 * regs`` of its 65536;
+the blend's 20 KiB shared batch buffer allows 4).
+Static counts are not run time: the hot loop's share is what matters (read the ``.sass`` files it leaves in
+``--work``).
+"""
+
+import argparse
+import collections
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+SM_REGISTERS = 65536
+BLOCK_THREADS = 256  # one 16x16 tile per block (kernels/blend.py)
+
+
+def assemble(kernel, work: str, ptx_version: str) -> dict:
+    """Build ``kernel``'s module to PTX, assemble it for sm_90, and count what ptxas and the SASS say."""
+    import warp as wp
+
+    shutil.rmtree(work, ignore_errors=True)
+    os.makedirs(work)
+    paths = wp.compile_aot_module(kernel.module, device=None, arch=90, module_dir=work, use_ptx=True)
+    ptx = open(paths[0], "rb").read().replace(b"\0", b"").decode()
+    ptx = re.sub(r"^\.version \d+\.\d+", f".version {ptx_version}", ptx, flags=re.M)
+    with open(os.path.join(work, "k.ptx"), "w") as f:
+        f.write(ptx)
+    cubin = os.path.join(work, "k.cubin")
+    r = subprocess.run(["ptxas", "-arch=sm_90", "-v", os.path.join(work, "k.ptx"), "-o", cubin],
+                       capture_output=True, text=True)  # fmt: skip
+    if r.returncode != 0:
+        raise SystemExit(f"ptxas failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
+    regs = int(re.search(r"Used (\d+) registers", r.stderr).group(1))
+    spill = int(re.search(r"(\d+) bytes spill stores", r.stderr).group(1))
+    sass = subprocess.run(["cuobjdump", "-sass", cubin], capture_output=True, text=True, check=True).stdout
+    with open(os.path.join(work, "k.sass"), "w") as f:
+        f.write(sass)
+    ops = collections.Counter(m.group(2) for m in (re.match(r"\s+/\*[0-9a-f]{4}\*/\s+(@!?U?P\w+\s+)?([A-Z0-9_]+)", ln)
+                                                   for ln in sass.splitlines()) if m)  # fmt: skip
+    return dict(registers=regs, spill_bytes=spill, instructions=sum(ops.values()),
+                register_blocks_per_sm=SM_REGISTERS // (BLOCK_THREADS * max(regs, 1)), top_opcodes=dict(ops.most_common(10)))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--channels", default="0,4", help="extra channel counts (the trainer's deferred render: 4)")
+    ap.add_argument("--caps", default="default", help="backward register caps: 'default', '-' (none) or numbers")
+    ap.add_argument("--ptx-version", default="9.0")
+    ap.add_argument("--work", default="/tmp/warpgs_kernel_resources")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    for tool in ("ptxas", "cuobjdump"):
+        if shutil.which(tool) is None:
+            raise SystemExit(f"error: {tool} not on PATH (the CUDA toolkit; cuobjdump: pip install nvidia-cuda-cuobjdump)")
+
+    from warpgs._warp import init_warp
+    from warpgs.kernels import blend
+
+    init_warp()
+    default_cap = blend.MAX_REGISTERS_BACKWARD
+    rows = []
+    print(f"{'kernel':<22} {'E':>2} {'cap':>4} {'regs':>4} {'spill B':>7} {'SASS':>5} {'blocks/SM':>9}  top opcodes")
+    for E in (int(c) for c in args.channels.split(",")):
+        for cap_s in args.caps.split(","):
+            cap = default_cap if cap_s == "default" else (None if cap_s == "-" else int(cap_s))
+            blend.MAX_REGISTERS_BACKWARD = cap
+            for name, scatter, index in (("forward", True, 0), ("adjoint_scatter", True, 1),
+                                         ("adjoint_lanesums", False, 1)):  # fmt: skip
+                if index == 0 and cap_s != args.caps.split(",")[0]:
+                    continue  # (the cap is the adjoint's; the forward once per channel count)
+                kernel = blend.blend_kernels(E, False, 0, BLOCK_THREADS, True, scatter)[index]
+                res = assemble(kernel, os.path.join(args.work, f"{name}_E{E}_cap{cap}"), args.ptx_version)
+                row = dict(kernel=name, channels=E, cap=cap if index else blend.MAX_REGISTERS_FORWARD, **res)
+                rows.append(row)
+                top = " ".join(f"{k}:{v}" for k, v in list(res["top_opcodes"].items())[:6])
+                print(f"{name:<22} {E:>2} {str(row['cap']):>4} {res['registers']:>4} {res['spill_bytes']:>7} "
+                      f"{res['instructions']:>5} {res['register_blocks_per_sm']:>9}  {top}")  # fmt: skip
+    blend.MAX_REGISTERS_BACKWARD = default_cap
+    if args.json:
+        from bench_raster import write_results
+
+        write_results(args.json, dict(arch="sm_90", block_threads=BLOCK_THREADS, rows=rows))
+
+
+if __name__ == "__main__":
+    main()
