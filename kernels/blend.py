@@ -519,7 +519,8 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
             rounds = (top - start + step) // step
 
         T = T_final
-        buf_c = wp.vec3(0.0)
+        buf_c = bg_term  # the colour behind entry i plus the background's share (only their sum is read)
+        va_T = v_alpha_total * T_final  # (loop-invariant: dL/dalpha_out's term, over 1 - alpha_i)
         buf_e = vecE()
         buf_d = float(0.0)
         for rnd in range(rounds):
@@ -571,8 +572,8 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                         c = colors[g]
                         z = depths[g]
                     g_col = w * vc
-                    va_color = wp.dot(c * T_i - (buf_c + bg_term) * inv_one_minus_a, vc)
-                    va = va_color + v_alpha_total * T_final * inv_one_minus_a
+                    va_color = wp.dot(c * T_i - buf_c * inv_one_minus_a, vc)
+                    va = va_color + va_T * inv_one_minus_a
                     va_stat = va_color
                     if DEPTH != 0:
                         g_dep = w * v_D
