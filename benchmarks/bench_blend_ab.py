@@ -10,8 +10,8 @@ shared memory, the default), ``batched_geometry`` (the forward stages only the g
 colour/depth/extras of contributing entries from global memory), ``lanesums`` (the adjoint without the
 reduce-scatter), ``global`` (no batches: every entry's
 geometry read from the packed list-order rows, as on CPU, colour/depth/extras by id), ``noreuse`` (no recorded
-launches or pooled buffers), ``regs_f<F>_b<B>`` (blend register caps), ``accurate_exp`` (the falloff by
-``expf`` instead of the fast exponential)) run in alternating rounds (medians
+launches or pooled buffers), ``regs_f<F>_b<B>`` (blend register caps), ``fast_exp`` / ``accurate_exp`` (the
+falloff by the GPU's fast exponential / by ``expf``)) run in alternating rounds (medians
 over rounds, so drift hits all alike). Per variant:
 
 * ``fb_ms``: forward + backward, synchronised, as bench_raster times it;
@@ -36,7 +36,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_raster as BR  # noqa: E402
 
 
-VARIANTS = ("batched", "batched_geometry", "global", "lanesums", "accurate_exp")
+VARIANTS = ("batched", "batched_geometry", "global", "lanesums", "fast_exp", "accurate_exp")
 DEFAULT_VARIANTS = "batched,batched_geometry,global,noreuse"
 _DEFAULTS: dict = {}  # the blend module's build settings at the first _select (restored for each variant)
 
@@ -53,7 +53,8 @@ def _select(R, variant):
     * ``regs_f<F>_b<B>``: the blend kernels built with at most F (forward) / B (backward) registers per thread
       (``f-`` or ``b-``: uncapped), trading occupancy for spills (kernels/blend.py MAX_REGISTERS_*; every other
       variant builds with the defaults);
-    * ``accurate_exp``: ``batched`` with the falloff by ``expf`` (kernels/blend.py FAST_EXP = False)."""
+    * ``fast_exp`` / ``accurate_exp``: ``batched`` with the falloff by ``__expf`` / ``expf`` (kernels/blend.py
+      FAST_EXP = True / False)."""
     from warpgs.kernels import blend, reuse
 
     defaults = _DEFAULTS.setdefault("blend", (blend.MAX_REGISTERS_FORWARD, blend.MAX_REGISTERS_BACKWARD,
@@ -64,7 +65,7 @@ def _select(R, variant):
     R.LANE_SCATTER = variant != "lanesums"  # (every other variant with the reduce-scatter)
     reuse.RECORDED = reuse.POOLED = variant != "noreuse"
     blend.MAX_REGISTERS_FORWARD, blend.MAX_REGISTERS_BACKWARD, fast_exp = defaults
-    blend.FAST_EXP = fast_exp and variant != "accurate_exp"
+    blend.FAST_EXP = {"fast_exp": True, "accurate_exp": False}.get(variant, fast_exp)
     if variant.startswith("regs_"):
         fwd, bwd = variant[len("regs_"):].split("_")
         blend.MAX_REGISTERS_FORWARD = None if fwd == "f-" else int(fwd[1:])

@@ -252,16 +252,18 @@ def _fetch_extra(smem: wp.uint64, batch: int, staged: int, slot: int, g: int, e:
 
 # [ours] CUDA register caps (``__maxnreg__``; None: the compiler's choice). Uncapped, sm_90 builds of the adjoint
 # (the reduce-scatter, E = 0 / 4 extra channels) take 72 / 96 registers: a 256-thread block fits 3 / 2 times per
-# SM (65536 registers; the 20 KiB shared batch buffer allows 4). Capped at 80 the E = 4 build fits 3 (72 bytes of
+# SM (65536 registers; the 20 KiB shared batch buffer allows 4). Capped at 80 the E = 4 build fits 3 (56 bytes of
 # spills). Before the constant batch offsets and the one-path scatter kernel (96 / 128 registers), the cap at 80
 # took the H200's colour-only adjoint from 1.52 to 1.28 ms and with 4 extras from 2.14 to 2.00 ms (64: 1.28 /
 # 2.20, 48: 1.59 / 3.08; benchmarks/results/bench_blend_ab_regs_cuda_h200_s19.txt). The forward takes 32 / 40.
 MAX_REGISTERS_FORWARD = None
 MAX_REGISTERS_BACKWARD = 80
 # [ours] the Gaussian falloff exp(-sigma) by the GPU's fast exponential (``fast_exp``; gsplat does the same):
-# forward and adjoint use the same one, so both make the same alpha-test decisions. ``WARPGS_FAST_EXP=0``: the
-# accurate ``expf`` (9 more instructions per visited entry). CPU builds are the same either way.
-FAST_EXP = os.environ.get("WARPGS_FAST_EXP", "1") != "0"
+# forward and adjoint use the same one, so both make the same alpha-test decisions; it saves about 5 of the ~55
+# instructions per visited entry of the adjoint's loop (sm_90 SASS). Opt-in (``WARPGS_FAST_EXP=1``) until the
+# CUDA tests have run with it (benchmarks/gpu/measure.sh turns it on, and off again if blend tests fail with it).
+# CPU builds are the same either way (``expf``).
+FAST_EXP = os.environ.get("WARPGS_FAST_EXP", "0") == "1"
 
 
 def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, batch: int = 0,
