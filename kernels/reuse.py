@@ -221,6 +221,18 @@ def flat_float_view(a: wp.array) -> wp.array:
                         None, a.device)
 
 
+def reshaped_view(a: wp.array, shape: tuple) -> wp.array:
+    """``a.reshape(shape)`` for contiguous ``a``, cached like :func:`row_view` (by address and layout, holding no
+    reference to ``a``; Warp's reshape costs ~12 us of Python on the 2-core VM). Only for the call at hand."""
+    shape = _shape(shape)
+    if not POOLED:
+        return a.reshape(shape)
+    if not a.is_contiguous or math.prod(shape) != a.size:
+        raise ValueError(f"cannot view an array of shape {a.shape} as {shape}")
+    return _cached_view(("reshape", a.ptr, a.dtype, a.shape, shape, a.device.ordinal), a.ptr, a.dtype, shape, None,
+                        a.device)  # fmt: skip
+
+
 def _cached_view(key, ptr: int, dtype, shape: tuple, strides, device) -> wp.array:
     """The non-owning array at ``ptr`` for ``key`` (made once per key, see :func:`row_view`)."""
     v = _views.get(key)

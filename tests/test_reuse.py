@@ -201,6 +201,24 @@ def test_flat_float_view_is_the_flattened_array_and_does_not_pin_it(device, fres
     assert again.ptr == a_ptr, "a flat view pinned the pooled buffer"
 
 
+def test_reshaped_view_is_the_reshape_and_refuses_a_mismatch(device, fresh_reuse):
+    """``reuse.reshaped_view`` (the uniform background read as [1, 1]) is the same memory as Warp's reshape,
+    comes back as the same cached object, leaves a pooled buffer free, and refuses a shape of another size."""
+    a = reuse.buffer("reshape_test", 6, wp.vec3, device)
+    a.assign(np.arange(18, dtype=np.float32).reshape(6, 3))
+    v = reuse.reshaped_view(a, (2, 3))
+    assert v.shape == (2, 3) and v.dtype is wp.vec3
+    assert np.array_equal(v.numpy(), a.reshape((2, 3)).numpy())
+    assert reuse.reshaped_view(a, (2, 3)) is v
+    v.fill_(wp.vec3(1.0, 2.0, 3.0))
+    assert np.all(a.numpy() == np.array([1.0, 2.0, 3.0], dtype=np.float32))
+    with pytest.raises(ValueError, match="cannot view"):
+        reuse.reshaped_view(a, (4, 2))
+    a_ptr = a.ptr
+    del a
+    assert reuse.buffer("reshape_test", 6, wp.vec3, device).ptr == a_ptr, "a reshaped view pinned the pooled buffer"
+
+
 def test_camera_host_copy_is_reused_only_for_the_same_unmodified_tensor():
     """warpgs.torch keeps the host copy of a CUDA camera matrix per tensor object (each copy waits for the
     stream): the same object, unmodified, gives the kept copy; an in-place change, another tensor (also one

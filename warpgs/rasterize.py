@@ -21,7 +21,7 @@ from .kernels import projection as _projection
 from .kernels import sh as _sh
 from .optim import flat_f32
 from . import profiling
-from .kernels.reuse import buffer, capacity_buffer, kept, launch, placeholder
+from .kernels.reuse import buffer, capacity_buffer, kept, launch, placeholder, reshaped_view
 
 TILE_SIZE = 16  # CUDA: one 16x16 tile per thread block (gsplat, Inria)
 # [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations. Deferred render +
@@ -437,13 +437,17 @@ def rasterize(
     else:
         r.packed_extra = placeholder("packed_extra", (1, 1), float, device)
 
-    # background
-    if background is None:
-        background = placeholder("black", 1, wp.vec3, device)  # only read
-    r.bg_per_pixel = background.ndim == 2
+    # background: [H, W] per pixel, else one colour read as [1, 1]
+    r.bg_per_pixel = background is not None and background.ndim == 2
     if r.bg_per_pixel and tuple(background.shape) != (settings.height, settings.width):
         raise ValueError(f"per-pixel background must be [{settings.height}, {settings.width}] vec3")
-    r.background = background if r.bg_per_pixel else background.reshape((1, 1))
+    if background is None:
+        r.background = placeholder("black", (1, 1), wp.vec3, device)  # only read
+    elif r.bg_per_pixel:
+        r.background = background
+    else:  # (a cached view holding no reference: r.inputs keeps the colour alive; Warp's reshape costs ~12 us)
+        r.inputs["background"] = background
+        r.background = reshaped_view(background, (1, 1))
 
     profiling.end(tok, "projection_sh")
     tok = profiling.begin(device)

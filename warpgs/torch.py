@@ -137,7 +137,7 @@ class _Rasterize(torch.autograd.Function):
                 rasterization=r,
             )
         ctx.bg_shape = None if background is None else background.shape
-        extra_img = _torch(r.extra)[..., : r.num_extra]
+        extra_img = _torch(r.extra)[..., : r.num_extra] if r.num_extra > 0 else None  # (None: ~17 us less)
         outs = (_torch(r.color), extra_img, _torch(r.alpha), _torch(r.depth), _torch(r.radii), _torch(r.means2d),
                 _torch(r.conics), _torch(r.depths))  # fmt: skip
         ctx.mark_non_differentiable(*outs[4:])
