@@ -283,11 +283,12 @@ class Rasterization:
         else:
             v_background = None
 
-        v_normals = buffer("v_normals", n, wp.vec3, dev, zero=True)
+        # (unpack_extras_grad writes every row of v_normals when the normals are blended, and every user column)
+        v_normals = buffer("v_normals", n, wp.vec3, dev, zero=not self.with_normals)
         v_user_extra = None
         if num_e > 0:
             num_user = self.num_user_extra
-            v_user_extra = buffer("v_user_extra", (n, max(num_user, 1)), float, dev, zero=True)
+            v_user_extra = buffer("v_user_extra", (n, max(num_user, 1)), float, dev)
             launch(
                 _blend.unpack_extras_grad, dim=n,
                 inputs=[v_packed, int(self.with_normals), num_user], outputs=[v_normals, v_user_extra], device=dev,
