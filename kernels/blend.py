@@ -311,6 +311,13 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
     # the row's fields that carry a gradient in this configuration (depth and the statistic may not)
     USED = sum(1 << c for c in range(PARTIAL_WIDTH + E) if (c != 3 or DEPTH) and (c not in (10, 11) or STAT))
 
+    @wp.func
+    def _falloff(sigma: float):
+        """exp(-sigma), the same way in the forward and the adjoint (so both make the same alpha decisions)."""
+        if wp.static(FAST):
+            return fast_exp(-sigma)
+        return wp.exp(-sigma)
+
     @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs_fwd)
     def blend_forward(
         means2d: wp.array(dtype=wp.vec2),
@@ -385,12 +392,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                     sd = _sigma(m, con, cx, cy)
                     if sd[0] < 0.0 or sd[0] > cut:
                         continue
-                    G = float(0.0)
-                    if wp.static(FAST):
-                        G = fast_exp(-sd[0])
-                    else:
-                        G = wp.exp(-sd[0])
-                    a = wp.min(MAX_ALPHA, o * G)
+                    a = wp.min(MAX_ALPHA, o * _falloff(sd[0]))
                     if a < ALPHA_THRESHOLD:
                         continue
                     next_T = T * (1.0 - a)
@@ -547,10 +549,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                 if k <= last:
                     sd = _sigma(m, con, cx, cy)
                     if sd[0] >= 0.0 and sd[0] <= cut:
-                        if wp.static(FAST):
-                            G = fast_exp(-sd[0])
-                        else:
-                            G = wp.exp(-sd[0])
+                        G = _falloff(sd[0])
                         a_raw = o * G
                         a = wp.min(MAX_ALPHA, a_raw)
                         if a >= ALPHA_THRESHOLD:
