@@ -79,21 +79,22 @@ def main(argv=None):
     default_cap = blend.MAX_REGISTERS_BACKWARD
     rows = []
     print(f"{'kernel':<22} {'E':>2} {'cap':>4} {'regs':>4} {'spill B':>7} {'SASS':>5} {'blocks/SM':>9}  top opcodes")
+
+    def report(name, E, kernel, cap):
+        res = assemble(kernel, os.path.join(args.work, f"{name}_E{E}_cap{cap}"), args.ptx_version)
+        rows.append(dict(kernel=name, channels=E, cap=cap, **res))
+        top = " ".join(f"{k}:{v}" for k, v in list(res["top_opcodes"].items())[:6])
+        print(f"{name:<22} {E:>2} {str(cap):>4} {res['registers']:>4} {res['spill_bytes']:>7} "
+              f"{res['instructions']:>5} {res['register_blocks_per_sm']:>9}  {top}")  # fmt: skip
+
     for E in (int(c) for c in args.channels.split(",")):
+        report("forward", E, blend.blend_kernels(E, False, 0, BLOCK_THREADS, True, True)[0],
+               blend.MAX_REGISTERS_FORWARD)  # (the caps below are the adjoint's)
         for cap_s in args.caps.split(","):
             cap = default_cap if cap_s == "default" else (None if cap_s == "-" else int(cap_s))
             blend.MAX_REGISTERS_BACKWARD = cap
-            for name, scatter, index in (("forward", True, 0), ("adjoint_scatter", True, 1),
-                                         ("adjoint_lanesums", False, 1)):  # fmt: skip
-                if index == 0 and cap_s != args.caps.split(",")[0]:
-                    continue  # (the cap is the adjoint's; the forward once per channel count)
-                kernel = blend.blend_kernels(E, False, 0, BLOCK_THREADS, True, scatter)[index]
-                res = assemble(kernel, os.path.join(args.work, f"{name}_E{E}_cap{cap}"), args.ptx_version)
-                row = dict(kernel=name, channels=E, cap=cap if index else blend.MAX_REGISTERS_FORWARD, **res)
-                rows.append(row)
-                top = " ".join(f"{k}:{v}" for k, v in list(res["top_opcodes"].items())[:6])
-                print(f"{name:<22} {E:>2} {str(row['cap']):>4} {res['registers']:>4} {res['spill_bytes']:>7} "
-                      f"{res['instructions']:>5} {res['register_blocks_per_sm']:>9}  {top}")  # fmt: skip
+            for name, scatter in (("adjoint_scatter", True), ("adjoint_lanesums", False)):
+                report(name, E, blend.blend_kernels(E, False, 0, BLOCK_THREADS, True, scatter)[1], cap)
     blend.MAX_REGISTERS_BACKWARD = default_cap
     if args.json:
         from bench_raster import write_results

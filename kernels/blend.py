@@ -276,7 +276,7 @@ def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, 
     each Gaussian's gradients across the warp with one reduce-scatter into ``v_lanes`` rows instead of a lane
     sum per field and lane 0's atomics (see :func:`lane_row_width`; unpack with the returned
     ``unpack_lanes``); ``batch > 0``: the CUDA variant that stages ``batch`` entries a round in
-    shared-memory (``batch_size(...)``, the launch's ``batch`` argument must equal it), else (0) the one that
+    shared-memory (``batch_size(...)``), else (0) the one that
     reads the packed ``geometry`` rows. Both are compile-time, so neither path carries the other's branches
     and the shared buffer's field offsets are constants. Built with the register caps (``MAX_REGISTERS_FORWARD``
     / ``MAX_REGISTERS_BACKWARD``) and the exponential (``FAST_EXP``) in force."""
@@ -336,7 +336,6 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
         height: int,
         tile_size: int,
         tiles_x: int,
-        batch: int,  # entries staged per round (the compiled BATCH; the kernel uses the constant), 0: none (CPU)
         stage_payload: int,  # 1: stage colour/depth/extras too; 0: read them from global memory when used
         schedule: wp.vec3i,  # which tiles this launch covers (CPU threads: see _pixel_of)
         # outputs
@@ -444,7 +443,6 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
         height: int,
         tile_size: int,
         tiles_x: int,
-        batch: int,
         schedule: wp.vec3i,
         out_alpha: wp.array2d(dtype=float),
         out_depth: wp.array2d(dtype=float),

@@ -236,7 +236,7 @@ class Rasterization:
                                                                            self.batch, color_stat, scatter)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
                     self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
-                    int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x, self.batch]  # fmt: skip
+                    int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x]  # fmt: skip
         bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
         # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
         sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]
@@ -381,7 +381,8 @@ def rasterize(
                               bool(antialiased), int(tile_size))  # fmt: skip
     viewmat = np.asarray(viewmat, dtype=np.float32).reshape(4, 4)
     r = Rasterization(
-        dict(means=means, quats=quats, scales=scales, opacities=opacities, colors_or_sh=colors_or_sh, extra=extra),
+        dict(means=means, quats=quats, scales=scales, opacities=opacities, colors_or_sh=colors_or_sh, extra=extra,
+             background=background),
         settings, device,
     )  # fmt: skip
     r.viewmat, r.intr, r.campos = _camera_constants(viewmat, K)
@@ -447,7 +448,6 @@ def rasterize(
     elif r.bg_per_pixel:
         r.background = background
     else:  # (a cached view holding no reference: r.inputs keeps the colour alive; Warp's reshape costs ~12 us)
-        r.inputs["background"] = background
         r.background = reshaped_view(background, (1, 1))
 
     profiling.end(tok, "projection_sh")
@@ -473,7 +473,7 @@ def rasterize(
     r.geometry = pack_blend_geometry(r)
     fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.geometry, r.colors, r.packed_extra, r.depths,
                   r.binning.ranges, r.binning.id_storage, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
-                  settings.tiles_x, r.batch, int(FORWARD_STAGES_PAYLOAD)]  # fmt: skip
+                  settings.tiles_x, int(FORWARD_STAGES_PAYLOAD)]  # fmt: skip
     fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
     r.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
     _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs)
