@@ -31,6 +31,10 @@ count) reuses one allocation.
 
 ``RECORDED = False`` / ``POOLED = False`` (or ``WARPGS_HOST_REUSE=0``) turn both off: every call is a plain
 ``wp.launch`` / ``wp.empty`` (A/B in the benchmarks, and the tests compare the two).
+
+``POISONED = True`` (or ``WARPGS_POISON_BUFFERS=1``, a debugging aid) fills every float buffer handed out
+without ``zero`` with NaN, pooled or not: a kernel that reads an element no one wrote (a gradient buffer left
+unzeroed, a row a launch skipped) then shows as NaN instead of as yesterday's values or a lucky zero.
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ RECORDED = _ON
 POOLED = _ON
 RECORDS_PER_SITE = 2  # ping-pong: the previous iteration's buffers are alive while the next are filled
 BUFFERS_PER_ROLE = 3  # ping-pong plus one render held by the caller
+POISONED = os.environ.get("WARPGS_POISON_BUFFERS", "0") == "1"
 CAPACITY_GROWTH = 1.25  # capacity_buffer: headroom when a variable-length buffer must grow
 
 _records: dict = {}
@@ -158,7 +163,9 @@ def buffer(role, shape, dtype, device, zero: bool = False) -> wp.array:
     device = wp.get_device(device)
     shape = _shape(shape)
     if not POOLED:
-        return wp.zeros(shape, dtype=dtype, device=device) if zero else wp.empty(shape, dtype=dtype, device=device)
+        if zero:
+            return wp.zeros(shape, dtype=dtype, device=device)
+        return _undefined(wp.empty(shape, dtype=dtype, device=device))
     key = (role, device.ordinal, device.stream.cuda_stream if device.is_cuda else 0)  # (reuse is stream-ordered)
     with _lock:
         entry = _pool.get(key)
@@ -176,7 +183,15 @@ def buffer(role, shape, dtype, device, zero: bool = False) -> wp.array:
                 arrays.append(found)
     if zero:
         found.zero_()
-    return found
+        return found
+    return _undefined(found)
+
+
+def _undefined(a: wp.array) -> wp.array:
+    """``a``, its contents undefined: NaN where :data:`POISONED` and the dtype is float."""
+    if POISONED and wp.types.type_is_float(getattr(a.dtype, "_wp_scalar_type_", a.dtype)):
+        a.fill_(float("nan"))
+    return a
 
 
 def capacity_buffer(role, length: int, dtype, device) -> wp.array:

@@ -8,6 +8,8 @@
   calls that changes the camera, the Gaussian count and the image size, while earlier outputs are still held
   (an output of call k must not be overwritten by call k+1); on CPU with 1 and 2 threads. Images are compared
   bit for bit; gradients too on CPU, and to 1e-5 of their largest value on CUDA (float atomics);
+* with every unzeroed float buffer handed out as NaN (``reuse.POISONED``), renders and gradients are unchanged:
+  no kernel reads what it did not write;
 * the camera's Warp values (rasterizer, deferred pass) are kept by value: a changed matrix entry or intrinsic
   gives new ones.
 """
@@ -139,6 +141,33 @@ def test_renders_with_reuse_equal_renders_without(device, threads, fresh_reuse, 
                     scale = max(float(np.abs(grad_w[k]).max()), 1e-12)
                     np.testing.assert_allclose(grad_g[k], grad_w[k], rtol=0, atol=1e-5 * scale,
                                                err_msg=f"render {i}: grad {k}")
+
+
+@pytest.mark.parametrize("pooled", [False, True])
+def test_no_render_reads_a_buffer_it_did_not_write(device, pooled, fresh_reuse, monkeypatch):
+    """With every unzeroed float buffer handed out as NaN (reuse.POISONED), the renders and gradients are
+    unchanged: nothing reads an element that no kernel wrote (an unzeroed gradient buffer would show)."""
+    monkeypatch.setattr(reuse, "RECORDED", pooled)
+    monkeypatch.setattr(reuse, "POOLED", pooled)
+    want = _run_sequence(device)
+    monkeypatch.setattr(reuse, "POISONED", True)
+    got = _run_sequence(device)
+    for i, ((out_w, grad_w), (out_g, grad_g)) in enumerate(zip(want, got)):
+        for k in out_w:
+            np.testing.assert_array_equal(out_g[k], out_w[k], err_msg=f"render {i}: {k}")
+        assert grad_g.keys() == grad_w.keys()
+        for k in grad_w:
+            assert np.isfinite(grad_g[k]).all(), f"render {i}: grad {k} read an unwritten buffer"
+            scale = max(float(np.abs(grad_w[k]).max()), 1e-12)
+            atol = 0.0 if device == "cpu" else 1e-5 * scale  # CUDA float atomics sum in any order
+            np.testing.assert_allclose(grad_g[k], grad_w[k], rtol=0, atol=atol, err_msg=f"render {i}: grad {k}")
+
+
+def test_poisoned_buffers_are_nan(device, fresh_reuse, monkeypatch):
+    monkeypatch.setattr(reuse, "POISONED", True)
+    assert np.isnan(reuse.buffer("p", (5, 2), wp.vec3, device).numpy()).all()
+    assert not reuse.buffer("p", (5, 2), wp.vec3, device, zero=True).numpy().any()
+    assert reuse.buffer("q", 4, wp.int32, device).shape == (4,)  # integer buffers are left as they are
 
 
 def test_pool_stays_bounded(device, fresh_reuse):

@@ -147,6 +147,23 @@ def test_resumed_run_equals_uninterrupted(tmp_path, mirror_data):
     assert a["test"]["psnr"] == b["test"]["psnr"]
 
 
+def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data, monkeypatch):
+    # every unzeroed float buffer handed out as NaN (kernels/reuse.py POISONED): the run must not change, so no
+    # kernel of any phase (colour-only, deferred, densification) reads an element that no one wrote
+    from warpgs.kernels import reuse
+
+    cfg = _tiny_config(mode="on")
+    cfg.schedule.total = 45
+    want = train(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
+    monkeypatch.setattr(reuse, "POISONED", True)
+    reuse.clear()
+    got = train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False)
+    (_, xa), (_, xb) = ckpt.load(want["checkpoint"]), ckpt.load(got["checkpoint"])
+    assert set(xa) == set(xb)
+    for k in xa:
+        np.testing.assert_array_equal(xb[k], xa[k], err_msg=f"{k} differs with poisoned buffers")
+
+
 def test_checkpoints_newest_corrupt_and_foreign(tmp_path, mirror_data):
     cfg = _tiny_config(mode="on")
     out = tmp_path / "run"
