@@ -283,8 +283,9 @@ class Rasterization:
         else:
             v_background = None
 
-        # (unpack_extras_grad writes every row of v_normals when the normals are blended, and every user column)
-        v_normals = buffer("v_normals", n, wp.vec3, dev, zero=not self.with_normals)
+        # (unpack_extras_grad writes every row of v_normals when the normals are blended, and every user column;
+        # otherwise only a shade adjoint adds to it, and project_backward reads it only then)
+        v_normals = buffer("v_normals", n, wp.vec3, dev, zero=not self.with_normals and shade_adjoint is not None)
         v_user_extra = None
         if num_e > 0:
             num_user = self.num_user_extra
