@@ -255,13 +255,17 @@ def _fetch_extra(smem: wp.uint64, batch: int, staged: int, slot: int, g: int, e:
 # SM (65536 registers; the 20 KiB shared batch buffer allows 4). Capped at 80 the E = 4 build fits 3 (56 bytes of
 # spills). Before the constant batch offsets and the one-path scatter kernel (96 / 128 registers), the cap at 80
 # took the H200's colour-only adjoint from 1.52 to 1.28 ms and with 4 extras from 2.14 to 2.00 ms (64: 1.28 /
-# 2.20, 48: 1.59 / 3.08; benchmarks/results/bench_blend_ab_regs_cuda_h200_s19.txt). The forward takes 32 / 40.
+# 2.20, 48: 1.59 / 3.08; benchmarks/results/bench_blend_ab_regs_cuda_h200_s19.txt). The trimmed adjoint on an
+# H200 (session 20, bench_blend_ab_cuda_h200_s20.txt, kernel times): E = 0 0.824 ms capped at 80, 0.825 uncapped,
+# 0.828 at 64 (the cap does not bind at 72); E = 4 0.991 / 1.071 / 0.989 ms. The forward takes 32 / 40.
 MAX_REGISTERS_FORWARD = None
 MAX_REGISTERS_BACKWARD = 80
 # [ours] the Gaussian falloff exp(-sigma) by the GPU's fast exponential (``fast_exp``; gsplat does the same):
 # forward and adjoint use the same one, so both make the same alpha-test decisions; it saves about 5 of the ~55
-# instructions per visited entry of the adjoint's loop (sm_90 SASS). Opt-in (``WARPGS_FAST_EXP=1``) until the
-# CUDA tests have run with it (benchmarks/gpu/measure.sh turns it on, and off again if blend tests fail with it).
+# instructions per visited entry of the adjoint's loop (sm_90 SASS). The CUDA tests pass with it (H200, session
+# 20); its kernel times there: forward 0.227 / 0.354 ms against 0.240 / 0.368 with ``expf`` (E = 0 / 4), adjoint
+# 0.824 / 0.991 against 0.832 / 0.998. Opt-in (``WARPGS_FAST_EXP=1``) while the one full-schedule run with it
+# (and the other session-20 changes) scoring 1.3 dB below session 19's is not explained by a same-call A/B.
 # CPU builds are the same either way (``expf``).
 FAST_EXP = os.environ.get("WARPGS_FAST_EXP", "0") == "1"
 

@@ -167,7 +167,7 @@ def test_lr_zero_advances_moments_only(device):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("fused", [None, True])  # None: the device's default (fused only with WARPGS_FUSED_ADAM=1)
+@pytest.mark.parametrize("fused", [None, True])  # None: the device's default (fused on CUDA)
 def test_group_without_grad(device, fused):
     opt, arrays, rng = _new_opt(device, seed=2, names=["means", "sh", "extra"])
     opt.fused = fused

@@ -87,7 +87,8 @@ def test_statistic_with_the_normal_channels(device):
 @pytest.mark.parametrize("num_extra", [0, 2])
 def test_adjoint_without_the_statistic(device, num_extra):
     """``color_stat=False`` (after densification): the adjoint compiled without the separate statistic gives
-    every other gradient bit for bit, and no statistic (with no extra channel it is ``means2d`` either way)."""
+    every other gradient bit for bit (on CUDA to 1e-5 of its largest value: float atomics), and no statistic
+    (with no extra channel it is ``means2d`` either way)."""
     rng = np.random.default_rng(2)
     arrs, extra, viewmat, K = _scene(rng, device=device)
     W, H = 41, 27
@@ -98,14 +99,21 @@ def test_adjoint_without_the_statistic(device, num_extra):
     v_extra = wp.array(rng.normal(size=(H, W, e)).astype(np.float32), dtype=float, device=device) if num_extra else None
     with_stat = r.backward(v_color=v_color, v_extra=v_extra)
     without = r.backward(v_color=v_color, v_extra=v_extra, color_stat=False)
+    def same(got, want, name):
+        if device == "cpu":  # CPU sums in a fixed order: bit for bit
+            np.testing.assert_array_equal(got, want, err_msg=name)
+        else:  # CUDA float atomics sum in any order, from one call to the next too
+            scale = max(float(np.abs(want).max()), 1e-12)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-5 * scale, err_msg=name)
+
     for name in ("means", "quats", "scales", "opacities", "colors_or_sh", "means2d"):
-        np.testing.assert_array_equal(getattr(without, name).numpy(), getattr(with_stat, name).numpy(), err_msg=name)
+        same(getattr(without, name).numpy(), getattr(with_stat, name).numpy(), name)
     if num_extra:
-        np.testing.assert_array_equal(without.extra.numpy(), with_stat.extra.numpy())
+        same(without.extra.numpy(), with_stat.extra.numpy(), "extra")
         assert without.means2d_color is None
         assert np.abs(with_stat.means2d_color.numpy()).max() > 0
     else:
-        np.testing.assert_array_equal(without.means2d_color.numpy(), with_stat.means2d.numpy())
+        np.testing.assert_array_equal(without.means2d_color.numpy(), with_stat.means2d.numpy())  # the same array
 
 
 def test_intersection_overflow_is_a_clear_error():

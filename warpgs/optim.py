@@ -40,10 +40,10 @@ from .kernels.reuse import flat_float_view, launch
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
 PREFIX_MAX_SHARE = 4  # [ours] set_row_prefix steps a prefix on its own only when it is at most 1/4 of the row
 # CUDA: every group of a step in one launch (kernels/adam.py adam_step_groups), as the step is host-bound there;
-# CPU keeps one launch per group, split over the cores (launch_rows), where the kernels are the cost. Opt-in
-# (WARPGS_FUSED_ADAM=1) until its host saving is timed: it matched the per-group launches on an H200 (session 18,
-# tests/test_adam.py), benchmarks/gpu/measure.sh turns it on
-FUSED_ON_CUDA = os.environ.get("WARPGS_FUSED_ADAM", "0") == "1"
+# CPU keeps one launch per group, split over the cores (launch_rows), where the kernels are the cost. The same
+# bits as a launch per group (tests/test_adam.py, on an H200 in session 18); on by default since session 20's
+# full-schedule H200 run used it (WARPGS_FUSED_ADAM=0: a launch per group)
+FUSED_ON_CUDA = os.environ.get("WARPGS_FUSED_ADAM", "1") != "0"
 INT32_MAX = 2**31 - 1
 
 

@@ -28,11 +28,11 @@ bash benchmarks/gpu/setup.sh > "$OUT/setup.txt" 2>&1 || { tail -20 "$OUT/setup.t
     >> "$OUT/setup.txt" 2>&1
 export PYTHONPATH=/root/wp/exr${PYTHONPATH:+:$PYTHONPATH}
 export WARP_CACHE_PATH=/root/.cache/warp PYTHONUNBUFFERED=1 TORCH_CUDA_ARCH_LIST=9.0 MAX_JOBS=12
-# the CUDA-only paths still opt-in (the fused Adam step, warpgs/optim.py FUSED_ON_CUDA: its host saving is not
-# yet timed; the blend's fast exponential: its CUDA tests have not run yet): on for every step here; a failing CUDA test turns its path off (this one or a default-on one) for
-# the steps after the tests
+# every step runs the defaults unless a switch is given (WARPGS_FAST_EXP=1: the blend's fast falloff
+# exponential, kernels/blend.py FAST_EXP, still opt-in: its CUDA tests passed in session 20, its effect on a full
+# schedule's PSNR is not settled); a failing CUDA test turns its path off for the steps after the tests
 export WARPGS_FUSED_ADAM=${WARPGS_FUSED_ADAM:-1}
-export WARPGS_FAST_EXP=${WARPGS_FAST_EXP:-1}  # the blend's fast falloff exponential (kernels/blend.py FAST_EXP)
+export WARPGS_FAST_EXP=${WARPGS_FAST_EXP:-0}
 nvidia-smi -L | tee "$OUT/gpu.txt"
 say "setup done"
 
