@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster reuseoff hostab host hostops timeline ab tight rte trace train rprofile" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster reuseoff hostab host hostops timeline ab tight rte trace train trainab rprofile" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -47,7 +47,7 @@ print('GSPLAT_BUILD_OK', round(time.time() - t, 1), 's')" ) > "$OUT/gsplat_build
 fi
 # one built-in 800x800 scene for the profile and train steps (generating it takes ~30 s on 16 cores)
 SCENE=/root/wp/scene_${PROFILE_SIZE:-800}_${VIEWS:-100}
-if { has diag || has profile || has trace || has train; } && [ ! -f "$SCENE/transforms_train.json" ]; then
+if { has diag || has profile || has trace || has train || has trainab; } && [ ! -f "$SCENE/transforms_train.json" ]; then
     say "generating $SCENE"
     timeout "$(cap 150)" python -c "
 import sys; from warpgs.data_tools.synthetic import generate
@@ -202,6 +202,25 @@ if has train; then
         ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} ${TRAIN_ARGS:-} --json "$OUT/bench_train_cuda.json" --work /root/wp/train_run \
         > "$OUT/train.txt" 2>&1
     quiet < "$OUT/train.txt" | tail -12
+fi
+pack
+if has trainab; then  # quality A/B: several training runs at once on the one GPU (their speeds are not comparable)
+    # TRAINAB_ARMS: ';'-separated env settings, one run each (default: the accurate and the fast exp, twice each,
+    # so the spread within an arm is seen next to the gap between arms); TRAINAB_ITERS: each run's schedule (the
+    # preset scaled to it, default half the synthetic one)
+    IFS=';' read -r -a ARMS <<< "${TRAINAB_ARMS:-WARPGS_FAST_EXP=0;WARPGS_FAST_EXP=0;WARPGS_FAST_EXP=1;WARPGS_FAST_EXP=1}"
+    say "train A/B (${#ARMS[@]} runs at once, to iteration ${TRAINAB_ITERS:-30500}): ${ARMS[*]}"
+    PIDS=()
+    for i in "${!ARMS[@]}"; do
+        rm -rf "/root/wp/trainab_$i"
+        env ${ARMS[$i]} timeout -s INT -k 30 "$(cap ${TRAIN_CAP:-400})" python benchmarks/bench_train.py --device cuda \
+            --data "$SCENE" --iterations ${TRAINAB_ITERS:-30500} ${TRAIN_ARGS:-} --json "$OUT/bench_trainab_$i.json" \
+            --work "/root/wp/trainab_$i" > "$OUT/trainab_$i.txt" 2>&1 &
+        PIDS+=($!)
+    done
+    for i in "${!ARMS[@]}"; do
+        wait "${PIDS[$i]}"; echo "arm $i (${ARMS[$i]}) rc $?: $(quiet < "$OUT/trainab_$i.txt" | grep "test PSNR\|^device" | tr '\n' ' ')"
+    done
 fi
 pack
 if has rprofile; then  # a refinement step of the train step's run (its checkpoint at RPROFILE_AT, kept on the machine)
