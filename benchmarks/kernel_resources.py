@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Registers, spills and SASS instruction counts of the blend kernels for sm_90, without a GPU.
 
-    python benchmarks/kernel_resources.py [--channels 0,4] [--caps -,64,80] [--json PATH]
+    python benchmarks/kernel_resources.py [--channels 0,4] [--caps -,64,80] [--forward-caps default,32] [--json PATH]
 
 Warp's wheel builds PTX through its own NVRTC with no driver (``wp.compile_aot_module(..., device=None,
 arch=90)``, as ``tests/test_cuda_codegen.py`` does); the CUDA toolkit's ``ptxas`` assembles it for sm_90 and
@@ -11,7 +11,8 @@ the toolkit's ptxas is older than Warp's NVRTC, the PTX header's version is lowe
 (``--ptx-version``, default 9.0 for CUDA 13.0), which works while the code uses nothing newer.
 
 Per variant (the adjoint with the reduce-scatter or the lane sums, the forward; the trainer's settings: no
-depth gradient, the colour statistic): registers, spill bytes, static SASS instructions, the most frequent
+depth gradient, the colour statistic): registers, spill bytes, static SASS instructions, the length and the
+shared loads of the per-entry loop (the shortest loop holding the falloff's MUFU.EX2), the most frequent
 opcodes, and the blocks an SM fits by registers alone (a 256-thread block needs ``256 * regs`` of its 65536;
 the blend's 20 KiB shared batch buffer allows 4).
 Static counts are not run time: the hot loop's share is what matters (read the ``.sass`` files it leaves in
@@ -56,14 +57,38 @@ def assemble(kernel, work: str, ptx_version: str) -> dict:
         f.write(sass)
     ops = collections.Counter(m.group(2) for m in (re.match(r"\s+/\*[0-9a-f]{4}\*/\s+(@!?U?P\w+\s+)?([A-Z0-9_]+)", ln)
                                                    for ln in sass.splitlines()) if m)  # fmt: skip
-    return dict(registers=regs, spill_bytes=spill, instructions=sum(ops.values()),
-                register_blocks_per_sm=SM_REGISTERS // (BLOCK_THREADS * max(regs, 1)), top_opcodes=dict(ops.most_common(10)))
+    loop_len, loop_lds = hot_loop(sass)
+    return dict(registers=regs, spill_bytes=spill, instructions=sum(ops.values()), hot_loop_instructions=loop_len,
+                hot_loop_shared_loads=loop_lds, register_blocks_per_sm=SM_REGISTERS // (BLOCK_THREADS * max(regs, 1)),
+                top_opcodes=dict(ops.most_common(10)))  # fmt: skip
+
+
+def hot_loop(sass: str) -> tuple:
+    """(instructions, shared loads) of the shortest loop (a backward branch's span) holding the falloff's
+    MUFU.EX2: the per-entry loop over a batch. (0, 0) when none is found."""
+    ins = [(int(m.group(1), 16), m.group(2).strip()) for m in
+           (re.match(r"\s*/\*([0-9a-f]{4,})\*/\s+(.*?);", ln) for ln in sass.splitlines()) if m]  # fmt: skip
+    best = (0, 0)
+    for addr, text in ins:
+        m = re.search(r"BRA (?:\S+, )?0x([0-9a-f]+)", text)
+        if not m or int(m.group(1), 16) >= addr:
+            continue
+        body = [t for a, t in ins if int(m.group(1), 16) <= a <= addr]
+        if any("MUFU.EX2" in t for t in body) and (best[0] == 0 or len(body) < best[0]):
+            best = (len(body), sum(t.split()[0].startswith("LDS") or " LDS" in t for t in body))
+    return best
+
+
+def _cap(text: str, default):
+    """A --caps entry: 'default', '-' (uncapped) or a register count."""
+    return default if text == "default" else (None if text == "-" else int(text))
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--channels", default="0,4", help="extra channel counts (the trainer's deferred render: 4)")
     ap.add_argument("--caps", default="default", help="backward register caps: 'default', '-' (none) or numbers")
+    ap.add_argument("--forward-caps", default="default", help="forward register caps, the same way")
     ap.add_argument("--ptx-version", default="9.0")
     ap.add_argument("--work", default="/tmp/warpgs_kernel_resources")
     ap.add_argument("--json", default=None)
@@ -77,21 +102,27 @@ def main(argv=None):
 
     init_warp()
     default_cap = blend.MAX_REGISTERS_BACKWARD
+    default_forward_cap = blend.MAX_REGISTERS_FORWARD
     rows = []
-    print(f"{'kernel':<22} {'E':>2} {'cap':>4} {'regs':>4} {'spill B':>7} {'SASS':>5} {'blocks/SM':>9}  top opcodes")
+    print(f"{'kernel':<22} {'E':>2} {'cap':>4} {'regs':>4} {'spill B':>7} {'SASS':>5} {'loop':>4} {'LDS':>3} "
+          f"{'blocks/SM':>9}  top opcodes")  # fmt: skip
 
     def report(name, E, kernel, cap):
         res = assemble(kernel, os.path.join(args.work, f"{name}_E{E}_cap{cap}"), args.ptx_version)
         rows.append(dict(kernel=name, channels=E, cap=cap, **res))
         top = " ".join(f"{k}:{v}" for k, v in list(res["top_opcodes"].items())[:6])
         print(f"{name:<22} {E:>2} {str(cap):>4} {res['registers']:>4} {res['spill_bytes']:>7} "
-              f"{res['instructions']:>5} {res['register_blocks_per_sm']:>9}  {top}")  # fmt: skip
+              f"{res['instructions']:>5} {res['hot_loop_instructions']:>4} {res['hot_loop_shared_loads']:>3} "
+              f"{res['register_blocks_per_sm']:>9}  {top}")  # fmt: skip
 
     for E in (int(c) for c in args.channels.split(",")):
-        report("forward", E, blend.blend_kernels(E, False, 0, BLOCK_THREADS, True, True)[0],
-               blend.MAX_REGISTERS_FORWARD)  # (the caps below are the adjoint's)
+        for cap_s in args.forward_caps.split(","):
+            blend.MAX_REGISTERS_FORWARD = _cap(cap_s, default_forward_cap)
+            report("forward", E, blend.blend_kernels(E, False, 0, BLOCK_THREADS, True, True)[0],
+                   blend.MAX_REGISTERS_FORWARD)
+        blend.MAX_REGISTERS_FORWARD = default_forward_cap
         for cap_s in args.caps.split(","):
-            cap = default_cap if cap_s == "default" else (None if cap_s == "-" else int(cap_s))
+            cap = _cap(cap_s, default_cap)
             blend.MAX_REGISTERS_BACKWARD = cap
             for name, scatter in (("adjoint_scatter", True), ("adjoint_lanesums", False)):
                 report(name, E, blend.blend_kernels(E, False, 0, BLOCK_THREADS, True, scatter)[1], cap)

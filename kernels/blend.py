@@ -40,7 +40,9 @@ so the tests can compare exactly; the colour and channel gradients still flow.
 rounds of ``batch`` entries; in each round every thread copies one entry (id, mean, conic, opacity, colour,
 depth, extras) into the block's shared buffer, then all pixels read the round from there (the pattern of the
 Inria and gsplat rasterizers: one coalesced gather per round instead of a dependent global load per entry per
-warp). The forward rounds go front to back and stop once every pixel of the tile has saturated; the adjoint's
+warp). An entry is stored as quads of 4 floats that every lane reads with one broadcast 128-bit load: the
+geometry in two, colour and depth in one, the extras in one per 4 (sm_90 SASS of the inner loops: 11 -> 3
+shared loads per entry colour-only, 16 -> 4 with 4 extras; ``benchmarks/kernel_resources.py``). The forward rounds go front to back and stop once every pixel of the tile has saturated; the adjoint's
 go back to front from the tile's deepest last contributor, each warp skipping entries deeper than its own.
 With ``batch = 0`` (CPU, or a tile or channel count the buffer cannot hold) each thread reads the entries
 from global memory in one round, their geometry from ``geometry``: a copy of each sorted entry's mean, conic,
@@ -90,10 +92,10 @@ from .warp_lanes import (
     lane_sum3,
     lane_scatter16,
     lane_scatter32,
-    shared_load,
-    shared_load_int,
-    shared_store,
-    shared_store_int,
+    float_bits,
+    int_bits,
+    shared_load4,
+    shared_store4,
 )
 
 _FAST_EXP = """
@@ -117,15 +119,15 @@ MAX_ALPHA = wp.constant(0.99)
 T_EPS = wp.constant(1.0e-4)
 MIN_ALPHA_FOR_DEPTH = wp.constant(1.0e-10)
 PARTIAL_WIDTH = wp.constant(12)  # deterministic-mode row: colour 3, depth, opacity, conic 3, mean2d 2, colour mean2d 2
-# a staged Gaussian in the shared batch buffer, field-major (field f of slot j at f * batch + j): id, mean2d 2,
-# conic 3, opacity, colour 3, depth, sigma cut, then the extra channels
-F_MEAN = wp.constant(1)
-F_CONIC = wp.constant(3)
-F_OPACITY = wp.constant(6)
-F_COLOR = wp.constant(7)
-F_DEPTH = wp.constant(10)
-F_CUT = wp.constant(11)
-BATCH_FIELDS = 12
+# a staged Gaussian in the shared batch buffer: quads of 4 floats, quad-major (quad q of slot j is the 16 bytes at
+# float (q * batch + j) * 4), so a pixel reads each quad of the entry every lane looks at with one broadcast
+# 128-bit load: (mean2d 2, conic a, b), (conic c, opacity, sigma cut, id bits), (colour 3, depth), then the extra
+# channels, 4 a quad (the last zero-padded)
+Q_GEOMETRY = wp.constant(0)
+Q_GEOMETRY2 = wp.constant(1)
+Q_COLOR_DEPTH = wp.constant(2)
+Q_EXTRA = wp.constant(3)
+BATCH_FIELDS = 12  # floats before the extra channels
 MAX_BATCH = 256
 # an entry's geometry in list order (batch 0): mean2d 2, conic 3, opacity, sigma cut, one unused float
 GEOMETRY_WIDTH = 8
@@ -136,9 +138,14 @@ def batch_size(device, tile_size: int, num_extra: int) -> int:
     """Gaussians a CUDA block stages per round (one per pixel-thread of its tile), or 0: read each Gaussian
     from global memory instead (CPU, or a tile/channel count the shared buffer cannot hold)."""
     per_tile = tile_size * tile_size
-    if not device.is_cuda or per_tile > MAX_BATCH or (BATCH_FIELDS + num_extra) * per_tile > BATCH_BUFFER_FLOATS:
+    if not device.is_cuda or per_tile > MAX_BATCH or batch_floats_per_entry(num_extra) * per_tile > BATCH_BUFFER_FLOATS:
         return 0
     return per_tile
+
+
+def batch_floats_per_entry(num_extra: int) -> int:
+    """Floats a staged entry takes in the shared batch buffer (whole quads)."""
+    return BATCH_FIELDS + 4 * ((int(num_extra) + 3) // 4)
 
 
 @wp.func
@@ -166,13 +173,13 @@ def _sigma(m: wp.vec2, con: wp.vec3, cx: float, cy: float):
 
 
 @wp.func
-def _put(smem: wp.uint64, batch: int, slot: int, field: int, v: float):
-    shared_store(smem, field * batch + slot, v)
+def _put4(smem: wp.uint64, batch: int, slot: int, quad: int, v: wp.vec4):
+    shared_store4(smem, quad * batch + slot, v)
 
 
 @wp.func
-def _get(smem: wp.uint64, batch: int, slot: int, field: int):
-    return shared_load(smem, field * batch + slot)
+def _get4(smem: wp.uint64, batch: int, slot: int, quad: int):
+    return shared_load4(smem, quad * batch + slot)
 
 
 @wp.func
@@ -186,20 +193,17 @@ def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.a
         g = ids[k]
         m = means2d[g]
         con = conics[g]
-        shared_store_int(smem, slot, g)
-        for c in range(2):
-            _put(smem, batch, slot, F_MEAN + c, m[c])
-        for c in range(3):
-            _put(smem, batch, slot, F_CONIC + c, con[c])
-        _put(smem, batch, slot, F_OPACITY, opacities[g])
-        _put(smem, batch, slot, F_CUT, sigma_cuts[g])
+        _put4(smem, batch, slot, Q_GEOMETRY, wp.vec4(m[0], m[1], con[0], con[1]))
+        _put4(smem, batch, slot, Q_GEOMETRY2, wp.vec4(con[2], opacities[g], sigma_cuts[g], int_bits(g)))
         if payload != 0:
             col = colors[g]
-            for c in range(3):
-                _put(smem, batch, slot, F_COLOR + c, col[c])
-            _put(smem, batch, slot, F_DEPTH, depths[g])
-            for e in range(num_extra):
-                _put(smem, batch, slot, BATCH_FIELDS + e, extras[g, e])
+            _put4(smem, batch, slot, Q_COLOR_DEPTH, wp.vec4(col[0], col[1], col[2], depths[g]))
+            for q in range((num_extra + 3) // 4):
+                v = wp.vec4(0.0)
+                for r in range(4):
+                    if 4 * q + r < num_extra:
+                        v[r] = extras[g, 4 * q + r]
+                _put4(smem, batch, slot, Q_EXTRA + q, v)
 
 
 @wp.kernel(enable_backward=False)
@@ -217,11 +221,9 @@ def pack_geometry(ids: wp.array(dtype=wp.int32), means2d: wp.array(dtype=wp.vec2
 @wp.func
 def _staged_geometry(smem: wp.uint64, batch: int, slot: int):
     """(id, mean2d, conic, opacity, sigma cut) of the entry staged in ``slot`` of the shared batch."""
-    m = wp.vec2(_get(smem, batch, slot, F_MEAN), _get(smem, batch, slot, F_MEAN + 1))
-    con = wp.vec3(_get(smem, batch, slot, F_CONIC), _get(smem, batch, slot, F_CONIC + 1),
-                  _get(smem, batch, slot, F_CONIC + 2))  # fmt: skip
-    return (shared_load_int(smem, slot), m, con, _get(smem, batch, slot, F_OPACITY),
-            _get(smem, batch, slot, F_CUT))  # fmt: skip
+    a = _get4(smem, batch, slot, Q_GEOMETRY)
+    b = _get4(smem, batch, slot, Q_GEOMETRY2)
+    return float_bits(b[3]), wp.vec2(a[0], a[1]), wp.vec3(a[2], a[3], b[0]), b[1], b[2]
 
 
 @wp.func
@@ -236,18 +238,22 @@ def _fetch_color_depth(smem: wp.uint64, batch: int, staged: int, slot: int, g: i
                        colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float)):  # fmt: skip
     """Shared-batch kernels: from the batch (``staged``), or global memory (the payload was not staged)."""
     if staged != 0:
-        c = wp.vec3(_get(smem, batch, slot, F_COLOR), _get(smem, batch, slot, F_COLOR + 1),
-                    _get(smem, batch, slot, F_COLOR + 2))  # fmt: skip
-        return c, _get(smem, batch, slot, F_DEPTH)
+        q = _get4(smem, batch, slot, Q_COLOR_DEPTH)
+        return wp.vec3(q[0], q[1], q[2]), q[3]
     return colors[g], depths[g]
 
 
 @wp.func
-def _fetch_extra(smem: wp.uint64, batch: int, staged: int, slot: int, g: int, e: int,
-                 extras: wp.array2d(dtype=float)):  # fmt: skip
+def _fetch_extra_quad(smem: wp.uint64, batch: int, staged: int, slot: int, g: int, quad: int, num_extra: int,
+                      extras: wp.array2d(dtype=float)):  # fmt: skip
+    """Extra channels 4 quad .. 4 quad + 3 of the entry (past ``num_extra``: zero)."""
     if staged != 0:
-        return _get(smem, batch, slot, BATCH_FIELDS + e)
-    return extras[g, e]
+        return _get4(smem, batch, slot, Q_EXTRA + quad)
+    v = wp.vec4(0.0)
+    for r in range(4):
+        if 4 * quad + r < num_extra:
+            v[r] = extras[g, 4 * quad + r]
+    return v
 
 
 # [ours] CUDA register caps (``__maxnreg__``; None: the compiler's choice). Uncapped, sm_90 builds of the adjoint
@@ -257,7 +263,8 @@ def _fetch_extra(smem: wp.uint64, batch: int, staged: int, slot: int, g: int, e:
 # took the H200's colour-only adjoint from 1.52 to 1.28 ms and with 4 extras from 2.14 to 2.00 ms (64: 1.28 /
 # 2.20, 48: 1.59 / 3.08; benchmarks/results/bench_blend_ab_regs_cuda_h200_s19.txt). The trimmed adjoint on an
 # H200 (session 20, bench_blend_ab_cuda_h200_s20.txt, kernel times): E = 0 0.824 ms capped at 80, 0.825 uncapped,
-# 0.828 at 64 (the cap does not bind at 72); E = 4 0.991 / 1.071 / 0.989 ms. The forward takes 32 / 40.
+# 0.828 at 64 (the cap does not bind at 72); E = 4 0.991 / 1.071 / 0.989 ms. The forward takes 40 / 40 since the
+# staged entries are read a 128-bit quad at a time (was 32 / 40; capped at 32 it spills 40 / 64 bytes).
 MAX_REGISTERS_FORWARD = None
 MAX_REGISTERS_BACKWARD = 80
 # [ours] the Gaussian falloff exp(-sigma) by the GPU's fast exponential (``fast_exp``; gsplat does the same):
@@ -302,6 +309,7 @@ def lane_row_width(num_extra: int) -> int:
 def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int, color_stat: bool, lanes: int,
                    max_regs_fwd, max_regs_bwd, fast_falloff: bool = False):  # fmt: skip
     E = int(num_extra)
+    QUADS = (E + 3) // 4  # the extra channels' quads in a staged entry
     BATCH = int(batch)  # entries staged per round (a constant: the shared buffer's offsets fold), 0: no staging
     SHARED = BATCH > 0
     FAST = bool(fast_falloff)  # exp(-sigma) by fast_exp
@@ -405,8 +413,11 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                     w = a * T
                     if wp.static(SHARED):
                         c, z = _fetch_color_depth(smem, BATCH, stage_payload, j, g, colors, depths)
-                        for e in range(E):
-                            acc_e[e] += w * _fetch_extra(smem, BATCH, stage_payload, j, g, e, extras)
+                        for q in range(QUADS):
+                            f4 = _fetch_extra_quad(smem, BATCH, stage_payload, j, g, q, E, extras)
+                            for r in range(4):
+                                if 4 * q + r < E:
+                                    acc_e[4 * q + r] += w * f4[r]
                     else:
                         c = colors[g]
                         z = depths[g]
@@ -582,17 +593,18 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                         g_dep = w * v_D
                         va += (z * T_i - buf_d * inv_one_minus_a) * v_D
                         buf_d += w * z
-                    for e in range(E):
-                        if wp.static(SHARED):
-                            f = _fetch_extra(smem, BATCH, 1, j, g, e, extras)
-                        else:
-                            f = extras[g, e]
-                        g_ext[e] = w * ve[e]
-                        va_e = (f * T_i - buf_e[e] * inv_one_minus_a) * ve[e]
-                        va += va_e
-                        if e < STAT_E:
-                            va_stat += va_e
-                        buf_e[e] += w * f
+                    for q in range(QUADS):
+                        f4 = _fetch_extra_quad(smem, BATCH, int(SHARED), j, g, q, E, extras)  # (batch 0: global)
+                        for r in range(4):
+                            e = 4 * q + r
+                            if e < E:
+                                f = f4[r]
+                                g_ext[e] = w * ve[e]
+                                va_e = (f * T_i - buf_e[e] * inv_one_minus_a) * ve[e]
+                                va += va_e
+                                if e < STAT_E:
+                                    va_stat += va_e
+                                buf_e[e] += w * f
                     buf_c += w * c
                     T = T_i
                     if a_raw <= MAX_ALPHA:

@@ -18,8 +18,10 @@ one after another. On CPU there are no lanes: never called there (the component 
 
 Block helpers (``block_sync``, ``block_max``, ``block_all``) are barriers: every thread of the block must reach
 them together (block-uniform control flow). ``batch_buffer()`` is the address of one static shared-memory
-array of ``BATCH_BUFFER_FLOATS`` floats per block, read and written with ``shared_load``/``shared_store`` (and
-the ``_int`` forms, which reinterpret the same 4-byte words); the blend stages a batch of Gaussians there. On
+array of ``BATCH_BUFFER_FLOATS`` floats per block (16-byte aligned), read and written with
+``shared_load``/``shared_store`` (and the ``_int`` forms, which reinterpret the same 4-byte words) or a quad of
+4 floats at a time with ``shared_load4``/``shared_store4`` (128-bit accesses); the blend stages a batch of
+Gaussians there. On
 CPU these helpers are never reached with a non-zero batch (the blend passes ``batch = 0`` there); they return
 zeros and the barriers are no-ops.
 """
@@ -65,12 +67,12 @@ _LEADER = """
 """
 
 
-# 256 Gaussians (one 16x16 tile's batch) x (11 fields + up to 8 extra channels) x 4 B = 19 KiB per block
-BATCH_BUFFER_FLOATS = 256 * 19
+# 256 Gaussians (one 16x16 tile's batch) x (12 fields + up to 8 extra channels) x 4 B = 20 KiB per block
+BATCH_BUFFER_FLOATS = 256 * 20
 
 _BATCH_BUFFER = f"""
 #if defined(__CUDA_ARCH__)
-    __shared__ float batch_floats[{BATCH_BUFFER_FLOATS}];
+    __shared__ __align__(16) float batch_floats[{BATCH_BUFFER_FLOATS}];
     return (wp::uint64)(&batch_floats[0]);
 #else
     return (wp::uint64)0;
@@ -88,6 +90,41 @@ _LOAD = """
     return reinterpret_cast<const float*>(p)[i];
 #else
     return 0.0f;
+#endif
+"""
+
+_STORE4 = """
+#if defined(__CUDA_ARCH__)
+    reinterpret_cast<float4*>(p)[i] = make_float4(v.c[0], v.c[1], v.c[2], v.c[3]);
+#endif
+"""
+
+_LOAD4 = """
+#if defined(__CUDA_ARCH__)
+    const float4 q = reinterpret_cast<const float4*>(p)[i];
+    return wp::vec4(q.x, q.y, q.z, q.w);
+#else
+    return wp::vec4(0.0f);
+#endif
+"""
+
+_FLOAT_BITS = """
+#if defined(__CUDA_ARCH__)
+    return __float_as_int(x);
+#else
+    union { float f; int i; } u;
+    u.f = x;
+    return u.i;
+#endif
+"""
+
+_INT_BITS = """
+#if defined(__CUDA_ARCH__)
+    return __int_as_float(x);
+#else
+    union { float f; int i; } u;
+    u.i = x;
+    return u.f;
 #endif
 """
 
@@ -147,6 +184,30 @@ def shared_store(p: wp.uint64, i: int, v: float):
 
 @wp.func_native(_LOAD)
 def shared_load(p: wp.uint64, i: int) -> float:
+    ...
+
+
+@wp.func_native(_STORE4)
+def shared_store4(p: wp.uint64, i: int, v: wp.vec4):
+    """Store ``v`` as the i-th 16-byte quad of the buffer (one 128-bit shared store; CUDA only)."""
+    ...
+
+
+@wp.func_native(_LOAD4)
+def shared_load4(p: wp.uint64, i: int) -> wp.vec4:
+    """The i-th 16-byte quad of the buffer (one 128-bit shared load; zeros on CPU)."""
+    ...
+
+
+@wp.func_native(_FLOAT_BITS)
+def float_bits(x: float) -> int:
+    """The 32 bits of ``x`` as an int (an int carried in a float lane of a quad)."""
+    ...
+
+
+@wp.func_native(_INT_BITS)
+def int_bits(x: int) -> float:
+    """The 32 bits of ``x`` as a float (inverse of :func:`float_bits`)."""
     ...
 
 

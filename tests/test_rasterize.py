@@ -175,7 +175,7 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
     batch = meta_b["rasterization"].batch
     assert meta_g["rasterization"].batch == 0
     num_extra = cfg.get("n_extra", 0) + 3 * ("normals" in cfg)
-    if (B.BATCH_FIELDS + num_extra) * kw.get("tile_size", 16) ** 2 > BATCH_BUFFER_FLOATS:
+    if B.batch_floats_per_entry(num_extra) * kw.get("tile_size", 16) ** 2 > BATCH_BUFFER_FLOATS:
         assert batch == 0, "the channels do not fit the shared buffer: the global-load path must be taken"
     else:
         assert batch == kw.get("tile_size", 16) ** 2, "shared batches not used"

@@ -67,7 +67,9 @@ class RasterGradients:
     means2d_color: wp.array | None  # pixels, colour (+ the first ``stat_extra`` extra) channels: the statistic
 
 
-SHARED_BATCHES = True  # CUDA blend stages Gaussians through shared memory (False: global loads; tests, A/B)
+# CUDA blend stages Gaussians through shared memory (False or WARPGS_SHARED_BATCHES=0: global loads; tests, A/B,
+# and the fallback should the staged layout fail its CUDA test)
+SHARED_BATCHES = os.environ.get("WARPGS_SHARED_BATCHES", "1") != "0"
 # the forward stages colour/depth/extras with the geometry (False: it reads them from global memory for the
 # entries that contribute, as Inria's forward does; A/B in benchmarks/bench_blend_ab.py)
 FORWARD_STAGES_PAYLOAD = True

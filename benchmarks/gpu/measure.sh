@@ -81,10 +81,11 @@ if has tests; then
             > "$OUT/pytest_accurate_exp.txt" 2>&1 && { export WARPGS_FAST_EXP=0; say "blend tests pass only with the accurate exp: WARPGS_FAST_EXP=0 from here on"; }
         tail -2 "$OUT/pytest_accurate_exp.txt"
     fi
-    # a wrong reduce-scatter adjoint (warpgs/rasterize.py LANE_SCATTER) must not spoil the timings that follow
+    # a wrong shared-batch blend (the staged quads, the reduce-scatter adjoint) must not spoil the steps that
+    # follow: they take the global loads (warpgs/rasterize.py SHARED_BATCHES; correct, slower)
     if grep -q "^FAILED.*shared_batches" "$OUT/pytest.txt"; then
-        export WARPGS_LANE_SCATTER=0; say "shared-batch test failed: WARPGS_LANE_SCATTER=0 from here on"
-        grep "^FAILED" "$OUT/pytest.txt" | head -8
+        export WARPGS_SHARED_BATCHES=0; say "shared-batch test failed: WARPGS_SHARED_BATCHES=0 from here on"
+        grep "^FAILED\|^E  *AssertionError" "$OUT/pytest.txt" | head -8
     fi
 fi
 pack
