@@ -42,8 +42,9 @@ depth, extras) into the block's shared buffer, then all pixels read the round fr
 Inria and gsplat rasterizers: one coalesced gather per round instead of a dependent global load per entry per
 warp). An entry is stored as quads of 4 floats that every lane reads with one broadcast 128-bit load: the
 geometry in two, colour and depth in one, the extras in one per 4 (sm_90 SASS of the inner loops: 11 -> 3
-shared loads per entry colour-only, 16 -> 4 with 4 extras; ``benchmarks/kernel_resources.py``). The forward rounds go front to back and stop once every pixel of the tile has saturated; the adjoint's
-go back to front from the tile's deepest last contributor, each warp skipping entries deeper than its own.
+shared loads per entry colour-only, 16 -> 4 with 4 extras; ``benchmarks/kernel_resources.py``). The forward
+rounds go front to back and stop once every pixel of the tile has saturated; the adjoint's go back to front
+from the tile's deepest last contributor, each warp skipping entries deeper than its own.
 With ``batch = 0`` (CPU, or a tile or channel count the buffer cannot hold) each thread reads the entries
 from global memory in one round, their geometry from ``geometry``: a copy of each sorted entry's mean, conic,
 opacity and sigma cut, one 32-byte row per entry in list order (:func:`pack_geometry`, made once per render and
@@ -138,7 +139,9 @@ def batch_size(device, tile_size: int, num_extra: int) -> int:
     """Gaussians a CUDA block stages per round (one per pixel-thread of its tile), or 0: read each Gaussian
     from global memory instead (CPU, or a tile/channel count the shared buffer cannot hold)."""
     per_tile = tile_size * tile_size
-    if not device.is_cuda or per_tile > MAX_BATCH or batch_floats_per_entry(num_extra) * per_tile > BATCH_BUFFER_FLOATS:
+    if not device.is_cuda or per_tile > MAX_BATCH:
+        return 0
+    if batch_floats_per_entry(num_extra) * per_tile > BATCH_BUFFER_FLOATS:
         return 0
     return per_tile
 
