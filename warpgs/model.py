@@ -18,8 +18,10 @@ PARAM_NAMES = ("means", "quats", "log_scales", "opacity_logits", "sh", "refl_log
 
 
 def logit(p):
+    """log(p / (1 - p)); -inf at 0 and +inf at 1 without a warning (a floor of 0 means no floor)."""
     p = np.asarray(p, np.float64)
-    return np.log(p / (1.0 - p))
+    with np.errstate(divide="ignore"):
+        return np.log(p / (1.0 - p))
 
 
 def rgb_to_sh_dc(rgb):
