@@ -5,7 +5,7 @@
 # Everything lands under $OUT; each step is capped by what is left of DEADLINE seconds (default 420), so a
 # slow step cannot eat the whole call.
 #
-#   STEPS="diag tests profile det quality raster reuseoff hostab host hostops timeline ab tight rte trace train trainab rprofile" bash benchmarks/gpu/measure.sh   (in this order)
+#   STEPS="diag tests profile det quality raster reuseoff hostab host hostops timeline ab tight rte trace train render trainab rprofile" bash benchmarks/gpu/measure.sh   (in this order)
 set -u
 T0=$(date +%s)
 cd "$(dirname "$0")/../.."
@@ -47,7 +47,7 @@ print('GSPLAT_BUILD_OK', round(time.time() - t, 1), 's')" ) > "$OUT/gsplat_build
 fi
 # one built-in 800x800 scene for the profile and train steps (generating it takes ~30 s on 16 cores)
 SCENE=/root/wp/scene_${PROFILE_SIZE:-800}_${VIEWS:-100}
-if { has diag || has profile || has trace || has train || has trainab; } && [ ! -f "$SCENE/transforms_train.json" ]; then
+if { has diag || has profile || has trace || has train || has render || has trainab; } && [ ! -f "$SCENE/transforms_train.json" ]; then
     say "generating $SCENE"
     timeout "$(cap 150)" python -c "
 import sys; from warpgs.data_tools.synthetic import generate
@@ -203,6 +203,13 @@ if has train; then
         ${TRAIN_ITERS:+--iterations $TRAIN_ITERS} ${TRAIN_ARGS:-} --json "$OUT/bench_train_cuda.json" --work /root/wp/train_run \
         > "$OUT/train.txt" 2>&1
     quiet < "$OUT/train.txt" | tail -12
+fi
+pack
+if has render; then  # render-only speed of the train step's scene (its run kept on the machine): deferred vs colour
+    say "render only, the trained scene"
+    timeout "$(cap ${RENDER_CAP:-90})" python benchmarks/bench_render.py --ckpt /root/wp/train_run/run --data "$SCENE" \
+        --device cuda --json "$OUT/bench_render_cuda.json" > "$OUT/render.txt" 2>&1
+    quiet < "$OUT/render.txt" | tail -5
 fi
 pack
 if has trainab; then  # quality A/B: several training runs at once on the one GPU (their speeds are not comparable)
