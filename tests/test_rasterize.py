@@ -128,6 +128,23 @@ BATCH_CASES = [
 ]
 
 
+def test_shared_batch_holds_whole_quads_up_to_the_buffer():
+    """kernels/blend.py batch_size: an entry takes 12 floats plus its extra channels rounded up to quads of 4; a
+    16x16 tile stages 256 entries while they fit the 20 KiB buffer (up to 8 extra channels), else none (global
+    loads); an 8x8 tile stages 64; CPU never stages."""
+    from types import SimpleNamespace
+
+    from warpgs.kernels import blend as B
+    from warpgs.kernels.warp_lanes import BATCH_BUFFER_FLOATS
+
+    cuda = SimpleNamespace(is_cuda=True)
+    assert [B.batch_floats_per_entry(e) for e in (0, 1, 4, 5, 8, 9)] == [12, 16, 16, 20, 20, 24]
+    assert [B.batch_size(cuda, 16, e) for e in range(10)] == [256] * 9 + [0]
+    assert B.batch_size(cuda, 8, 9) == 64 and B.batch_size(cuda, 32, 0) == 0  # (1024 entries > MAX_BATCH)
+    assert B.batch_size(SimpleNamespace(is_cuda=False), 16, 0) == 0
+    assert B.batch_floats_per_entry(8) * 256 == BATCH_BUFFER_FLOATS
+
+
 def _poison_pool():
     """Fill every float buffer of the host-reuse pool (kernels/reuse.py) with NaN (also those still viewed by
     earlier results: keep copies)."""
