@@ -33,7 +33,7 @@ count) reuses one allocation.
 ``wp.launch`` / ``wp.empty`` (A/B in the benchmarks, and the tests compare the two).
 
 ``POISONED = True`` (or ``WARPGS_POISON_BUFFERS=1``, a debugging aid) fills every float buffer handed out
-without ``zero`` with NaN, pooled or not: a kernel that reads an element no one wrote (a gradient buffer left
+without ``zero`` with NaN, pooled or not (and those made by :func:`empty`): a kernel that reads an element no one wrote (a gradient buffer left
 unzeroed, a row a launch skipped) then shows as NaN instead of as yesterday's values or a lucky zero.
 """
 
@@ -185,6 +185,11 @@ def buffer(role, shape, dtype, device, zero: bool = False) -> wp.array:
         found.zero_()
         return found
     return _undefined(found)
+
+
+def empty(shape, dtype, device) -> wp.array:
+    """A new (not pooled) array whose contents are undefined: ``wp.empty``, NaN-filled where :data:`POISONED`."""
+    return _undefined(wp.empty(_shape(shape), dtype=dtype, device=device))
 
 
 def _undefined(a: wp.array) -> wp.array:

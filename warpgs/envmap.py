@@ -12,7 +12,7 @@ import warp as wp
 
 from ._warp import init_warp
 from .kernels import envmap as _k
-from .kernels.reuse import launch
+from .kernels.reuse import empty, launch
 
 DEFAULT_RESOLUTION = 128  # reference: CubemapEncoder(resolution=128)
 INIT_RAW_RANGE = (-5.0, 5.0)  # reference: uniform in [-5, 5] before the sigmoid
@@ -78,7 +78,7 @@ class EnvMap:
         """From an equirectangular image [H, W, 3] (linear values; clipped to the activation's range)."""
         init_warp()
         img = wp.array(np.ascontiguousarray(image[..., :3], dtype=np.float32), dtype=wp.vec3, device=device)
-        cube = wp.empty((6, resolution, resolution), dtype=wp.vec3, device=img.device)
+        cube = empty((6, resolution, resolution), wp.vec3, img.device)
         launch(_k.latlong_to_cube, dim=(6, resolution, resolution),
                inputs=[img, _frame(up), resolution], outputs=[cube], device=img.device)  # fmt: skip
         return EnvMap.from_values(cube.numpy(), device=img.device, activation=activation)
@@ -89,7 +89,7 @@ class EnvMap:
         act = _k.ACTIVATIONS[activation or self.activation]
         d = wp.array(np.ascontiguousarray(np.asarray(dirs).reshape(-1, 3), np.float32), dtype=wp.vec3,
                      device=self.device)  # fmt: skip
-        out = wp.empty(d.shape[0], dtype=wp.vec3, device=self.device)
+        out = empty(d.shape[0], wp.vec3, self.device)
         if d.shape[0] > 0:
             launch(_k.lookup_forward, dim=d.shape[0], inputs=[self.raw, self.table, d, self.resolution, act],
                    outputs=[out], device=self.device)  # fmt: skip
@@ -116,7 +116,7 @@ class EnvMap:
 
     def to_latlong(self, height: int = 256, up: str = "z") -> np.ndarray:
         """Equirectangular image [height, 2*height, 3] of the activated, filtered env map."""
-        out = wp.empty((height, 2 * height), dtype=wp.vec3, device=self.device)
+        out = empty((height, 2 * height), wp.vec3, self.device)
         launch(_k.cube_to_latlong, dim=(height, 2 * height),
                inputs=[self.raw, self.table, self.resolution, self.activation_id, _frame(up)], outputs=[out],
                device=self.device)  # fmt: skip

@@ -19,7 +19,7 @@ from ._warp import init_warp
 from . import profiling
 from .cpu_parallel import cpu_threads, run_threads
 from .kernels import loss as _loss
-from .kernels.reuse import launch
+from .kernels.reuse import empty, launch
 
 DEFAULT_LAMBDA = 0.2
 # [ours] CPU: the passes split into bands of rows from this many pixels per thread (a pass costs ~0.4 us per
@@ -62,8 +62,8 @@ class ImageLoss:
         self.taps = wp.array(_loss.gaussian_taps(window_size, sigma).astype(np.float32), dtype=float,
                              device=self.device)  # fmt: skip
         H, W = self.height, self.width
-        self.hbuf = wp.empty((5, H, W), dtype=wp.vec3, device=self.device)
-        self.coef = wp.empty((3, H, W), dtype=wp.vec3, device=self.device)
+        self.hbuf = empty((5, H, W), wp.vec3, self.device)
+        self.coef = empty((3, H, W), wp.vec3, self.device)
         cuda = self.device.is_cuda
         self.rows_per_thread, self.launch_width, self.spread = forward_v_layout(W, cuda)
         strip = self.rows_per_thread
@@ -74,7 +74,7 @@ class ImageLoss:
         self.bands = [(a * strip, min(b * strip, H) - a * strip, a, b - a) for a, b in zip(cuts, cuts[1:])]
         self.sums = wp.zeros((bands * self.spread, 2), dtype=wp.float64, device=self.device)
         self.values = wp.zeros(3, dtype=float, device=self.device)
-        self.grad = wp.empty((H, W), dtype=wp.vec3, device=self.device)
+        self.grad = empty((H, W), wp.vec3, self.device)
 
     def _check(self, a, name):
         if a.dtype != wp.vec3 or a.ndim != 2 or tuple(a.shape) != (self.height, self.width):

@@ -35,7 +35,7 @@ from ._warp import init_warp
 from . import profiling
 from .cpu_parallel import Rows, launch_rows
 from .kernels import adam as _adam
-from .kernels.reuse import flat_float_view, launch
+from .kernels.reuse import empty, flat_float_view, launch
 
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
 PREFIX_MAX_SHARE = 4  # [ours] set_row_prefix steps a prefix on its own only when it is at most 1/4 of the row
@@ -366,10 +366,10 @@ class Adam:
         dev, k = kept.device, kept.shape[0]
         out = {}
         for g in gs:
-            p = wp.empty((k,) + tuple(g.param.shape[1:]), dtype=g.param.dtype, device=dev)
+            p = empty((k,) + tuple(g.param.shape[1:]), g.param.dtype, dev)
             pf = flat_f32(p)
-            m = wp.empty(pf.shape[0], dtype=float, device=dev)
-            v = wp.empty(pf.shape[0], dtype=float, device=dev)
+            m = empty(pf.shape[0], float, dev)
+            v = empty(pf.shape[0], float, dev)
             if pf.shape[0] > 0:
                 launch(_adam.gather_rows3, dim=pf.shape[0], inputs=[kept, g.row, g.flat, g.m, g.v],
                        outputs=[pf, m, v], device=dev)  # fmt: skip
@@ -391,7 +391,7 @@ class Adam:
         dev = g.device
         n_old = g.flat.shape[0]
         src = flat_f32(new_rows)
-        p = wp.empty((g.rows + new_rows.shape[0],) + tuple(g.param.shape[1:]), dtype=g.param.dtype, device=dev)
+        p = empty((g.rows + new_rows.shape[0],) + tuple(g.param.shape[1:]), g.param.dtype, dev)
         pf = flat_f32(p)
         m = wp.zeros(pf.shape[0], dtype=float, device=dev)
         v = wp.zeros(pf.shape[0], dtype=float, device=dev)
