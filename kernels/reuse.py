@@ -33,8 +33,9 @@ count) reuses one allocation.
 ``wp.launch`` / ``wp.empty`` (A/B in the benchmarks, and the tests compare the two).
 
 ``POISONED = True`` (or ``WARPGS_POISON_BUFFERS=1``, a debugging aid) fills every float buffer handed out
-without ``zero`` with NaN, pooled or not (and those made by :func:`empty`): a kernel that reads an element no one wrote (a gradient buffer left
-unzeroed, a row a launch skipped) then shows as NaN instead of as yesterday's values or a lucky zero.
+without ``zero`` with NaN, pooled or not (and those made by :func:`empty`): a kernel that reads an element no
+one wrote (a gradient buffer left unzeroed, a row a launch skipped) then shows as NaN instead of as yesterday's
+values or a lucky zero.
 """
 
 from __future__ import annotations
