@@ -186,6 +186,16 @@ def _get4(smem: wp.uint64, batch: int, slot: int, quad: int):
 
 
 @wp.func
+def _extra_quad(extras: wp.array2d(dtype=float), g: int, quad: int, num_extra: int):
+    """Extra channels 4 quad .. 4 quad + 3 of Gaussian ``g`` from global memory (past ``num_extra``: zero)."""
+    v = wp.vec4(0.0)
+    for r in range(4):
+        if 4 * quad + r < num_extra:
+            v[r] = extras[g, 4 * quad + r]
+    return v
+
+
+@wp.func
 def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.array(dtype=wp.int32),
            means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3), opacities: wp.array(dtype=float),
            sigma_cuts: wp.array(dtype=float), colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float),
@@ -202,11 +212,7 @@ def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.a
             col = colors[g]
             _put4(smem, batch, slot, Q_COLOR_DEPTH, wp.vec4(col[0], col[1], col[2], depths[g]))
             for q in range((num_extra + 3) // 4):
-                v = wp.vec4(0.0)
-                for r in range(4):
-                    if 4 * q + r < num_extra:
-                        v[r] = extras[g, 4 * q + r]
-                _put4(smem, batch, slot, Q_EXTRA + q, v)
+                _put4(smem, batch, slot, Q_EXTRA + q, _extra_quad(extras, g, q, num_extra))
 
 
 @wp.kernel(enable_backward=False)
@@ -249,14 +255,10 @@ def _fetch_color_depth(smem: wp.uint64, batch: int, staged: int, slot: int, g: i
 @wp.func
 def _fetch_extra_quad(smem: wp.uint64, batch: int, staged: int, slot: int, g: int, quad: int, num_extra: int,
                       extras: wp.array2d(dtype=float)):  # fmt: skip
-    """Extra channels 4 quad .. 4 quad + 3 of the entry (past ``num_extra``: zero)."""
+    """Extra channels 4 quad .. 4 quad + 3 of the entry: from the batch (``staged``), else global memory."""
     if staged != 0:
         return _get4(smem, batch, slot, Q_EXTRA + quad)
-    v = wp.vec4(0.0)
-    for r in range(4):
-        if 4 * quad + r < num_extra:
-            v[r] = extras[g, 4 * quad + r]
-    return v
+    return _extra_quad(extras, g, quad, num_extra)
 
 
 # [ours] CUDA register caps (``__maxnreg__``; None: the compiler's choice). Uncapped, sm_90 builds of the adjoint

@@ -18,11 +18,9 @@ one after another. On CPU there are no lanes: never called there (the component 
 
 Block helpers (``block_sync``, ``block_max``, ``block_all``) are barriers: every thread of the block must reach
 them together (block-uniform control flow). ``batch_buffer()`` is the address of one static shared-memory
-array of ``BATCH_BUFFER_FLOATS`` floats per block (16-byte aligned), read and written with
-``shared_load``/``shared_store`` (and the ``_int`` forms, which reinterpret the same 4-byte words) or a quad of
-4 floats at a time with ``shared_load4``/``shared_store4`` (128-bit accesses); the blend stages a batch of
-Gaussians there. On
-CPU these helpers are never reached with a non-zero batch (the blend passes ``batch = 0`` there); they return
+array of ``BATCH_BUFFER_FLOATS`` floats per block (16-byte aligned), read and written a quad of 4 floats at a
+time with ``shared_load4``/``shared_store4`` (128-bit accesses; ``int_bits``/``float_bits`` carry an int in a
+float lane); the blend stages a batch of Gaussians there. On CPU these helpers are never reached with a non-zero batch (the blend passes ``batch = 0`` there); they return
 zeros and the barriers are no-ops.
 """
 
@@ -79,20 +77,6 @@ _BATCH_BUFFER = f"""
 #endif
 """
 
-_STORE = """
-#if defined(__CUDA_ARCH__)
-    reinterpret_cast<float*>(p)[i] = v;
-#endif
-"""
-
-_LOAD = """
-#if defined(__CUDA_ARCH__)
-    return reinterpret_cast<const float*>(p)[i];
-#else
-    return 0.0f;
-#endif
-"""
-
 _STORE4 = """
 #if defined(__CUDA_ARCH__)
     reinterpret_cast<float4*>(p)[i] = make_float4(v.c[0], v.c[1], v.c[2], v.c[3]);
@@ -125,20 +109,6 @@ _INT_BITS = """
     union { float f; int i; } u;
     u.i = x;
     return u.f;
-#endif
-"""
-
-_STORE_INT = """
-#if defined(__CUDA_ARCH__)
-    reinterpret_cast<int*>(p)[i] = v;
-#endif
-"""
-
-_LOAD_INT = """
-#if defined(__CUDA_ARCH__)
-    return reinterpret_cast<const int*>(p)[i];
-#else
-    return 0;
 #endif
 """
 
@@ -177,16 +147,6 @@ def batch_buffer() -> wp.uint64:
     ...
 
 
-@wp.func_native(_STORE)
-def shared_store(p: wp.uint64, i: int, v: float):
-    ...
-
-
-@wp.func_native(_LOAD)
-def shared_load(p: wp.uint64, i: int) -> float:
-    ...
-
-
 @wp.func_native(_STORE4)
 def shared_store4(p: wp.uint64, i: int, v: wp.vec4):
     """Store ``v`` as the i-th 16-byte quad of the buffer (one 128-bit shared store; CUDA only)."""
@@ -208,16 +168,6 @@ def float_bits(x: float) -> int:
 @wp.func_native(_INT_BITS)
 def int_bits(x: int) -> float:
     """The 32 bits of ``x`` as a float (inverse of :func:`float_bits`)."""
-    ...
-
-
-@wp.func_native(_STORE_INT)
-def shared_store_int(p: wp.uint64, i: int, v: int):
-    ...
-
-
-@wp.func_native(_LOAD_INT)
-def shared_load_int(p: wp.uint64, i: int) -> int:
     ...
 
 

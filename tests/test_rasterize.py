@@ -145,25 +145,13 @@ def test_shared_batch_holds_whole_quads_up_to_the_buffer():
     assert B.batch_floats_per_entry(8) * 256 == BATCH_BUFFER_FLOATS
 
 
-def _poison_pool():
-    """Fill every float buffer of the host-reuse pool (kernels/reuse.py) with NaN (also those still viewed by
-    earlier results: keep copies)."""
-    import warp as wp
-
-    from warpgs.kernels import reuse
-
-    for _shape, dtype, arrays in reuse._pool.values():
-        if getattr(dtype, "_wp_scalar_type_", dtype) in (float, wp.float32):
-            for a in arrays:
-                a.fill_(float("nan"))
-
-
 @pytest.mark.cuda
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 @pytest.mark.parametrize("cfg,kw", [c[1:] for c in BATCH_CASES], ids=[c[0] for c in BATCH_CASES])
 def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
     R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
     from warpgs.kernels import blend as B
+    from warpgs.kernels import reuse
     from warpgs.kernels.warp_lanes import BATCH_BUFFER_FLOATS
 
     scene = make_scene(**cfg)
@@ -173,8 +161,10 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
     # "lanesums": batched, the adjoint's per-field lane sums instead of the reduce-scatter (16-float rows for 1-4
     # extra channels, 32 for 7: both kinds are among the cases)
     default_caps = (B.MAX_REGISTERS_FORWARD, B.MAX_REGISTERS_BACKWARD)
+    # every unzeroed float buffer handed out as NaN: a gradient buffer the adjoint leaves unwritten must not pass
+    # on the last run's values
+    monkeypatch.setattr(reuse, "POISONED", True)
     for variant in ("batched", "batched_geometry", "capped", "lanesums", "global"):
-        _poison_pool()  # a gradient buffer the adjoint leaves unwritten must not pass on the last run's values
         monkeypatch.setattr(R, "SHARED_BATCHES", variant != "global")
         monkeypatch.setattr(R, "LANE_SCATTER", variant != "lanesums")
         monkeypatch.setattr(R, "FORWARD_STAGES_PAYLOAD", variant != "batched_geometry")
@@ -185,7 +175,7 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
         loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
                    for k in IMAGE_KEYS if k in out)  # fmt: skip
         loss.backward()
-        images = {k: out[k].detach().clone() for k in IMAGE_KEYS if k in out}  # (the pool is poisoned next)
+        images = {k: out[k].detach().clone() for k in IMAGE_KEYS if k in out}  # (pooled: the next run reuses it)
         runs[variant] = (images, {k: v.grad.detach().cpu() for k, v in lv.items()}, out["meta"])
     out_g, g_g, meta_g = runs["global"]
     meta_b = runs["batched"][2]

@@ -13,6 +13,11 @@ from .kernels.reuse import kept
 _WARP_VALUES: dict = {}  # see Camera._warp_values
 
 
+def intrinsics_vec4(K) -> wp.vec4:
+    """``wp.vec4(fx, fy, cx, cy)`` of a 3x3 intrinsic matrix (the layout the kernels take)."""
+    return wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+
+
 @dataclass
 class Camera:
     viewmat: np.ndarray  # [4, 4] world-to-camera
@@ -51,8 +56,7 @@ class Camera:
         deferred pass asks for them every render; building them costs ~22 us of Python on the 2-core VM)."""
 
         def make():
-            return (wp.mat33(*self.viewmat[:3, :3].T.astype(np.float32).flatten().tolist()),
-                    wp.vec4(float(self.K[0, 0]), float(self.K[1, 1]), float(self.K[0, 2]), float(self.K[1, 2])))
+            return wp.mat33(*self.viewmat[:3, :3].T.astype(np.float32).flatten().tolist()), intrinsics_vec4(self.K)
 
         return kept(_WARP_VALUES, (self.viewmat.tobytes(), self.K.tobytes()), make)
 

@@ -19,6 +19,7 @@ from .kernels import binning as _binning
 from .kernels import blend as _blend
 from .kernels import projection as _projection
 from .kernels import sh as _sh
+from .camera import intrinsics_vec4
 from .optim import flat_f32
 from . import profiling
 from .kernels.reuse import buffer, capacity_buffer, kept, launch, placeholder, reshaped_view
@@ -156,7 +157,7 @@ def _camera_constants(viewmat: np.ndarray, K) -> tuple:
     def make():
         R, t = viewmat[:3, :3].astype(np.float64), viewmat[:3, 3].astype(np.float64)
         return (wp.mat44(*viewmat.flatten().tolist()),
-                wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
+                intrinsics_vec4(K),
                 wp.vec3(*(-(R.T @ t)).tolist()))  # fmt: skip
 
     return kept(_CAMERA_CONSTANTS, (viewmat.tobytes(), K.shape, K.tobytes()), make)

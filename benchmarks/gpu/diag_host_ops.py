@@ -10,7 +10,7 @@ readback is timed as its own row): Warp <-> torch conversions, pooled buffers wi
 launches (plain, recorded and replayed with 4 and 36 arguments), the radix sort and scan on a small input (all
 host), the one-int readback, the torch operations of a loss and its backward, and an Adam step of the
 trainer's seven parameter groups (``--adam-rows`` Gaussians) with one launch per group and with the fused
-launch (``warpgs/optim.py FUSED_ON_CUDA``, opt-in until this row is timed on a GPU). Multiply by the counts per
+launch (``warpgs/optim.py FUSED_ON_CUDA``, the CUDA default). Multiply by the counts per
 call (benchmarks/profile_train.py counts launches) to see where the host time goes. Prints a table, writes JSON.
 """
 
