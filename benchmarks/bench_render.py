@@ -23,6 +23,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 
 def main(argv=None):
@@ -34,7 +35,7 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=50, help="renders per timed block")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=5)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=os.path.join(RESULTS, "bench_render.json"), help="'': no file")
     args = ap.parse_args(argv)
 
     import warp as wp

@@ -29,6 +29,7 @@ import subprocess
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
 SM_REGISTERS = 65536
 BLOCK_THREADS = 256  # one 16x16 tile per block (kernels/blend.py)
@@ -91,7 +92,7 @@ def main(argv=None):
     ap.add_argument("--forward-caps", default="default", help="forward register caps, the same way")
     ap.add_argument("--ptx-version", default="9.0")
     ap.add_argument("--work", default="/tmp/warpgs_kernel_resources")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=os.path.join(RESULTS, "kernel_resources.json"), help="'': no file")
     args = ap.parse_args(argv)
     for tool in ("ptxas", "cuobjdump"):
         if shutil.which(tool) is None:
