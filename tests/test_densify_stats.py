@@ -113,7 +113,7 @@ def test_adjoint_without_the_statistic(device, num_extra):
         assert without.means2d_color is None
         assert np.abs(with_stat.means2d_color.numpy()).max() > 0
     else:
-        np.testing.assert_array_equal(without.means2d_color.numpy(), with_stat.means2d.numpy())  # the same array
+        same(without.means2d_color.numpy(), with_stat.means2d.numpy(), "means2d_color")  # the same array
 
 
 def test_intersection_overflow_is_a_clear_error():
