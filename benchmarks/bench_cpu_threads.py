@@ -4,6 +4,13 @@ bench_raster.py, for 1..N threads; prints a table and writes JSON.
 
     python benchmarks/bench_cpu_threads.py --size 256 --gaussians 20000 --threads 1,2
     python benchmarks/bench_cpu_threads.py --train-points 100000,20000      # + whole training steps
+    python benchmarks/bench_cpu_threads.py --ceiling                        # + what the cores allow
+
+With ``--ceiling``, also what the machine's cores give at all: the blend forward over the whole image on one
+thread, against two threads each running that same whole launch at once (identical work, separate outputs: no
+split, no imbalance), against the two-thread split, interleaved, medians. On a shared VM whose cores run at
+different, drifting speeds the split waits for the slower core; the ceiling says how much of a shortfall is the
+machine's.
 
 With ``--train-points``, also whole training steps (deferred render, loss, backward, Adam) on the built-in
 reflective scene (``--train-size`` px, synthetic preset, reflection discovery, no densification in the window,
@@ -14,6 +21,7 @@ split over the threads (``warpgs.cpu_parallel.launch_rows``) and not split, in a
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -32,6 +40,7 @@ def main(argv=None):
     ap.add_argument("--train-size", type=int, default=96)
     ap.add_argument("--train-blocks", type=int, default=6, help="alternating blocks per setting")
     ap.add_argument("--train-block-steps", type=int, default=8)
+    ap.add_argument("--ceiling", action="store_true", help="also two whole launches at once (see above)")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_cpu_threads.json"))
     args = ap.parse_args(argv)
 
@@ -41,7 +50,6 @@ def main(argv=None):
     import warpgs
     from warpgs.kernels import blend as _blend
     from warpgs import profiling
-    import importlib
 
     R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
 
@@ -97,12 +105,75 @@ def main(argv=None):
               f"{t_blend_bwd:8.1f} ms (x{base[1] / t_blend_bwd:.2f})   whole backward (+ SH, projection, serial) "
               f"{t_bwd:8.1f} ms (x{base[2] / t_bwd:.2f})   [median of {args.iters}, counts interleaved]",
               flush=True)  # fmt: skip
+    ceiling = ceiling_row(fwd, r, ins, outs, args.iters) if args.ceiling else None
     train_rows = [train_step_row(args, int(p)) for p in args.train_points.split(",") if p.strip()]
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
     with open(args.json + ".tmp", "w") as fh:
-        json.dump(dict(rows=rows, train_steps=train_rows, args=vars(args), cores=os.cpu_count()), fh, indent=2)
+        json.dump(dict(rows=rows, ceiling=ceiling, train_steps=train_rows, args=vars(args), cores=os.cpu_count()), fh,
+                  indent=2)  # fmt: skip
     os.replace(args.json + ".tmp", args.json)
     return 0
+
+
+def ceiling_row(fwd, r, ins, outs, iters: int) -> dict:
+    """Two-thread contention ceiling of the blend forward (see the module docstring), ms medians."""
+    import threading
+
+    import numpy as np
+    import warp as wp
+
+    R = importlib.import_module("warpgs.rasterize")
+    s = r.settings
+    n_tiles = s.tiles_x * s.tiles_y
+    dim = n_tiles * s.tile_size**2
+    chunk = -(-n_tiles // (2 * R.CHUNKS_PER_THREAD))  # the split _launch_tiles makes for two threads
+    outs_b = [wp.clone(o) if isinstance(o, wp.array) else o for o in outs]
+
+    def whole(o):
+        wp.launch(fwd, dim=dim, inputs=[*ins, R.ALL_TILES], outputs=o, device=r.device)
+
+    def part(t):  # thread t's share of the split (its tiles' pixel count, as _launch_tiles counts them)
+        n_chunks = -(-n_tiles // chunk)
+        tiles = sum(min(chunk, n_tiles - c * chunk) for c in range(t, n_chunks, 2))
+        wp.launch(fwd, dim=tiles * s.tile_size**2, inputs=[*ins, wp.vec3i(chunk, 2, t)], outputs=outs, device=r.device)
+
+    def at_once(a, b):
+        """(wall, thread a, thread b) ms of ``a()`` and ``b()`` started together on two threads."""
+        spans = [0.0, 0.0]
+
+        def run(k, fn):
+            t0 = time.perf_counter()
+            fn()
+            spans[k] = (time.perf_counter() - t0) * 1e3
+
+        threads = [threading.Thread(target=run, args=(k, fn)) for k, fn in enumerate((a, b))]
+        t0 = time.perf_counter()
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        return [(time.perf_counter() - t0) * 1e3, *spans]
+
+    samples = {"alone": [], "two_whole": [], "split": []}
+    for rep in range(iters + 1):  # the first round warms
+        t0 = time.perf_counter()
+        whole(outs)
+        alone = (time.perf_counter() - t0) * 1e3
+        two = at_once(lambda: whole(outs), lambda: whole(outs_b))
+        split = at_once(lambda: part(0), lambda: part(1))
+        if rep:
+            samples["alone"].append(alone)
+            samples["two_whole"].append(two)
+            samples["split"].append(split)
+    alone = float(np.median(samples["alone"]))
+    two = [float(x) for x in np.median(np.array(samples["two_whole"]), axis=0)]
+    split = [float(x) for x in np.median(np.array(samples["split"]), axis=0)]
+    row = dict(alone_ms=alone, two_whole_ms=two, split_ms=split, ceiling_speedup=2 * alone / two[0],
+               split_speedup=alone / split[0], samples=samples)  # fmt: skip
+    print(f"ceiling: one whole launch {alone:.1f} ms; two at once {two[0]:.1f} ms (threads {two[1]:.1f} / {two[2]:.1f}):"
+          f" the cores give {row['ceiling_speedup']:.2f}x; the split {split[0]:.1f} ms (threads {split[1]:.1f} /"
+          f" {split[2]:.1f}): {row['split_speedup']:.2f}x   [medians of {iters}, interleaved]", flush=True)  # fmt: skip
+    return row
 
 
 def train_step_row(args, points: int) -> dict:

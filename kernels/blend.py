@@ -269,16 +269,20 @@ def _fetch_extra_quad(smem: wp.uint64, batch: int, staged: int, slot: int, g: in
 # 2.20, 48: 1.59 / 3.08; benchmarks/results/bench_blend_ab_regs_cuda_h200_s19.txt). The trimmed adjoint on an
 # H200 (session 20, bench_blend_ab_cuda_h200_s20.txt, kernel times): E = 0 0.824 ms capped at 80, 0.825 uncapped,
 # 0.828 at 64 (the cap does not bind at 72); E = 4 0.991 / 1.071 / 0.989 ms. The forward takes 40 / 40 since the
-# staged entries are read a 128-bit quad at a time (was 32 / 40; capped at 32 it spills 40 / 64 bytes).
+# staged entries are read a 128-bit quad at a time (was 32 / 40; capped at 32 it spills 40 / 64 bytes). H100
+# (session 21, bench_blend_ab_cuda_h100_s21.txt, the quads): these caps 0.812 / 0.198 ms (adjoint / forward, E = 0)
+# and 0.949 / 0.214 (E = 4), against 0.823 / 0.214 and 1.062 / 0.237 with the forward at 32 and the adjoint uncapped.
 MAX_REGISTERS_FORWARD = None
 MAX_REGISTERS_BACKWARD = 80
 # [ours] the Gaussian falloff exp(-sigma) by the GPU's fast exponential (``fast_exp``; gsplat does the same):
 # forward and adjoint use the same one, so both make the same alpha-test decisions; it saves about 5 of the ~55
 # instructions per visited entry of the adjoint's loop (sm_90 SASS). The CUDA tests pass with it (H200, session
 # 20); its kernel times there: forward 0.227 / 0.354 ms against 0.240 / 0.368 with ``expf`` (E = 0 / 4), adjoint
-# 0.824 / 0.991 against 0.832 / 0.998. Opt-in (``WARPGS_FAST_EXP=1``) while the one full-schedule run with it
-# (and the other session-20 changes) scoring 1.3 dB below session 19's is not explained by a same-call A/B.
-# CPU builds are the same either way (``expf``).
+# 0.824 / 0.991 against 0.832 / 0.998; H100 (session 21, bench_blend_ab_cuda_h100_s21.txt): forward 0.187 / 0.203
+# against 0.198 / 0.214, adjoint 0.810 / 0.939 against 0.812 / 0.949. Opt-in (``WARPGS_FAST_EXP=1``): on that H100
+# the full synthetic schedule scored 34.26 / 33.71 dB test PSNR with it against 34.20 / 34.04 / 34.46 without
+# (within the spread, bench_train_cuda_h100_s21_*), for under 1 % of a training step. CPU builds are the same
+# either way (``expf``).
 FAST_EXP = os.environ.get("WARPGS_FAST_EXP", "0") == "1"
 
 

@@ -29,8 +29,8 @@ bash benchmarks/gpu/setup.sh > "$OUT/setup.txt" 2>&1 || { tail -20 "$OUT/setup.t
 export PYTHONPATH=/root/wp/exr${PYTHONPATH:+:$PYTHONPATH}
 export WARP_CACHE_PATH=/root/.cache/warp PYTHONUNBUFFERED=1 TORCH_CUDA_ARCH_LIST=9.0 MAX_JOBS=12
 # every step runs the defaults unless a switch is given (WARPGS_FAST_EXP=1: the blend's fast falloff
-# exponential, kernels/blend.py FAST_EXP, still opt-in: its CUDA tests passed in session 20, its effect on a full
-# schedule's PSNR is not settled); a failing CUDA test turns its path off for the steps after the tests
+# exponential, kernels/blend.py FAST_EXP, opt-in: its full-schedule PSNR within the spread but lower on average,
+# session 21); a failing CUDA test turns its path off for the steps after the tests
 export WARPGS_FUSED_ADAM=${WARPGS_FUSED_ADAM:-1}
 export WARPGS_FAST_EXP=${WARPGS_FAST_EXP:-0}
 nvidia-smi -L | tee "$OUT/gpu.txt"
