@@ -33,6 +33,10 @@ Coverage blend (where R < a; where the min clamps, rho = 1 has no R or alpha gra
 and through E as above.
     dL/dn = -2 ((d . n) dL/dr + (dL/dr . n) d),   dL/dN = dL/dn / s - N (N . dL/dn) / s^3,  s = sqrt(|N|^2 + eps^2)
 
+Launch layout: one thread per pixel, ``dim = (rows, W)`` from row ``row0``; on CPU the rows are cut into one band
+per thread (``warpgs.cpu_parallel.row_bands``), each adjoint band adding its texel gradient into its own buffer,
+summed in band order afterwards (CPU atomics are plain adds).
+
 The forward-shading variant (the paper's "Ours, forward" ablation) evaluates the same formula once per
 Gaussian, with d the direction from the camera to the Gaussian's centre and n, R its own normal and strength;
 the result is then splatted as colour.
@@ -97,10 +101,12 @@ def deferred_forward(
     background: wp.array2d(dtype=wp.vec3),  # [1, 1] uniform or [H, W]
     bg_per_pixel: int,
     blend: int,  # BLENDS
+    row0: int,  # the launch covers rows row0 .. row0 + its rows (a CPU thread's band; 0 for the whole image)
     out: wp.array2d(dtype=wp.vec3),
     out_refl_color: wp.array2d(dtype=wp.vec3),
 ):
-    py, px = wp.tid()
+    band_row, px = wp.tid()
+    py = row0 + band_row
     C = color[py, px]
     a = alpha[py, px]
     if a <= 0.0:
@@ -137,13 +143,15 @@ def deferred_backward(
     blend: int,
     v_out: wp.array2d(dtype=wp.vec3),
     want_tex_grad: int,
+    row0: int,  # as in deferred_forward
     # outputs: v_color, v_alpha overwritten; the normal/refl channels of v_extra overwritten; v_tex accumulated
     v_color: wp.array2d(dtype=wp.vec3),
     v_extra: wp.array3d(dtype=float),
     v_alpha: wp.array2d(dtype=float),
     v_tex: wp.array3d(dtype=wp.vec3),
 ):
-    py, px = wp.tid()
+    band_row, px = wp.tid()
+    py = row0 + band_row
     g = v_out[py, px]
     a = alpha[py, px]
     v_alpha[py, px] = 0.0

@@ -1,7 +1,7 @@
 """``warpgs.cpu_parallel.launch_rows``: per-row CPU launches split over threads give bit-identical results to one
 launch (row-local kernels), respect the alignment a ``tid % row`` table needs, and refuse per-row arguments of
 the wrong length. Also the whole render + backward with every per-Gaussian launch split (3 threads, tiny
-ranges) against one thread."""
+ranges) against one thread, and the deferred pass cut into row bands (``row_bands``) against one band."""
 
 import numpy as np
 import pytest
@@ -85,14 +85,15 @@ def test_per_row_argument_of_wrong_length_is_refused():
                                                  0.01, 0.3, 1e-15, 1, a, 1, 0, 1], device="cpu")
 
 
-def _render_grads(sc):
+def _render_grads(sc, deferred_blend="reference"):
     params = dict(means=sc.means.numpy(), quats=sc.quats.numpy(), log_scales=np.log(sc.scales.numpy()),
                   opacity_logits=np.log(sc.opacities.numpy() / (1 - sc.opacities.numpy())),
                   sh=sc.colors_or_sh.numpy(), refl_logits=np.full(sc.means.shape[0], -1.0, np.float32))
     g = warpgs.Gaussians.from_numpy(params)
     cam = warpgs.Camera(sc.viewmat.numpy(), sc.K.numpy(), sc.width, sc.height)
     env = warpgs.EnvMap.random(resolution=4, seed=1)
-    r = warpgs.render(g, cam, env, mode="deferred", sh_degree=sc.sh_degree, background=sc.background.numpy())
+    r = warpgs.render(g, cam, env, mode="deferred", sh_degree=sc.sh_degree, background=sc.background.numpy(),
+                      deferred_blend=deferred_blend)
     v = np.random.default_rng(3).normal(size=(sc.height, sc.width, 3)).astype(np.float32)
     grads = r.backward(wp.array(v, dtype=wp.vec3))
     b = r.raster.binning
@@ -112,4 +113,36 @@ def test_render_and_backward_do_not_depend_on_the_row_split(threads):
     np.testing.assert_array_equal(img1, img3)
     for k in g1:
         if g1[k] is not None:
+            np.testing.assert_array_equal(g3[k], g1[k], err_msg=k)
+
+
+def test_row_bands_cover_the_image_once(threads):
+    threads(3)
+    for h, w, min_pixels, want in ((20, 24, 1, 3), (2, 24, 1, 2), (20, 24, 200, 2), (20, 24, 10**9, 1)):
+        bands = cpu_parallel.row_bands(h, w, "cpu", min_pixels)
+        assert len(bands) == want
+        assert [r0 for r0, _ in bands] == list(np.cumsum([0] + [n for _, n in bands[:-1]]))
+        assert sum(n for _, n in bands) == h and all(n > 0 for _, n in bands)
+
+
+@pytest.mark.parametrize("background, deferred_blend", [("rgb", "reference"), ("pixel", "coverage")])
+def test_deferred_pass_in_row_bands(threads, monkeypatch, background, deferred_blend):
+    """The deferred pass and its adjoint in 3 row bands (uneven: 20 rows) against one band, the blend split the
+    same both times: the image and every per-pixel gradient bit for bit; the env-map gradient (each band adds
+    into its own buffer, summed in band order) within float rounding of the order."""
+    sc = make_scene(seed=5, n=60, width=24, height=20, sh_degree=1, background=background)
+    threads(3)
+    monkeypatch.setattr(cpu_parallel, "MIN_PIXELS_PER_BAND", 10**9)
+    img1, g1 = _render_grads(sc, deferred_blend)
+    monkeypatch.setattr(cpu_parallel, "MIN_PIXELS_PER_BAND", 1)
+    assert len(cpu_parallel.row_bands(sc.height, sc.width, "cpu")) == 3
+    img3, g3 = _render_grads(sc, deferred_blend)
+    np.testing.assert_array_equal(img1, img3)
+    assert np.abs(g1["envmap"]).max() > 0
+    for k in g1:
+        if g1[k] is None:
+            continue
+        if k == "envmap":
+            np.testing.assert_allclose(g3[k], g1[k], rtol=1e-5, atol=1e-6 * np.abs(g1[k]).max(), err_msg=k)
+        else:
             np.testing.assert_array_equal(g3[k], g1[k], err_msg=k)

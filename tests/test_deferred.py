@@ -179,7 +179,7 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
               int(per_pixel), kdef.BLENDS[blend]]  # fmt: skip
     out = wp.zeros((H, W), dtype=wp.vec3, device=dev)
     out_e = wp.zeros((H, W), dtype=wp.vec3, device=dev)
-    wp.launch(kdef.deferred_forward, dim=(H, W), inputs=common, outputs=[out, out_e], device=dev)
+    wp.launch(kdef.deferred_forward, dim=(H, W), inputs=common + [0], outputs=[out, out_e], device=dev)
     res = dict(out=out.numpy().astype(np.float64), refl_color=out_e.numpy().astype(np.float64))
     if v_out is None:
         return res
@@ -189,7 +189,7 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
     v_tex = wp.array(np.zeros((6, L, L, 3), np.float32) if v_tex0 is None else v_tex0, dtype=wp.vec3, device=dev)
     v_alpha = wp.array(np.full((H, W), np.nan, np.float32), dtype=float, device=dev)  # must be overwritten
     g = wp.array(v_out, dtype=wp.vec3, device=dev)
-    wp.launch(kdef.deferred_backward, dim=(H, W), inputs=common + [g, want_tex],
+    wp.launch(kdef.deferred_backward, dim=(H, W), inputs=common + [g, want_tex, 0],
               outputs=[v_color, v_extra, v_alpha, v_tex], device=dev)  # fmt: skip
     res.update(v_color=v_color.numpy().astype(np.float64), v_extra=v_extra.numpy().astype(np.float64),
                v_tex=v_tex.numpy().astype(np.float64), v_alpha=v_alpha.numpy().astype(np.float64))  # fmt: skip

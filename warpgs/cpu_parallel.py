@@ -7,7 +7,9 @@ ranges launched from a thread pool:
 * per-row (per-Gaussian, per-parameter) launches: :func:`launch_rows` cuts ``[0, n)`` into one contiguous range
   per thread and passes *views* of the per-row arrays (marked with :class:`Rows`), so the kernels need no
   offset argument. Only for kernels where row ``i`` reads and writes row ``i`` of those arrays and nothing
-  shared: then the result does not depend on the split, bit for bit.
+  shared: then the result does not depend on the split, bit for bit;
+* per-pixel image passes (the deferred reflection): :func:`row_bands` cuts the rows into one band per thread,
+  the kernel taking its band's first row; :func:`run_bands` runs them.
 
 ``WARPGS_CPU_THREADS`` sets the thread count (default: the core count). On CUDA every launch is one launch.
 """
@@ -118,3 +120,29 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
 
     run_threads(work, threads)
     return threads
+
+
+# [ours] pixels per band below which a per-pixel pass is not split into row bands. The deferred pass on the
+# 2-core VM (20k random Gaussians, 128-texel env map, 2 bands against 1, interleaved medians; session 21):
+# 256 px forward 12.8 -> 8.5 ms, adjoint 30.1 -> 17.7; 160 px 5.0 -> 3.1, 11.4 -> 7.5; at 96 px (4608 pixels a
+# band) 1.7 -> 1.3 / 4.0 -> 2.9 in one run and 2.1 -> 2.5 / 4.6 -> 5.0 in another (the hand-off, zeroing and
+# summing the band's texel gradient, and the VM's unequal cores), so small images stay whole.
+MIN_PIXELS_PER_BAND = 8192
+
+
+def row_bands(height: int, width: int, device, min_pixels: int | None = None) -> list[tuple[int, int]]:
+    """(first row, rows) of each band of an image's rows: one band per CPU thread, each of at least
+    ``min_pixels`` (default :data:`MIN_PIXELS_PER_BAND`) pixels; a single band on CUDA."""
+    device = wp.get_device(device)
+    min_pixels = MIN_PIXELS_PER_BAND if min_pixels is None else min_pixels
+    n = 1 if device.is_cuda else max(1, min(cpu_threads(), height, height * width // max(min_pixels, 1)))
+    cuts = [height * t // n for t in range(n + 1)]
+    return [(a, b - a) for a, b in zip(cuts, cuts[1:])]
+
+
+def run_bands(work, bands: list[tuple[int, int]]) -> None:
+    """``work(t, first row, rows)`` for every band ``t``, each on its own pool thread (inline for one band)."""
+    if len(bands) == 1:
+        work(0, *bands[0])
+        return
+    run_threads(lambda t: work(t, *bands[t]), len(bands))

@@ -18,13 +18,15 @@ import numpy as np
 import warp as wp
 
 from .camera import Camera
-from .cpu_parallel import Rows, launch_rows
+from .cpu_parallel import Rows, launch_rows, row_bands, run_bands
 from .envmap import EnvMap
 from .kernels import activations as _act
+from .kernels import blend as _blend
 from . import profiling
 from .kernels import deferred as _deferred
 from .kernels.projection import EPS2D_3DGS
 from .model import Gaussians
+from .optim import flat_f32
 from .rasterize import rasterize
 from .kernels.reuse import buffer, launch, placeholder
 
@@ -147,7 +149,7 @@ class Render:
         if self.mode == "deferred" and grads.extra is not None:
             v_refl = grads.extra.flatten()
         elif self.mode == "forward" and grads.extra is not None:
-            launch(_add_flat, dim=n, inputs=[grads.extra.flatten()], outputs=[v_refl], device=dev)
+            _add_into(v_refl, grads.extra)
 
         v_log_scales = buffer("v_log_scales", n, wp.vec3, dev)
         v_opacity_logits = buffer("v_opacity_logits", n, float, dev)
@@ -167,10 +169,10 @@ class Render:
         )  # fmt: skip
 
 
-@wp.kernel(enable_backward=False)
-def _add_flat(src: wp.array(dtype=float), dst: wp.array(dtype=float)):
-    i = wp.tid()
-    dst[i] = dst[i] + src[i]
+def _add_into(dst: wp.array, src: wp.array) -> None:
+    """``dst += src`` element for element (float32-based arrays of one size)."""
+    flat_dst, flat_src = flat_f32(dst), flat_f32(src)
+    launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dst.device)
 
 
 _BACKGROUNDS: dict = {}
@@ -280,11 +282,11 @@ def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, backgrou
     dev = color.device
     image = buffer("deferred_image", (H, W), wp.vec3, dev)
     refl_color = buffer("deferred_refl_color", (H, W), wp.vec3, dev)
+    inputs = _shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch, refl_ch)
     tok = profiling.begin(dev)
-    launch(_deferred.deferred_forward, dim=(H, W),
-           inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
-                                refl_ch),
-           outputs=[image, refl_color], device=dev)  # fmt: skip
+    run_bands(lambda t, row0, rows: launch(_deferred.deferred_forward, dim=(rows, W), inputs=[*inputs, row0],
+                                           outputs=[image, refl_color], device=dev),
+              row_bands(H, W, dev))  # fmt: skip
     profiling.end(tok, "deferred_forward")
     return image, refl_color
 
@@ -294,16 +296,24 @@ def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap,
                             refl_ch: int = REFL_CH):  # fmt: skip
     """Adjoint of :func:`deferred_shade`: returns (dL/dcolor, dL/dextra, dL/dalpha) and adds dL/dtexels into
     ``v_tex`` when ``want_tex``. Channels of ``extra`` other than the normal and strength get zero; dL/dalpha is
-    zero for the reference blend."""
+    zero for the reference blend. On CPU each band of rows adds its texel gradient into a buffer of its own (the
+    first band straight into ``v_tex``), summed into ``v_tex`` in band order: deterministic for a thread count."""
     H, W = camera.height, camera.width
     dev = color.device
     v_color = buffer("deferred_v_color", (H, W), wp.vec3, dev)
     v_extra = buffer("deferred_v_extra", extra.shape, float, dev, zero=True)
     v_alpha = buffer("deferred_v_alpha", (H, W), float, dev)
+    inputs = _shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch, refl_ch)
+    bands = row_bands(H, W, dev)
+    band_tex = [v_tex] + [buffer(("deferred_band_v_tex", t), v_tex.shape, v_tex.dtype, dev, zero=True) if want_tex
+                          else v_tex for t in range(1, len(bands))]  # fmt: skip
     tok = profiling.begin(dev)
-    launch(_deferred.deferred_backward, dim=(H, W),
-           inputs=_shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch,
-                                refl_ch) + [v_image, int(want_tex)],
-           outputs=[v_color, v_extra, v_alpha, v_tex], device=dev)  # fmt: skip
+    run_bands(lambda t, row0, rows: launch(_deferred.deferred_backward, dim=(rows, W),
+                                           inputs=[*inputs, v_image, int(want_tex), row0],
+                                           outputs=[v_color, v_extra, v_alpha, band_tex[t]], device=dev),
+              bands)  # fmt: skip
+    if want_tex:
+        for t in range(1, len(bands)):
+            _add_into(v_tex, band_tex[t])
     profiling.end(tok, "deferred_backward")
     return v_color, v_extra, v_alpha
