@@ -32,10 +32,11 @@ count) reuses one allocation.
 ``RECORDED = False`` / ``POOLED = False`` (or ``WARPGS_HOST_REUSE=0``) turn both off: every call is a plain
 ``wp.launch`` / ``wp.empty`` (A/B in the benchmarks, and the tests compare the two).
 
-``POISONED = True`` (or ``WARPGS_POISON_BUFFERS=1``, a debugging aid) fills every float buffer handed out
-without ``zero`` with NaN, pooled or not (and those made by :func:`empty`): a kernel that reads an element no
-one wrote (a gradient buffer left unzeroed, a row a launch skipped) then shows as NaN instead of as yesterday's
-values or a lucky zero.
+``POISONED = True`` (or ``WARPGS_POISON_BUFFERS=1``, a debugging aid) fills every buffer handed out without
+``zero``, pooled or not (and those made by :func:`empty`), float ones with NaN and integer ones with all bits set:
+a kernel that reads an element no one wrote (a gradient buffer left unzeroed, a row a launch skipped) then shows
+as NaN or a wild index instead of as yesterday's values or a lucky zero. (A uniform fill cannot show an unzeroed
+range table: its untouched (start, end) pairs read as empty ranges, as zeros would.)
 """
 
 from __future__ import annotations
@@ -194,9 +195,16 @@ def empty(shape, dtype, device) -> wp.array:
 
 
 def _undefined(a: wp.array) -> wp.array:
-    """``a``, its contents undefined: NaN where :data:`POISONED` and the dtype is float."""
-    if POISONED and wp.types.type_is_float(getattr(a.dtype, "_wp_scalar_type_", a.dtype)):
+    """``a``, its contents undefined: where :data:`POISONED`, NaN for a float dtype and all bits set for an
+    integer one (-1 signed, the largest value unsigned)."""
+    if not POISONED:
+        return a
+    scalar = getattr(a.dtype, "_wp_scalar_type_", a.dtype)
+    if wp.types.type_is_float(scalar):
         a.fill_(float("nan"))
+    elif wp.types.type_is_int(scalar):
+        unsigned = scalar in (wp.uint8, wp.uint16, wp.uint32, wp.uint64)
+        a.fill_((1 << (8 * wp.types.type_size_in_bytes(scalar))) - 1 if unsigned else -1)
     return a
 
 

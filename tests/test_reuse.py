@@ -8,8 +8,8 @@
   calls that changes the camera, the Gaussian count and the image size, while earlier outputs are still held
   (an output of call k must not be overwritten by call k+1); on CPU with 1 and 2 threads. Images are compared
   bit for bit; gradients too on CPU, and to 1e-5 of their largest value on CUDA (float atomics);
-* with every unzeroed float buffer handed out as NaN (``reuse.POISONED``), renders and gradients are unchanged:
-  no kernel reads what it did not write;
+* with every unzeroed buffer handed out poisoned (``reuse.POISONED``: floats NaN, integers all bits set), renders
+  and gradients are unchanged: no kernel reads what it did not write;
 * the camera's Warp values (rasterizer, deferred pass) are kept by value: a changed matrix entry or intrinsic
   gives new ones.
 """
@@ -145,8 +145,9 @@ def test_renders_with_reuse_equal_renders_without(device, threads, fresh_reuse, 
 
 @pytest.mark.parametrize("pooled", [False, True])
 def test_no_render_reads_a_buffer_it_did_not_write(device, pooled, fresh_reuse, monkeypatch):
-    """With every unzeroed float buffer handed out as NaN (reuse.POISONED), the renders and gradients are
-    unchanged: nothing reads an element that no kernel wrote (an unzeroed gradient buffer would show)."""
+    """With every unzeroed buffer handed out poisoned (reuse.POISONED: floats NaN, integers all bits set), the
+    renders and gradients are unchanged: nothing reads an element that no kernel wrote (an unzeroed gradient
+    buffer would show)."""
     monkeypatch.setattr(reuse, "RECORDED", pooled)
     monkeypatch.setattr(reuse, "POOLED", pooled)
     want = _run_sequence(device)
@@ -167,7 +168,9 @@ def test_poisoned_buffers_are_nan(device, fresh_reuse, monkeypatch):
     monkeypatch.setattr(reuse, "POISONED", True)
     assert np.isnan(reuse.buffer("p", (5, 2), wp.vec3, device).numpy()).all()
     assert not reuse.buffer("p", (5, 2), wp.vec3, device, zero=True).numpy().any()
-    assert reuse.buffer("q", 4, wp.int32, device).shape == (4,)  # integer buffers are left as they are
+    assert (reuse.buffer("q", 4, wp.int32, device).numpy() == -1).all()  # integer ones: all bits set
+    assert (reuse.buffer("u", 3, wp.uint32, device).numpy() == 0xFFFFFFFF).all()
+    assert (reuse.empty((2, 2), wp.vec3i, device).numpy() == -1).all()
 
 
 def test_pool_stays_bounded(device, fresh_reuse):

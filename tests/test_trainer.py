@@ -148,8 +148,9 @@ def test_resumed_run_equals_uninterrupted(tmp_path, mirror_data):
 
 
 def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data, monkeypatch):
-    # every unzeroed float buffer handed out as NaN (kernels/reuse.py POISONED): the run must not change, so no
-    # kernel of any phase (colour-only, deferred, densification) reads an element that no one wrote
+    # every unzeroed buffer handed out poisoned (kernels/reuse.py POISONED: NaN, integers all bits set): the run
+    # must not change, so no kernel of any phase (colour-only, deferred, densification) reads an element that no
+    # one wrote
     from warpgs.kernels import reuse
 
     cfg = _tiny_config(mode="on")
