@@ -1,6 +1,7 @@
 """CPU scaling of the blend forward and backward over threads (Warp runs one CPU launch on one core; warpgs
 splits the tiles over ``WARPGS_CPU_THREADS`` threads). Times the blend kernels alone, on the scene of
-bench_raster.py, for 1..N threads; prints a table and writes JSON.
+bench_raster.py, for 1..N threads (the forward as the trainer runs it, its chunks claimed as the threads go, and
+with the fixed deal of chunks the adjoint uses); prints a table and writes JSON.
 
     python benchmarks/bench_cpu_threads.py --size 256 --gaussians 20000 --threads 1,2
     python benchmarks/bench_cpu_threads.py --train-points 100000,20000      # + whole training steps
@@ -72,16 +73,21 @@ def main(argv=None):
     fwd = _blend.blend_kernels(0)[0]
     ins, outs = r.blend_forward_args
 
-    def time_once(t):
-        """(blend forward, blend backward incl. its reduction, whole backward) in ms, one run each."""
-        os.environ["WARPGS_CPU_THREADS"] = str(t)
+    def forward_ms(dynamic):
         t0 = time.perf_counter()
-        R._launch_tiles(fwd, r.settings, r.device, lambda k: ins, lambda k: outs)
-        t_fwd = (time.perf_counter() - t0) * 1e3
+        R._launch_tiles(fwd, r.settings, r.device, lambda k: ins, lambda k: outs, dynamic=dynamic)
+        return (time.perf_counter() - t0) * 1e3
+
+    def time_once(t):
+        """(blend forward, blend backward incl. its reduction, whole backward, blend forward with the fixed deal
+        of chunks) in ms, one run each."""
+        os.environ["WARPGS_CPU_THREADS"] = str(t)
+        t_fwd = forward_ms(R.DYNAMIC_FORWARD)
         t0 = time.perf_counter()
         with profiling.collect() as stages:
             r.backward(v_color=v_color)
-        return t_fwd, stages["blend_backward"] * 1e3, (time.perf_counter() - t0) * 1e3
+        t_bwd = (time.perf_counter() - t0) * 1e3
+        return t_fwd, stages["blend_backward"] * 1e3, t_bwd, forward_ms(False)
 
     for t in counts:  # warm (compile, thread pool)
         time_once(t)
@@ -95,16 +101,17 @@ def main(argv=None):
     base = med[counts[0]]
     rows = []
     for t in counts:
-        t_fwd, t_blend_bwd, t_bwd = (float(x) for x in med[t])
+        t_fwd, t_blend_bwd, t_bwd, t_fixed = (float(x) for x in med[t])
         spread = np.array(samples[t])
-        rows.append(dict(threads=t, tile_size=r.settings.tile_size, blend_fwd_ms=t_fwd, blend_bwd_ms=t_blend_bwd,
-                         backward_ms=t_bwd, speedup_fwd=base[0] / t_fwd, speedup_blend_bwd=base[1] / t_blend_bwd,
-                         speedup_bwd=base[2] / t_bwd, blend_fwd_ms_range=[float(spread[:, 0].min()),
-                                                                          float(spread[:, 0].max())]))  # fmt: skip
-        print(f"threads {t}: blend forward {t_fwd:8.1f} ms (x{base[0] / t_fwd:.2f})   blend backward "
-              f"{t_blend_bwd:8.1f} ms (x{base[1] / t_blend_bwd:.2f})   whole backward (+ SH, projection, serial) "
-              f"{t_bwd:8.1f} ms (x{base[2] / t_bwd:.2f})   [median of {args.iters}, counts interleaved]",
-              flush=True)  # fmt: skip
+        rows.append(dict(threads=t, tile_size=r.settings.tile_size, dynamic_forward=R.DYNAMIC_FORWARD,
+                         blend_fwd_ms=t_fwd, blend_bwd_ms=t_blend_bwd, backward_ms=t_bwd, blend_fwd_fixed_deal_ms=t_fixed,
+                         speedup_fwd=base[0] / t_fwd, speedup_blend_bwd=base[1] / t_blend_bwd,
+                         speedup_bwd=base[2] / t_bwd, speedup_fwd_fixed_deal=base[0] / t_fixed,
+                         blend_fwd_ms_range=[float(spread[:, 0].min()), float(spread[:, 0].max())]))  # fmt: skip
+        print(f"threads {t}: blend forward {t_fwd:8.1f} ms (x{base[0] / t_fwd:.2f}; fixed deal {t_fixed:.1f} ms, "
+              f"x{base[0] / t_fixed:.2f})   blend backward {t_blend_bwd:8.1f} ms (x{base[1] / t_blend_bwd:.2f})   "
+              f"whole backward (+ SH, projection, serial) {t_bwd:8.1f} ms (x{base[2] / t_bwd:.2f})   "
+              f"[median of {args.iters}, counts interleaved]", flush=True)  # fmt: skip
     ceiling = ceiling_row(fwd, r, ins, outs, args.iters) if args.ceiling else None
     train_rows = [train_step_row(args, int(p)) for p in args.train_points.split(",") if p.strip()]
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)

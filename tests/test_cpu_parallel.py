@@ -3,6 +3,8 @@ launch (row-local kernels), respect the alignment a ``tid % row`` table needs, a
 the wrong length. Also the whole render + backward with every per-Gaussian launch split (3 threads, tiny
 ranges) against one thread, and the deferred pass cut into row bands (``row_bands``) against one band."""
 
+import importlib
+
 import numpy as np
 import pytest
 import warp as wp
@@ -146,3 +148,43 @@ def test_deferred_pass_in_row_bands(threads, monkeypatch, background, deferred_b
             np.testing.assert_allclose(g3[k], g1[k], rtol=1e-5, atol=1e-6 * np.abs(g1[k]).max(), err_msg=k)
         else:
             np.testing.assert_array_equal(g3[k], g1[k], err_msg=k)
+
+
+def test_guided_claims_hand_out_every_chunk_once_in_order():
+    R = importlib.import_module("warpgs.rasterize")
+    for n_chunks, n_threads in ((32, 2), (48, 3), (5, 4), (1, 2)):
+        claim, runs = R._guided_claims(n_chunks, n_threads), []
+        while (run := claim()) is not None:
+            runs.append(run)
+        assert [c0 for c0, _ in runs] == list(np.cumsum([0] + [m for _, m in runs[:-1]]))
+        assert sum(m for _, m in runs) == n_chunks and all(m >= 1 for _, m in runs)
+        assert [m for _, m in runs] == sorted((m for _, m in runs), reverse=True)  # big runs first
+
+
+@pytest.mark.parametrize("n_threads", [2, 3])
+def test_dynamic_forward_matches_the_static_split(threads, monkeypatch, n_threads):
+    """The blend forward with its tile chunks claimed at run time (63 tiles of 8x8: a short last chunk) gives
+    every output bit for bit as one thread and as the static split; unzeroed buffers are poisoned, so a tile
+    the claims skipped would show."""
+    from warpgs.kernels import reuse
+
+    R = importlib.import_module("warpgs.rasterize")
+    monkeypatch.setattr(reuse, "POISONED", True)
+    sc = make_scene(seed=6, n=200, width=72, height=56, sh_degree=1, background="rgb")
+
+    def outputs():
+        args = [wp.array(getattr(sc, k).numpy(), dtype=t) for k, t in
+                (("means", wp.vec3), ("quats", wp.vec4), ("scales", wp.vec3), ("opacities", float),
+                 ("colors_or_sh", wp.vec3))]  # fmt: skip
+        r = warpgs.rasterize(*args, sc.viewmat.numpy(), sc.K.numpy(), sc.width, sc.height, sh_degree=sc.sh_degree)
+        assert r.settings.tiles_x * r.settings.tiles_y == 63
+        return [a.numpy().copy() for a in (r.color, r.alpha, r.depth, r.final_T, r.last_contributor)]
+
+    threads(1)
+    want = outputs()
+    assert np.isfinite(want[0]).all() and np.isfinite(want[3]).all()  # (NaN: a pixel no launch wrote)
+    for dynamic in (False, True):
+        monkeypatch.setattr(R, "DYNAMIC_FORWARD", dynamic)
+        threads(n_threads)
+        for w, g in zip(want, outputs()):
+            np.testing.assert_array_equal(g, w, err_msg=f"dynamic={dynamic}")

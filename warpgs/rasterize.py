@@ -8,6 +8,7 @@ wraps this in an autograd function). Conventions: ``docs/conventions.md`` and th
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,6 +105,16 @@ def fixed_order_adjoint(device) -> bool:
 # all its chunks in one launch (the kernel maps its tiles, see kernels/blend.py _pixel_of), so more chunks cost
 # no extra launches.
 CHUNKS_PER_THREAD = 16
+# [ours] the CPU blend forward claims its chunks at run time in guided runs (_guided_claims) instead of the fixed
+# round-robin: a core that runs slower (a shared VM's neighbour, a hybrid CPU's efficiency core) then takes fewer.
+# Each pixel is computed alone, so the output is the same bit for bit. The adjoint keeps the fixed deal: its
+# per-thread gradient buffers must receive fixed tiles for a fixed sum order. 2-core VM, 20k random Gaussians,
+# 2 threads against 1 (interleaved medians, session 21): equal cores 256 px 1.91-1.95x static / 1.91-1.93x
+# dynamic, 96 px (24k) 1.76-1.88x / 1.84-1.91x; one core shared with a busy process (threads pinned) 256 px
+# 0.98x / 1.41x, 96 px 1.04x / 1.35x; in two bench_cpu_threads.py runs while the VM's cores ran unevenly
+# (bench_cpu_threads_s21_dynamic*.json) 256 px 1.53x / 1.72x and 1.55x / 1.70x. WARPGS_DYNAMIC_FORWARD=0: the
+# fixed deal.
+DYNAMIC_FORWARD = os.environ.get("WARPGS_DYNAMIC_FORWARD", "1") != "0"
 ALL_TILES = wp.vec3i(0, 1, 0)  # the launch covers every tile in order
 
 
@@ -118,10 +129,13 @@ def _binning_rows(kernel, n, inputs, outputs, per_row, device):
     launch_rows(kernel, n, args[: len(inputs)], args[len(inputs):], device=device)
 
 
-def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread) -> int:
+def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread, outputs_for_thread,
+                  dynamic: bool = False) -> int:  # fmt: skip
     """Launch a per-pixel kernel over all tiles. On CUDA one launch; on CPU the tiles are cut into chunks of
     ``C`` tiles dealt round-robin to ``cpu_threads()`` threads, each running its chunks in one launch (a Warp
-    CPU launch releases the GIL and runs on one core). ``inputs_for_thread(t)`` / ``outputs_for_thread(t)``
+    CPU launch releases the GIL and runs on one core); with ``dynamic`` (a kernel whose pixels do not share
+    outputs: the forward) the threads claim runs of consecutive chunks as they go instead, a launch per run.
+    ``inputs_for_thread(t)`` / ``outputs_for_thread(t)``
     give the argument lists of thread ``t``, the first input list ending just before the kernel's ``schedule``
     argument. Returns the number of threads used."""
     px_per_tile = settings.tile_size * settings.tile_size
@@ -136,13 +150,41 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
     chunk = -(-n_tiles // (threads * CHUNKS_PER_THREAD))  # tiles per chunk (at least one chunk per thread)
     n_chunks = -(-n_tiles // chunk)
 
+    claim = _guided_claims(n_chunks, threads) if dynamic else None
+
     def work(t):
-        tiles = sum(min(chunk, n_tiles - c * chunk) for c in range(t, n_chunks, threads))
-        launch(kernel, dim=tiles * px_per_tile, inputs=[*inputs_for_thread(t), wp.vec3i(chunk, threads, t)],
-               outputs=outputs_for_thread(t), device=device)  # fmt: skip
+        if claim is None:  # chunks t, t + threads, t + 2 threads, ...
+            tiles = sum(min(chunk, n_tiles - c * chunk) for c in range(t, n_chunks, threads))
+            launch(kernel, dim=tiles * px_per_tile, inputs=[*inputs_for_thread(t), wp.vec3i(chunk, threads, t)],
+                   outputs=outputs_for_thread(t), device=device)  # fmt: skip
+            return
+        while (run := claim()) is not None:  # chunks c0 .. c0 + m - 1: the consecutive tiles from c0 * chunk
+            c0, m = run
+            tiles = min((c0 + m) * chunk, n_tiles) - c0 * chunk
+            launch(kernel, dim=tiles * px_per_tile, inputs=[*inputs_for_thread(t), wp.vec3i(chunk, 1, c0)],
+                   outputs=outputs_for_thread(t), device=device)  # fmt: skip
 
     run_threads(work, threads)
     return threads
+
+
+def _guided_claims(n_chunks: int, threads: int):
+    """A thread-safe ``claim()`` handing out runs ``(first chunk, count)`` of the remaining chunks, each a
+    ``1 / (2 threads)`` share of what is left (guided self-scheduling: big runs first, small ones to even out the
+    end), then None."""
+    lock = threading.Lock()
+    state = [0]
+
+    def claim():
+        with lock:
+            c0 = state[0]
+            if c0 >= n_chunks:
+                return None
+            m = max(1, (n_chunks - c0) // (2 * threads))
+            state[0] = c0 + m
+            return c0, m
+
+    return claim
 
 
 _CAMERA_CONSTANTS: dict = {}
@@ -480,7 +522,7 @@ def rasterize(
                   settings.tiles_x, int(FORWARD_STAGES_PAYLOAD)]  # fmt: skip
     fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
     r.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
-    _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs)
+    _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs, dynamic=DYNAMIC_FORWARD)
     profiling.end(tok, "blend_forward")
     return r
 
