@@ -112,8 +112,9 @@ CHUNKS_PER_THREAD = 16
 # 2 threads against 1 (interleaved medians, session 21): equal cores 256 px 1.91-1.95x static / 1.91-1.93x
 # dynamic, 96 px (24k) 1.76-1.88x / 1.84-1.91x; one core shared with a busy process (threads pinned) 256 px
 # 0.98x / 1.41x, 96 px 1.04x / 1.35x; in two bench_cpu_threads.py runs while the VM's cores ran unevenly
-# (bench_cpu_threads_s21_dynamic*.json) 256 px 1.53x / 1.72x and 1.55x / 1.70x. WARPGS_DYNAMIC_FORWARD=0: the
-# fixed deal.
+# (bench_cpu_threads_s21_dynamic*.json) 256 px 1.53x / 1.72x and 1.55x / 1.70x; a frozen training step of the
+# trained 96 px scene (24k Gaussians, alternating blocks in one process, twice): blend forward 15.3 -> 13.9 and
+# 14.1 -> 12.9 ms, the step 56.1 -> 53.7 and 52.1 -> 47.8 ms. WARPGS_DYNAMIC_FORWARD=0: the fixed deal.
 DYNAMIC_FORWARD = os.environ.get("WARPGS_DYNAMIC_FORWARD", "1") != "0"
 ALL_TILES = wp.vec3i(0, 1, 0)  # the launch covers every tile in order
 
