@@ -3,7 +3,8 @@
 Warp runs one CPU launch on one thread (and releases the GIL while it runs), so the host splits work into
 ranges launched from a thread pool:
 
-* per-pixel blend launches: tiles in chunks, round-robin over the threads (``rasterize._launch_tiles``);
+* per-pixel blend launches: tiles in chunks, dealt round-robin over the threads (the adjoint) or claimed by
+  them as they go (the forward; ``rasterize._launch_tiles``);
 * per-row (per-Gaussian, per-parameter) launches: :func:`launch_rows` cuts ``[0, n)`` into one contiguous range
   per thread and passes *views* of the per-row arrays (marked with :class:`Rows`), so the kernels need no
   offset argument. Only for kernels where row ``i`` reads and writes row ``i`` of those arrays and nothing
