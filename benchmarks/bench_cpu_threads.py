@@ -9,9 +9,9 @@ with the fixed deal of chunks the adjoint uses); prints a table and writes JSON.
 
 With ``--ceiling``, also what the machine's cores give at all: the blend forward over the whole image on one
 thread, against two threads each running that same whole launch at once (identical work, separate outputs: no
-split, no imbalance), against the two-thread split with the fixed deal of chunks, interleaved, medians. On a shared VM whose cores run at
-different, drifting speeds a fixed split waits for the slower core; the ceiling says how much of a shortfall is the
-machine's.
+split, no imbalance), against the two-thread split with the fixed deal of chunks, interleaved, medians. On a
+shared VM whose cores run at different, drifting speeds a fixed split waits for the slower core; the ceiling
+says how much of a shortfall is the machine's.
 
 With ``--train-points``, also whole training steps (deferred render, loss, backward, Adam) on the built-in
 reflective scene (``--train-size`` px, synthetic preset, reflection discovery, no densification in the window,
