@@ -169,6 +169,13 @@ def _launch_tiles(kernel, settings: "RasterSettings", device, inputs_for_thread,
     return threads
 
 
+def add_into(dst: wp.array, src: wp.array) -> None:
+    """``dst += src`` element for element (float32-based arrays of one size): the fixed-order sum of per-thread
+    CPU buffers."""
+    flat_dst, flat_src = flat_f32(dst), flat_f32(src)
+    launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dst.device)
+
+
 def _guided_claims(n_chunks: int, threads: int):
     """A thread-safe ``claim()`` handing out runs ``(first chunk, count)`` of the remaining chunks, each a
     ``1 / (2 threads)`` share of what is left (guided self-scheduling: big runs first, small ones to even out the
@@ -312,8 +319,7 @@ class Rasterization:
 
         for t in range(1, threads):
             for dst, src in zip(sums, per_thread[t]):
-                flat_dst, flat_src = flat_f32(dst), flat_f32(src)
-                launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dev)
+                add_into(dst, src)
 
         if scatter and n > 0:
             launch(unpack_lanes, dim=n, inputs=[v_lanes],

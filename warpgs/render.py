@@ -21,13 +21,11 @@ from .camera import Camera
 from .cpu_parallel import Rows, launch_rows, row_bands, run_bands
 from .envmap import EnvMap
 from .kernels import activations as _act
-from .kernels import blend as _blend
 from . import profiling
 from .kernels import deferred as _deferred
 from .kernels.projection import EPS2D_3DGS
 from .model import Gaussians
-from .optim import flat_f32
-from .rasterize import rasterize
+from .rasterize import add_into, rasterize
 from .kernels.reuse import buffer, launch, placeholder
 
 MODES = ("deferred", "forward", "color")
@@ -149,7 +147,7 @@ class Render:
         if self.mode == "deferred" and grads.extra is not None:
             v_refl = grads.extra.flatten()
         elif self.mode == "forward" and grads.extra is not None:
-            _add_into(v_refl, grads.extra)
+            add_into(v_refl, grads.extra)
 
         v_log_scales = buffer("v_log_scales", n, wp.vec3, dev)
         v_opacity_logits = buffer("v_opacity_logits", n, float, dev)
@@ -167,12 +165,6 @@ class Render:
             sh=grads.colors_or_sh, refl_logits=v_refl_logits, envmap=v_tex, means2d_color=grads.means2d_color,
             means2d=grads.means2d,
         )  # fmt: skip
-
-
-def _add_into(dst: wp.array, src: wp.array) -> None:
-    """``dst += src`` element for element (float32-based arrays of one size)."""
-    flat_dst, flat_src = flat_f32(dst), flat_f32(src)
-    launch(_blend.add_into, dim=flat_dst.shape[0], inputs=[flat_dst, flat_src], device=dst.device)
 
 
 _BACKGROUNDS: dict = {}
@@ -314,6 +306,6 @@ def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap,
               bands)  # fmt: skip
     if want_tex:
         for t in range(1, len(bands)):
-            _add_into(v_tex, band_tex[t])
+            add_into(v_tex, band_tex[t])
     profiling.end(tok, "deferred_backward")
     return v_color, v_extra, v_alpha
