@@ -131,18 +131,18 @@ def ceiling_row(fwd, r, ins, outs, iters: int) -> dict:
 
     R = importlib.import_module("warpgs.rasterize")
     s = r.settings
-    n_tiles = s.tiles_x * s.tiles_y
-    dim = n_tiles * s.tile_size**2
-    chunk = -(-n_tiles // (2 * R.CHUNKS_PER_THREAD))  # the split _launch_tiles makes for two threads
+    dim = s.tiles_x * s.tiles_y * s.tile_size**2
     outs_b = [wp.clone(o) if isinstance(o, wp.array) else o for o in outs]
 
     def whole(o):
         wp.launch(fwd, dim=dim, inputs=[*ins, R.ALL_TILES], outputs=o, device=r.device)
 
-    def part(t):  # thread t's share of the split (its tiles' pixel count, as _launch_tiles counts them)
-        n_chunks = -(-n_tiles // chunk)
-        tiles = sum(min(chunk, n_tiles - c * chunk) for c in range(t, n_chunks, 2))
-        wp.launch(fwd, dim=tiles * s.tile_size**2, inputs=[*ins, wp.vec3i(chunk, 2, t)], outputs=outs, device=r.device)
+    def split():
+        """ms of the two-thread forward with the fixed deal of chunks (as _launch_tiles makes it)."""
+        os.environ["WARPGS_CPU_THREADS"] = "2"
+        t0 = time.perf_counter()
+        R._launch_tiles(fwd, s, r.device, lambda k: ins, lambda k: outs, dynamic=False)
+        return (time.perf_counter() - t0) * 1e3
 
     def at_once(a, b):
         """(wall, thread a, thread b) ms of ``a()`` and ``b()`` started together on two threads."""
@@ -167,19 +167,19 @@ def ceiling_row(fwd, r, ins, outs, iters: int) -> dict:
         whole(outs)
         alone = (time.perf_counter() - t0) * 1e3
         two = at_once(lambda: whole(outs), lambda: whole(outs_b))
-        split = at_once(lambda: part(0), lambda: part(1))
+        split_ms = split()
         if rep:
             samples["alone"].append(alone)
             samples["two_whole"].append(two)
-            samples["split"].append(split)
+            samples["split"].append(split_ms)
     alone = float(np.median(samples["alone"]))
     two = [float(x) for x in np.median(np.array(samples["two_whole"]), axis=0)]
-    split = [float(x) for x in np.median(np.array(samples["split"]), axis=0)]
-    row = dict(alone_ms=alone, two_whole_ms=two, split_ms=split, ceiling_speedup=2 * alone / two[0],
-               split_speedup=alone / split[0], samples=samples)  # fmt: skip
+    split_ms = float(np.median(samples["split"]))
+    row = dict(alone_ms=alone, two_whole_ms=two, split_ms=split_ms, ceiling_speedup=2 * alone / two[0],
+               split_speedup=alone / split_ms, samples=samples)  # fmt: skip
     print(f"ceiling: one whole launch {alone:.1f} ms; two at once {two[0]:.1f} ms (threads {two[1]:.1f} / {two[2]:.1f}):"
-          f" the cores give {row['ceiling_speedup']:.2f}x; the split {split[0]:.1f} ms (threads {split[1]:.1f} /"
-          f" {split[2]:.1f}): {row['split_speedup']:.2f}x   [medians of {iters}, interleaved]", flush=True)  # fmt: skip
+          f" the cores give {row['ceiling_speedup']:.2f}x; the fixed-deal split {split_ms:.1f} ms:"
+          f" {row['split_speedup']:.2f}x   [medians of {iters}, interleaved]", flush=True)  # fmt: skip
     return row
 
 

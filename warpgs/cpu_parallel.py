@@ -57,8 +57,11 @@ def pool(n: int) -> ThreadPoolExecutor:
 
 
 def run_threads(work, n: int) -> None:
-    """``work(t)`` for ``t = 0 .. n-1``, each on its own pool thread; returns when all are done (re-raising the
-    first error)."""
+    """``work(t)`` for ``t = 0 .. n-1``, each on its own pool thread (one runs inline); returns when all are done
+    (re-raising the first error)."""
+    if n == 1:
+        work(0)
+        return
     for f in [pool(n).submit(work, t) for t in range(n)]:
         f.result()
 
@@ -141,9 +144,7 @@ def row_bands(height: int, width: int, device, min_pixels: int | None = None) ->
     return [(a, b - a) for a, b in zip(cuts, cuts[1:])]
 
 
-def run_bands(work, bands: list[tuple[int, int]]) -> None:
-    """``work(t, first row, rows)`` for every band ``t``, each on its own pool thread (inline for one band)."""
-    if len(bands) == 1:
-        work(0, *bands[0])
-        return
+def run_bands(work, bands: list[tuple]) -> None:
+    """``work(t, *bands[t])`` for every band ``t`` (e.g. ``(first row, rows)`` of :func:`row_bands`), each on
+    its own pool thread (see :func:`run_threads`)."""
     run_threads(lambda t: work(t, *bands[t]), len(bands))

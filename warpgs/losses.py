@@ -17,7 +17,7 @@ import warp as wp
 
 from ._warp import init_warp
 from . import profiling
-from .cpu_parallel import cpu_threads, run_threads
+from .cpu_parallel import cpu_threads, run_bands
 from .kernels import loss as _loss
 from .kernels.reuse import empty, launch
 
@@ -122,10 +122,7 @@ class ImageLoss:
     def _bands(self, launch_band):
         """``launch_band(t, first row, rows, first strip, strips)`` for every band ``t``, on one CPU thread each;
         returns when all are done (the next pass reads their rows)."""
-        if len(self.bands) == 1:
-            launch_band(0, *self.bands[0])
-            return
-        run_threads(lambda t: launch_band(t, *self.bands[t]), len(self.bands))
+        run_bands(launch_band, self.bands)
 
 
 _CACHE: OrderedDict = OrderedDict()
