@@ -81,7 +81,7 @@ def main(argv=None):
         trainer = Trainer(ds, preset("synthetic"), device)
     if args.frozen:
         freeze_learning_rates(trainer)
-        trainer._events = lambda it: None
+        trainer.strategy.after_step = lambda tr, it: None
     sync = (lambda: wp.synchronize_device(device)) if device.is_cuda else (lambda: None)
 
     counts = collections.Counter()
@@ -169,7 +169,7 @@ def main(argv=None):
 
     periodic = {}
     for name, fn in (("nonfinite_check", trainer.nonfinite), ("snapshot", trainer.snapshot),
-                     ("densify_and_prune", lambda: trainer.densify_and_prune(trainer.iteration, True))):
+                     ("densify_and_prune", lambda: trainer.strategy.densify_and_prune(trainer, trainer.iteration, True))):
         fn()  # the first call may compile or load a module
         sync()
         t = time.perf_counter()

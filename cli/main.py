@@ -44,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "scene, synthetic otherwise)")
     t.add_argument("--iterations", type=int, help="total iterations; every phase boundary scales with it")
     t.add_argument("--reflection", choices=("auto", "on", "off"), default=None,
-                   help="auto (default): drop reflection if discovery finds no reflective Gaussian; off: plain 3DGS")
+                   help="auto (default): keep reflection only where the environment term explains the training "
+                        "views better than view-independent colours can (decided once, early in discovery); "
+                        "on: always; off: plain 3DGS")
     t.add_argument("--config", help="JSON file overriding config fields, e.g. {\"schedule\": {\"eval_every\": 500}}")
     t.add_argument("--resume", help="continue from a checkpoint file or a run directory (its newest checkpoint)")
     t.add_argument("--seed", type=int, default=None)
@@ -222,6 +224,7 @@ def _print_summary(s: dict):
         f"train time      {s['train_seconds']:.1f} s",
         f"gaussians       {s['num_gaussians']}",
         f"reflection      {'on' if s['reflection_active'] else 'off'} ({s['reflective_gaussians']} with r > 0.1)",
+        *([f"decision        {s['reflection_decision']['reason']}"] if s.get("reflection_decision") else []),
         f"test PSNR/SSIM  {test.get('psnr', float('nan')):.2f} dB / {test.get('ssim', float('nan')):.4f}",
         "phases          " + ", ".join(f"{p['phase']}@{p['start']}" for p in s["phase_history"]),
         f"checkpoint      {s['checkpoint']}",

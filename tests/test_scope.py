@@ -61,7 +61,7 @@ def test_propagation_leaves_outside_gaussians_alone(data):
     before = t.gaussians.to_numpy()
     inside = (before["means"] ** 2).sum(1) <= 0.36
     assert 0 < inside.sum() < len(inside)
-    t.normal_propagation(1000)
+    t.strategy.normal_propagation(t, 1000)
     after = t.gaussians.to_numpy()
     for k in ("opacity_logits", "refl_logits", "log_scales", "sh"):
         np.testing.assert_array_equal(after[k][~inside], before[k][~inside], err_msg=k)

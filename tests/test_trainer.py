@@ -100,37 +100,6 @@ def test_reflection_off_is_plain_3dgs(mirror_data):
     assert [p["phase"] for p in t.phase_history] == ["bootstrap", "refinement"]
 
 
-def test_diffuse_check_needs_visible_reflection(mirror_data):
-    """The auto diffuse check counts rendered pixels, not Gaussians: one Gaussian above r > 0.1 that barely shows
-    is no evidence; strong reflection everywhere is."""
-    t = Trainer(mirror_data, _tiny_config(mode="auto"), "cpu", log=lambda e: None)
-    n = t.gaussians.count
-    refl = np.full(n, logit(1e-3), np.float32)
-    refl[0] = logit(0.2)
-    t.gaussians.refl_logits.assign(refl)
-    t.best_reflective = t.count_reflective()
-    assert t.best_reflective == 1
-    assert t.reflective_pixel_fraction() < t.cfg.reflection.diffuse_min_pixel_fraction
-    assert t._looks_diffuse(t.iteration + 1)
-    t.gaussians.refl_logits.assign(np.full(n, logit(0.9), np.float32))
-    t.best_reflective = t.count_reflective()
-    assert t.reflective_pixel_fraction() > 0.9
-    assert not t._looks_diffuse(t.iteration + 1)
-
-
-def test_auto_drops_reflection_on_a_diffuse_result(mirror_data):
-    """auto: when discovery ends with no Gaussian above r > 0.1 the env map and deferred pass are dropped."""
-    cfg = _tiny_config(mode="auto")
-    cfg.schedule = dataclasses.replace(cfg.schedule, propagation_until=30)  # too short for r to reach 0.1
-    events = []
-    t = Trainer(mirror_data, cfg, "cpu", log=events.append)
-    while t.iteration < 40:
-        t.step()
-    assert not t.reflection_active and t.envmap is None and "envmap" not in t.opt.groups
-    assert t.render_mode() == "color"
-    assert any(e["event"] == "reflection_off" for e in events)
-
-
 def test_resumed_run_equals_uninterrupted(tmp_path, mirror_data):
     cfg = _tiny_config(mode="on")
     a = train(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
@@ -209,15 +178,17 @@ def test_scaled_schedules_keep_the_discovery_windows():
     """Scaling shortens phases, not the optimiser steps reflection needs to grow and show or colour needs to
     recover: windows, propagation period and opacity freeze never shrink (windows capped at the span)."""
     cfg = preset("synthetic", iterations=9000).schedule
-    assert cfg.termination_window == 3000 and cfg.diffuse_window == 3541 - 443  # span 443..3541 caps 6000
+    assert cfg.termination_window == 3000 and cfg.decision_window == 2000
     assert cfg.propagation_every == 1000 and cfg.opacity_lr0_iterations == 200
     q = preset("quick", iterations=1000).schedule  # span 100..667
-    assert q.diffuse_window == 400 and q.termination_window == q.propagation_until - q.bootstrap_until == 567
+    assert q.decision_window == 400 and q.termination_window == q.propagation_until - q.bootstrap_until == 567
     assert q.propagation_every == 200 and q.opacity_lr0_iterations == 40
     full = preset("synthetic").schedule
-    assert full.termination_window == 3000 and full.diffuse_window == 6000
+    assert full.termination_window == 3000 and full.decision_window == 2000
     longer = preset("quick", iterations=6000).schedule  # a longer run may grow them
-    assert longer.propagation_every == 400 and longer.diffuse_window == 800
+    assert longer.propagation_every == 400 and longer.decision_window == 800
+    short = preset("synthetic", iterations=4000).schedule  # span 197..1574 caps 2000
+    assert short.decision_window == 1574 - 197
 
 
 class _PoisonOnce:
@@ -305,57 +276,6 @@ def test_disk_full_is_reported_and_the_last_checkpoint_kept(tmp_path, mirror_dat
     assert s["iterations"] == 80
 
 
-def test_auto_ends_discovery_early_when_nothing_turns_reflective():
-    """auto: no Gaussian above r > 0.1 for diffuse_window discovery iterations -> diffuse: reflection dropped
-    at once, refinement starts (the scene does not pay for the rest of discovery)."""
-    cfg = _tiny_config(mode="auto")
-    cfg.schedule = dataclasses.replace(cfg.schedule, diffuse_window=15, termination_check_every=5)
-    events = []
-    t = Trainer(_dataset(refl=0.0, n_train=4, n_test=1), cfg, "cpu", log=events.append)
-    while t.phase != Phase.REFINEMENT:
-        t.step()
-    start = cfg.schedule.bootstrap_until + 1
-    # the check sees the end of the first iteration >= 15 into discovery that a propagation (every 10) ends
-    assert t.iteration == t.diffuse_check_iteration() == 40 < cfg.schedule.propagation_until
-    assert t.phase_history[-1]["reason"] == "no_reflection"
-    assert not t.reflection_active and t.envmap is None
-    # the same schedule in mode "on" keeps discovering
-    t_on = Trainer(_dataset(refl=0.0, n_train=4, n_test=1), _tiny_config(mode="on"), "cpu")
-    t_on.cfg.schedule = cfg.schedule
-    while t_on.iteration < start + 20:
-        t_on.step()
-    assert t_on.phase == Phase.DISCOVERY
-
-
-def test_diffuse_check_sees_the_state_before_an_opacity_reset():
-    """The diffuse check must not look right after an opacity reset (every opacity <= 0.01: almost no pixel
-    renders strength > 0.5, so any scene looks diffuse). In the synthetic preset the window (6000 into
-    discovery, which starts at 3001; 3000 before this session) ends on the reset at 9000: the check runs at the
-    end of iteration 9000, before its reset. Here a tiny schedule with the same alignment (discovery from 21, window 10, reset at 30)."""
-    cfg = _tiny_config(mode="auto")
-    cfg.schedule = dataclasses.replace(cfg.schedule, diffuse_window=10)
-    t = Trainer(_dataset(refl=0.0, n_train=4, n_test=1), cfg, "cpu")
-    seen = []
-    looks_diffuse = t._looks_diffuse
-
-    def spy(it):
-        opac = 1.0 / (1.0 + np.exp(-t.gaussians.opacity_logits.numpy()))
-        seen.append((it, float(opac.max())))
-        return looks_diffuse(it)
-
-    t._looks_diffuse = spy
-    while t.phase != Phase.REFINEMENT:
-        t.step()
-    assert t.diffuse_check_iteration() == 30 and t._is_opacity_reset(30)
-    assert [it for it, _ in seen] == [30]
-    assert seen[0][1] > 0.011, "the check saw the opacities of a fresh reset"
-    # the full synthetic schedule: the check at 9000, the iteration of an opacity reset, before it
-    syn = preset("synthetic")
-    t.cfg.schedule = syn.schedule
-    t.phase_history = [dict(phase=Phase.BOOTSTRAP.value, start=1), dict(phase=Phase.DISCOVERY.value, start=3001)]
-    assert t.diffuse_check_iteration() == 9000 and t._is_opacity_reset(9000)
-
-
 @pytest.mark.parametrize("screen_size_prune", [False, True])
 def test_screen_size_prune_is_off_unless_asked_for(mirror_data, screen_size_prune):
     """The reference's screen-size prune never fires (3DGS zeroes max_radii2D before reading it), so by default
@@ -374,7 +294,7 @@ def test_screen_size_prune_is_off_unless_asked_for(mirror_data, screen_size_prun
     t.max_radius = wp.array(radius, dtype=float, device="cpu")
     t.gaussians.opacity_logits.assign(np.full(n, logit(0.5), np.float32))
     t.gaussians.log_scales.assign(np.full((n, 3), np.log(1e-3 * t.extent), np.float32))
-    t._events(it)
+    t.strategy.after_step(t, it)
     assert t.gaussians.count == (n - 7 if screen_size_prune else n)
 
 
@@ -471,7 +391,7 @@ def test_spatial_order_only_moves_storage(mirror_data):
         cfg = _tiny_config()
         cfg.densify.spatial_order = on
         trainers[on] = Trainer(mirror_data, cfg, "cpu")
-    plain, ordered = (trainers[k]._params_np() for k in (False, True))
+    plain, ordered = (trainers[k].params_np() for k in (False, True))
     means = ordered["means"]
     lo = means.min(axis=0).astype(np.float64)
     codes = _reference_codes(means, lo, 1.0 / np.maximum(means.max(axis=0) - lo, 1e-12))

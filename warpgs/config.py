@@ -38,7 +38,7 @@ class LearningRates:
     rotation_final: float | None = None  # [ours] the same decay for the rotation (None: constant, [ref])
 
 
-DISCOVERY_WINDOWS = ("termination_window", "diffuse_window")
+DISCOVERY_WINDOWS = ("termination_window", "decision_window")
 STEP_COUNTS = DISCOVERY_WINDOWS + ("propagation_every", "opacity_lr0_iterations")  # see Schedule.scaled
 
 
@@ -59,11 +59,10 @@ class Schedule:
     densify_every_during_propagation: int = 500  # [ref] densification_interval_when_prop
     sh_up_every: int = 1_000  # [paper]/[ref] one SH band per 1000 iterations, after termination
     termination_window: int = 3_000  # [paper] r>0.1 count not increased for this long -> stop discovery
-    # [ours] auto: at least this many iterations into discovery the diffuse check runs once. At the reference's
-    # refl lr the built-in reflective scene (32 px, synthetic preset, reflection on) first renders strength
-    # > 0.1 on 1 % of its foreground ~2500 iterations into discovery and on 18 % at 6000, the diffuse scene on
-    # <= 0.3 % up to 8000 (benchmarks/diffuse_timeline.py); 3000 called the reflective scene diffuse.
-    diffuse_window: int = 6_000
+    # [ours] auto: the reflection decision runs at the first settled point (strategy.py) at least this many
+    # iterations into discovery; it must come before the earliest stall (termination_window), and long enough
+    # for the reference's refl lr to carry a strength from 1e-3 past 0.1 (~800 steps). docs/performance.md
+    decision_window: int = 2_000
     termination_check_every: int = 100  # [ours] how often the r>0.1 count is taken
     eval_every: int = 5_000  # [ours] periodic test PSNR
     checkpoint_every: int = 5_000  # [ours]
@@ -83,11 +82,7 @@ class Schedule:
                 out[fl.name] = int(round(v * f))
         # These count the optimiser steps reflection needs to grow and show, or colour needs to recover from a
         # sabotage, which a shorter run does not make fewer: they never shrink below the preset's value (the
-        # windows also stay within the scaled discovery span). Scaled down, the windows called the reflective
-        # scene diffuse (synthetic preset at 9000 its, 400 px, on an H100; quick at 1000 its, 64 px: 0.6 %
-        # reflective pixels 133 iterations into discovery, 23-39 % at 400 in the 3000-iteration runs), and a
-        # propagation every 67 iterations left no time to recover (quick at 1000 its, 64 px: 12.1 dB; every 200:
-        # 24.1 dB).
+        # windows also stay within the scaled discovery span; docs/performance.md has the measurements).
         span = max(self.min_period, out["propagation_until"] - out["bootstrap_until"])
         for name in STEP_COUNTS:
             out[name] = max(out[name], getattr(self, name))
@@ -105,12 +100,8 @@ class Densification:
     split_scale_divisor: float = 1.6  # [3dgs] (0.8 * N)
     # Screen-size prune (Gaussians whose projected radius exceeded this many pixels since the last densify).
     # [ref]/[3dgs] pass size_thr = 20 px after the bootstrap, but their densification_postfix zeroes max_radii2D
-    # before the prune reads it, so the prune never fires (the 3DGS authors confirm: graphdeco-inria/
-    # gaussian-splatting#544, #643; their published results depend on it staying off). Applied as written it
-    # removed ~80 % of the Gaussians at every densify on the built-in 800x800 scene (5400 of 7000 every 100
-    # iterations, test PSNR 28.4 -> 18.9 by 30k; benchmarks/results/trace_cuda_h200_screen_prune.json). Off by
-    # default in every preset (quick too: built-in reflective scene, 96 px, quality_builtin: auto 29.04 / off 27.79
-    # dB without it, 28.70 / 27.88 with it); True applies it as the papers describe.
+    # before the prune reads it, so the prune never fires (graphdeco-inria/gaussian-splatting#544, #643); applied
+    # as written it removes most Gaussians at every densify (docs/performance.md), so it is off in every preset.
     screen_size_prune: bool = False
     max_screen_radius: float = 20.0  # [ref] size_thr (px) after the bootstrap, when screen_size_prune is on
     max_world_scale: float = 0.1  # [3dgs] prune if max scale > this x extent
@@ -122,8 +113,7 @@ class Densification:
     grad_channels: str = "color"
     # [ours] after every densification (and at the start) the Gaussians are stored in Morton (Z-curve) order of
     # their means, so the Gaussians of one tile lie near each other in memory and the blend's gathers and
-    # gradient adds hit the cache (the math is unchanged: only the storage order moves). False keeps the order
-    # the densification appends in.
+    # gradient adds share cache lines (only the storage order moves). False keeps the order they are appended in.
     spatial_order: bool = True
 
 
@@ -141,16 +131,11 @@ class Reflection:
     paper_sabotage_max_refl: float = 0.1  # [paper]
     paper_sabotage_fraction: float = 0.1  # [paper] +-10% colour noise
     reflective_threshold: float = 0.1  # [paper] a Gaussian counts as reflective above this
-    # [ours] auto: diffuse_window iterations into discovery the rendered strength decides (a few Gaussians above
-    # 0.1 are not evidence: sabotage and SH degree 0 make any scene grow some). Reflective when at least this
-    # share of foreground pixels (alpha > 0.5) of a fixed sample of training views renders strength above
-    # diffuse_pixel_strength. Measured (benchmarks/diffuse_evidence.py on quality_builtin runs, quick preset,
-    # 96 px, checkpoints at 1000-3000 its): reflective scene 19-45 % of pixels above 0.5, diffuse scene
-    # (reflection kept on) 0.00-0.06 %.
-    # The synthetic preset (the reference's refl lr, which needs ~1150 visible steps to carry a Gaussian from 1e-3 to
-    # 0.5) uses the paper's reflective threshold 0.1; quick (25x the lr) 0.5, as measured above.
-    diffuse_pixel_strength: float = 0.1
-    diffuse_min_pixel_fraction: float = 0.01
+    # [ours] auto: reflection is kept when the deferred render beats the same Gaussians with the environment
+    # folded into their colours by at least this many dB on decision_views training views (strategy.py; the
+    # margin and the data it was chosen on: docs/performance.md)
+    keep_margin_db: float = 0.25
+    decision_views: int = 16
     termination: str = "adaptive"  # [paper] "adaptive" (stop when the count stalls) | "fixed" ([ref] at 24k)
     envmap_resolution: int = 128  # [ref] face size during discovery
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
@@ -158,8 +143,7 @@ class Reflection:
     render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
     # how the deferred pass shades partly covered pixels (kernels/deferred.py): "reference" ([paper]/[ref]:
     # (1 - R) C + R E on the colour with the background already in it) | "coverage" ([ours]: the covered part
-    # only, the background passes through). Built-in reflective scene, quick, 96 px (benchmarks/quality_builtin.py):
-    # reference 29.04 dB, coverage 28.67 (silhouette band 20.2 vs 19.8 dB on the sphere): no gain, so the paper's.
+    # only, the background passes through; docs/performance.md compares them)
     deferred_blend: str = "reference"
 
 
@@ -270,12 +254,12 @@ def quick_schedule() -> Schedule:
     """[ours] The quick preset: the same phases in 3k iterations for CPU runs and tests. Not a pure scaling of
     the full schedule: reflection strength needs a minimum number of optimiser steps to grow from 1e-3 past
     0.1 (about 800 at the reference's refl lr), so discovery keeps more of the run and its stall window does
-    not shrink below that. The diffuse window (400) is 5x the 80 discovery iterations after which the built-in
-    reflective scene first has a Gaussian above r > 0.1 (96 px)."""
+    not shrink below that. The reflection decision comes 400 discovery iterations in (docs/performance.md)."""
     return Schedule(total=3_000, bootstrap_until=300, propagation_until=2_000, propagation_every=200,
                     opacity_lr0_iterations=40, opacity_reset_every=600, opacity_reset_white_bg_at=100,
                     densify_from=100, densify_until=2_400, densify_every=50, densify_every_during_propagation=100,
-                    sh_up_every=100, termination_window=800, diffuse_window=400, termination_check_every=20, eval_every=500,
+                    sh_up_every=100, termination_window=800, decision_window=400, termination_check_every=20,
+                    eval_every=500,
                     checkpoint_every=1_000)  # fmt: skip
 
 
@@ -294,50 +278,27 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         cfg = TrainConfig(preset=name, schedule=dataclasses.replace(Schedule(), total=97_000,
                                                                     propagation_until=60_000, densify_until=66_000))
     elif name == "quick":
+        # [ours] CPU-scale runs (64-256 px, 3k iterations); each choice below is measured in docs/performance.md
         cfg = TrainConfig(preset=name, schedule=quick_schedule())
-        cfg.init.random_points = 20_000  # [ours] fewer points for small CPU runs
-        # [ours] CPU-scale discovery (benchmarks/quality_builtin.py, built-in reflective scene at 96 px, 3k its):
-        # refl must cross 0.1 within a few hundred steps (Adam moves ~lr per step in logit space: 0.15 -> ~30
-        # steps from 1e-3; the reference's 0.006 needs ~800), normals must turn by tens of degrees in the ~1700
-        # steps of discovery (rotation lr 5x), and a 16-texel cube map (6 x 16^2 texels, still finer than what a
-        # 96 px mirror sphere resolves) is learnt from far fewer samples than the reference's 128: together the
-        # reflective-object normal error falls from ~38 to ~10 degrees. A higher densification threshold keeps
-        # the 64-96 px scenes at ~13k instead of ~40k Gaussians (quality_builtin, 96 px, 3k its, 1x / 2.5x:
-        # reflective auto 29.61 / 29.19 dB, off 28.37 / 28.09 in 1.2-1.45x the time; diffuse auto 35.81 /
-        # 36.48, off 36.01 / 36.10; results/quality_builtin_s10_grad1x_protocol.json, _s9_eps02.json).
+        cfg.init.random_points = 20_000  # fewer points for small images
+        # discovery in ~1700 steps: refl must cross 0.1 within a few hundred (Adam moves ~lr per step in logit
+        # space; the reference's 0.006 needs ~800), normals must turn by tens of degrees, and a 16^2 cube map
+        # (still finer than what a small mirror resolves) is learnt from far fewer samples than a 128^2 one
         cfg.lr.refl = 25 * LearningRates().refl
         cfg.lr.rotation = 5 * LearningRates().rotation
         cfg.reflection.envmap_resolution = 16
-        # coarse-to-fine: refinement continues on the map resampled to 32^2 with a decaying rate (built-in
-        # reflective scene, 96 px, 3k its: 29.07 dB test PSNR; resampled to 48^2: 28.95 with the decay, 28.57
-        # without)
+        # coarse-to-fine: refinement continues on the map resampled to 32^2 with a decaying rate
         cfg.reflection.envmap_refine_resolution = 32
         cfg.lr.envmap_final = 0.1 * LearningRates().envmap
-        # [ours] the rotation rate decays 50x over refinement, like the env map's: with the large rate above,
-        # Adam's steps keep jittering the normals once they have converged (quality_builtin, 96 px, reflective
-        # auto, seeds 0 / 1 / 2: 29.19 / 28.57 / 30.03 dB constant, 29.69 / 28.94 / 30.48 with this decay;
-        # 200x: 29.58 / 28.58; decaying the refl-strength rate 50x too: 29.57 / 28.82 / 30.28; 250x both: 29.35;
-        # the scale and SH rates too: 29.05, off 25.42; the opacity rate: 29.47; the env map's to 0.02x instead of
-        # 0.1x: 29.58 / 28.67; results/quality_builtin_s11*.json)
+        # the rotation rate decays 50x over refinement: at the large rate above Adam's steps keep jittering
+        # converged normals
         cfg.lr.rotation_final = 0.02 * cfg.lr.rotation
-        cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold
-        # [ours] densify on the gradient of the final image: the base colour's gradient alone, (1 - r) of it, is a
-        # tenth on the mirror, whose few large discs (~560 on the sphere, 0.055 long axis: +-9 deg of normal across
-        # one) then never split (quality_builtin, 96 px, reflective auto, seeds 0 / 1 / 2: 29.69 / 28.94 / 30.48
-        # dB "color", 30.01 / 30.18 / 29.97 "all", 13k -> 30k Gaussians, off unchanged; diffuse auto 36.05 ->
-        # 36.28, off 36.22; "all" at a 1.6x threshold: 29.88, 17k; the colour statistic at half the threshold: 29.59,
-        # 31k; at 0.4x / 0.2x percent_dense: 29.39 / 29.18; results/quality_builtin_s12_*.json). 128 px: 29.74 ->
-        # 31.00 (off 27.71). It costs time everywhere (96 px: 138 -> 178 s) and at 64 px also quality (28.83 ->
-        # 28.42 dB, 13k -> 32k Gaussians; results/run_time_vs_error_cpu.json). "color_normal" (strength left out):
-        # 96 px 30.13 / 29.56 / 30.23 dB, 27k Gaussians; 64 px 28.69, 30k (results/quality_builtin_s13_cn*.json)
+        cfg.densify.grad_threshold = 2.5 * Densification().grad_threshold  # ~13k instead of ~40k Gaussians
+        # densify on the gradient of the final image: the base colour's, (1 - r) of it, is a tenth on a mirror,
+        # whose few large discs then never split
         cfg.densify.grad_channels = "all"
-        cfg.reflection.diffuse_pixel_strength = 0.5  # [ours] the quick-preset evidence above
-        # [ours] less dilation at CPU sizes: a box-filtered edge (the generator's 3x3 supersampling, like any
-        # camera's pixel) has variance 1/12 px^2, and 0.3 blurs every silhouette of a 64-160 px image; but the
-        # dilation also averages the normal map (mirror-sphere normal error at 0.3 / 0.1: 5.5 / 9.0 deg).
-        # benchmarks/quality_builtin.py, 96 px, 3000 its, eps2d 0.3 / 0.2 / 0.1: reflective auto 28.77 / 29.19 /
-        # 29.01 dB, off 27.79 / 28.09 / 28.41, reflective normal error 9.4 / 9.3 / 11.4 deg; diffuse auto
-        # 34.71 / 36.48 / 36.98, off 35.03 / 36.10 / 37.24 (results/quality_builtin_s9_eps0*.json)
+        # less dilation at CPU sizes: 0.3 px^2 blurs every silhouette of a small image (a box-filtered edge has
+        # variance 1/12 px^2), while the dilation also averages the normal map
         cfg.raster.eps2d = 0.2
     else:
         raise ValueError(f"unknown preset {name!r}: synthetic, real or quick")

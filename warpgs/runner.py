@@ -116,10 +116,24 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
     rb = cfg.robustness
     trainer.snapshot()
     stop = _StopOnSigint()
+    evals = []  # (record, seconds) of the evaluation of this iteration
+
+    def evaluate_before_events(it: int):
+        """The periodic test eval sees the model before that iteration's events: an opacity reset or a normal
+        propagation rewrites every opacity, and right after one the test PSNR measures the event, not the model."""
+        if s.eval_every and it % s.eval_every == 0 and dataset.test:
+            t = time.perf_counter()
+            ev = trainer.evaluate(dataset.test[: cfg.eval_views])
+            trainer.last_psnr = ev["psnr"]
+            evals.append((dict(event="eval", iteration=it, **ev), time.perf_counter() - t))
+
+    trainer.before_events = evaluate_before_events
     try:
         while trainer.iteration < end and not stop.requested:
             t0 = time.perf_counter()
+            evals.clear()
             trainer.step()
+            step_seconds = time.perf_counter() - t0 - sum(sec for _, sec in evals)
             it = trainer.iteration
             if trainer.phase == Phase.DONE:
                 break
@@ -136,16 +150,14 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
                 vals = trainer._last_values.numpy()  # the one host sync of a logged iteration
                 rec = dict(event="train", iteration=it, phase=trainer.phase.value, loss=float(vals[0]),
                            l1=float(vals[1]), ssim=float(vals[2]), gaussians=trainer.gaussians.count,
-                           elapsed=trainer.train_seconds + time.perf_counter() - t0)  # fmt: skip
+                           elapsed=trainer.train_seconds + step_seconds)  # fmt: skip
                 log(rec)
                 bar.set_postfix(phase=trainer.phase.value[:5], loss=f"{rec['loss']:.4f}", psnr=f"{trainer.last_psnr:.2f}",
                                 n=trainer.gaussians.count, refresh=False)  # fmt: skip
                 bar.update(LOG_EVERY if it % LOG_EVERY == 0 else it % LOG_EVERY)
-            trainer.train_seconds += time.perf_counter() - t0
-            if s.eval_every and it % s.eval_every == 0 and dataset.test:
-                ev = trainer.evaluate(dataset.test[: cfg.eval_views])
-                trainer.last_psnr = ev["psnr"]
-                log(dict(event="eval", iteration=it, elapsed=trainer.train_seconds, **ev))
+            trainer.train_seconds += step_seconds
+            for rec, _ in evals:
+                log(dict(rec, elapsed=trainer.train_seconds))
             if s.checkpoint_every and it % s.checkpoint_every == 0:
                 _save_or_warn(trainer, ckpt_dir, log)
     finally:

@@ -1,13 +1,14 @@
-"""The training state machine.
+"""The training state machine: phases and steps. The policy it follows (densification, opacity resets, normal
+propagation, the stopping rule's count and the ``--reflection auto`` decision) is :class:`warpgs.strategy.Strategy`;
+constants are in :mod:`warpgs.config`.
 
-Phases and their transitions (all in :meth:`Trainer._advance_phase`; constants in :mod:`warpgs.config`)::
+Phases and their transitions (in :meth:`Trainer._advance_phase` and the strategy's decision)::
 
     BOOTSTRAP  --(it > bootstrap_until; reflection on/auto)------------------> DISCOVERY
     BOOTSTRAP  --(it > bootstrap_until; reflection off)----------------------> REFINEMENT
     DISCOVERY  --(r>0.1 count stalled for termination_window, or it > propagation_until)--> REFINEMENT
-                 (auto: diffuse_window iterations into discovery, rendered strength > 0.5 on < 1 % of the
-                  foreground of sample training views, or no Gaussian with r > 0.1 at all, and at the end no
-                  Gaussian with r > 0.1 -> the scene is diffuse: drop the env map, plain 3DGS on)
+    DISCOVERY  --(auto: the environment term explains less than keep_margin_db; strategy.py)--> REFINEMENT,
+                  reflection folded into the colours and dropped: plain 3DGS from there on
     REFINEMENT --(it > total)------------------------------------------------> DONE
 
 * BOOTSTRAP: view-independent: SH degree 0, colour-only render, no env map, refl frozen at its init value.
@@ -22,7 +23,6 @@ Densification (clone/split/prune, 3DGS) and the opacity reset run in every phase
 from __future__ import annotations
 
 import enum
-import math
 import os
 
 import numpy as np
@@ -34,9 +34,10 @@ from .dataset import Dataset
 from .envmap import EnvMap
 from .initialize import points_init, random_init
 from .losses import image_loss, psnr
-from .model import PARAM_NAMES, SH_C0, Gaussians, logit
+from .model import PARAM_NAMES, Gaussians
 from .optim import Adam, expon_lr
 from .rasterize import accumulate_densify_stats
+from .strategy import Strategy
 from .render import render
 from .kernels import order as _order
 from .kernels import robust as _robust
@@ -56,16 +57,6 @@ class Phase(str, enum.Enum):
     DONE = "done"
 
 
-def _quat_to_rotmat_np(q: np.ndarray) -> np.ndarray:
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)  # fmt: skip
-
-
 class Trainer:
     def __init__(self, dataset: Dataset, cfg: TrainConfig, device, log=None, init_params: dict | None = None):
         self.data = dataset
@@ -80,9 +71,10 @@ class Trainer:
         self.reflection_active = cfg.reflection.mode != "off"
         self.sh_degree = 0
         self.refinement_start = None
-        self.best_reflective = 0
-        self.best_reflective_at = 0
-        self.opacity_frozen_until = 0
+        self.strategy = Strategy(cfg, dataset.background)
+        # called with the iteration at its most settled point: after its optimiser step, before its events
+        # (densification, decision, opacity reset, propagation); the runner's periodic evaluation
+        self.before_events = None
         self.train_seconds = 0.0
         self.view_order = np.zeros(0, np.int64)
         self.view_pos = 0
@@ -108,8 +100,8 @@ class Trainer:
             self.envmap = EnvMap.random(cfg.reflection.envmap_resolution, seed=cfg.seed, device=self.device,
                                         activation=cfg.reflection.envmap_activation)  # fmt: skip
         self._build_optimizer()
-        self._store_in_spatial_order(self.gaussians.means.numpy())
-        self._reset_stats()
+        self.store_in_spatial_order(self.gaussians.means.numpy())
+        self.reset_stats()
 
     # ------------------------------------------------------------------ setup
     def _build_optimizer(self):
@@ -134,7 +126,7 @@ class Trainer:
             if name in PARAM_NAMES:
                 setattr(self.gaussians, name, arr)
 
-    def _store_in_spatial_order(self, means: np.ndarray):
+    def store_in_spatial_order(self, means: np.ndarray):
         """Move every Gaussian's rows (parameters and Adam moments) into Morton order of the means
         (``cfg.densify.spatial_order``, kernels/order.py): a storage change only, nothing renders differently.
         ``means``: a host copy giving the bounding box (rows added since clamp to its faces)."""
@@ -153,7 +145,7 @@ class Trainer:
         wp.utils.radix_sort_pairs(codes, rows, n)
         self._rebind(self.opt.reorder(rows[:n]))
 
-    def _reset_stats(self):
+    def reset_stats(self):
         n = self.gaussians.count
         self.grad2d_sum = wp.zeros(n, dtype=float, device=self.device)
         self.visible_count = wp.zeros(n, dtype=wp.int32, device=self.device)
@@ -163,6 +155,10 @@ class Trainer:
     @property
     def schedule(self):
         return self.cfg.schedule
+
+    @property
+    def discovering(self) -> bool:
+        return self.phase == Phase.DISCOVERY
 
     def render_mode(self) -> str:
         if self.phase == Phase.BOOTSTRAP or not self.reflection_active:
@@ -175,32 +171,17 @@ class Trainer:
                       sh_degree=self.sh_degree, background=self.data.background,
                       deferred_blend=self.cfg.reflection.deferred_blend, eps2d=self.cfg.raster.eps2d)  # fmt: skip
 
-    def _densify_interval(self, it: int) -> int:
-        s = self.schedule
-        if self.phase == Phase.DISCOVERY:
-            return s.densify_every_during_propagation
-        return s.densify_every
-
-    def _is_opacity_reset(self, it: int) -> bool:
-        s = self.schedule
-        if it >= s.densify_until:
-            return False
-        white = bool(np.all(self.data.background >= 0.999))
-        return it % s.opacity_reset_every == 0 or (white and s.opacity_reset_white_bg_at > 0
-                                                    and it == s.opacity_reset_white_bg_at)  # fmt: skip
-
     def _advance_phase(self, it: int):
         """Phase transitions at the start of iteration ``it`` (1-based)."""
-        s, rc = self.schedule, self.cfg.reflection
+        s = self.schedule
         if self.phase == Phase.BOOTSTRAP and it > s.bootstrap_until:
             self._enter(Phase.DISCOVERY if self.reflection_active else Phase.REFINEMENT, it)
         elif self.phase == Phase.DISCOVERY:
-            stalled = rc.termination == "adaptive" and it - self.best_reflective_at > s.termination_window
-            # (auto's diffuse check runs in _events, before that iteration's opacity reset or propagation)
+            stalled = self.strategy.discovery_stalled(it)
             if stalled or it > s.propagation_until:
-                if rc.mode == "auto" and self.count_reflective() == 0:
-                    self._drop_reflection(it)
-                self._enter(Phase.REFINEMENT, it, reason="stalled" if stalled else "propagation_until")
+                # (auto decides earlier, at a settled point, unless discovery ends before it)
+                if not (self.strategy.deciding() and not self.strategy.decide_reflection(self, it - 1)):
+                    self._enter(Phase.REFINEMENT, it, reason="stalled" if stalled else "propagation_until")
         if self.phase == Phase.REFINEMENT:
             steps = (it - self.refinement_start) // s.sh_up_every
             self.sh_degree = min(self.cfg.sh_degree, steps)
@@ -215,9 +196,12 @@ class Trainer:
             self.refinement_start = it
             self._refine_envmap(it)
         if phase == Phase.DISCOVERY:
-            self.best_reflective_at = it
+            self.strategy.best_reflective_at = it
         self.phase_history.append(dict(phase=phase.value, start=it, **info))
         self.log(dict(event="phase", phase=phase.value, iteration=it, **info))
+
+    def discovery_start(self) -> int:
+        return next((p["start"] for p in self.phase_history if p["phase"] == Phase.DISCOVERY.value), -1)
 
     def _refine_envmap(self, it: int):
         """Coarse-to-fine env map: discovery learns a small map (few texels: each gets many gradient samples, so
@@ -231,70 +215,18 @@ class Trainer:
         self.opt.add_group("envmap", self.envmap.raw, self.cfg.lr.envmap, per_gaussian=False)
         self.log(dict(event="envmap_refined", iteration=it, resolution=[old, int(target)]))
 
-    def _drop_reflection(self, it: int):
-        """``--reflection auto`` found no reflective Gaussian: plain 3DGS from here on (no env map, no deferred
-        pass, no refl gradient)."""
+    def drop_reflection(self, it: int, reason: str):
+        """Plain 3DGS from iteration ``it`` on (no env map, no deferred pass, no refl gradient); the phase moves
+        to refinement if discovery was running."""
         self.reflection_active = False
         self.envmap = None
         del self.opt.groups["envmap"]
-        rc = self.cfg.reflection
-        self.log(dict(event="reflection_off", iteration=it, reason=f"no visible reflection (rendered strength > "
-                      f"{rc.diffuse_pixel_strength} on < {rc.diffuse_min_pixel_fraction:.1%} of the foreground) or "
-                      f"no Gaussian with r > {rc.reflective_threshold}: the scene is diffuse"))  # fmt: skip
-
-    def _is_propagation(self, it: int) -> bool:
-        """A normal-propagation step ends discovery iteration ``it`` (never on an opacity reset's iteration)."""
-        s = self.schedule
-        return it % s.propagation_every == 0 and it < s.propagation_until and not self._is_opacity_reset(it)
-
-    def _disturbs(self, it: int) -> bool:
-        """An opacity reset or a normal propagation ends iteration ``it`` (both rewrite opacities)."""
-        return self._is_opacity_reset(it) or self._is_propagation(it)
-
-    def diffuse_check_iteration(self) -> int:
-        """auto: the iteration whose end (before its own events) the diffuse check sees: the first one at least
-        ``diffuse_window`` into discovery that an opacity reset or propagation ends, i.e. the most settled state
-        of that cycle. A check just after an opacity reset sees every opacity <= 0.01, hence almost no pixel of
-        rendered strength above the threshold, and calls any scene diffuse: in the synthetic preset the window
-        (then 3000) ended exactly on the reset at 6000, which is how reflection was dropped on the reflective
-        scene (800x800 on an H100)."""
-        s = self.schedule
-        base = self._discovery_start() + s.diffuse_window - 1
-        cached = getattr(self, "_diffuse_check_cache", None)
-        if cached is None or cached[0] != base:
-            at = next((c for c in range(base, s.propagation_until + 1) if self._disturbs(c)), base)
-            self._diffuse_check_cache = cached = (base, at)
-        return cached[1]
-
-    def _discovery_start(self) -> int:
-        return next((p["start"] for p in self.phase_history if p["phase"] == Phase.DISCOVERY.value), -1)
-
-    def foreground_strengths(self, views) -> np.ndarray:
-        """Rendered reflection strength of every foreground pixel (alpha > 0.5) of ``views`` (deferred mode)."""
-        out = []
-        for v in views:
-            m = self.render_view(v.camera, "deferred").maps()
-            out.append(m["strength"][m["alpha"] > 0.5])
-        return np.concatenate(out) if out else np.zeros(0, np.float32)
-
-    def reflective_pixel_fraction(self) -> float:
-        """Share of foreground pixels of a fixed sample of training views whose rendered reflection strength
-        exceeds ``reflection.diffuse_pixel_strength``."""
-        views = self.data.train[:: max(1, len(self.data.train) // self.cfg.eval_views)][: self.cfg.eval_views]
-        s = self.foreground_strengths(views)
-        return float((s > self.cfg.reflection.diffuse_pixel_strength).sum()) / max(s.size, 1)
-
-    def _looks_diffuse(self, it: int) -> bool:
-        if self.best_reflective == 0:  # no Gaussian above the threshold at all: nothing to render
-            return True
-        frac = self.reflective_pixel_fraction()
-        self.log(dict(event="diffuse_check", iteration=it, reflective_pixel_fraction=frac,
-                      min_fraction=self.cfg.reflection.diffuse_min_pixel_fraction))  # fmt: skip
-        return frac < self.cfg.reflection.diffuse_min_pixel_fraction
+        self.log(dict(event="reflection_off", iteration=it, reason=reason))
+        if self.phase == Phase.DISCOVERY:
+            self._enter(Phase.REFINEMENT, it, reason="no_reflection")
 
     def count_reflective(self) -> int:
-        thr = logit(self.cfg.reflection.reflective_threshold)
-        return int((self.gaussians.refl_logits.numpy() > thr).sum())
+        return self.strategy.count_reflective(self)
 
     # ------------------------------------------------------------------ one iteration
     def _next_view(self):
@@ -311,7 +243,7 @@ class Trainer:
             means=expon_lr(it, lr.position_init * self.extent, lr.position_final * self.extent, lr.position_max_steps),
             quats=self._refinement_lr(it, lr.rotation, lr.rotation_final), log_scales=lr.scaling, sh=lr.sh_dc,
             refl_logits=lr.refl, envmap=self._refinement_lr(it, lr.envmap, lr.envmap_final),
-            opacity_logits=0.0 if it <= self.opacity_frozen_until else lr.opacity,
+            opacity_logits=0.0 if self.strategy.opacity_frozen(it) else lr.opacity,
         )  # fmt: skip
 
     def _refinement_lr(self, it: int, start: float, final: float | None) -> float:
@@ -399,30 +331,11 @@ class Trainer:
             stat = grads.means2d if self.cfg.densify.grad_channels == "all" else grads.means2d_color
             accumulate_densify_stats(stat, r.raster, self.grad2d_sum, self.visible_count,
                                      self.max_radius)  # fmt: skip
-        self._events(it)
+        if self.before_events is not None:
+            self.before_events(it)
+        self.strategy.after_step(self, it)
         self.iteration = it
         self._last_values = values
-
-    def _events(self, it: int):
-        s = self.schedule
-        densifying = it < s.densify_until
-        if densifying and it > s.densify_from and it % self._densify_interval(it) == 0:
-            self.densify_and_prune(it, use_screen_size=self.cfg.densify.screen_size_prune and it > s.bootstrap_until)
-        if (self.phase == Phase.DISCOVERY and self.cfg.reflection.mode == "auto"
-                and it == self.diffuse_check_iteration() and self._looks_diffuse(it)):  # fmt: skip
-            self._drop_reflection(it + 1)
-            self._enter(Phase.REFINEMENT, it + 1, reason="no_reflection")
-        if self._is_opacity_reset(it):  # (none from densify_until on)
-            self.opacity_reset(it)
-        if self.phase == Phase.DISCOVERY:
-            if self._is_propagation(it):
-                self.normal_propagation(it)
-            if it % s.termination_check_every == 0:
-                count = self.count_reflective()
-                if count > self.best_reflective:
-                    if self.best_reflective == 0:
-                        self.log(dict(event="first_reflective", iteration=it, count=count))
-                    self.best_reflective, self.best_reflective_at = count, it
 
     def _scope_penalty(self, v_refl_logits):
         """[ref] 0.4 * mean(sigmoid(refl)) over Gaussians outside the sphere domain (kernels/scope.py)."""
@@ -438,122 +351,26 @@ class Trainer:
                inputs=[self.gaussians.means, c, sc.radius**2, self.gaussians.refl_logits, sc.refl_penalty, count],
                outputs=[v_refl_logits], device=self.device)  # fmt: skip
 
-    def _inside_scope(self, means: np.ndarray) -> np.ndarray:
-        """Gaussians the propagation steps may touch: all, or those inside the sphere domain."""
-        sc = self.cfg.scope
-        if sc.center is None:
-            return np.ones(len(means), bool)
-        return ((means - np.asarray(sc.center, np.float64)) ** 2).sum(1) <= sc.radius**2
-
-    # ------------------------------------------------------------------ periodic operations
-    def _params_np(self) -> dict:
+    # ------------------------------------------------------------------ model edits (the strategy's tools)
+    def params_np(self) -> dict:
         return self.gaussians.to_numpy()
 
-    def _assign(self, name: str, value: np.ndarray):
+    def assign(self, name: str, value: np.ndarray):
         arr = getattr(self.gaussians, name)
         arr.assign(wp.array(np.ascontiguousarray(value, np.float32), dtype=arr.dtype, device=self.device))
 
-    def opacity_reset(self, it: int):
-        """[3dgs]/[ref] opacity <= 0.01 for all (moments zeroed), refl floored at 1e-3."""
-        p = self._params_np()
-        self._assign("opacity_logits", np.minimum(p["opacity_logits"], logit(0.01)))
-        self.opt.reset_moments("opacity_logits")
-        inside = self._inside_scope(p["means"])
-        floor = np.where(inside, np.maximum(p["refl_logits"], logit(self.cfg.reflection.refl_floor)), p["refl_logits"])
-        self._assign("refl_logits", floor)
-        self.log(dict(event="opacity_reset", iteration=it))
+    def set_sh(self, sh: np.ndarray):
+        self.assign("sh", sh)
 
-    def normal_propagation(self, it: int):
-        rc = self.cfg.reflection
-        p = self._params_np()
-        refl = 1.0 / (1.0 + np.exp(-p["refl_logits"].astype(np.float64)))
-        inside = self._inside_scope(p["means"])  # the sphere domain: outside Gaussians are left alone ([ref])
-        self._assign("opacity_logits", np.where(inside, np.maximum(p["opacity_logits"], logit(rc.propagation_opacity)),
-                                                p["opacity_logits"]))  # fmt: skip
-        self.opt.reset_moments("opacity_logits")
-        self._assign("refl_logits", np.where(inside, np.maximum(p["refl_logits"], logit(rc.refl_floor)),
-                                             p["refl_logits"]))  # fmt: skip
-        ls = p["log_scales"].copy()
-        enlarge = inside & (refl >= rc.enlarge_min_refl)
-        keep_axis = np.argmin(ls, axis=1)
-        bump = np.full(ls.shape, math.log(rc.enlarge_factor))
-        bump[np.arange(len(ls)), keep_axis] = 0.0
-        ls[enlarge] += bump[enlarge]
-        self._assign("log_scales", ls)
-        sh = p["sh"].copy()
-        if rc.sabotage_mode == "paper":
-            victims = inside & (refl <= rc.paper_sabotage_max_refl)
-            noise = self.rng.uniform(-rc.paper_sabotage_fraction, rc.paper_sabotage_fraction, (len(sh), 3)) / SH_C0
-        else:
-            victims = inside & (refl <= rc.sabotage_max_refl)
-            noise = self.rng.uniform(-rc.sabotage_noise, rc.sabotage_noise, (len(sh), 3))
-        sh[victims, 0] += noise[victims]
-        self._assign("sh", sh)
-        self.opacity_frozen_until = it + self.schedule.opacity_lr0_iterations
-        self.log(dict(event="propagation", iteration=it, enlarged=int(enlarge.sum()), sabotaged=int(victims.sum())))
+    def append_gaussians(self, new: dict):
+        """Add rows (numpy arrays per parameter; Adam moments start at zero)."""
+        params = self.opt.extend_all({k: wp.array(np.ascontiguousarray(v), dtype=getattr(self.gaussians, k).dtype,
+                                                  device=self.device) for k, v in new.items()})  # fmt: skip
+        self._rebind(params)
 
-    def densify_and_prune(self, it: int, use_screen_size: bool):
-        d = self.cfg.densify
-        n = self.gaussians.count
-        count = self.visible_count.numpy()
-        grads = np.where(count > 0, self.grad2d_sum.numpy() / np.maximum(count, 1), 0.0)
-        p = self._params_np()
-        scales = np.exp(p["log_scales"].astype(np.float64))
-        max_scale = scales.max(1)
-        big = grads >= d.grad_threshold
-        dense_limit = d.percent_dense * self.extent
-        clone = big & (max_scale <= dense_limit)
-        split = big & (max_scale > dense_limit)
-        room = max(0, d.max_gaussians - n)
-        # growth cap: keep the candidates with the largest gradients
-        want = clone.sum() + split.sum() * (d.split_count - 1)
-        if want > room:
-            order = np.argsort(-grads, kind="stable")
-            budget = room
-            keep_c = np.zeros(n, bool)
-            keep_s = np.zeros(n, bool)
-            for i in order:
-                if not big[i]:
-                    break
-                cost = 1 if clone[i] else d.split_count - 1
-                if cost > budget:
-                    continue
-                budget -= cost
-                (keep_c if clone[i] else keep_s)[i] = True
-            clone, split = keep_c, keep_s
-        ci = np.nonzero(clone)[0]
-        si = np.nonzero(split)[0]
-        new = {k: [v[ci]] for k, v in p.items()}
-        if len(si):
-            R = _quat_to_rotmat_np(p["quats"][si].astype(np.float64))
-            for _ in range(d.split_count):
-                offs = np.einsum("nij,nj->ni", R, scales[si] * self.rng.standard_normal((len(si), 3)))
-                for k, v in p.items():
-                    new[k].append(v[si])
-                new["means"][-1] = (p["means"][si] + offs).astype(np.float32)
-                new["log_scales"][-1] = np.log(scales[si] / d.split_scale_divisor).astype(np.float32)
-        new = {k: np.concatenate(v) for k, v in new.items()}
-        n_new = len(new["means"])
-        if n_new:
-            params = self.opt.extend_all({k: wp.array(np.ascontiguousarray(v), dtype=getattr(self.gaussians, k).dtype,
-                                                      device=self.device) for k, v in new.items()})  # fmt: skip
-            self._rebind(params)
-        # prune: split originals, transparent, oversized (screen and world)
-        opac = 1.0 / (1.0 + np.exp(-p["opacity_logits"].astype(np.float64)))
-        transparent = opac < d.min_opacity
-        too_big_world = max_scale > d.max_world_scale * self.extent
-        too_big_screen = (self.max_radius.numpy() > d.max_screen_radius) if use_screen_size else np.zeros(n, bool)
-        prune_old = split | transparent | too_big_world | too_big_screen
-        new_opac = 1.0 / (1.0 + np.exp(-new["opacity_logits"].astype(np.float64))) if n_new else np.zeros(0)
-        keep = np.concatenate([~prune_old, new_opac >= d.min_opacity])
-        if not keep.all():
-            self._rebind(self.opt.compact(keep))
-        self._store_in_spatial_order(p["means"])
-        self._reset_stats()
-        self.log(dict(event="densify", iteration=it, cloned=int(len(ci)), split=int(len(si)),
-                      pruned=int((~keep).sum()), count=self.gaussians.count,
-                      pruned_by=dict(transparent=int(transparent.sum()), world_size=int(too_big_world.sum()),
-                                     screen_size=int(too_big_screen.sum()))))  # fmt: skip
+    def keep_gaussians(self, keep: np.ndarray):
+        """Keep the rows where ``keep`` is True (parameters and moments)."""
+        self._rebind(self.opt.compact(keep))
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, views=None) -> dict:
@@ -586,8 +403,7 @@ class Trainer:
         meta = dict(
             iteration=self.iteration, phase=self.phase.value, phase_history=self.phase_history,
             reflection_active=self.reflection_active, sh_degree=self.sh_degree,
-            refinement_start=self.refinement_start, best_reflective=self.best_reflective,
-            best_reflective_at=self.best_reflective_at, opacity_frozen_until=self.opacity_frozen_until,
+            refinement_start=self.refinement_start, **self.strategy.state(),
             train_seconds=self.train_seconds, view_pos=self.view_pos, rng=self.rng.bit_generator.state,
             config=self.cfg.to_dict(), dataset=self.data.fingerprint(), dataset_source=self.data.source,
             dataset_format=self.data.format, optimizer=dict(betas=opt_state["betas"], eps=opt_state["eps"],
@@ -628,9 +444,7 @@ class Trainer:
         self.phase_history = list(meta["phase_history"])
         self.sh_degree = int(meta["sh_degree"])
         self.refinement_start = meta["refinement_start"]
-        self.best_reflective = int(meta["best_reflective"])
-        self.best_reflective_at = int(meta["best_reflective_at"])
-        self.opacity_frozen_until = int(meta["opacity_frozen_until"])
+        self.strategy.load_state(meta)
         self.train_seconds = float(meta["train_seconds"])
         self.view_pos = int(meta["view_pos"])
         self.rng.bit_generator.state = meta["rng"]
@@ -641,5 +455,5 @@ class Trainer:
         return dict(iterations=self.iteration, phase=self.phase.value, phase_history=self.phase_history,
                     num_gaussians=self.gaussians.count, reflection_active=self.reflection_active,
                     reflective_gaussians=self.count_reflective(), train_seconds=self.train_seconds,
-                    sh_degree=self.sh_degree)  # fmt: skip
+                    sh_degree=self.sh_degree, reflection_decision=self.strategy.reflection_decision)  # fmt: skip
 

@@ -1,0 +1,97 @@
+"""Quality of ``--reflection auto`` against ``on`` and ``off`` (plain 3DGS) on labelled scenes: complete training
+runs, then test PSNR, SSIM and normal MAE (object pixels) and the training time.
+
+    python benchmarks/pbr_quality.py --data /work/data/pbr/256/* --modes auto,on,off --preset quick --seed 0 \\
+        --work /work/runs/pbr_quality
+
+A run whose folder already holds a finished run is evaluated, not retrained (so the table accumulates). With
+``--reuse-auto``, ``on`` is not trained where ``auto`` kept reflection: a decision that keeps reflection changes
+nothing, so that run is the ``on`` run bit for bit (tests/test_strategy.py). Prints a table and appends one row per
+(scene, mode, seed) to ``benchmarks/results/pbr_quality.jsonl``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+from reflection_decision import scene_label  # noqa: E402
+from results_log import append_row  # noqa: E402
+
+
+def run_one(data: str, mode: str, seed: int, args, device) -> dict:
+    from warpgs.config import preset
+    from warpgs.data_tools.loaders import load_dataset
+    from warpgs.evaluate import evaluate
+    from warpgs.runner import SUMMARY_FILE, train
+    from warpgs.scene_io import load_trained
+
+    name = os.path.basename(os.path.normpath(data))
+    out = os.path.join(args.work, f"{name}_{mode}_s{seed}")
+    ds = load_dataset(data)
+    cfg = preset(args.preset, args.iterations)
+    cfg.reflection.mode = mode
+    cfg.seed = seed
+    summary_path = os.path.join(out, SUMMARY_FILE)
+    summary = json.load(open(summary_path)) if os.path.isfile(summary_path) else None
+    if summary is None or summary.get("interrupted") or summary["iterations"] < cfg.schedule.total:
+        t0 = time.time()
+        summary = train(ds, cfg, out, device, progress=False)
+        print(f"  trained {name} {mode} seed {seed} in {time.time() - t0:.0f} s", flush=True)
+    scene = load_trained(out, device)
+    ev = evaluate(scene, ds, "test")
+    return dict(scene=name, label=scene_label(data), mode=mode, seed=seed, psnr=ev["psnr"], ssim=ev["ssim"],
+                normal_mae_deg=ev["normal_mae_deg"], train_seconds=summary["train_seconds"],
+                gaussians=summary["num_gaussians"], reflection_active=summary["reflection_active"],
+                decision=summary.get("reflection_decision"), run=out)  # fmt: skip
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", nargs="+", required=True)
+    ap.add_argument("--modes", default="auto,on,off")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--iterations", type=int, default=None)
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--work", required=True, help="folder of the runs (kept: a finished run is not retrained)")
+    ap.add_argument("--reuse-auto", action="store_true", help="on = the auto run where auto kept reflection")
+    args = ap.parse_args(argv)
+
+    from warpgs._warp import resolve_device
+
+    device = resolve_device(args.device)
+    os.makedirs(args.work, exist_ok=True)
+    rows = []
+    for data in args.data:
+        done = {}
+        for mode in args.modes.split(","):
+            if mode == "on" and args.reuse_auto and done.get("auto", {}).get("reflection_active"):
+                row = dict(done["auto"], mode="on", same_run_as="auto")
+            else:
+                row = run_one(data, mode, args.seed, args, device)
+            done[mode] = row
+            rows.append(row)
+            append_row("pbr_quality", device=device, options=dict(data=data, mode=mode, seed=args.seed,
+                       preset=args.preset, iterations=args.iterations),
+                       metrics={k: v for k, v in row.items() if k not in ("run",)})  # fmt: skip
+            nm = row["normal_mae_deg"]
+            print(f"  {row['scene']:24s} {mode:4s} PSNR {row['psnr']:6.2f}  SSIM {row['ssim']:.4f}  normal "
+                  f"{'-' if nm is None else f'{nm:5.1f}'}  {row['train_seconds']:6.0f} s  "
+                  f"refl {'on' if row['reflection_active'] else 'off'}", flush=True)
+    print()
+    print(f"{'scene':24s} {'label':9s} {'mode':5s} {'PSNR':>7s} {'SSIM':>7s} {'normal':>7s} {'time s':>7s}")
+    for r in rows:
+        nm = r["normal_mae_deg"]
+        print(f"{r['scene']:24s} {r['label'] or '-':9s} {r['mode']:5s} {r['psnr']:7.2f} {r['ssim']:7.4f} "
+              f"{'-' if nm is None else f'{nm:.1f}':>7s} {r['train_seconds']:7.0f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,164 @@
+"""The ``--reflection auto`` decision on labelled scenes: the evidence it sees over time, the confusion table, and
+auto against the right manual choice.
+
+    # the evidence (strategy.py) at every settled point of discovery of a --reflection on run, on the decision's
+    # training views and on held-out validation views (every 8th training view, left out of training)
+    python benchmarks/reflection_decision.py evidence --data /work/data/pbr/256/shiny_ball --preset quick --until 1400
+
+    # the decision itself: `warpgs train --reflection auto` runs stopped once it is taken, scenes x seeds
+    python benchmarks/reflection_decision.py confusion --data DIR1 DIR2 ... --seeds 0,1,2 --preset quick
+
+Each prints a table and appends one row per run to ``benchmarks/results/reflection_decision.jsonl``. Scene
+labels come from the scene's ``scene.json`` (``label``: ``specular`` / ``diffuse``; the built-in scenes'
+``scene`` name: ``reflective`` / ``diffuse``). Quality runs (auto / on / off to the end) are
+``benchmarks/pbr_quality.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+from results_log import append_row  # noqa: E402
+
+
+def scene_label(data: str) -> str | None:
+    """``specular`` / ``diffuse`` from the scene's metadata, or None when it has none."""
+    path = os.path.join(data, "scene.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        meta = json.load(f)
+    if meta.get("label") in ("specular", "diffuse"):
+        return meta["label"]
+    return {"reflective": "specular", "diffuse": "diffuse"}.get(meta.get("scene"))
+
+
+def _config(args, mode: str, seed: int):
+    from warpgs.config import preset
+
+    cfg = preset(args.preset, args.iterations)
+    cfg.reflection.mode = mode
+    cfg.seed = seed
+    if args.config:
+        from warpgs.config import TrainConfig
+
+        with open(args.config) as f:
+            override = json.load(f)
+        d = cfg.to_dict()
+        for k, v in override.items():
+            d[k].update(v) if isinstance(v, dict) else d.__setitem__(k, v)
+        cfg = TrainConfig.from_dict(d)
+    return cfg
+
+
+def cmd_evidence(args):
+    from warpgs._warp import resolve_device
+    from warpgs.data_tools.loaders import load_dataset
+    from warpgs.dataset import Dataset
+    from warpgs.train import Phase, Trainer
+
+    device = resolve_device(args.device)
+    full = load_dataset(args.data)
+    k = args.holdout
+    train = [v for i, v in enumerate(full.train) if not k or i % k != 0]
+    val = [v for i, v in enumerate(full.train) if k and i % k == 0]
+    ds = Dataset(train=train, test=full.test, background=full.background, source=full.source, format=full.format,
+                 points=full.points, point_colors=full.point_colors)  # fmt: skip
+    cfg = _config(args, "on", args.seed)
+    t = Trainer(ds, cfg, device)
+    rows = []
+    t0 = time.time()
+
+    def probe(it):
+        if t.phase != Phase.DISCOVERY or not t.strategy.disturbs(it):
+            return
+        tp = time.time()
+        st = t.strategy
+        ev_train = st.reflection_evidence(t)
+        ev_val = st.reflection_evidence(t, val) if val else None
+        rows.append(dict(iteration=it, into_discovery=it - t.discovery_start() + 1, train=ev_train.as_dict(),
+                         val=ev_val.as_dict() if ev_val else None, probe_seconds=time.time() - tp))  # fmt: skip
+        r = rows[-1]
+        print(f"  it {it:6d} (+{r['into_discovery']:5d})  train gain {ev_train.gain_db:6.2f} dB "
+              f"(R=0 {ev_train.psnr_deferred - ev_train.psnr_no_env:6.2f})"
+              + (f"  val gain {ev_val.gain_db:6.2f} dB (R=0 {ev_val.psnr_deferred - ev_val.psnr_no_env:6.2f})"
+                 if ev_val else "")
+              + f"  r>0.1 {ev_train.reflective_gaussians:6d}  n {t.gaussians.count}", flush=True)
+
+    t.before_events = probe
+    while t.iteration < args.until and t.phase != Phase.DONE:
+        t.step()
+    label = scene_label(args.data)
+    print(f"{os.path.basename(os.path.normpath(args.data))} ({label}): {len(rows)} probes, {time.time() - t0:.0f} s")
+    append_row("reflection_decision", device=device, options=dict(kind="evidence", data=args.data, preset=args.preset,
+               seed=args.seed, holdout=k, until=args.until, iterations=args.iterations, config=args.config),
+               metrics=dict(label=label, scene=os.path.basename(os.path.normpath(args.data)), probes=rows,
+                            wall_seconds=time.time() - t0))  # fmt: skip
+
+
+def cmd_confusion(args):
+    from warpgs._warp import resolve_device
+    from warpgs.data_tools.loaders import load_dataset
+    from warpgs.train import Phase, Trainer
+
+    device = resolve_device(args.device)
+    table = []
+    for data in args.data:
+        ds = load_dataset(data)
+        label = scene_label(data)
+        for seed in [int(x) for x in args.seeds.split(",")]:
+            cfg = _config(args, "auto", seed)
+            t = Trainer(ds, cfg, device)
+            t0 = time.time()
+            while t.strategy.reflection_decision is None and t.phase not in (Phase.REFINEMENT, Phase.DONE):
+                t.step()
+            d = t.strategy.reflection_decision or {}
+            kept = bool(t.reflection_active)
+            right = None if label is None else kept == (label == "specular")
+            table.append((os.path.basename(os.path.normpath(data)), label, seed, kept, d.get("gain_db"), right))
+            print(f"  {table[-1][0]:24s} {label or '-':9s} seed {seed}: {'kept' if kept else 'dropped':7s} "
+                  f"gain {d.get('gain_db', float('nan')):6.2f} dB at it {d.get('iteration')}  "
+                  f"{'ok' if right else ('WRONG' if right is False else '')}  ({time.time() - t0:.0f} s)", flush=True)
+            append_row("reflection_decision", device=device,
+                       options=dict(kind="confusion", data=data, preset=args.preset, seed=seed,
+                                    iterations=args.iterations, config=args.config),
+                       metrics=dict(label=label, scene=table[-1][0], kept=kept, right=right, decision=d,
+                                    seconds=time.time() - t0))  # fmt: skip
+    print()
+    print(f"{'scene':24s} {'label':9s} {'seed':>4s} {'decision':8s} {'gain dB':>8s}")
+    for name, label, seed, kept, gain, right in table:
+        print(f"{name:24s} {label or '-':9s} {seed:4d} {'keep' if kept else 'drop':8s} "
+              f"{gain if gain is not None else float('nan'):8.2f} {'' if right is None else ('ok' if right else 'WRONG')}")
+    wrong = sum(1 for *_, r in table if r is False)
+    print(f"{len(table)} runs, {wrong} wrong")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    for name in ("evidence", "confusion"):
+        p = sub.add_parser(name)
+        p.add_argument("--data", required=True, nargs="+" if name == "confusion" else None)
+        p.add_argument("--preset", default="quick")
+        p.add_argument("--iterations", type=int, default=None)
+        p.add_argument("--device", default=None)
+        p.add_argument("--config", default=None, help="JSON overrides, as `warpgs train --config`")
+        if name == "evidence":
+            p.add_argument("--seed", type=int, default=0)
+            p.add_argument("--until", type=int, default=1400, help="stop after this iteration")
+            p.add_argument("--holdout", type=int, default=8, help="every k-th training view is held out (0: none)")
+        else:
+            p.add_argument("--seeds", default="0,1,2")
+    args = ap.parse_args(argv)
+    {"evidence": cmd_evidence, "confusion": cmd_confusion}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    main()

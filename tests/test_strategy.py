@@ -1,0 +1,186 @@
+"""The training policy (warpgs/strategy.py): the ``--reflection auto`` decision's evidence, when it is taken, what
+dropping reflection does to the model, and the periodic eval's place in the cycle."""
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+import warpgs
+from warpgs import checkpoint as ckpt
+from warpgs.dataset import Dataset, View
+from warpgs.kernels.envmap import texel_directions_numpy
+from warpgs.runner import train
+from warpgs.train import Phase, Trainer
+
+from test_optimisation import _mirror_sphere
+from test_trainer import SIZE, _dataset, _tiny_config
+
+
+def _env_values(L: int, constant: bool) -> np.ndarray:
+    if constant:  # a uniform sky: the reflection is the same from every view
+        return np.full((6, L, L, 3), (0.8, 0.6, 0.3))
+    d = texel_directions_numpy(L)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.clip(np.stack([0.5 + 0.45 * d[..., 0], 0.5 + 0.45 * d[..., 1], 0.5 + 0.45 * d[..., 2]], -1), 0, 1)
+
+
+def _trained(constant_env: bool, refl: float, n_views: int = 8, seed: int = 0):
+    """A trainer in discovery holding the exact model of its own dataset (a sphere of 200 discs with strength
+    ``refl`` under a varying or a uniform env map), images with a little noise so PSNRs stay finite."""
+    params, _ = _mirror_sphere(200, refl=refl)
+    cfg = _tiny_config(mode="auto")
+    L = cfg.reflection.envmap_resolution
+    env = warpgs.EnvMap.from_values(_env_values(L, constant_env))
+    g = warpgs.Gaussians.from_numpy(params)
+    rng = np.random.default_rng(seed)
+    views = []
+    for i in range(n_views):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        cam = warpgs.Camera.look_at(d * 4.0, (0, 0, 0), (0, 0, 1), 0.7, SIZE, SIZE, name=f"v{i}")
+        img = warpgs.render(g, cam, env, background=(1, 1, 1)).image.numpy()
+        views.append(View(cam, (img + rng.normal(0, 0.005, img.shape)).astype(np.float32), cam.name))
+    ds = Dataset(views, views[:2], (1.0, 1.0, 1.0), source=f"mem-env{int(constant_env)}-{refl}", format="memory")
+    events = []
+    t = Trainer(ds, cfg, "cpu", log=events.append, init_params=params)
+    t.envmap.raw.assign(env.raw)
+    t.phase = Phase.DISCOVERY
+    t.phase_history.append(dict(phase="discovery", start=1))
+    return t, events
+
+
+def test_evidence_tells_a_mirror_from_a_borrowed_texture():
+    """A mirror's reflections move with the view: no view-independent colour explains them. A sphere of the same
+    strength under a uniform sky only borrows the env map as a colour: folded into the colours it renders the
+    same. Forcing R = 0 instead would call both reflective (the colours were fitted next to R E)."""
+    mirror, _ = _trained(constant_env=False, refl=0.9)
+    ev = mirror.strategy.reflection_evidence(mirror)
+    assert ev.gain_db > 5.0, ev
+    borrowed, _ = _trained(constant_env=True, refl=0.5)
+    ev = borrowed.strategy.reflection_evidence(borrowed)
+    assert abs(ev.gain_db) < 0.25, ev
+    assert ev.psnr_deferred - ev.psnr_no_env > 3.0, "R = 0 is no counterfactual: the colours were fitted with R E"
+
+
+def test_dropping_reflection_folds_the_environment_into_the_colours():
+    t, events = _trained(constant_env=True, refl=0.5)
+    before = t.strategy.reflection_evidence(t)
+    assert not t.strategy.decide_reflection(t, 40)
+    assert not t.reflection_active and t.envmap is None and "envmap" not in t.opt.groups
+    assert t.phase == Phase.REFINEMENT and t.phase_history[-1] == dict(phase="refinement", start=41,
+                                                                       reason="no_reflection")  # fmt: skip
+    d = t.strategy.reflection_decision
+    assert d["keep"] is False and d["iteration"] == 40 and "dropped" in d["reason"] and "dB" in d["reason"]
+    assert [e["event"] for e in events][-3:] == ["reflection_decision", "reflection_off", "phase"]
+    for v in t.data.train:  # where a pixel is covered the plain model renders what the deferred one did
+        covered = t.render_view(v.camera, "color").alpha.numpy() > 0.99
+        diff = np.abs(t.render_view(v.camera, "color").image.numpy() - v.image)[covered]
+        assert covered.sum() > 50 and diff.mean() < 0.01, diff.mean()
+    assert before.psnr_folded > before.psnr_no_env + 3.0
+    assert t.render_mode() == "color"
+
+
+def test_a_mirror_keeps_reflection():
+    t, _ = _trained(constant_env=False, refl=0.9)
+    assert t.strategy.decide_reflection(t, 40)
+    assert t.reflection_active and t.envmap is not None and t.phase == Phase.DISCOVERY
+    assert t.strategy.reflection_decision["keep"] is True and "kept" in t.strategy.reflection_decision["reason"]
+    assert not t.strategy.deciding(), "decided once"
+
+
+def test_the_decision_sees_the_state_before_an_opacity_reset():
+    """The decision must not look right after an opacity reset (every opacity <= 0.01) or a propagation (all
+    >= 0.9, colours sabotaged): it runs at the end of the first such iteration after its window, before the
+    events. Here discovery starts at 21, the window is 10, the reset at 30."""
+    cfg = _tiny_config(mode="auto")
+    cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=10)
+    t = Trainer(_dataset(refl=0.0, n_train=4, n_test=1), cfg, "cpu")
+    seen = []
+    decide = t.strategy.decide_reflection
+
+    def spy(trainer, it):
+        opac = 1.0 / (1.0 + np.exp(-trainer.gaussians.opacity_logits.numpy()))
+        seen.append((it, trainer.iteration, float(opac.max())))
+        return decide(trainer, it)
+
+    t.strategy.decide_reflection = spy
+    while t.iteration < 40:
+        t.step()
+    assert t.strategy.decision_iteration(t.discovery_start()) == 30 and t.strategy.is_opacity_reset(30)
+    assert [s[0] for s in seen] == [30]
+    assert seen[0][2] > 0.011, "the decision saw the opacities of a fresh reset"
+    # the full synthetic schedule: discovery from 3001, the window 2000: the decision at the end of 5000, before
+    # its propagation
+    syn = warpgs.config.preset("synthetic")
+    t.cfg.schedule = syn.schedule
+    t.strategy._decision_cache = None
+    assert t.strategy.decision_iteration(3001) == 5000 and t.strategy.is_propagation(5000)
+
+
+def test_auto_decides_when_discovery_ends_first():
+    """A window longer than discovery: the decision is taken when discovery ends, once, and the run goes on
+    with what it decided."""
+    cfg = _tiny_config(mode="auto")
+    cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=500)
+    events = []
+    t = Trainer(_dataset(refl=0.0, n_train=4, n_test=1), cfg, "cpu", log=events.append)
+    while t.iteration < cfg.schedule.propagation_until + 5:
+        t.step()
+    decisions = [e for e in events if e["event"] == "reflection_decision"]
+    assert len(decisions) == 1 and decisions[0]["iteration"] == cfg.schedule.propagation_until
+    assert t.phase == Phase.REFINEMENT and t.reflection_active == decisions[0]["keep"]
+
+
+def test_reflection_on_and_off_never_decide(mirror_data):
+    for mode in ("on", "off"):
+        events = []
+        t = Trainer(mirror_data, _tiny_config(mode=mode, decision_views=2), "cpu", log=events.append)
+        while t.iteration < 70:
+            t.step()
+        assert not [e for e in events if e["event"] == "reflection_decision"]
+        assert t.reflection_active == (mode == "on")
+
+
+@pytest.fixture(scope="module")
+def mirror_data():
+    return _dataset()
+
+
+def test_periodic_eval_sees_the_model_before_an_opacity_reset(tmp_path, mirror_data):
+    """The eval of a reset iteration is taken before the reset: the checkpoint of that iteration (after its
+    events) renders far worse, and the logged PSNR is not that."""
+    cfg = _tiny_config(mode="on")
+    cfg.schedule = dataclasses.replace(cfg.schedule, eval_every=30, checkpoint_every=30)
+    out = str(tmp_path / "run")
+    train(mirror_data, cfg, out, "cpu", progress=False, stop_after=31)
+    recs = [json.loads(x) for x in open(os.path.join(out, "metrics.jsonl"))]
+    logged = [r for r in recs if r["event"] == "eval" and r["iteration"] == 30]
+    assert len(logged) == 1
+    resets = [r["iteration"] for r in recs if r["event"] == "opacity_reset"]
+    assert 30 in resets
+    meta, arrays = ckpt.load(os.path.join(out, "checkpoints", ckpt.checkpoint_name(30)))
+    t = Trainer(mirror_data, cfg, "cpu")
+    t.load_state(meta, arrays)
+    after_reset = t.evaluate(mirror_data.test[: cfg.eval_views])["psnr"]
+    assert logged[0]["psnr"] > after_reset + 3.0, (logged[0]["psnr"], after_reset)
+
+
+def test_a_kept_decision_changes_nothing(mirror_data):
+    """auto that keeps reflection trains exactly as --reflection on (the evidence only renders), so its run
+    is the `on` run bit for bit."""
+    runs = {}
+    for mode in ("auto", "on"):
+        cfg = _tiny_config(mode=mode, keep_margin_db=-1e9, decision_views=3)
+        cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=10)
+        t = Trainer(mirror_data, cfg, "cpu")
+        while t.iteration < 50:
+            t.step()
+        runs[mode] = t
+    assert runs["auto"].strategy.reflection_decision["keep"] and runs["auto"].reflection_active
+    a, b = runs["auto"].params_np(), runs["on"].params_np()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    np.testing.assert_array_equal(runs["auto"].envmap.raw.numpy(), runs["on"].envmap.raw.numpy())

@@ -1,0 +1,374 @@
+"""The training policy, apart from the training loop (in the manner of gsplat's ``DefaultStrategy``): when to
+densify and prune, when to reset opacities, the normal-propagation step with its colour sabotage, the stopping
+rule's count of reflective Gaussians, and the ``--reflection auto`` decision. :class:`warpgs.train.Trainer` owns the
+model, the optimiser and the phases; it calls :meth:`Strategy.after_step` at the end of every iteration.
+
+The reflection decision (``reflection.mode = "auto"``) is taken once, at the most settled state of a discovery
+cycle at least ``schedule.decision_window`` iterations into discovery (the end of the first iteration that an
+opacity reset or a propagation ends, before those events), or when discovery ends, if that comes first. Its
+evidence is what the environment term explains that no view-independent colour can, on a fixed sample of
+``reflection.decision_views`` training views:
+
+* the deferred render, ``final = ... + R E(reflect(d, N))`` (either blend is linear in the reflected term),
+  against
+* the same render with that term made view-independent: ``final - R E + sum_i w_i r_i E_i``, where ``E_i`` is
+  the reflected env colour averaged over every pixel Gaussian ``i`` contributes to, weighted by its blend weight
+  there (for one Gaussian per pixel, the least-squares view-independent value).
+
+The difference of the two PSNRs (``gain``) is the quality the environment term buys over the best plain-colour
+model of the same geometry: a mirror's moving reflections cannot be averaged away and lose many dB; a diffuse
+surface that borrowed the env map as a colour loses nothing. It does not depend on how large the strengths are,
+only on how much of the image their view dependence explains. Reflection is kept when ``gain >=
+reflection.keep_margin_db``; otherwise each Gaussian's colour becomes ``(1 - r) c + r E_i`` and training
+continues as plain 3DGS. The margin and the data it was chosen on: ``docs/performance.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .config import TrainConfig
+from .losses import mse as _mse
+from .model import SH_C0, logit, rgb_to_sh_dc
+from .render import render
+
+
+def _quat_to_rotmat_np(q: np.ndarray) -> np.ndarray:
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)  # fmt: skip
+
+
+@dataclass
+class ReflectionEvidence:
+    """What the decision saw: PSNRs (dB) over the sampled training views of the deferred render, of the
+    folded plain-colour render, and of the plain-colour render with the strengths ignored (R = 0)."""
+
+    psnr_deferred: float
+    psnr_folded: float
+    psnr_no_env: float
+    views: int
+    reflective_gaussians: int
+
+    @property
+    def gain_db(self) -> float:
+        return self.psnr_deferred - self.psnr_folded
+
+    def as_dict(self) -> dict:
+        return dict(psnr_deferred=self.psnr_deferred, psnr_folded=self.psnr_folded, psnr_no_env=self.psnr_no_env,
+                    gain_db=self.gain_db, views=self.views, reflective_gaussians=self.reflective_gaussians)
+
+
+def _aggregate_psnr(mses: list[float]) -> float:
+    """PSNR of the mean squared error over several views (a PSNR of all their pixels together)."""
+    m = float(np.mean(mses)) if mses else float("nan")
+    return float("inf") if m <= 0 else -10.0 * math.log10(m)
+
+
+class Strategy:
+    """Densification, opacity resets, normal propagation and the reflection decision for one run. Its state
+    (the reflective-count record, the opacity freeze, the decision) goes into checkpoints with the trainer's."""
+
+    STATE_KEYS = ("best_reflective", "best_reflective_at", "opacity_frozen_until", "reflection_decision")
+
+    def __init__(self, cfg: TrainConfig, background: np.ndarray):
+        self.cfg = cfg
+        self.white_background = bool(np.all(np.asarray(background) >= 0.999))
+        self.best_reflective = 0
+        self.best_reflective_at = 0
+        self.opacity_frozen_until = 0
+        self.reflection_decision: dict | None = None
+        self._decision_cache = None
+
+    @property
+    def schedule(self):
+        return self.cfg.schedule
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> dict:
+        return {k: getattr(self, k) for k in self.STATE_KEYS}
+
+    def load_state(self, meta: dict):
+        self.best_reflective = int(meta["best_reflective"])
+        self.best_reflective_at = int(meta["best_reflective_at"])
+        self.opacity_frozen_until = int(meta["opacity_frozen_until"])
+        self.reflection_decision = meta.get("reflection_decision")
+
+    # ------------------------------------------------------------------ when
+    def densify_interval(self, discovering: bool) -> int:
+        s = self.schedule
+        return s.densify_every_during_propagation if discovering else s.densify_every
+
+    def is_opacity_reset(self, it: int) -> bool:
+        s = self.schedule
+        if it >= s.densify_until:
+            return False
+        return it % s.opacity_reset_every == 0 or (self.white_background and s.opacity_reset_white_bg_at > 0
+                                                    and it == s.opacity_reset_white_bg_at)  # fmt: skip
+
+    def is_propagation(self, it: int) -> bool:
+        """A normal-propagation step ends discovery iteration ``it`` (never on an opacity reset's iteration)."""
+        s = self.schedule
+        return it % s.propagation_every == 0 and it < s.propagation_until and not self.is_opacity_reset(it)
+
+    def disturbs(self, it: int) -> bool:
+        """An opacity reset or a normal propagation ends iteration ``it`` (both rewrite opacities): the end of
+        ``it`` before those events is the most settled state of its cycle."""
+        return self.is_opacity_reset(it) or self.is_propagation(it)
+
+    def decision_iteration(self, discovery_start: int) -> int:
+        """auto: the iteration whose end (before its own events) the reflection decision sees: the first one at
+        least ``decision_window`` into discovery that an opacity reset or propagation ends. Right after a reset
+        every opacity is <= 0.01 and right after a propagation every one is >= 0.9 with sabotaged colours: no
+        state to judge a model by."""
+        s = self.schedule
+        base = discovery_start + s.decision_window - 1
+        if self._decision_cache is None or self._decision_cache[0] != base:
+            at = next((c for c in range(base, s.propagation_until + 1) if self.disturbs(c)), base)
+            self._decision_cache = (base, at)
+        return self._decision_cache[1]
+
+    def discovery_stalled(self, it: int) -> bool:
+        """[paper] the count of reflective Gaussians has not grown for ``termination_window`` iterations."""
+        rc, s = self.cfg.reflection, self.schedule
+        return rc.termination == "adaptive" and it - self.best_reflective_at > s.termination_window
+
+    def opacity_frozen(self, it: int) -> bool:
+        return it <= self.opacity_frozen_until
+
+    # ------------------------------------------------------------------ after every optimiser step
+    def after_step(self, trainer, it: int):
+        """The events that end iteration ``it``: densification, the reflection decision (before any reset or
+        propagation of that iteration), the opacity reset, the normal propagation and the reflective count."""
+        s = self.schedule
+        discovering = trainer.discovering
+        if it < s.densify_until and it > s.densify_from and it % self.densify_interval(discovering) == 0:
+            self.densify_and_prune(trainer, it, use_screen_size=self.cfg.densify.screen_size_prune
+                                   and it > s.bootstrap_until)  # fmt: skip
+        if discovering and self.deciding() and it == self.decision_iteration(trainer.discovery_start()):
+            discovering = self.decide_reflection(trainer, it)  # (dropping it ends discovery)
+        if self.is_opacity_reset(it):  # (none from densify_until on)
+            self.opacity_reset(trainer, it)
+        if discovering:
+            if self.is_propagation(it):
+                self.normal_propagation(trainer, it)
+            if it % s.termination_check_every == 0:
+                count = self.count_reflective(trainer)
+                if count > self.best_reflective:
+                    if self.best_reflective == 0:
+                        trainer.log(dict(event="first_reflective", iteration=it, count=count))
+                    self.best_reflective, self.best_reflective_at = count, it
+
+    # ------------------------------------------------------------------ the reflection decision
+    def deciding(self) -> bool:
+        """auto and not yet decided."""
+        return self.cfg.reflection.mode == "auto" and self.reflection_decision is None
+
+    def evidence_views(self, trainer) -> list:
+        train = trainer.data.train
+        k = self.cfg.reflection.decision_views
+        return train[:: max(1, len(train) // k)][:k]
+
+    def count_reflective(self, trainer) -> int:
+        thr = logit(self.cfg.reflection.reflective_threshold)
+        return int((trainer.gaussians.refl_logits.numpy() > thr).sum())
+
+    def environment_means(self, trainer, views) -> tuple[np.ndarray, np.ndarray]:
+        """Each Gaussian's reflected env colour ``E_i`` averaged over the pixels of the deferred renders of
+        ``views`` that it contributes to, weighted by its blend weights there (the colour adjoint of the plain
+        render returns them: dL/dDC = C0 sum_px w E for dL/dimage = E). Returns (E_i [N, 3], covered [N, 3]);
+        a Gaussian that covers no pixel, or whose colour is clamped at 0, is not covered."""
+        n = trainer.gaussians.count
+        num = np.zeros((n, 3), np.float64)
+        den = np.zeros((n, 3), np.float64)
+        for v in views:
+            refl_color = trainer.render_view(v.camera, "deferred").refl_color.numpy()
+            plain = trainer.render_view(v.camera, "color")
+            for acc, target in ((num, refl_color), (den, np.ones_like(refl_color))):
+                v_img = wp.array(np.ascontiguousarray(target, np.float32), dtype=wp.vec3, device=trainer.device)
+                acc += plain.backward(v_img, envmap_grad=False, statistic=False).sh.numpy()[:, 0].astype(np.float64)
+        covered = den > 1e-8 * SH_C0
+        return num / np.where(covered, den, 1.0), covered
+
+    def folded_sh(self, trainer, env_mean: np.ndarray, covered: np.ndarray) -> np.ndarray:
+        """The SH array with each Gaussian's environment share folded into its DC colour: ``c' = (1 - r) c +
+        r E_i`` (the least-squares view-independent colour where one Gaussian covers a pixel)."""
+        g = trainer.gaussians
+        sh = g.sh.numpy()
+        refl = 1.0 / (1.0 + np.exp(-g.refl_logits.numpy().astype(np.float64)))[:, None]
+        base = np.maximum(sh[:, 0].astype(np.float64) * SH_C0 + 0.5, 0.0)
+        out = sh.copy()
+        out[:, 0] = np.where(covered, rgb_to_sh_dc((1.0 - refl) * base + refl * env_mean), sh[:, 0])
+        return out
+
+    def reflection_evidence(self, trainer, views=None, env=None) -> ReflectionEvidence:
+        """PSNRs on ``views`` (default: the decision's fixed sample of training views) of the deferred render
+        ``final = ... + R E(reflect(d, N))``, of the same render with the reflected term replaced by the blend of
+        the Gaussians' view-independent means, ``final - R E + sum_i w_i r_i E_i`` (the deferred formula, both
+        blends, is linear in ``R E``, so only the reflections' dependence on the view differs), and of the plain
+        render with R = 0. ``env``: :meth:`environment_means` of ``views``, if already known."""
+        views = self.evidence_views(trainer) if views is None else views
+        env_mean, covered = self.environment_means(trainer, views) if env is None else env
+        g = trainer.gaussians
+        refl = 1.0 / (1.0 + np.exp(-g.refl_logits.numpy().astype(np.float64)))[:, None]
+        sh = np.zeros((g.count, 1, 3), np.float32)  # colours r_i E_i, rendered on black
+        sh[:, 0] = rgb_to_sh_dc(np.where(covered, refl * env_mean, 0.0))
+        means = dataclasses.replace(g, sh=wp.array(sh, dtype=wp.vec3, device=trainer.device))
+        mse = dict(deferred=[], folded=[], no_env=[])
+        for v in views:
+            r = trainer.render_view(v.camera, "deferred")
+            final = r.image.numpy()
+            m = r.maps()
+            blended = render(means, v.camera, None, mode="color", sh_degree=0, background=(0.0, 0.0, 0.0),
+                             eps2d=self.cfg.raster.eps2d).image.numpy()  # fmt: skip
+            mse["deferred"].append(_mse(final, v.image))
+            mse["folded"].append(_mse(final - m["strength"][..., None] * m["reflection"] + blended, v.image))
+            mse["no_env"].append(_mse(trainer.render_view(v.camera, "color").image, v.image))
+        return ReflectionEvidence(psnr_deferred=_aggregate_psnr(mse["deferred"]),
+                                  psnr_folded=_aggregate_psnr(mse["folded"]),
+                                  psnr_no_env=_aggregate_psnr(mse["no_env"]), views=len(views),
+                                  reflective_gaussians=self.count_reflective(trainer))  # fmt: skip
+
+    def decide_reflection(self, trainer, it: int) -> bool:
+        """Take the auto decision at the end of iteration ``it``: returns True to keep reflection. Dropping it
+        folds the environment into the colours (:meth:`folded_sh`) and removes the env map."""
+        rc = self.cfg.reflection
+        views = self.evidence_views(trainer)
+        env = self.environment_means(trainer, views)
+        ev = self.reflection_evidence(trainer, views, env)
+        keep = ev.gain_db >= rc.keep_margin_db
+        if keep:
+            reason = (f"reflection kept: the environment term explains {ev.gain_db:.2f} dB on {ev.views} training "
+                      f"views that no view-independent colour does (margin {rc.keep_margin_db:.2f} dB)")
+        else:
+            reason = (f"reflection dropped: the environment term explains only {ev.gain_db:.2f} dB on {ev.views} "
+                      f"training views beyond view-independent colours (margin {rc.keep_margin_db:.2f} dB); "
+                      f"the scene trains on as plain 3DGS")
+        self.reflection_decision = dict(iteration=it, keep=keep, margin_db=rc.keep_margin_db, reason=reason,
+                                        **ev.as_dict())  # fmt: skip
+        trainer.log(dict(event="reflection_decision", **self.reflection_decision))
+        if not keep:
+            trainer.set_sh(self.folded_sh(trainer, *env))
+            trainer.drop_reflection(it + 1, reason)
+        return keep
+
+    # ------------------------------------------------------------------ periodic operations
+    def _inside_scope(self, means: np.ndarray) -> np.ndarray:
+        """Gaussians the propagation steps may touch: all, or those inside the sphere domain."""
+        sc = self.cfg.scope
+        if sc.center is None:
+            return np.ones(len(means), bool)
+        return ((means - np.asarray(sc.center, np.float64)) ** 2).sum(1) <= sc.radius**2
+
+    def opacity_reset(self, trainer, it: int):
+        """[3dgs]/[ref] opacity <= 0.01 for all (moments zeroed), refl floored at 1e-3."""
+        p = trainer.params_np()
+        trainer.assign("opacity_logits", np.minimum(p["opacity_logits"], logit(0.01)))
+        trainer.opt.reset_moments("opacity_logits")
+        inside = self._inside_scope(p["means"])
+        floor = np.where(inside, np.maximum(p["refl_logits"], logit(self.cfg.reflection.refl_floor)), p["refl_logits"])
+        trainer.assign("refl_logits", floor)
+        trainer.log(dict(event="opacity_reset", iteration=it))
+
+    def normal_propagation(self, trainer, it: int):
+        """[paper]/[ref] opacity >= 0.9, refl floored, the two longest axes of reflective Gaussians enlarged,
+        colour noise on the others, opacity frozen for ``opacity_lr0_iterations``."""
+        rc = self.cfg.reflection
+        p = trainer.params_np()
+        refl = 1.0 / (1.0 + np.exp(-p["refl_logits"].astype(np.float64)))
+        inside = self._inside_scope(p["means"])  # the sphere domain: outside Gaussians are left alone ([ref])
+        trainer.assign("opacity_logits", np.where(inside, np.maximum(p["opacity_logits"], logit(rc.propagation_opacity)),
+                                                  p["opacity_logits"]))  # fmt: skip
+        trainer.opt.reset_moments("opacity_logits")
+        trainer.assign("refl_logits", np.where(inside, np.maximum(p["refl_logits"], logit(rc.refl_floor)),
+                                               p["refl_logits"]))  # fmt: skip
+        ls = p["log_scales"].copy()
+        enlarge = inside & (refl >= rc.enlarge_min_refl)
+        keep_axis = np.argmin(ls, axis=1)
+        bump = np.full(ls.shape, math.log(rc.enlarge_factor))
+        bump[np.arange(len(ls)), keep_axis] = 0.0
+        ls[enlarge] += bump[enlarge]
+        trainer.assign("log_scales", ls)
+        sh = p["sh"].copy()
+        if rc.sabotage_mode == "paper":
+            victims = inside & (refl <= rc.paper_sabotage_max_refl)
+            noise = trainer.rng.uniform(-rc.paper_sabotage_fraction, rc.paper_sabotage_fraction, (len(sh), 3)) / SH_C0
+        else:
+            victims = inside & (refl <= rc.sabotage_max_refl)
+            noise = trainer.rng.uniform(-rc.sabotage_noise, rc.sabotage_noise, (len(sh), 3))
+        sh[victims, 0] += noise[victims]
+        trainer.assign("sh", sh)
+        self.opacity_frozen_until = it + self.schedule.opacity_lr0_iterations
+        trainer.log(dict(event="propagation", iteration=it, enlarged=int(enlarge.sum()), sabotaged=int(victims.sum())))
+
+    def densify_and_prune(self, trainer, it: int, use_screen_size: bool):
+        """[3dgs] clone small and split large Gaussians whose mean 2D-gradient statistic passes the threshold
+        (the largest first when the growth cap binds), then prune the split originals, the transparent and the
+        oversized ones."""
+        d = self.cfg.densify
+        g = trainer.gaussians
+        n = g.count
+        count = trainer.visible_count.numpy()
+        grads = np.where(count > 0, trainer.grad2d_sum.numpy() / np.maximum(count, 1), 0.0)
+        p = trainer.params_np()
+        scales = np.exp(p["log_scales"].astype(np.float64))
+        max_scale = scales.max(1)
+        big = grads >= d.grad_threshold
+        dense_limit = d.percent_dense * trainer.extent
+        clone = big & (max_scale <= dense_limit)
+        split = big & (max_scale > dense_limit)
+        room = max(0, d.max_gaussians - n)
+        want = clone.sum() + split.sum() * (d.split_count - 1)
+        if want > room:  # growth cap: keep the candidates with the largest gradients
+            order = np.argsort(-grads, kind="stable")
+            budget = room
+            keep_c = np.zeros(n, bool)
+            keep_s = np.zeros(n, bool)
+            for i in order:
+                if not big[i]:
+                    break
+                cost = 1 if clone[i] else d.split_count - 1
+                if cost > budget:
+                    continue
+                budget -= cost
+                (keep_c if clone[i] else keep_s)[i] = True
+            clone, split = keep_c, keep_s
+        ci = np.nonzero(clone)[0]
+        si = np.nonzero(split)[0]
+        new = {k: [v[ci]] for k, v in p.items()}
+        if len(si):
+            R = _quat_to_rotmat_np(p["quats"][si].astype(np.float64))
+            for _ in range(d.split_count):
+                offs = np.einsum("nij,nj->ni", R, scales[si] * trainer.rng.standard_normal((len(si), 3)))
+                for k, v in p.items():
+                    new[k].append(v[si])
+                new["means"][-1] = (p["means"][si] + offs).astype(np.float32)
+                new["log_scales"][-1] = np.log(scales[si] / d.split_scale_divisor).astype(np.float32)
+        new = {k: np.concatenate(v) for k, v in new.items()}
+        n_new = len(new["means"])
+        if n_new:
+            trainer.append_gaussians(new)
+        opac = 1.0 / (1.0 + np.exp(-p["opacity_logits"].astype(np.float64)))
+        transparent = opac < d.min_opacity
+        too_big_world = max_scale > d.max_world_scale * trainer.extent
+        too_big_screen = (trainer.max_radius.numpy() > d.max_screen_radius) if use_screen_size else np.zeros(n, bool)
+        prune_old = split | transparent | too_big_world | too_big_screen
+        new_opac = 1.0 / (1.0 + np.exp(-new["opacity_logits"].astype(np.float64))) if n_new else np.zeros(0)
+        keep = np.concatenate([~prune_old, new_opac >= d.min_opacity])
+        if not keep.all():
+            trainer.keep_gaussians(keep)
+        trainer.store_in_spatial_order(p["means"])
+        trainer.reset_stats()
+        trainer.log(dict(event="densify", iteration=it, cloned=int(len(ci)), split=int(len(si)),
+                         pruned=int((~keep).sum()), count=trainer.gaussians.count,
+                         pruned_by=dict(transparent=int(transparent.sum()), world_size=int(too_big_world.sum()),
+                                        screen_size=int(too_big_screen.sum()))))  # fmt: skip
