@@ -1,7 +1,8 @@
 """CPU scaling of the blend forward and backward over threads (Warp runs one CPU launch on one core; warpgs
 splits the tiles over ``WARPGS_CPU_THREADS`` threads). Times the blend kernels alone, on the scene of
 bench_raster.py, for 1..N threads (the forward as the trainer runs it, its chunks claimed as the threads go, and
-with the fixed deal of chunks the adjoint uses); prints a table and writes JSON.
+with the fixed deal of chunks the adjoint uses); prints a table and appends one row to
+``benchmarks/results/bench_cpu_threads.jsonl`` (``--results``: another file, ``-``: none).
 
     python benchmarks/bench_cpu_threads.py --size 256 --gaussians 20000 --threads 1,2
     python benchmarks/bench_cpu_threads.py --train-points 100000,20000      # + whole training steps
@@ -23,12 +24,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import os
 import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from results_log import append_row  # noqa: E402
 
 
 def main(argv=None):
@@ -42,7 +44,7 @@ def main(argv=None):
     ap.add_argument("--train-blocks", type=int, default=6, help="alternating blocks per setting")
     ap.add_argument("--train-block-steps", type=int, default=8)
     ap.add_argument("--ceiling", action="store_true", help="also two whole launches at once (see above)")
-    ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_cpu_threads.json"))
+    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/bench_cpu_threads.jsonl)")
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -114,11 +116,10 @@ def main(argv=None):
               f"[median of {args.iters}, counts interleaved]", flush=True)  # fmt: skip
     ceiling = ceiling_row(fwd, r, ins, outs, args.iters) if args.ceiling else None
     train_rows = [train_step_row(args, int(p)) for p in args.train_points.split(",") if p.strip()]
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json + ".tmp", "w") as fh:
-        json.dump(dict(rows=rows, ceiling=ceiling, train_steps=train_rows, args=vars(args), cores=os.cpu_count()), fh,
-                  indent=2)  # fmt: skip
-    os.replace(args.json + ".tmp", args.json)
+    if args.results != "-":
+        append_row("bench_cpu_threads", device="cpu", path=args.results,
+                   options={k: v for k, v in vars(args).items() if k != "results"},
+                   metrics=dict(rows=rows, ceiling=ceiling, train_steps=train_rows, cores=os.cpu_count()))
     return 0
 
 

@@ -5,7 +5,10 @@ Examples::
 
     python benchmarks/bench_raster.py --device cpu --sizes 64x64 --gaussians 2000 --iters 3 --warmup 1
     python benchmarks/bench_raster.py --device cuda --sizes 800x800 --gaussians 100000,300000 \
-        --channels 0,4 --gsplat --json benchmarks/results/bench_raster_cuda.json
+        --channels 0,4 --gsplat --pipeline
+
+Prints a table per configuration (ours, gsplat, their ratios) and a summary, and appends one row per device to
+``benchmarks/results/bench_raster.jsonl`` (``--results``: another file, ``-``: none).
 
 Scene (the agreed comparison; fixed seed, generated on the CPU with torch.Generator then moved to the device):
 
@@ -27,7 +30,7 @@ iterations after the warm-up ones. Peak memory comes from one extra fwd+bwd pass
   separately, Warp's own allocations (peak from wp.ScopedMemoryTracker), since Warp does not allocate
   through the torch caching allocator;
 * cpu: Warp's tracked peak (wp.ScopedMemoryTracker; the number in the table; torch CPU tensors are not
-  counted), plus in the JSON the resource.getrusage ru_maxrss delta (process high-water mark, so 0 when an
+  counted), plus in the row the resource.getrusage ru_maxrss delta (process high-water mark, so 0 when an
   earlier pass peaked higher, as it usually does after the warm-up) and a sampled RSS peak delta
   (/proc/self/statm every ~1 ms).
 
@@ -43,7 +46,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import gc
-import json
 import math
 import os
 import platform
@@ -57,6 +59,8 @@ import time
 import traceback
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from results_log import append_row  # noqa: E402
 
 try:
     import torch
@@ -116,8 +120,9 @@ def parse_args(argv=None):
     p.add_argument("--time-budget", type=float, default=60.0,
                    help="stop a timing loop early after this many seconds (at least 3 iterations; default 60)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", default=None,
-                   help="output path (default benchmarks/results/bench_raster_<device>.json, one per device)")
+    p.add_argument("--results", default=None,
+                   help="JSON-lines file the rows are appended to (default benchmarks/results/bench_raster.jsonl; "
+                        "'-': none)")
     p.add_argument("--gsplat", action="store_true", help="also time gsplat.rasterization (cuda only)")
     p.add_argument("--gsplat-channels", choices=("precompute", "skip"), default="precompute",
                    help="with extra channels: give gsplat colors [N,3+C] (default) or skip gsplat")
@@ -555,7 +560,7 @@ def print_table(rows):
     print("  ".join("-" * x for x in w))
     for l in lines:
         print(fmt(l))
-    print("(times: mean ms per iteration; x = ours / gsplat; peak MB: see 'memory.method' in the JSON)")
+    print("(times: mean ms per iteration; x = ours / gsplat; peak MB: see 'memory.method' in the row)")
 
 
 def _versions(wp, gsplat):
@@ -647,22 +652,7 @@ def main(argv=None):
             "scene": scene_desc, "gsplat_import_error": gsplat_err,
         }
 
-    if args.json:
-        targets = {args.json: devices}
-    else:
-        targets = {os.path.join(HERE, "results", f"bench_raster_{d.replace(':', '')}.json"): [d] for d in devices}
-
     all_rows, failures = [], 0
-
-    def dump():
-        for path, devs in targets.items():
-            rows = [{k: v for k, v in r.items()} for r in all_rows if r["device"] in devs]
-            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-            tmp = path + ".tmp"
-            with open(tmp, "w") as f:
-                json.dump({"meta": meta_for(devs), "results": rows}, f, indent=2, default=str)
-            os.replace(tmp, path)
-
     for device in devices:
         print(f"== device {device}: {device_name(device)}")
         for (W, H) in args.sizes:
@@ -705,13 +695,15 @@ def main(argv=None):
                     print_table([row])
                     del s
                     gc.collect()
-                    dump()
+        if args.results != "-":
+            meta = meta_for([device])
+            append_row("bench_raster", device=meta["devices"][device], path=args.results,
+                       options=dict(meta["params"], deterministic=args.deterministic, pipeline=args.pipeline),
+                       metrics=dict(results=[r for r in all_rows if r["device"] == device], versions=meta["versions"]))
 
     print()
     print("== summary")
     print_table(all_rows)
-    for path in targets:
-        print(f"wrote {path}")
     return 1 if failures else 0
 
 

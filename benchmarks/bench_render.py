@@ -2,16 +2,17 @@
 """Render-only speed of a trained scene: its deferred render against a colour-only render of the same Gaussians.
 
     python benchmarks/bench_render.py --ckpt RUN_DIR_OR_CHECKPOINT [--data DATASET] [--device cuda]
-        [--frames 50] [--rounds 5] [--json PATH]
+        [--frames 50] [--rounds 5]
 
-Issue 7's goal: at 800x800 the render-only frame rate within 10 % of the colour-only one (the paper: deferred
+The goal: at 800x800 the render-only frame rate within 10 % of the colour-only one (the paper: deferred
 reflection almost free). Both modes render the scene's Gaussians with its trained settings (SH degree,
 background, dilation) from the dataset's test cameras (``--data``, default the checkpoint's dataset); the
 deferred mode is what ``warpgs render`` / ``warpgs eval`` run (``warpgs.evaluate.render_scene``), the colour mode
 the same call with ``mode="color"`` (no normal / strength channels, no env-map pass). Per round and mode, after
 warm-up: ``frames`` renders each synchronised (latency: median ms) and ``frames`` renders synchronised once at
 the end (throughput: frames per second). The modes alternate within each round so that drift (clocks, other
-work) hits both; the table gives the medians over rounds and the deferred / colour ratios.
+work) hits both; the table gives the medians over rounds and the deferred / colour ratios. Appends one row to
+``benchmarks/results/bench_render.jsonl`` (``--results``: another file, ``-``: none).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+from results_log import append_row  # noqa: E402
 
 
 def main(argv=None):
@@ -35,7 +36,7 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=50, help="renders per timed block")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=5)
-    ap.add_argument("--json", default=os.path.join(RESULTS, "bench_render.json"), help="'': no file")
+    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/bench_render.jsonl)")
     args = ap.parse_args(argv)
 
     import warp as wp
@@ -105,14 +106,12 @@ def main(argv=None):
     ratio_latency = rows[trained_name]["latency_ms"] / rows["color"]["latency_ms"]
     ratio_fps = rows["color"]["fps"] / rows[trained_name]["fps"]
     print(f"{trained_name} / color: latency x{ratio_latency:.3f}, frame time x{ratio_fps:.3f} (goal: <= 1.10)")
-    if args.json:
-        from bench_raster import write_results
-
-        write_results(args.json, dict(
-            device=str(dev), device_name=wp.get_device(dev).name, ckpt=scene.path, data=data, split=args.split,
-            width=cam.width, height=cam.height, gaussians=scene.gaussians.count, frames=args.frames,
-            rounds=args.rounds, rows=rows, ratio_latency=ratio_latency, ratio_frame_time=ratio_fps,
-        ))  # fmt: skip
+    if args.results != "-":
+        append_row("bench_render", device=dev, path=args.results,
+                   options=dict(ckpt=scene.path, data=data, split=args.split, frames=args.frames, rounds=args.rounds,
+                                warmup=args.warmup),
+                   metrics=dict(width=cam.width, height=cam.height, gaussians=scene.gaussians.count, rows=rows,
+                                ratio_latency=ratio_latency, ratio_frame_time=ratio_fps))  # fmt: skip
     return 0
 
 

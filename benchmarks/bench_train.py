@@ -1,8 +1,14 @@
 """Training throughput and quality on a built-in scene (or any dataset): iterations per second per phase, peak
-device memory, final test metrics, time to reach PSNR levels. Prints a table and writes JSON.
+device memory, final test metrics, time to reach PSNR levels.
 
+    python benchmarks/bench_train.py --device cuda --size 800 --views 100       # the full synthetic schedule
     python benchmarks/bench_train.py --device cuda --size 800 --views 30 --iterations 6100
     python benchmarks/bench_train.py --data path/to/scene --device cuda --preset synthetic
+
+Trains with ``warpgs.runner.train`` (the run's own timer: ``train_seconds`` excludes evaluation and checkpoints),
+then reads the run's ``metrics.jsonl``: iterations per second per phase from its training records, the test PSNR
+curve from its evaluations. Prints the summary and appends one row to ``benchmarks/results/bench_train.jsonl``
+(``--results``: another file, ``-``: none).
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from results_log import append_row  # noqa: E402
 
 
 def main(argv=None):
@@ -30,7 +38,7 @@ def main(argv=None):
     ap.add_argument("--reflection", default="auto")
     ap.add_argument("--deterministic", action="store_true")
     ap.add_argument("--psnr-levels", default="20,25,30")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/bench_train.jsonl)")
     ap.add_argument("--checkpoint-every", type=int, default=None, help="default: the preset's")
     ap.add_argument("--work", default=None, help="folder for the run (checkpoints kept; default: a new temp folder)")
     args = ap.parse_args(argv)
@@ -106,11 +114,11 @@ def main(argv=None):
         print(f"  test PSNR {res['test']['psnr']:.2f}  SSIM {res['test']['ssim']:.4f}")
     for lv, r in reach.items():
         print(f"  PSNR >= {lv}: " + (f"iteration {r['iteration']}, {r['seconds']:.1f} s" if r else "not reached"))
-    path = args.json or os.path.join(HERE, "results", f"bench_train_{str(device).replace(':', '')}.json")
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path + ".tmp", "w") as f:
-        json.dump(res, f, indent=2, default=str)
-    os.replace(path + ".tmp", path)
+    if args.results != "-":
+        options = {k: v for k, v in vars(args).items() if k not in ("results", "work")}
+        metrics = {k: v for k, v in res.items() if k not in ("device", "device_name", "dataset", "deterministic",
+                                                               "preset")}  # fmt: skip
+        append_row("bench_train", device=device, options=options, metrics=metrics, path=args.results)
     return 0
 
 

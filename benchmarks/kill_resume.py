@@ -1,10 +1,11 @@
 """Crash safety: SIGKILL ``warpgs train`` at random moments (checkpoint writes included), ``--resume`` each time,
 and check the finished run equals an uninterrupted one exactly (CPU).
 
-    python benchmarks/kill_resume.py --kills 20 --json benchmarks/results/kill_resume.json
+    python benchmarks/kill_resume.py --kills 20
 
 Each kill lands after a random delay; the run is configured to checkpoint every few iterations, so many kills
-fall during or between checkpoint writes. Prints a table and writes JSON.
+fall during or between checkpoint writes. Prints a table and appends one row to
+``benchmarks/results/kill_resume.jsonl`` (``--results``: another file, ``-``: none).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from results_log import append_row  # noqa: E402
 
 
 def train_cmd(out, data, iterations, cfg_path, resume):
@@ -128,7 +131,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--min-delay", type=float, default=2.0, help="seconds (Warp's start-up is ~1-2 s of it)")
     ap.add_argument("--max-delay", type=float, default=6.0)
-    ap.add_argument("--json", default=os.path.join(HERE, "results", "kill_resume.json"))
+    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/kill_resume.jsonl)")
     args = ap.parse_args(argv)
     work = tempfile.mkdtemp(prefix="warpgs_kill_")
     try:
@@ -142,10 +145,9 @@ def main(argv=None):
           f"  stale temp files: {len(res['stale_temp_files'])}")  # fmt: skip
     if res["differing"]:
         print("differing:", ", ".join(res["differing"]))
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json + ".tmp", "w") as f:
-        json.dump(res, f, indent=2)
-    os.replace(args.json + ".tmp", args.json)
+    if args.results != "-":
+        append_row("kill_resume", device="cpu", path=args.results, metrics=res,
+                   options={k: v for k, v in vars(args).items() if k != "results"})
     return 0 if res["identical"] and res["final_rc"] == 0 else 1
 
 

@@ -18,7 +18,7 @@ Protocol (fixed once; every number in the table comes from it):
 * Training: ``warpgs.runner.train(dataset, cfg, run_dir, --device, progress=False)`` (default cpu) with
   ``cfg = warpgs.config.preset(--preset, iterations=--iterations)`` (default: quick, its own total),
   ``cfg.seed = --seed`` and ``cfg.reflection.mode`` = auto / off; nothing else changes (``--override`` merges a
-  JSON object into the config for experiments, and the run is then tagged as such in the JSON).
+  JSON object into the config for experiments, and the row records it).
 * PSNR / SSIM: the summary's final evaluation (every test view, the trainer's own ``evaluate``).
 * Train time: the summary's ``train_seconds`` (training steps only: evaluation and checkpoint writing excluded).
 * Normal error: the final checkpoint is loaded (``warpgs.checkpoint.load``) into a fresh ``Trainer`` with
@@ -44,16 +44,17 @@ diffuse: |auto - off| <= 0.3 dB, auto switched reflection off by itself, auto tr
 Measured with ``--size 128 --jobs 2`` (the bar, seed 0) and at ``--size 96`` (what ``warpgs train`` generates):
 the reflective gain grows with the image, as the silhouette band (where both methods are about equally bad)
 carries less of the error; ``--jobs 2`` runs one scene's two modes side by side, so their times compare.
+
+Prints one line per finished run, the table and the bar's verdict, and appends one row to
+``benchmarks/results/quality_builtin.jsonl`` (``--results``: another file, ``-``: none).
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -63,7 +64,9 @@ import traceback
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DEFAULT_OUT = os.path.join(HERE, "results")
+sys.path.insert(0, HERE)
+from results_log import append_row  # noqa: E402
+
 DEFAULT_WORK = os.path.join(tempfile.gettempdir(), "warpgs_quality_builtin")
 SCENES = ("reflective", "diffuse")
 MODES = ("auto", "off")
@@ -357,8 +360,8 @@ def main(argv=None) -> int:
                    "packaged CC0 map, the default built-in scene) or procedural (analytic sky)")
     p.add_argument("--jobs", type=int, default=1, help="runs at a time, within one scene (>1: timings share the CPU)")
     p.add_argument("--override", default=None, help="JSON merged into the config (experiments only)")
-    p.add_argument("--tag", default=None, help="result name suffix (quality_builtin[_TAG].json)")
-    p.add_argument("--out", default=DEFAULT_OUT, help="folder of the result JSON")
+    p.add_argument("--tag", default=None, help="run-directory name suffix (recorded in the row)")
+    p.add_argument("--results", default=None, help="JSON-lines file for the row (default results/quality_builtin.jsonl)")
     p.add_argument("--work", default=DEFAULT_WORK, help="folder of the generated scenes and the run directories")
     a = p.parse_args(argv)
     scenes = [s for s in a.scenes.split(",") if s]
@@ -372,7 +375,6 @@ def main(argv=None) -> int:
     override = json.loads(a.override) if a.override else None
     tag = a.tag or ("" if override is None else "override")
     name = "quality_builtin" + (f"_{tag}" if tag else "")
-    os.makedirs(a.out, exist_ok=True)
     jobs = []
     for s in scenes:
         d = scene_dir(a.work, s, a.size, a.train_views, a.test_views, a.seed, a.envmap)
@@ -405,25 +407,19 @@ def main(argv=None) -> int:
     for r in rows:
         if "error" in r:
             print(r["error"], file=sys.stderr)
-    res = dict(
-        created=datetime.datetime.now().isoformat(timespec="seconds"), host=platform.node(),
-        cpu_count=os.cpu_count(), python=platform.python_version(),
-        command=" ".join([os.path.relpath(sys.argv[0])] + (argv if argv is not None else sys.argv[1:])),
-        size=a.size, seed=a.seed, envmap=a.envmap, jobs=a.jobs, override=override,
-        preset=a.preset, device=a.device, config=make_cfg("auto", a.iterations, a.seed, override, a.preset).to_dict(),
-        total_wall_seconds=time.perf_counter() - t0, rows=rows, bar=v,
-        columns=dict(PSNR="test PSNR dB (summary final eval)", SSIM="test SSIM", n_err="mean normal angle error "
-                     "deg, reflective-object pixels (GT alpha > 0.5, GT strength > 0)", n_fg="same, all foreground",
-                     r_sph="mean rendered strength on the sphere (GT 0.9)", r_ring="ring (GT 0.5)",
-                     r_box="box (GT 0)", envP="learned env map PSNR vs GT over the reflected test directions",
-                     time="train_seconds", N="final Gaussians", refl="reflection active at the end",
-                     refine="iteration discovery ended"),
-    )  # fmt: skip
-    path = os.path.join(a.out, name + ".json")
-    with open(path, "w") as f:
-        json.dump(res, f, indent=2, default=float)
-        f.write("\n")
-    print(f"\nwrote {path}")
+    columns = dict(PSNR="test PSNR dB (summary final eval)", SSIM="test SSIM", n_err="mean normal angle error deg, "
+                   "reflective-object pixels (GT alpha > 0.5, GT strength > 0)", n_fg="same, all foreground",
+                   r_sph="mean rendered strength on the sphere (GT 0.9)", r_ring="ring (GT 0.5)", r_box="box (GT 0)",
+                   envP="learned env map PSNR vs GT over the reflected test directions", time="train_seconds",
+                   N="final Gaussians", refl="reflection active at the end", refine="iteration discovery ended")
+    if a.results != "-":
+        cfg = make_cfg("auto", a.iterations, a.seed, override, a.preset)
+        append_row("quality_builtin", device=a.device, path=a.results,
+                   options=dict(size=a.size, iterations=a.iterations, preset=a.preset, seed=a.seed, scenes=scenes,
+                                modes=modes, envmap=a.envmap, jobs=a.jobs, override=override, tag=a.tag,
+                                raster_eps2d=cfg.raster.eps2d),
+                   metrics=dict(rows=[{k: v for k, v in r.items() if k != "run_dir"} for r in rows], bar=v,
+                                columns=columns, total_wall_seconds=time.perf_counter() - t0))  # fmt: skip
     return 0 if not any("error" in r for r in rows) else 1
 
 

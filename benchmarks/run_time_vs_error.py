@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Run time against error: sweep image sizes, iteration budgets and presets on a built-in scene; for each point
-train, then measure test PSNR / SSIM and the normal error of the reflective objects. Prints a table, writes JSON
-and a PNG plot (PSNR against train time, one line per preset and size). The curve a user reads to choose settings.
+train, then measure test PSNR / SSIM and the normal error of the reflective objects. Prints a table, appends one
+row to ``benchmarks/results/run_time_vs_error.jsonl`` (``--results``: another file, ``-``: none) and draws a PNG
+plot (PSNR against train time, one line per preset and size). The curve a user reads to choose settings.
 
     python benchmarks/run_time_vs_error.py --device cpu --sizes 64,96 --iterations 1000,2000,3000
     python benchmarks/run_time_vs_error.py --device cuda --sizes 200,400,800 --iterations 3000,10000 \
@@ -16,10 +17,7 @@ errors come from ``quality_builtin.evaluate_run`` (the same protocol as the qual
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
 import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -28,6 +26,8 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from results_log import append_row  # noqa: E402
 sys.path.insert(0, HERE)
 
 
@@ -101,8 +101,8 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, default=60, help="training views of the generated scene")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", default=os.path.join(tempfile.gettempdir(), "warpgs_rte"))
-    ap.add_argument("--json", default=None, help="default results/run_time_vs_error_<device>.json")
-    ap.add_argument("--plot", default=None, help="default: the JSON path with .png")
+    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/run_time_vs_error.jsonl)")
+    ap.add_argument("--plot", default=None, help="default: WORK/run_time_vs_error_<device>.png")
     args = ap.parse_args(argv)
 
     import quality_builtin as qb
@@ -114,8 +114,7 @@ def main(argv=None) -> int:
     init_warp()
     device = str(resolve_device(args.device))
     dev_tag = "cuda" if device.startswith("cuda") else "cpu"
-    json_path = args.json or os.path.join(HERE, "results", f"run_time_vs_error_{dev_tag}.json")
-    png_path = args.plot or os.path.splitext(json_path)[0] + ".png"
+    png_path = args.plot or os.path.join(args.work, f"run_time_vs_error_{dev_tag}.png")
     import warp as wp
 
     dev_name = wp.get_device(device).name
@@ -144,19 +143,17 @@ def main(argv=None) -> int:
                       f"{row['its_per_s']:7.1f} it/s  PSNR {row['psnr']:.2f}  SSIM {row['ssim']:.4f}  normal "
                       f"{row['normal_err_refl_deg']:.1f} deg  {row['gaussians']} G", flush=True)
                 shutil.rmtree(run_dir, ignore_errors=True)
-                out = dict(created=datetime.datetime.now().isoformat(timespec="seconds"), host=platform.node(),
-                           cpu_count=os.cpu_count(), argv=sys.argv, rows=rows)  # fmt: skip
-                os.makedirs(os.path.dirname(os.path.abspath(json_path)), exist_ok=True)
-                with open(json_path + ".tmp", "w") as f:
-                    json.dump(out, f, indent=1)
-                os.replace(json_path + ".tmp", json_path)
                 plot(rows, png_path, f"{args.scene} scene, {dev_name}: test PSNR vs train time")
     print(f"\n{'preset':9s} {'size':>5s} {'iters':>7s} {'train s':>9s} {'it/s':>7s} {'PSNR':>6s} {'SSIM':>7s} "
           f"{'normal':>7s} {'Gauss':>7s}")  # fmt: skip
     for r in rows:
         print(f"{r['preset']:9s} {r['size']:5d} {r['iterations']:7d} {r['train_seconds']:9.1f} {r['its_per_s']:7.1f} "
               f"{r['psnr']:6.2f} {r['ssim']:7.4f} {r['normal_err_refl_deg']:7.1f} {r['gaussians']:7d}")  # fmt: skip
-    print(f"wrote {json_path} and {png_path}")
+    if args.results != "-":
+        append_row("run_time_vs_error", device=dev_name, path=args.results,
+                   options={k: v for k, v in vars(args).items() if k not in ("results", "work", "plot")},
+                   metrics=dict(rows=rows, cpu_count=os.cpu_count()))
+    print(f"wrote {png_path}")
     return 0
 
 

@@ -4,7 +4,7 @@ and backward) and the deferred pipeline (``warpgs.torch.render_deferred``), agai
 
     python benchmarks/stress_sweep.py                      # the full grid, CPU, a few minutes
     python benchmarks/stress_sweep.py --quick              # a subset (~30 s)
-    python benchmarks/stress_sweep.py --device cuda --json benchmarks/results/stress_sweep_cuda.json
+    python benchmarks/stress_sweep.py --device cuda --json /tmp/stress_sweep_cuda.json   # + every configuration
 
 Grid (each configuration: adversarial Gaussians mixed into 60 ordinary ones, 37x23 image, colour + normal + one
 extra channel + RGB background, random cotangents on all five image outputs; ``tests/stress/stress_common.py``),
@@ -32,17 +32,15 @@ kernel error, every rasterizer configuration also reports the colour error on th
 implementation and for the float32 run of the same reference (``color_masked_impl`` / ``color_masked_f32ref``).
 
 Also: visible Gaussians whose float32 conic is not positive definite (a c - b^2 <= 0), by cond(Sigma_2D) bucket,
-on 20000 random extreme Gaussians. Writes ``benchmarks/results/stress_sweep.json``.
+on 20000 random extreme Gaussians. Prints the tables and appends one row (the per-group maxima, the summary and
+the census) to ``benchmarks/results/stress_sweep.jsonl`` (``--results``: another file, ``-``: none).
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
 import math
 import os
-import platform
 import sys
 import time
 import traceback
@@ -51,12 +49,14 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, os.path.join(ROOT, "tests", "stress"))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
+sys.path.insert(0, HERE)
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import stress_common as sc  # noqa: E402
 from stress_common import f64  # noqa: E402
+from results_log import append_row  # noqa: E402
 
 RASTER_Q = ["color", "alpha", "depth", "normal", "extra", "grad_means", "grad_quats", "grad_scales",
             "grad_opacities", "grad_colors_or_sh", "grad_extra", "grad_background"]  # fmt: skip
@@ -385,7 +385,8 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seeds", type=int, default=None, help="reseeded repetitions of the grid (default 3; 1 quick)")
     ap.add_argument("--no-f32-reference", action="store_true", help="skip the float32-reference column")
-    ap.add_argument("--json", default=os.path.join(HERE, "results", "stress_sweep.json"))
+    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/stress_sweep.jsonl)")
+    ap.add_argument("--json", default=None, help="also write every configuration's errors to this JSON file")
     a = ap.parse_args(argv)
     a.seeds = a.seeds or (1 if a.quick else 3)
 
@@ -451,23 +452,20 @@ def main(argv=None):
         print(f"  e.g. {census['example']}")
     print(f"\n{len(raster) + len(deferred)} configurations in {elapsed:.1f} s on {a.device}")
 
-    doc = dict(
-        created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        command=" ".join([os.path.basename(sys.argv[0])] + list(argv if argv is not None else sys.argv[1:])),
-        platform=platform.platform(), python=platform.python_version(), torch=torch.__version__,
-        warp=wp.__version__, device=a.device, quick=a.quick, seeds=a.seeds, seconds=elapsed,
-        masks="reference ambiguity bands + stress_common.ill_conditioned (cond_eff > 1e3 or mean2d error "
-              "estimate > 1e-3 px) + stress_common.culled_side_plane_pixels; deferred: + the cube-map band "
-              "(except the odd-L mirrors) and, for the cotangent only, |N| < 0.02",
-        raster=raster, deferred=deferred, groups=dict(raster=g_r, deferred=g_d),
-        summary=dict(raster_without_known_bugs=s_r, deferred=s_d), conic_census=census,
-    )  # fmt: skip
-    os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
-    tmp = a.json + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(doc, f, indent=1, default=float)
-    os.replace(tmp, a.json)
-    print(f"wrote {a.json}")
+    masks = ("reference ambiguity bands + stress_common.ill_conditioned (cond_eff > 1e3 or mean2d error estimate > "
+             "1e-3 px) + stress_common.culled_side_plane_pixels; deferred: + the cube-map band (except the odd-L "
+             "mirrors) and, for the cotangent only, |N| < 0.02")
+    summary = dict(seconds=elapsed, configurations=len(raster) + len(deferred), groups=dict(raster=g_r, deferred=g_d),
+                   summary=dict(raster_without_known_bugs=s_r, deferred=s_d), conic_census=census,
+                   versions=dict(torch=torch.__version__, warp=wp.__version__))  # fmt: skip
+    if a.results != "-":
+        append_row("stress_sweep", device=a.device, path=a.results, metrics=summary,
+                   options=dict(quick=a.quick, seeds=a.seeds, f32_reference=not a.no_f32_reference, masks=masks))
+    if a.json:
+        from warpgs.runner import write_json_atomic
+
+        write_json_atomic(a.json, dict(summary, raster=raster, deferred=deferred, masks=masks))
+        print(f"wrote {a.json}")
     return 0
 
 
