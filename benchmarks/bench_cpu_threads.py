@@ -84,7 +84,7 @@ def main(argv=None):
         """(blend forward, blend backward incl. its reduction, whole backward, blend forward with the fixed deal
         of chunks) in ms, one run each."""
         os.environ["WARPGS_CPU_THREADS"] = str(t)
-        t_fwd = forward_ms(R.DYNAMIC_FORWARD)
+        t_fwd = forward_ms(True)
         t0 = time.perf_counter()
         with profiling.collect() as stages:
             r.backward(v_color=v_color)
@@ -105,7 +105,7 @@ def main(argv=None):
     for t in counts:
         t_fwd, t_blend_bwd, t_bwd, t_fixed = (float(x) for x in med[t])
         spread = np.array(samples[t])
-        rows.append(dict(threads=t, tile_size=r.settings.tile_size, dynamic_forward=R.DYNAMIC_FORWARD,
+        rows.append(dict(threads=t, tile_size=r.settings.tile_size, dynamic_forward=True,
                          blend_fwd_ms=t_fwd, blend_bwd_ms=t_blend_bwd, backward_ms=t_bwd, blend_fwd_fixed_deal_ms=t_fixed,
                          speedup_fwd=base[0] / t_fwd, speedup_blend_bwd=base[1] / t_blend_bwd,
                          speedup_bwd=base[2] / t_bwd, speedup_fwd_fixed_deal=base[0] / t_fixed,

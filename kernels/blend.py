@@ -19,8 +19,8 @@ Forward, per pixel, over the tile's Gaussians in increasing depth::
 
 Stored for the adjoint: the final ``T`` and the sorted index of the last contributor. The pre-test
 ``sigma > ln(255 o) + 1e-3`` (the projection's per-Gaussian ``sigma_cuts``) rejects, before the ``exp``, only
-entries the alpha test would reject too (about 70 % of the entries a pixel visits in a trained scene fail the
-alpha test); the margin leaves every boundary case to the exact alpha test, so no decision changes.
+entries the alpha test would reject too (most of the entries a pixel visits in a trained scene); the margin
+leaves every boundary case to the exact alpha test, so no decision changes.
 
 Adjoint, back to front from the last contributor, recovering ``T_i = T_{i+1} / (1 - alpha_i)`` and keeping
 the "behind" sums ``B = sum_{j > i} w_j x_j`` (x any channel)::
@@ -41,42 +41,43 @@ rounds of ``batch`` entries; in each round every thread copies one entry (id, me
 depth, extras) into the block's shared buffer, then all pixels read the round from there (the pattern of the
 Inria and gsplat rasterizers: one coalesced gather per round instead of a dependent global load per entry per
 warp). An entry is stored as quads of 4 floats that every lane reads with one broadcast 128-bit load: the
-geometry in two, colour and depth in one, the extras in one per 4 (sm_90 SASS of the inner loops: 11 -> 3
-shared loads per entry colour-only, 16 -> 4 with 4 extras; ``benchmarks/kernel_resources.py``). The forward
-rounds go front to back and stop once every pixel of the tile has saturated; the adjoint's go back to front
-from the tile's deepest last contributor, each warp skipping entries deeper than its own.
+geometry in two, colour and depth in one, the extras in one per 4. The forward rounds go front to back and stop
+once every pixel of the tile has saturated; the adjoint's go back to front from the tile's deepest last
+contributor, each warp skipping entries deeper than its own.
 With ``batch = 0`` (CPU, or a tile or channel count the buffer cannot hold) each thread reads the entries
 from global memory in one round, their geometry from ``geometry``: a copy of each sorted entry's mean, conic,
 opacity and sigma cut, one 32-byte row per entry in list order (:func:`pack_geometry`, made once per render and
 read by the forward and the adjoint), so a pixel walks its tile's list through one contiguous array instead of
 gathering from four arrays by Gaussian id. Colour, depth and extras, read only for the entries that pass the
-alpha test, are still gathered by id. The two ways are compiled as separate kernels (``blend_kernels(...,
-shared=)``), so neither carries the other's branches in its inner loop. Together, on CPU (2 threads, a step of
-the trained 96 px built-in scene, ``benchmarks/profile_train.py --ckpt``): forward 36-37 -> 22-23 ms (the
-packing included), adjoint 48-51 -> 32-33 ms. The per-pixel arithmetic and its order are the same either way.
+alpha test, are still gathered by id. The two ways are compiled as separate kernels (``batch`` is a compile-time
+constant), so neither carries the other's branches in its inner loop; the per-pixel arithmetic and its order
+are the same either way (``docs/performance.md`` has the measurements of both layouts).
 
 **CUDA atomics:** the adjoint's loop is warp-uniform (every lane of a 32-thread warp walks the same
 Gaussians, from the warp's deepest last contributor; lanes past their own add zeros), so each Gaussian's
-gradients are summed across the warp with shuffles (``warp_lanes``) and lane 0 issues one atomic per field
-instead of 32. In deterministic mode (``slots > 0``) the leaders write their sums to their own rows of a
-partial buffer instead, and ``reduce_partials`` adds each Gaussian's rows in (sorted intersection, slot) order:
-bit-reproducible without float atomics. On CPU each thread is its own leader; the math is the same.
+gradients are summed across the warp before they reach memory. With shared batches one reduce-scatter
+(``warp_lanes.lane_scatter16`` / ``32``) leaves lane ``c`` with the warp's sum of field ``c`` of the Gaussian's
+gradient row, and 16 (or 32) lanes add the row to ``v_lanes`` in one atomic instruction, unpacked into the
+per-field gradients after the kernel (``unpack_lanes``); otherwise each field is summed with shuffles and lane 0
+issues one atomic per field. In deterministic mode (``slots > 0``) the leaders write their sums to their own
+rows of a partial buffer instead, and ``reduce_partials`` adds each Gaussian's rows in (sorted intersection,
+slot) order: bit-reproducible without float atomics. On CPU each thread is its own leader; the math is the same.
 
 The densification statistic (the 2D-mean gradient of the colour channels only, as the reference
 implementation, or of the colour and the first ``stat_extra`` extra channels, a compile-time constant:
 ``dL/dalpha`` summed over those channels only) is accumulated separately when extra channels exist; with
-none it equals the full gradient Once densification has ended nothing reads it: ``color_stat=False``
+none it equals the full gradient. Once densification has ended nothing reads it: ``color_stat=False``
 compiles the adjoint without it (one vec2 lane sum and atomic fewer per Gaussian and warp).
 
-The channel count ``E`` is a compile-time constant: :func:`blend_kernels` builds (and caches) one kernel pair
-per ``E``, so a colour-only render does not pay for unused channels.
+The channel count ``E`` is a compile-time constant: :func:`blend_kernels` builds (and caches) one kernel set
+per ``E`` and configuration, so a colour-only render does not pay for unused channels.
 """
 
 import functools
-import os
 
 import warp as wp
 
+from .options import DEFAULT_OPTIONS, KernelOptions
 from .warp_lanes import (
     BATCH_BUFFER_FLOATS,
     batch_buffer,
@@ -98,22 +99,6 @@ from .warp_lanes import (
     shared_load4,
     shared_store4,
 )
-
-_FAST_EXP = """
-#if defined(__CUDA_ARCH__)
-    return __expf(x);
-#else
-    return expf(x);
-#endif
-"""
-
-
-@wp.func_native(_FAST_EXP)
-def fast_exp(x: float) -> float:
-    """``exp(x)`` by the GPU's exp2 unit (``__expf``: a multiply and one MUFU.EX2, 2 ulp plus ~2^-22 |x|
-    relative) on CUDA, ``expf`` (the same as ``wp.exp``) on CPU."""
-    ...
-
 
 ALPHA_THRESHOLD = wp.constant(1.0 / 255.0)
 MAX_ALPHA = wp.constant(0.99)
@@ -199,20 +184,19 @@ def _extra_quad(extras: wp.array2d(dtype=float), g: int, quad: int, num_extra: i
 def _stage(smem: wp.uint64, batch: int, slot: int, k: int, valid: int, ids: wp.array(dtype=wp.int32),
            means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3), opacities: wp.array(dtype=float),
            sigma_cuts: wp.array(dtype=float), colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float),
-           extras: wp.array2d(dtype=float), num_extra: int, payload: int):  # fmt: skip
+           extras: wp.array2d(dtype=float), num_extra: int):  # fmt: skip
     """CUDA: this thread copies sorted entry ``k`` (if ``valid``) into ``slot`` of the block's batch: its
-    geometry, and with ``payload`` its colour, depth and extra channels too."""
+    geometry, colour, depth and extra channels."""
     if valid != 0:
         g = ids[k]
         m = means2d[g]
         con = conics[g]
         _put4(smem, batch, slot, Q_GEOMETRY, wp.vec4(m[0], m[1], con[0], con[1]))
         _put4(smem, batch, slot, Q_GEOMETRY2, wp.vec4(con[2], opacities[g], sigma_cuts[g], int_bits(g)))
-        if payload != 0:
-            col = colors[g]
-            _put4(smem, batch, slot, Q_COLOR_DEPTH, wp.vec4(col[0], col[1], col[2], depths[g]))
-            for q in range((num_extra + 3) // 4):
-                _put4(smem, batch, slot, Q_EXTRA + q, _extra_quad(extras, g, q, num_extra))
+        col = colors[g]
+        _put4(smem, batch, slot, Q_COLOR_DEPTH, wp.vec4(col[0], col[1], col[2], depths[g]))
+        for q in range((num_extra + 3) // 4):
+            _put4(smem, batch, slot, Q_EXTRA + q, _extra_quad(extras, g, q, num_extra))
 
 
 @wp.kernel(enable_backward=False)
@@ -243,13 +227,10 @@ def _listed_geometry(k: int, ids: wp.array(dtype=wp.int32), geometry: wp.array(d
 
 
 @wp.func
-def _fetch_color_depth(smem: wp.uint64, batch: int, staged: int, slot: int, g: int,
-                       colors: wp.array(dtype=wp.vec3), depths: wp.array(dtype=float)):  # fmt: skip
-    """Shared-batch kernels: from the batch (``staged``), or global memory (the payload was not staged)."""
-    if staged != 0:
-        q = _get4(smem, batch, slot, Q_COLOR_DEPTH)
-        return wp.vec3(q[0], q[1], q[2]), q[3]
-    return colors[g], depths[g]
+def _staged_color_depth(smem: wp.uint64, batch: int, slot: int):
+    """(colour, depth) of the entry staged in ``slot`` of the shared batch."""
+    q = _get4(smem, batch, slot, Q_COLOR_DEPTH)
+    return wp.vec3(q[0], q[1], q[2]), q[3]
 
 
 @wp.func
@@ -261,33 +242,8 @@ def _fetch_extra_quad(smem: wp.uint64, batch: int, staged: int, slot: int, g: in
     return _extra_quad(extras, g, quad, num_extra)
 
 
-# [ours] CUDA register caps (``__maxnreg__``; None: the compiler's choice). Uncapped, sm_90 builds of the adjoint
-# (the reduce-scatter, E = 0 / 4 extra channels) take 72 / 96 registers: a 256-thread block fits 3 / 2 times per
-# SM (65536 registers; the 20 KiB shared batch buffer allows 4). Capped at 80 the E = 4 build fits 3 (56 bytes of
-# spills). Before the constant batch offsets and the one-path scatter kernel (96 / 128 registers), the cap at 80
-# took the H200's colour-only adjoint from 1.52 to 1.28 ms and with 4 extras from 2.14 to 2.00 ms (64: 1.28 /
-# 2.20, 48: 1.59 / 3.08; benchmarks/results/bench_blend_ab_regs_cuda_h200_s19.txt). The trimmed adjoint on an
-# H200 (session 20, bench_blend_ab_cuda_h200_s20.txt, kernel times): E = 0 0.824 ms capped at 80, 0.825 uncapped,
-# 0.828 at 64 (the cap does not bind at 72); E = 4 0.991 / 1.071 / 0.989 ms. The forward takes 40 / 40 since the
-# staged entries are read a 128-bit quad at a time (was 32 / 40; capped at 32 it spills 40 / 64 bytes). H100
-# (session 21, bench_blend_ab_cuda_h100_s21.txt, the quads): these caps 0.812 / 0.198 ms (adjoint / forward, E = 0)
-# and 0.949 / 0.214 (E = 4), against 0.823 / 0.214 and 1.062 / 0.237 with the forward at 32 and the adjoint uncapped.
-MAX_REGISTERS_FORWARD = None
-MAX_REGISTERS_BACKWARD = 80
-# [ours] the Gaussian falloff exp(-sigma) by the GPU's fast exponential (``fast_exp``; gsplat does the same):
-# forward and adjoint use the same one, so both make the same alpha-test decisions; it saves about 5 of the ~55
-# instructions per visited entry of the adjoint's loop (sm_90 SASS). The CUDA tests pass with it (H200, session
-# 20); its kernel times there: forward 0.227 / 0.354 ms against 0.240 / 0.368 with ``expf`` (E = 0 / 4), adjoint
-# 0.824 / 0.991 against 0.832 / 0.998; H100 (session 21, bench_blend_ab_cuda_h100_s21.txt): forward 0.187 / 0.203
-# against 0.198 / 0.214, adjoint 0.810 / 0.939 against 0.812 / 0.949. Opt-in (``WARPGS_FAST_EXP=1``): on that H100
-# the full synthetic schedule scored 34.26 / 33.71 dB test PSNR with it against 34.20 / 34.04 / 34.46 without
-# (within the spread, bench_train_cuda_h100_s21_*), for under 1 % of a training step. CPU builds are the same
-# either way (``expf``).
-FAST_EXP = os.environ.get("WARPGS_FAST_EXP", "0") == "1"
-
-
 def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, batch: int = 0,
-                  color_stat: bool = True, scatter: bool = False):
+                  color_stat: bool = True, scatter: bool = False, options: KernelOptions = DEFAULT_OPTIONS):
     """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
     ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case);
     ``stat_extra``: how many leading extra channels the densification statistic counts (compiled in, so the
@@ -298,12 +254,12 @@ def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, 
     ``unpack_lanes``); ``batch > 0``: the CUDA variant that stages ``batch`` entries a round in
     shared-memory (``batch_size(...)``), else (0) the one that
     reads the packed ``geometry`` rows. Both are compile-time, so neither path carries the other's branches
-    and the shared buffer's field offsets are constants. Built with the register caps (``MAX_REGISTERS_FORWARD``
-    / ``MAX_REGISTERS_BACKWARD``) and the exponential (``FAST_EXP``) in force."""
+    and the shared buffer's field offsets are constants. Built with the CUDA register caps of ``options``
+    (:class:`~warpgs.kernels.options.KernelOptions`)."""
     stat = bool(color_stat) and int(num_extra) > 0  # (with no extra channel the statistic is v_means2d itself)
     lanes = lane_row_width(num_extra) if scatter and batch > 0 else 0
     return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)), int(batch),
-                          stat, lanes, MAX_REGISTERS_FORWARD, MAX_REGISTERS_BACKWARD, bool(FAST_EXP))  # fmt: skip
+                          stat, lanes, options.max_registers_forward, options.max_registers_backward)  # fmt: skip
 
 
 def lane_row_width(num_extra: int) -> int:
@@ -316,12 +272,11 @@ def lane_row_width(num_extra: int) -> int:
 
 @functools.lru_cache(maxsize=None)
 def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int, color_stat: bool, lanes: int,
-                   max_regs_fwd, max_regs_bwd, fast_falloff: bool = False):  # fmt: skip
+                   max_regs_fwd, max_regs_bwd):  # fmt: skip
     E = int(num_extra)
     QUADS = (E + 3) // 4  # the extra channels' quads in a staged entry
     BATCH = int(batch)  # entries staged per round (a constant: the shared buffer's offsets fold), 0: no staging
     SHARED = BATCH > 0
-    FAST = bool(fast_falloff)  # exp(-sigma) by fast_exp
     DEPTH = 1 if depth_grad else 0
     STAT_E = int(stat_extra)
     STAT = 1 if color_stat else 0  # the separate colour statistic is accumulated (only ever with E > 0)
@@ -335,8 +290,6 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
     @wp.func
     def _falloff(sigma: float):
         """exp(-sigma), the same way in the forward and the adjoint (so both make the same alpha decisions)."""
-        if wp.static(FAST):
-            return fast_exp(-sigma)
         return wp.exp(-sigma)
 
     @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs_fwd)
@@ -357,7 +310,6 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
         height: int,
         tile_size: int,
         tiles_x: int,
-        stage_payload: int,  # 1: stage colour/depth/extras too; 0: read them from global memory when used
         schedule: wp.vec3i,  # which tiles this launch covers (CPU threads: see _pixel_of)
         # outputs
         out_color: wp.array2d(dtype=wp.vec3),
@@ -400,7 +352,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                 if block_all(done) != 0:  # every pixel of the tile has saturated
                     break
                 _stage(smem, BATCH, slot_self, lo + slot_self, int(slot_self < n_here), ids, means2d, conics,
-                       opacities, sigma_cuts, colors, depths, extras, E, stage_payload)  # fmt: skip
+                       opacities, sigma_cuts, colors, depths, extras, E)  # fmt: skip
                 block_sync()
             if done == 0:
                 for j in range(n_here):
@@ -421,9 +373,9 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                         break
                     w = a * T
                     if wp.static(SHARED):
-                        c, z = _fetch_color_depth(smem, BATCH, stage_payload, j, g, colors, depths)
+                        c, z = _staged_color_depth(smem, BATCH, j)
                         for q in range(QUADS):
-                            f4 = _fetch_extra_quad(smem, BATCH, stage_payload, j, g, q, E, extras)
+                            f4 = _fetch_extra_quad(smem, BATCH, 1, j, g, q, E, extras)
                             for r in range(4):
                                 if 4 * q + r < E:
                                     acc_e[4 * q + r] += w * f4[r]
@@ -555,7 +507,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
             if wp.static(SHARED):
                 block_sync()  # the previous round's batch is no longer read
                 _stage(smem, BATCH, slot_self, hi - slot_self, int(slot_self < n_here), ids, means2d, conics,
-                       opacities, sigma_cuts, colors, depths, extras, E, 1)  # fmt: skip
+                       opacities, sigma_cuts, colors, depths, extras, E)  # fmt: skip
                 block_sync()
             for j in range(wp.max(0, hi - warp_top), n_here):  # warp-uniform: skips what no lane needs
                 k = hi - j
@@ -590,7 +542,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                     T_i = T * inv_one_minus_a
                     w = a * T_i
                     if wp.static(SHARED):
-                        c, z = _fetch_color_depth(smem, BATCH, 1, j, g, colors, depths)
+                        c, z = _staged_color_depth(smem, BATCH, j)
                     else:
                         c = colors[g]
                         z = depths[g]
@@ -806,7 +758,6 @@ def iota(out: wp.array(dtype=wp.int32)):
 @wp.kernel(enable_backward=False)
 def sum_background_grad(v_background: wp.array2d(dtype=wp.vec3), width: int, out: wp.array(dtype=wp.vec3)):
     # one thread per image row, one atomic per row: a per-pixel atomic on the single output serialises
-    # (3.4 ms at 800x800 on an H100, measured)
     i = wp.tid()
     acc = wp.vec3(0.0)
     for j in range(width):

@@ -1,10 +1,8 @@
 """Host work reused between iterations: recorded launches (:func:`launch`) and a buffer pool (:func:`buffer`).
 
-Why: the rasterizer's forward+backward on CUDA is bound by host time (``benchmarks/bench_blend_ab.py``: Python
-returns after 4.4-4.8 ms on an H100 while the GPU is busy 2.9 ms). ``wp.launch`` packs every argument into its
-C struct on every call (type checks, array descriptors): on the 2-core development VM a 4-argument launch costs
-~28 us against ~5 us to replay a recorded one, and the blend's 20-40 arguments 90-150 us. Allocating an array
-costs ~10 us of Python (``wp.empty``), and the forward+backward allocates about 40.
+Why: on CUDA the rasterizer's forward+backward is bound by host time, and ``wp.launch`` packs every argument into
+its C struct on every call (type checks, array descriptors) while an allocation costs Python time too; replaying
+a recorded launch and reusing a buffer cost a fraction of that (``docs/performance.md``, host reuse).
 
 **Recorded launches.** The first call of a launch site records the launch (``wp.launch(..., record_cmd=True)``);
 later calls compare each argument's *signature* with the one last packed and repack
@@ -29,38 +27,60 @@ is stream-ordered on CUDA: the kernels that last used it were launched before on
 ``capacity_buffer`` rounds the length up so that a size that varies from call to call (the intersection
 count) reuses one allocation.
 
-``RECORDED = False`` / ``POOLED = False`` (or ``WARPGS_HOST_REUSE=0``) turn both off: every call is a plain
-``wp.launch`` / ``wp.empty`` (A/B in the benchmarks, and the tests compare the two).
+Inside ``with plain_calls():`` every call is a plain ``wp.launch`` / ``wp.empty`` / Warp view: the reference the
+tests compare the reuse against.
 
-``POISONED = True`` (or ``WARPGS_POISON_BUFFERS=1``, a debugging aid) fills every buffer handed out without
-``zero``, pooled or not (and those made by :func:`empty`), float ones with NaN and integer ones with all bits set:
-a kernel that reads an element no one wrote (a gradient buffer left unzeroed, a row a launch skipped) then shows
-as NaN or a wild index instead of as yesterday's values or a lucky zero. (A uniform fill cannot show an unzeroed
-range table: its untouched (start, end) pairs read as empty ranges, as zeros would.)
+Poisoned buffers (``WARPGS_POISON_BUFFERS=1``, or ``with poisoned_buffers():``; a debugging aid) fill every
+buffer handed out without ``zero``, pooled or not (and those made by :func:`empty`), float ones with NaN and
+integer ones with all bits set: a kernel that reads an element no one wrote (a gradient buffer left unzeroed, a
+row a launch skipped) then shows as NaN or a wild index instead of as yesterday's values or a lucky zero. (A
+uniform fill cannot show an unzeroed range table: its untouched (start, end) pairs read as empty ranges, as zeros
+would.)
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import math
-import os
 import sys
 import threading
 import weakref
 
 import warp as wp
 
-_ON = os.environ.get("WARPGS_HOST_REUSE", "1") != "0"
-RECORDED = _ON
-POOLED = _ON
+from .options import poison_buffers
+
 RECORDS_PER_SITE = 2  # ping-pong: the previous iteration's buffers are alive while the next are filled
 BUFFERS_PER_ROLE = 3  # ping-pong plus one render held by the caller
-POISONED = os.environ.get("WARPGS_POISON_BUFFERS", "0") == "1"
 CAPACITY_GROWTH = 1.25  # capacity_buffer: headroom when a variable-length buffer must grow
 
 _records: dict = {}
 _pool: dict = {}
 _lock = threading.Lock()
+_state = {"reuse": True, "poisoned": poison_buffers()}
+
+
+@contextlib.contextmanager
+def plain_calls():
+    """Within the block: no recorded launch, pooled buffer or cached view (plain Warp calls), for comparison."""
+    before = _state["reuse"]
+    _state["reuse"] = False
+    try:
+        yield
+    finally:
+        _state["reuse"] = before
+
+
+@contextlib.contextmanager
+def poisoned_buffers(enabled: bool = True):
+    """Within the block, buffers handed out without ``zero`` are poisoned (see the module docstring)."""
+    before = _state["poisoned"]
+    _state["poisoned"] = bool(enabled)
+    try:
+        yield
+    finally:
+        _state["poisoned"] = before
 
 
 # ----------------------------------------------------------------------------------------------- launches
@@ -114,7 +134,7 @@ def launch(kernel, dim, inputs=(), outputs=(), device=None, block_dim=None, site
     """``wp.launch(kernel, dim, inputs, outputs, device, block_dim)``, replayed from a record when possible.
     ``site`` separates launches of one kernel with unrelated argument sets within an iteration."""
     # (an empty launch runs nothing; Warp's deterministic mode records a different launch type: not replayed here)
-    if not RECORDED or dim == 0 or wp.config.deterministic != wp.config.DeterministicMode.NOT_GUARANTEED:
+    if not _state["reuse"] or dim == 0 or wp.config.deterministic != wp.config.DeterministicMode.NOT_GUARANTEED:
         wp.launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=device, block_dim=block_dim)
         return
     device = wp.get_device(device)
@@ -164,7 +184,7 @@ def buffer(role, shape, dtype, device, zero: bool = False) -> wp.array:
     (a hashable; include a thread index where threads take buffers of one role)."""
     device = wp.get_device(device)
     shape = _shape(shape)
-    if not POOLED:
+    if not _state["reuse"]:
         if zero:
             return wp.zeros(shape, dtype=dtype, device=device)
         return _undefined(wp.empty(shape, dtype=dtype, device=device))
@@ -190,14 +210,14 @@ def buffer(role, shape, dtype, device, zero: bool = False) -> wp.array:
 
 
 def empty(shape, dtype, device) -> wp.array:
-    """A new (not pooled) array whose contents are undefined: ``wp.empty``, NaN-filled where :data:`POISONED`."""
+    """A new (not pooled) array whose contents are undefined: ``wp.empty``, poisoned where buffers are."""
     return _undefined(wp.empty(_shape(shape), dtype=dtype, device=device))
 
 
 def _undefined(a: wp.array) -> wp.array:
-    """``a``, its contents undefined: where :data:`POISONED`, NaN for a float dtype and all bits set for an
+    """``a``, its contents undefined: where buffers are poisoned, NaN for a float dtype and all bits set for an
     integer one (-1 signed, the largest value unsigned)."""
-    if not POISONED:
+    if not _state["poisoned"]:
         return a
     scalar = getattr(a.dtype, "_wp_scalar_type_", a.dtype)
     if wp.types.type_is_float(scalar):
@@ -213,7 +233,7 @@ def capacity_buffer(role, length: int, dtype, device) -> wp.array:
     capacity is kept while it holds ``length`` and is at most 4x too large, else re-made ``CAPACITY_GROWTH``
     times larger than asked."""
     device = wp.get_device(device)
-    if not POOLED:
+    if not _state["reuse"]:
         return wp.empty(length, dtype=dtype, device=device)
     entry = _pool.get((role, device.ordinal, device.stream.cuda_stream if device.is_cuda else 0))
     cap = entry[0][0] if entry is not None and entry[1] is dtype else 0
@@ -229,10 +249,10 @@ VIEWS_KEPT = 1024  # cached row views (cleared when full: the keys are addresses
 def row_view(a: wp.array, start: int, stop: int) -> wp.array:
     """``a[start:stop]`` along the first axis for a launch argument (``warpgs.cpu_parallel`` hands each CPU
     thread its rows this way): the same memory and layout, but cached by address and layout and holding no
-    reference to ``a`` (a Warp slice references its parent, so a kept slice would pin a pooled buffer forever).
-    A slice costs ~13 us of Python on the 2-core VM, a cache hit ~0.5 us. Only for the call at hand: it stays
+    reference to ``a`` (a Warp slice references its parent, so a kept slice would pin a pooled buffer forever;
+    a cache hit also costs far less Python than a slice). Only for the call at hand: it stays
     valid as long as ``a``'s memory does, which the caller keeps alive."""
-    if not POOLED:
+    if not _state["reuse"]:
         return a[start:stop]
     return _cached_view((a.ptr, start, stop, a.dtype, a.shape, a.strides, a.device.ordinal),
                         a.ptr + start * a.strides[0], a.dtype, (stop - start, *a.shape[1:]), a.strides, a.device)
@@ -240,10 +260,10 @@ def row_view(a: wp.array, start: int, stop: int) -> wp.array:
 
 def flat_float_view(a: wp.array) -> wp.array:
     """A 1-D float32 view of all of contiguous float32-based ``a`` (vectors and matrices flattened), cached like
-    :func:`row_view` (by address and layout, holding no reference to ``a``): Warp's ``flatten`` + ``view`` cost
-    ~18 us of Python for a vector array on the 2-core VM. Only for the call at hand, as :func:`row_view`."""
+    :func:`row_view` (by address and layout, holding no reference to ``a``; cheaper than Warp's ``flatten`` +
+    ``view``). Only for the call at hand, as :func:`row_view`."""
     n = a.size * getattr(a.dtype, "_length_", 1)
-    if not POOLED:
+    if not _state["reuse"]:
         f = a.flatten()
         return f if f.dtype is wp.float32 else f.view(wp.float32).flatten()
     return _cached_view(("flat", a.ptr, a.dtype, a.shape, a.strides, a.device.ordinal), a.ptr, wp.float32, (n,),
@@ -252,9 +272,9 @@ def flat_float_view(a: wp.array) -> wp.array:
 
 def reshaped_view(a: wp.array, shape: tuple) -> wp.array:
     """``a.reshape(shape)`` for contiguous ``a``, cached like :func:`row_view` (by address and layout, holding no
-    reference to ``a``; Warp's reshape costs ~12 us of Python on the 2-core VM). Only for the call at hand."""
+    reference to ``a``; cheaper than Warp's reshape). Only for the call at hand."""
     shape = _shape(shape)
-    if not POOLED:
+    if not _state["reuse"]:
         return a.reshape(shape)
     if not a.is_contiguous or math.prod(shape) != a.size:
         raise ValueError(f"cannot view an array of shape {a.shape} as {shape}")

@@ -162,14 +162,12 @@ def test_guided_claims_hand_out_every_chunk_once_in_order():
 
 
 @pytest.mark.parametrize("n_threads", [2, 3])
-def test_dynamic_forward_matches_the_static_split(threads, monkeypatch, n_threads):
+def test_claimed_forward_chunks_match_one_thread(threads, n_threads):
     """The blend forward with its tile chunks claimed at run time (63 tiles of 8x8: a short last chunk) gives
-    every output bit for bit as one thread and as the static split; unzeroed buffers are poisoned, so a tile
-    the claims skipped would show."""
+    every output bit for bit as one thread; unzeroed buffers are poisoned, so a tile the claims skipped would
+    show."""
     from warpgs.kernels import reuse
 
-    R = importlib.import_module("warpgs.rasterize")
-    monkeypatch.setattr(reuse, "POISONED", True)
     sc = make_scene(seed=6, n=200, width=72, height=56, sh_degree=1, background="rgb")
 
     def outputs():
@@ -180,11 +178,10 @@ def test_dynamic_forward_matches_the_static_split(threads, monkeypatch, n_thread
         assert r.settings.tiles_x * r.settings.tiles_y == 63
         return [a.numpy().copy() for a in (r.color, r.alpha, r.depth, r.final_T, r.last_contributor)]
 
-    threads(1)
-    want = outputs()
-    assert np.isfinite(want[0]).all() and np.isfinite(want[3]).all()  # (NaN: a pixel no launch wrote)
-    for dynamic in (False, True):
-        monkeypatch.setattr(R, "DYNAMIC_FORWARD", dynamic)
+    with reuse.poisoned_buffers():
+        threads(1)
+        want = outputs()
+        assert np.isfinite(want[0]).all() and np.isfinite(want[3]).all()  # (NaN: a pixel no launch wrote)
         threads(n_threads)
         for w, g in zip(want, outputs()):
-            np.testing.assert_array_equal(g, w, err_msg=f"dynamic={dynamic}")
+            np.testing.assert_array_equal(g, w)

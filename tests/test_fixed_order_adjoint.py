@@ -2,16 +2,14 @@
 in sorted order, no float atomics) equals the atomic path up to float32 summation order, with and without
 extra channels and CPU threads; on CUDA it is bit-identical run to run."""
 
-import sys
-
 import numpy as np
 import pytest
 import warp as wp
 
 import warpgs
+from warpgs import KernelOptions
 from warpgs.model import Gaussians
 
-RASTER = sys.modules["warpgs.rasterize"]  # the module (``warpgs.rasterize`` is also the function)
 NAMES = ("means", "quats", "log_scales", "opacity_logits", "sh", "refl_logits", "means2d_color")
 
 
@@ -24,10 +22,9 @@ def _scene(device, n=300, seed=0):
     return g, cam, warpgs.EnvMap.random(8, device=device), rng.normal(size=(40, 48, 3)).astype(np.float32)
 
 
-def _grads(device, mode, fixed, monkeypatch):
-    monkeypatch.setattr(RASTER, "FORCE_FIXED_ORDER_ADJOINT", fixed)
+def _grads(device, mode, fixed):
     g, cam, env, v = _scene(device)
-    r = warpgs.render(g, cam, env, mode=mode)
+    r = warpgs.render(g, cam, env, mode=mode, options=KernelOptions(fixed_order_adjoint=fixed))
     gr = r.backward(wp.array(v, dtype=wp.vec3, device=device))
     return {k: getattr(gr, k).numpy() for k in NAMES if getattr(gr, k) is not None}
 
@@ -36,8 +33,8 @@ def _grads(device, mode, fixed, monkeypatch):
 @pytest.mark.parametrize("threads", ["1", "2"])
 def test_fixed_order_equals_atomics_cpu(mode, threads, monkeypatch):
     monkeypatch.setenv("WARPGS_CPU_THREADS", threads)
-    a = _grads("cpu", mode, False, monkeypatch)
-    b = _grads("cpu", mode, True, monkeypatch)
+    a = _grads("cpu", mode, False)
+    b = _grads("cpu", mode, True)
     assert set(a) == set(b) and len(a) >= 6
     for k in a:
         scale = max(float(np.abs(a[k]).max()), 1e-6)
@@ -47,10 +44,10 @@ def test_fixed_order_equals_atomics_cpu(mode, threads, monkeypatch):
 
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="no CUDA device")
 @pytest.mark.parametrize("mode", ["color", "deferred"])
-def test_fixed_order_cuda_matches_and_repeats(mode, monkeypatch):
-    a = _grads("cuda", mode, False, monkeypatch)
-    b1 = _grads("cuda", mode, True, monkeypatch)
-    b2 = _grads("cuda", mode, True, monkeypatch)
+def test_fixed_order_cuda_matches_and_repeats(mode):
+    a = _grads("cuda", mode, False)
+    b1 = _grads("cuda", mode, True)
+    b2 = _grads("cuda", mode, True)
     for k in a:
         scale = max(float(np.abs(a[k]).max()), 1e-6)
         assert np.abs(a[k] - b1[k]).max() <= 2e-6 * scale, k

@@ -145,38 +145,61 @@ def test_shared_batch_holds_whole_quads_up_to_the_buffer():
     assert B.batch_floats_per_entry(8) * 256 == BATCH_BUFFER_FLOATS
 
 
+def test_kernel_options_are_checked_and_kept_for_the_adjoint():
+    """``KernelOptions`` is frozen and checks its register caps; ``rasterize`` refuses anything else as
+    ``options`` and keeps the one it was given for the adjoint."""
+    import dataclasses
+
+    from warpgs import KernelOptions
+
+    with pytest.raises(ValueError, match="max_registers_backward"):
+        KernelOptions(max_registers_backward=8)
+    with pytest.raises(ValueError, match="max_registers_forward"):
+        KernelOptions(max_registers_forward=True)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        KernelOptions().fixed_order_adjoint = True
+    scene = make_scene(seed=9, n=50, width=16, height=16)
+    with pytest.raises(TypeError, match="KernelOptions"):
+        run_impl(scene, "cpu", options={"fixed_order_adjoint": True})
+    chosen = KernelOptions(fixed_order_adjoint=True)
+    out, _ = run_impl(scene, "cpu", return_meta=True, options=chosen)
+    assert out["meta"]["rasterization"].options is chosen
+    out, _ = run_impl(scene, "cpu", return_meta=True)
+    assert out["meta"]["rasterization"].options == KernelOptions()
+
+
+GLOBAL_LOAD_TILE = 24  # 576 entries a round: more than a shared batch holds (MAX_BATCH), so every entry is read
+# from global memory, as on CPU; the images do not depend on the tile size
+
+
 @pytest.mark.cuda
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 @pytest.mark.parametrize("cfg,kw", [c[1:] for c in BATCH_CASES], ids=[c[0] for c in BATCH_CASES])
-def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
-    R = importlib.import_module("warpgs.rasterize")  # the module (warpgs.rasterize is also the function)
+def test_shared_batches_match_global_loads_cuda(cfg, kw):
+    """The CUDA blend staging each tile's entries through shared memory (with the adjoint's reduce-scatter), and
+    the same built with tight register caps (spills), against the global-load kernels (with the per-field lane
+    sums) that a tile too large for the shared batch takes: images to 1e-6, gradients to 1e-4 of their largest
+    value (float atomics). Every unzeroed buffer is handed out as NaN, so a gradient the adjoint leaves unwritten
+    cannot pass on the last run's values."""
+    from warpgs import KernelOptions
     from warpgs.kernels import blend as B
     from warpgs.kernels import reuse
     from warpgs.kernels.warp_lanes import BATCH_BUFFER_FLOATS
 
     scene = make_scene(**cfg)
+    variants = {"batched": dict(kw), "capped": dict(kw, options=KernelOptions(max_registers_forward=32,
+                                                                            max_registers_backward=64)),
+                "global": dict(kw, tile_size=GLOBAL_LOAD_TILE)}  # fmt: skip
     runs = {}
-    # benchmarks/bench_blend_ab.py's variants (each with the default register caps, kernels/blend.py); "capped":
-    # batched, the blend built with tighter caps (spills);
-    # "lanesums": batched, the adjoint's per-field lane sums instead of the reduce-scatter (16-float rows for 1-4
-    # extra channels, 32 for 7: both kinds are among the cases)
-    default_caps = (B.MAX_REGISTERS_FORWARD, B.MAX_REGISTERS_BACKWARD)
-    # every unzeroed float buffer handed out as NaN: a gradient buffer the adjoint leaves unwritten must not pass
-    # on the last run's values
-    monkeypatch.setattr(reuse, "POISONED", True)
-    for variant in ("batched", "batched_geometry", "capped", "lanesums", "global"):
-        monkeypatch.setattr(R, "SHARED_BATCHES", variant != "global")
-        monkeypatch.setattr(R, "LANE_SCATTER", variant != "lanesums")
-        monkeypatch.setattr(R, "FORWARD_STAGES_PAYLOAD", variant != "batched_geometry")
-        monkeypatch.setattr(B, "MAX_REGISTERS_FORWARD", 32 if variant == "capped" else default_caps[0])
-        monkeypatch.setattr(B, "MAX_REGISTERS_BACKWARD", 64 if variant == "capped" else default_caps[1])
-        out, lv = run_impl(scene, "cuda", return_meta=True, **kw)
-        gen = torch.Generator().manual_seed(5)
-        loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
-                   for k in IMAGE_KEYS if k in out)  # fmt: skip
-        loss.backward()
-        images = {k: out[k].detach().clone() for k in IMAGE_KEYS if k in out}  # (pooled: the next run reuses it)
-        runs[variant] = (images, {k: v.grad.detach().cpu() for k, v in lv.items()}, out["meta"])
+    with reuse.poisoned_buffers():
+        for variant, variant_kw in variants.items():
+            out, lv = run_impl(scene, "cuda", return_meta=True, **variant_kw)
+            gen = torch.Generator().manual_seed(5)
+            loss = sum((out[k] * torch.randn(out[k].shape, generator=gen).to(out[k].device)).sum()
+                       for k in IMAGE_KEYS if k in out)  # fmt: skip
+            loss.backward()
+            images = {k: out[k].detach().clone() for k in IMAGE_KEYS if k in out}  # (pooled: the next run reuses it)
+            runs[variant] = (images, {k: v.grad.detach().cpu() for k, v in lv.items()}, out["meta"])
     out_g, g_g, meta_g = runs["global"]
     meta_b = runs["batched"][2]
     batch = meta_b["rasterization"].batch
@@ -189,7 +212,7 @@ def test_shared_batches_match_global_loads_cuda(cfg, kw, monkeypatch):
         ranges = meta_b["tile_ranges"]
         longest = (ranges[:, 1] - ranges[:, 0]).max().item()
         assert longest > batch, f"longest tile list {longest}: the case no longer needs several rounds"
-    for variant in ("batched", "batched_geometry", "capped", "lanesums"):
+    for variant in ("batched", "capped"):
         out_b, g_b, _ = runs[variant]
         for k in IMAGE_KEYS:
             if k in out_b:

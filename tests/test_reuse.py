@@ -4,17 +4,20 @@
   scalars, vectors, matrices, the launch size), also when two argument sets alternate (two records);
 * a pooled buffer is never handed out while anything still references it (a view, a torch tensor), and is
   reused once it is free;
-* renders through ``warpgs.torch`` with reuse on equal those with reuse off, bit for bit, over a sequence of
+* renders through ``warpgs.torch`` with reuse equal those made of plain Warp calls (``reuse.plain_calls``), bit
+  for bit, over a sequence of
   calls that changes the camera, the Gaussian count and the image size, while earlier outputs are still held
   (an output of call k must not be overwritten by call k+1); on CPU with 1 and 2 threads. Images are compared
   bit for bit; gradients too on CPU, and to 1e-5 of their largest value on CUDA (float atomics);
-* with every unzeroed buffer handed out poisoned (``reuse.POISONED``: floats NaN, integers all bits set), renders
+* with every unzeroed buffer handed out poisoned (``reuse.poisoned_buffers``: floats NaN, integers all bits set), renders
   and gradients are unchanged: no kernel reads what it did not write;
 * the camera's Warp values (rasterizer, deferred pass) are kept by value: a changed matrix entry or intrinsic
   gives new ones.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 import pytest
@@ -41,11 +44,9 @@ def _plain(a, s, k, v, m, n):
 
 
 @pytest.fixture
-def fresh_reuse(monkeypatch):
+def fresh_reuse():
     init_warp()
     reuse.clear()
-    monkeypatch.setattr(reuse, "RECORDED", True)
-    monkeypatch.setattr(reuse, "POOLED", True)
     yield
     reuse.clear()
 
@@ -122,11 +123,8 @@ def test_renders_with_reuse_equal_renders_without(device, threads, fresh_reuse, 
     if device == "cuda" and threads > 1:
         pytest.skip("CPU threading only")
     monkeypatch.setenv("WARPGS_CPU_THREADS", str(threads))
-    monkeypatch.setattr(reuse, "RECORDED", False)
-    monkeypatch.setattr(reuse, "POOLED", False)
-    want = _run_sequence(device)
-    monkeypatch.setattr(reuse, "RECORDED", True)
-    monkeypatch.setattr(reuse, "POOLED", True)
+    with reuse.plain_calls():
+        want = _run_sequence(device)
     got = _run_sequence(device)
     got_again = _run_sequence(device)  # now every site has records and every role pooled buffers
     for run in (got, got_again):
@@ -144,15 +142,14 @@ def test_renders_with_reuse_equal_renders_without(device, threads, fresh_reuse, 
 
 
 @pytest.mark.parametrize("pooled", [False, True])
-def test_no_render_reads_a_buffer_it_did_not_write(device, pooled, fresh_reuse, monkeypatch):
-    """With every unzeroed buffer handed out poisoned (reuse.POISONED: floats NaN, integers all bits set), the
-    renders and gradients are unchanged: nothing reads an element that no kernel wrote (an unzeroed gradient
+def test_no_render_reads_a_buffer_it_did_not_write(device, pooled, fresh_reuse):
+    """With every unzeroed buffer handed out poisoned (reuse.poisoned_buffers: floats NaN, integers all bits set),
+    the renders and gradients are unchanged: nothing reads an element that no kernel wrote (an unzeroed gradient
     buffer would show)."""
-    monkeypatch.setattr(reuse, "RECORDED", pooled)
-    monkeypatch.setattr(reuse, "POOLED", pooled)
-    want = _run_sequence(device)
-    monkeypatch.setattr(reuse, "POISONED", True)
-    got = _run_sequence(device)
+    with contextlib.nullcontext() if pooled else reuse.plain_calls():
+        want = _run_sequence(device)
+        with reuse.poisoned_buffers():
+            got = _run_sequence(device)
     for i, ((out_w, grad_w), (out_g, grad_g)) in enumerate(zip(want, got)):
         for k in out_w:
             np.testing.assert_array_equal(out_g[k], out_w[k], err_msg=f"render {i}: {k}")
@@ -164,13 +161,13 @@ def test_no_render_reads_a_buffer_it_did_not_write(device, pooled, fresh_reuse, 
             np.testing.assert_allclose(grad_g[k], grad_w[k], rtol=0, atol=atol, err_msg=f"render {i}: grad {k}")
 
 
-def test_poisoned_buffers_are_nan(device, fresh_reuse, monkeypatch):
-    monkeypatch.setattr(reuse, "POISONED", True)
-    assert np.isnan(reuse.buffer("p", (5, 2), wp.vec3, device).numpy()).all()
-    assert not reuse.buffer("p", (5, 2), wp.vec3, device, zero=True).numpy().any()
-    assert (reuse.buffer("q", 4, wp.int32, device).numpy() == -1).all()  # integer ones: all bits set
-    assert (reuse.buffer("u", 3, wp.uint32, device).numpy() == 0xFFFFFFFF).all()
-    assert (reuse.empty((2, 2), wp.vec3i, device).numpy() == -1).all()
+def test_poisoned_buffers_are_nan(device, fresh_reuse):
+    with reuse.poisoned_buffers():
+        assert np.isnan(reuse.buffer("p", (5, 2), wp.vec3, device).numpy()).all()
+        assert not reuse.buffer("p", (5, 2), wp.vec3, device, zero=True).numpy().any()
+        assert (reuse.buffer("q", 4, wp.int32, device).numpy() == -1).all()  # integer ones: all bits set
+        assert (reuse.buffer("u", 3, wp.uint32, device).numpy() == 0xFFFFFFFF).all()
+        assert (reuse.empty((2, 2), wp.vec3i, device).numpy() == -1).all()
 
 
 def test_pool_stays_bounded(device, fresh_reuse):

@@ -1,6 +1,6 @@
 """The SH adjoint's two forms (kernels/sh.py) agree: ``sh_backward`` (one thread per Gaussian, the CPU path) and
 ``sh_backward_coefficients`` + ``sh_backward_direction`` (one thread per coefficient, then one per Gaussian:
-the CUDA path, warpgs.rasterize.SPLIT_SH_ADJOINT).
+the CUDA path, with coalesced coefficient writes).
 
 Both compute each value with the same expressions (``_sh_basis`` and ``_sh_mean_grad``), so on CPU they
 agree bit for bit; on CUDA the compiler may contract the two kernels' arithmetic differently: 1e-6 of each

@@ -147,8 +147,8 @@ def test_resumed_run_equals_uninterrupted(tmp_path, mirror_data):
     assert a["test"]["psnr"] == b["test"]["psnr"]
 
 
-def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data, monkeypatch):
-    # every unzeroed buffer handed out poisoned (kernels/reuse.py POISONED: NaN, integers all bits set): the run
+def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data):
+    # every unzeroed buffer handed out poisoned (kernels/reuse.py: NaN, integers all bits set): the run
     # must not change, so no kernel of any phase (colour-only, deferred, densification) reads an element that no
     # one wrote
     from warpgs.kernels import reuse
@@ -156,9 +156,9 @@ def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data,
     cfg = _tiny_config(mode="on")
     cfg.schedule.total = 45
     want = train(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
-    monkeypatch.setattr(reuse, "POISONED", True)
     reuse.clear()
-    got = train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False)
+    with reuse.poisoned_buffers():
+        got = train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False)
     (_, xa), (_, xb) = ckpt.load(want["checkpoint"]), ckpt.load(got["checkpoint"])
     assert set(xa) == set(xb)
     for k in xa:
@@ -330,7 +330,7 @@ def test_auto_ends_discovery_early_when_nothing_turns_reflective():
 def test_diffuse_check_sees_the_state_before_an_opacity_reset():
     """The diffuse check must not look right after an opacity reset (every opacity <= 0.01: almost no pixel
     renders strength > 0.5, so any scene looks diffuse). In the synthetic preset the window (6000 into
-    discovery, which starts at 3001; 3000 before this session) ends on the reset at 9000: the check runs at the
+    discovery, which starts at 3001) ends on the reset at 9000: the check runs at the
     end of iteration 9000, before its reset. Here a tiny schedule with the same alignment (discovery from 21, window 10, reset at 30)."""
     cfg = _tiny_config(mode="auto")
     cfg.schedule = dataclasses.replace(cfg.schedule, diffuse_window=10)

@@ -1,16 +1,18 @@
 """warpgs: Gaussian splatting with deferred reflection, in NVIDIA Warp (CPU and CUDA).
 
 Public API (Warp arrays, no torch needed): :func:`render` (Gaussians + camera + env map) and
-:func:`rasterize` (the splatting core). The PyTorch API is :mod:`warpgs.torch`.
+:func:`rasterize` (the splatting core), both taking a :class:`KernelOptions` (the kernels' documented choices).
+The PyTorch API is :mod:`warpgs.torch`.
 """
 
 __version__ = "0.1.0"
 
 from .camera import Camera
 from .envmap import EnvMap
+from .kernels.options import KernelOptions
 from .model import Gaussians
 from .rasterize import RasterGradients, Rasterization, RasterSettings, accumulate_densify_stats, rasterize
 from .render import Render, RenderGradients, render
 
 __all__ = ["rasterize", "Rasterization", "RasterGradients", "RasterSettings", "accumulate_densify_stats", "render",
-           "Render", "RenderGradients", "Camera", "EnvMap", "Gaussians", "__version__"]
+           "Render", "RenderGradients", "Camera", "EnvMap", "Gaussians", "KernelOptions", "__version__"]

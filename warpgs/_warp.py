@@ -1,25 +1,22 @@
-"""Warp start-up in one place: kernel cache location and quiet output."""
-
-import os
+"""Warp start-up in one place: quiet output unless asked, and the CUDA debugging check."""
 
 import warp as wp
+
+from .kernels.options import verbose, verify_cuda
 
 _initialised = False
 
 
 def init_warp():
-    """Initialise Warp once: a stable kernel cache (``WARPGS_KERNEL_CACHE`` or ``WARP_CACHE_PATH``, else
-    Warp's per-user default) so repeated runs reuse compiled kernels, and no per-module load chatter unless
-    ``WARPGS_VERBOSE=1``; ``WARPGS_VERIFY_CUDA=1`` checks for a CUDA error after every launch."""
+    """Initialise Warp once: no per-module load chatter unless ``WARPGS_VERBOSE=1``; ``WARPGS_VERIFY_CUDA=1``
+    checks for a CUDA error after every launch (``warpgs.kernels.options``). Compiled kernels are cached where
+    Warp keeps them (``WARP_CACHE_PATH``, else its per-user cache)."""
     global _initialised
     if _initialised:
         return
-    cache = os.environ.get("WARPGS_KERNEL_CACHE")
-    if cache:
-        wp.config.kernel_cache_dir = cache
-    if os.environ.get("WARPGS_VERBOSE", "0") != "1":
+    if not verbose():
         wp.config.log_level = wp.LOG_WARNING
-    if os.environ.get("WARPGS_VERIFY_CUDA", "0") == "1":  # debugging: a CUDA fault names its kernel (slow)
+    if verify_cuda():  # debugging: a CUDA fault names its kernel (slow)
         wp.config.verify_cuda = True
     wp.init()
     _initialised = True
@@ -37,6 +34,6 @@ def set_deterministic(enabled: bool = True):
     """Run-to-run deterministic CUDA atomics (Warp's ``DeterministicMode.RUN_TO_RUN``): gradient sums no longer
     depend on thread timing. The blend adjoint then sums per-warp partial rows in a fixed order
     (``warpgs.rasterize.fixed_order_adjoint``) instead of using atomics, whose count per thread Warp's
-    deterministic atomics cannot bound. CPU runs are always deterministic (fixed partition and reduction
+    deterministic atomics cannot bound (``KernelOptions.fixed_order_adjoint``). CPU runs are always deterministic (fixed partition and reduction
     order). Must be set before the first kernel is compiled."""
     wp.config.deterministic = wp.config.DeterministicMode.RUN_TO_RUN if enabled else wp.config.DeterministicMode.NOT_GUARANTEED

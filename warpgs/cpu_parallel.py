@@ -12,7 +12,9 @@ ranges launched from a thread pool:
 * per-pixel image passes (the deferred reflection): :func:`row_bands` cuts the rows into one band per thread,
   the kernel taking its band's first row; :func:`run_bands` runs them.
 
-``WARPGS_CPU_THREADS`` sets the thread count (default: the core count). On CUDA every launch is one launch.
+``WARPGS_CPU_THREADS`` sets the thread count (default: the core count; read in ``warpgs.kernels.options``). On
+CUDA every launch is one launch. The split thresholds below come from measurements on a 2-core machine
+(``docs/performance.md``, CPU threads).
 """
 
 from __future__ import annotations
@@ -22,16 +24,12 @@ from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
 
+from .kernels.options import cpu_threads_from_environment
 from .kernels.reuse import launch, row_view
 
-# [ours] rows per thread below which a split does not pay. A split costs ~0.5 ms on the 2-core VM (waking the
-# pool); compute-bound per-Gaussian kernels (projection, SH, the binning's tile tests: 100-300 ns a row) gain from
-# ~8k rows per thread. A step of the trained 96 px built-in scene (29k Gaussians, frozen model): projection + SH
-# forward 6.3 -> 5.0 ms, backward 9.3 -> 7.2 at 8192 rows instead of 16384, 4096 no better; its binning per view
-# 9.0-10.4 ms in one launch, 7.1-7.8 split at 8192 (6.6-7.7 at 4096 / 2048: within the noise). 100k Gaussians at
-# 16384: projection + SH forward 26.95 -> 18.00 ms, backward 46.02 -> 28.58. Memory-bound streaming kernels
-# (Adam, ~11 ns a float, activations) gain nothing measurable below ~1M floats per thread (Adam, 1M floats: 6.26
-# vs 6.10 ms best case; 200k: 1.88 vs 1.29), so they use MEMORY_BOUND_MIN_ROWS.
+# [ours] rows per thread below which a split does not pay: waking the pool costs about half a millisecond, which
+# compute-bound per-Gaussian kernels (projection, SH, the binning's tile tests) win back from ~8k rows a thread
+# and memory-bound streaming kernels (Adam, activations) only from ~1M floats a thread.
 MIN_ROWS_PER_THREAD = 8192
 MEMORY_BOUND_MIN_ROWS = 1 << 20
 
@@ -42,8 +40,7 @@ _CORES = max(1, os.cpu_count() or 1)  # (read once: cpu_threads() runs for every
 def cpu_threads() -> int:
     """Threads for CPU launches: ``WARPGS_CPU_THREADS`` or the core count. Results are deterministic for a
     given count (fixed partition and reduction order), and for :func:`launch_rows` across counts too."""
-    env = os.environ.get("WARPGS_CPU_THREADS")
-    return max(1, int(env)) if env else _CORES
+    return cpu_threads_from_environment() or _CORES
 
 
 _POOL: ThreadPoolExecutor | None = None
@@ -126,11 +123,8 @@ def launch_rows(kernel, n: int, inputs, outputs=(), device=None, align: int = 1,
     return threads
 
 
-# [ours] pixels per band below which a per-pixel pass is not split into row bands. The deferred pass on the
-# 2-core VM (20k random Gaussians, 128-texel env map, 2 bands against 1, interleaved medians; session 21):
-# 256 px forward 12.8 -> 8.5 ms, adjoint 30.1 -> 17.7; 160 px 5.0 -> 3.1, 11.4 -> 7.5; at 96 px (4608 pixels a
-# band) 1.7 -> 1.3 / 4.0 -> 2.9 in one run and 2.1 -> 2.5 / 4.6 -> 5.0 in another (the hand-off, zeroing and
-# summing the band's texel gradient, and the VM's unequal cores), so small images stay whole.
+# [ours] pixels per band below which a per-pixel pass is not split into row bands: below it the hand-off and the
+# band's own texel-gradient buffer (zeroed, then summed) cost what the second core saves.
 MIN_PIXELS_PER_BAND = 8192
 
 

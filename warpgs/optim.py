@@ -24,7 +24,6 @@ Semantics follow ``torch.optim.Adam`` (``betas=(0.9, 0.999)``, ``eps=1e-15`` as 
 from __future__ import annotations
 
 import math
-import os
 import struct
 from dataclasses import dataclass
 
@@ -39,17 +38,12 @@ from .kernels.reuse import empty, flat_float_view, launch
 
 _MASK_DTYPES = (wp.bool, wp.uint8, wp.int8, wp.int32)
 PREFIX_MAX_SHARE = 4  # [ours] set_row_prefix steps a prefix on its own only when it is at most 1/4 of the row
-# CUDA: every group of a step in one launch (kernels/adam.py adam_step_groups), as the step is host-bound there;
-# CPU keeps one launch per group, split over the cores (launch_rows), where the kernels are the cost. The same
-# bits as a launch per group (tests/test_adam.py, on an H200 in session 18); on by default since session 20's
-# full-schedule H200 run used it (WARPGS_FUSED_ADAM=0: a launch per group)
-FUSED_ON_CUDA = os.environ.get("WARPGS_FUSED_ADAM", "1") != "0"
 INT32_MAX = 2**31 - 1
 
 
 def _vector(vtype, code: str, values) -> "wp.types.vector":
-    """A Warp vector argument from Python numbers (``struct`` code ``code``): ~0.6 us, against ~5 us for
-    ``vtype(*values)`` on the 2-core VM (a fused Adam step passes 12)."""
+    """A Warp vector argument from Python numbers (``struct`` code ``code``), much cheaper than ``vtype(*values)``
+    (a fused Adam step passes 12)."""
     return vtype.from_buffer_copy(struct.pack(f"{len(values)}{code}", *values))
 
 
@@ -110,7 +104,10 @@ class Adam:
         self.eps = float(eps)
         self.groups: dict[str, _Group] = {}
         self.launches = 0  # Adam-step kernel launches so far (tests and profiling)
-        self.fused: bool | None = None  # one launch for all groups (None: on CUDA, see FUSED_ON_CUDA)
+        # one launch for all groups (kernels/adam.py adam_step_groups; the same bits as a launch per group). None:
+        # on CUDA, where the step is bound by host time; the CPU's kernels are the cost, and one launch per group
+        # split over the cores is faster there
+        self.fused: bool | None = None
         self._group_tables: dict = {}  # device alias -> the fused step's group tables
 
     # ------------------------------------------------------------------ groups
@@ -158,8 +155,7 @@ class Adam:
         if floats is not None and not 0 < int(floats) <= g.row:
             raise ValueError(f"{name}: row prefix must be in [1, {g.row}], got {floats}")
         # a prefix over a quarter of the row is stepped as the whole row (the same result): its strided access
-        # and index division cost more than the floats saved (CPU, SH, 100k Gaussians: 27 of 48 floats 20.9 ms
-        # vs 14.6 for all 48; 12 of 48 14.7 vs 14.6; 3 of 48 5.4)
+        # and index division cost more than the floats saved
         short = floats is not None and int(floats) * PREFIX_MAX_SHARE <= g.row
         g.active = int(floats) if short else None
 
@@ -211,8 +207,7 @@ class Adam:
             # prefix launches `active` threads per row (split as the whole rows would be: a strided prefix costs
             # more per float, its cache lines are what a thread streams). A group with a pattern (the SH array)
             # is no plain stream: the position costs an integer division per float, so it splits from the
-            # compute-bound threshold (CPU, trained 96 px built-in scene, SH 1.33M floats: 11.8-15.0 ms in one
-            # launch, 8.7-9.5 on 2 threads)
+            # compute-bound threshold
             kernel = _adam.adam_step if g.active is None else _adam.adam_step_prefix
             self.launches += launch_rows(kernel, g.flat.shape[0], inputs=inputs, device=g.device, align=row,
                                          memory_bound=g.lr_scale is None, site=g.name,
@@ -220,7 +215,7 @@ class Adam:
 
     def fuses(self, device) -> bool:
         """Whether a step on ``device`` launches once for up to MAX_GROUPS groups (else once per group)."""
-        return self.fused if self.fused is not None else (FUSED_ON_CUDA and device.is_cuda)
+        return self.fused if self.fused is not None else device.is_cuda
 
     def _bias_corrected(self, g: _Group) -> tuple[float, float]:
         """(lr / (1 - beta1^t), sqrt(1 - beta2^t)) for the group's step count t, in float64."""

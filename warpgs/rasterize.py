@@ -7,7 +7,6 @@ wraps this in an autograd function). Conventions: ``docs/conventions.md`` and th
 
 from __future__ import annotations
 
-import os
 import threading
 from dataclasses import dataclass
 
@@ -20,16 +19,15 @@ from .kernels import binning as _binning
 from .kernels import blend as _blend
 from .kernels import projection as _projection
 from .kernels import sh as _sh
+from .kernels.options import DEFAULT_OPTIONS, KernelOptions
 from .camera import intrinsics_vec4
 from .optim import flat_f32
 from . import profiling
 from .kernels.reuse import buffer, capacity_buffer, kept, launch, placeholder, reshaped_view
 
 TILE_SIZE = 16  # CUDA: one 16x16 tile per thread block (gsplat, Inria)
-# [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations. Deferred render +
-# loss + backward per view of the trained 96 px built-in scene, 2 threads (benchmarks/bench_binning.py
-# --tile-sizes 16,8,4): 100.4 / 42.5 / 39.5 ms at tiles 16 / 8 / 4, images bit-identical; 4 doubles the pairs
-# to sort again for little more.
+# [ours] CPU: a pixel walks its whole tile's list, so smaller tiles waste fewer iterations; 4 would double the
+# pairs to sort for little more (docs/performance.md, tile size)
 CPU_TILE_SIZE = 8
 
 
@@ -69,53 +67,20 @@ class RasterGradients:
     means2d_color: wp.array | None  # pixels, colour (+ the first ``stat_extra`` extra) channels: the statistic
 
 
-# CUDA blend stages Gaussians through shared memory (False or WARPGS_SHARED_BATCHES=0: global loads; tests, A/B,
-# and the fallback should the staged layout fail its CUDA test)
-SHARED_BATCHES = os.environ.get("WARPGS_SHARED_BATCHES", "1") != "0"
-# the forward stages colour/depth/extras with the geometry (False: it reads them from global memory for the
-# entries that contribute, as Inria's forward does; A/B in benchmarks/bench_blend_ab.py)
-FORWARD_STAGES_PAYLOAD = True
-FORCE_FIXED_ORDER_ADJOINT = False  # tests: take the deterministic-mode adjoint path on any device
-# The CUDA adjoint (shared batches) sums each Gaussian's gradients across a warp with one reduce-scatter and one
-# atomic instruction of 16 lanes (kernels/warp_lanes.py) instead of a lane sum per field and lane 0's atomics.
-# H200, 300k Gaussians at 800x800, f+b (bench_blend_ab_cuda_h200_s18.txt, 3 rounds): 4 extra channels (the
-# trainer's deferred render) 6.48 -> 6.20 ms, device busy 3.43 -> 3.09 ms; colour only 5.09 -> 5.06 ms.
-# WARPGS_LANE_SCATTER=0: the lane sums (A/B)
-LANE_SCATTER = os.environ.get("WARPGS_LANE_SCATTER", "1") != "0"
-
-
-# CUDA: the SH adjoint as two launches, one thread per coefficient (coalesced writes of v_sh) and one per Gaussian
-# for the direction term (kernels/sh.py), instead of one thread per Gaussian writing its 16 coefficients. H200,
-# 300k Gaussians, degree 3: the projection+SH adjoint stage 0.39 ms (session 15, one kernel; sh_backward alone
-# 0.25) -> 0.25-0.27 ms (bench_raster_cuda_h200_s18.json). WARPGS_SPLIT_SH_ADJOINT=0: the one-thread-per-Gaussian
-# kernel (the CPU's form)
-SPLIT_SH_ADJOINT = os.environ.get("WARPGS_SPLIT_SH_ADJOINT", "1") != "0"
-
-
-def fixed_order_adjoint(device) -> bool:
+def fixed_order_adjoint(device, options: KernelOptions = DEFAULT_OPTIONS) -> bool:
     """The blend adjoint sums per-warp partials in a fixed order (no float atomics): in Warp's deterministic
-    mode on CUDA, or when forced (tests). CPU launches are deterministic anyway."""
-    if FORCE_FIXED_ORDER_ADJOINT:
+    mode on CUDA, or where ``options.fixed_order_adjoint`` asks for it. CPU launches are deterministic anyway."""
+    if options.fixed_order_adjoint:
         return True
     return device.is_cuda and wp.config.deterministic != wp.config.DeterministicMode.NOT_GUARANTEED
 
 
-# [ours] tile chunks per CPU thread, dealt round-robin so empty image regions balance out (4 was too coarse
-# for 8x8 tiles: 1.3-1.65x on 2 cores instead of 1.7-2.0x, benchmarks/bench_cpu_threads.py). Each thread runs
-# all its chunks in one launch (the kernel maps its tiles, see kernels/blend.py _pixel_of), so more chunks cost
-# no extra launches.
+# [ours] tile chunks per CPU thread, dealt round-robin so empty image regions balance out (fewer were too coarse
+# for 8x8 tiles, docs/performance.md). Each thread runs all its chunks in one launch (the kernel maps its tiles,
+# see kernels/blend.py _pixel_of), so more chunks cost no extra launches. The forward's threads claim runs of
+# chunks as they go instead (_guided_claims), so a slower core takes fewer; the adjoint keeps the fixed deal, as
+# its per-thread gradient buffers must receive fixed tiles for a fixed sum order.
 CHUNKS_PER_THREAD = 16
-# [ours] the CPU blend forward claims its chunks at run time in guided runs (_guided_claims) instead of the fixed
-# round-robin: a core that runs slower (a shared VM's neighbour, a hybrid CPU's efficiency core) then takes fewer.
-# Each pixel is computed alone, so the output is the same bit for bit. The adjoint keeps the fixed deal: its
-# per-thread gradient buffers must receive fixed tiles for a fixed sum order. 2-core VM, 20k random Gaussians,
-# 2 threads against 1 (interleaved medians, session 21): equal cores 256 px 1.91-1.95x static / 1.91-1.93x
-# dynamic, 96 px (24k) 1.76-1.88x / 1.84-1.91x; one core shared with a busy process (threads pinned) 256 px
-# 0.98x / 1.41x, 96 px 1.04x / 1.35x; in two bench_cpu_threads.py runs while the VM's cores ran unevenly
-# (bench_cpu_threads_s21_dynamic*.json) 256 px 1.53x / 1.72x and 1.55x / 1.70x; a frozen training step of the
-# trained 96 px scene (24k Gaussians, alternating blocks in one process, twice): blend forward 15.3 -> 13.9 and
-# 14.1 -> 12.9 ms, the step 56.1 -> 53.7 and 52.1 -> 47.8 ms. WARPGS_DYNAMIC_FORWARD=0: the fixed deal.
-DYNAMIC_FORWARD = os.environ.get("WARPGS_DYNAMIC_FORWARD", "1") != "0"
 ALL_TILES = wp.vec3i(0, 1, 0)  # the launch covers every tile in order
 
 
@@ -201,7 +166,7 @@ _CAMERA_CONSTANTS: dict = {}
 def _camera_constants(viewmat: np.ndarray, K) -> tuple:
     """(world-to-camera ``wp.mat44``, intrinsics ``wp.vec4(fx, fy, cx, cy)``, camera centre ``wp.vec3`` =
     -R^T t) of a float32 4x4 ``viewmat`` and a 3x3 ``K``, kept per camera by value: building the three Warp
-    values costs ~36 us of Python a render on the 2-core VM (before the first launch), the lookup ~1.5 us."""
+    values costs far more Python time a render (before the first launch) than the lookup."""
     K = np.asarray(K, dtype=np.float64)
 
     def make():
@@ -267,9 +232,10 @@ class Rasterization:
         color_stat = bool(color_stat) and num_e > 0  # (with no extra channel the statistic is v_means2d)
         # deterministic CUDA mode: per-warp partial rows + a fixed-order sum instead of atomics (Warp's
         # deterministic atomics cannot bound this kernel's data-dependent atomic count)
-        fixed_order = fixed_order_adjoint(dev) and self.binning.count > 0
+        fixed_order = fixed_order_adjoint(dev, self.options) and self.binning.count > 0
         lane_width = _blend.lane_row_width(num_e)
-        scatter = LANE_SCATTER and self.batch > 0 and not fixed_order and lane_width > 0
+        # shared batches sum each Gaussian's gradients across a warp with one reduce-scatter (kernels/blend.py)
+        scatter = self.batch > 0 and not fixed_order and lane_width > 0
         # (pooled buffers: kernels/reuse.py; the atomically accumulated ones zeroed, unless the reduce-scatter's
         # rows are: then unpack_lanes overwrites every field)
         zero_sums = not scatter
@@ -286,7 +252,8 @@ class Rasterization:
 
         tok = profiling.begin(dev)
         _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, stat_extra,
-                                                                           self.batch, color_stat, scatter)
+                                                                           self.batch, color_stat, scatter,
+                                                                           self.options)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
                     self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
                     int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x]  # fmt: skip
@@ -358,7 +325,7 @@ class Rasterization:
             v_colors_or_sh = buffer("v_sh", sh_shape, wp.vec3, dev, zero=sh_shape[1] > _sh.MAX_COEFFS)
             sh_inputs = [inp["means"], inp["colors_or_sh"], self.sh_degree, self.campos, self.radii, self.base_colors,
                          v_colors]  # fmt: skip
-            if dev.is_cuda and SPLIT_SH_ADJOINT and n > 0:  # coalesced coefficient writes, then the direction term
+            if dev.is_cuda and n > 0:  # coalesced coefficient writes, then the direction term
                 launch(_sh.sh_backward_coefficients, dim=n * sh_shape[1],
                        inputs=[sh_inputs[0], *sh_inputs[2:]], outputs=[v_colors_or_sh], device=dev)  # fmt: skip
                 launch(_sh.sh_backward_direction, dim=n, inputs=sh_inputs, outputs=[v_means], device=dev)
@@ -410,6 +377,7 @@ def rasterize(
     antialiased: bool = False,
     tile_size: int | None = None,
     shade=None,
+    options: KernelOptions | None = None,
 ) -> Rasterization:
     """Render N Gaussians into a ``height x width`` image.
 
@@ -420,7 +388,8 @@ def rasterize(
     normal (3 channels, before the user's extras). ``viewmat`` 4x4 world-to-camera (OpenCV), ``K`` 3x3.
     ``shade(r)``, if given, maps the evaluated colours to the colours that get blended (see
     ``Rasterization.backward``'s ``shade_adjoint``). ``tile_size``: None = :func:`default_tile_size`; on
-    CUDA its square must be a multiple of 32 (the adjoint is warp-uniform per tile).
+    CUDA its square must be a multiple of 32 (the adjoint is warp-uniform per tile). ``options``: the kernels'
+    :class:`~warpgs.kernels.options.KernelOptions` (None: the defaults), kept for the adjoint.
     """
     init_warp()
     if width <= 0 or height <= 0:
@@ -438,6 +407,9 @@ def rasterize(
              background=background),
         settings, device,
     )  # fmt: skip
+    r.options = DEFAULT_OPTIONS if options is None else options
+    if not isinstance(r.options, KernelOptions):
+        raise TypeError(f"options must be a KernelOptions, got {type(r.options).__name__}")
     r.viewmat, r.intr, r.campos = _camera_constants(viewmat, K)
     r.sh_degree = None if sh_degree is None and colors_or_sh.ndim == 1 else int(sh_degree or 0)
     if r.sh_degree is not None and colors_or_sh.ndim != 2:
@@ -521,15 +493,15 @@ def rasterize(
     r.depth = buffer("depth", (H, W), float, device)
     r.final_T = buffer("final_T", (H, W), float, device)
     r.last_contributor = buffer("last_contributor", (H, W), wp.int32, device)
-    r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra) if SHARED_BATCHES else 0
-    blend_fwd = _blend.blend_kernels(r.num_extra, batch=r.batch)[0]
+    r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra)
+    blend_fwd = _blend.blend_kernels(r.num_extra, batch=r.batch, options=r.options)[0]
     r.geometry = pack_blend_geometry(r)
     fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.geometry, r.colors, r.packed_extra, r.depths,
                   r.binning.ranges, r.binning.id_storage, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
-                  settings.tiles_x, int(FORWARD_STAGES_PAYLOAD)]  # fmt: skip
+                  settings.tiles_x]  # fmt: skip
     fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
     r.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
-    _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs, dynamic=DYNAMIC_FORWARD)
+    _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs, dynamic=True)
     profiling.end(tok, "blend_forward")
     return r
 

@@ -24,6 +24,7 @@ from .kernels import activations as _act
 from . import profiling
 from .kernels import deferred as _deferred
 from .kernels.projection import EPS2D_3DGS
+from .kernels.options import KernelOptions
 from .model import Gaussians
 from .rasterize import add_into, rasterize
 from .kernels.reuse import buffer, launch, placeholder
@@ -193,13 +194,15 @@ def render(
     tile_size: int | None = None,
     deferred_blend: str = "reference",
     eps2d: float = EPS2D_3DGS,
+    options: KernelOptions | None = None,
 ) -> Render:
     """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
     the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU;
     ``deferred_blend`` how the deferred pass treats partly covered pixels: ``"reference"`` (the paper's
     formula on the composited colour) or ``"coverage"`` (shade the covered part only; kernels/deferred.py);
     ``eps2d`` the dilation (px^2) added to each projected covariance (render with the value the scene was
-    trained with: ``TrainConfig.raster.eps2d``).
+    trained with: ``TrainConfig.raster.eps2d``); ``options`` the kernels' :class:`KernelOptions` (None: the
+    defaults).
     Returns a :class:`Render` (``.image`` is the final image; ``.backward(v_image)`` the adjoint)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -243,7 +246,7 @@ def render(
         gaussians.means, gaussians.quats, scales, opacities, gaussians.sh, camera.viewmat, camera.K, camera.width,
         camera.height, sh_degree=degree, extra=refl.reshape((n, 1)) if mode != "color" else None,
         background=bg_arr, normals=mode != "color", near_plane=near_plane, far_plane=far_plane,
-        antialiased=antialiased, shade=shade, tile_size=tile_size, eps2d=eps2d,
+        antialiased=antialiased, shade=shade, tile_size=tile_size, eps2d=eps2d, options=options,
     )  # fmt: skip
     out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl), deferred_blend)
     if mode == "deferred":

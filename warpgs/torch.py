@@ -15,6 +15,7 @@ import warp as wp
 from ._warp import init_warp
 from .camera import Camera
 from .envmap import EnvMap
+from .kernels.options import KernelOptions
 from .rasterize import rasterize as _rasterize
 from .render import deferred_shade, deferred_shade_backward
 
@@ -108,7 +109,7 @@ def _stream_scope(device: torch.device):
 
 class _Rasterize(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, means, quats, scales, opacities, colors_or_sh, extra, background, viewmat, K, options):
+    def forward(ctx, means, quats, scales, opacities, colors_or_sh, extra, background, viewmat, K, settings):
         init_warp()
         device = means.device
         sh = colors_or_sh.dim() == 3
@@ -119,19 +120,20 @@ class _Rasterize(torch.autograd.Function):
             r = _rasterize(
                 _wp(means, wp.vec3), _wp(quats, wp.vec4), _wp(scales, wp.vec3), _wp(opacities, wp.float32),
                 _wp(colors_or_sh, wp.vec3), _host(viewmat), _host(K),
-                options["width"], options["height"],
-                sh_degree=options["sh_degree"] if sh else None, extra=_wp(extra), background=bg,
-                normals=options["normals"], near_plane=options["near_plane"], far_plane=options["far_plane"],
-                eps2d=options["eps2d"], antialiased=options["antialiased"], tile_size=options["tile_size"],
+                settings["width"], settings["height"],
+                sh_degree=settings["sh_degree"] if sh else None, extra=_wp(extra), background=bg,
+                normals=settings["normals"], near_plane=settings["near_plane"], far_plane=settings["far_plane"],
+                eps2d=settings["eps2d"], antialiased=settings["antialiased"], tile_size=settings["tile_size"],
+                options=settings["options"],
             )  # fmt: skip
         # the cached Warp views of the inputs hold no reference (see _wp): whoever holds ``r`` (this node, or
         # ``meta["rasterization"]``) keeps the tensors alive with it
         r.torch_inputs = (means, quats, scales, opacities, colors_or_sh, extra, background)
         ctx.r = r
         ctx.set_materialize_grads(False)  # an unused output's gradient stays None: its adjoint terms are skipped
-        if options["meta"] is not None:
+        if settings["meta"] is not None:
             b = r.binning
-            options["meta"].update(
+            settings["meta"].update(
                 isect_keys=_isect_keys(b, r), isect_ids=_torch(b.gaussian_ids), tile_ranges=_torch(b.ranges),
                 tiles_x=r.settings.tiles_x, tiles_y=r.settings.tiles_y, tile_size=r.settings.tile_size,
                 rasterization=r,
@@ -190,6 +192,7 @@ def rasterize(
     antialiased: bool = False,
     tile_size: int | None = None,  # None: 16 on CUDA, 8 on CPU (warpgs.rasterize.default_tile_size)
     return_meta: bool = False,
+    options: KernelOptions | None = None,
 ) -> dict:
     """Differentiable render of N Gaussians (see ``docs/conventions.md``).
 
@@ -200,7 +203,8 @@ def rasterize(
 
     Returns a dict: ``color`` [H,W,3], ``alpha`` [H,W], ``depth`` [H,W] (expected depth), ``radii`` [N,2],
     ``means2d`` [N,2], ``conics`` [N,3], ``depths`` [N], plus ``normal`` [H,W,3] and ``extra`` [H,W,C] when
-    asked for. Gradients flow to every Gaussian input, ``extra`` and ``background``.
+    asked for. Gradients flow to every Gaussian input, ``extra`` and ``background``. ``options``: the kernels'
+    :class:`~warpgs.kernels.options.KernelOptions` (None: the defaults).
     """
     if normals not in (None, "shortest_axis"):
         raise ValueError(f"normals must be None or 'shortest_axis', got {normals!r}")
@@ -219,21 +223,21 @@ def rasterize(
             raise ValueError(f"sh_degree {sh_degree} not in [0, {min(degree_max, 3)}]")
     elif tuple(colors_or_sh.shape) != (n, 3):
         raise ValueError(f"colors_or_sh must be [N,3] or [N,K,3], got {list(colors_or_sh.shape)}")
-    options = dict(width=int(width), height=int(height), sh_degree=sh_degree, normals=normals == "shortest_axis",
-                   near_plane=near_plane, far_plane=far_plane, eps2d=eps2d, antialiased=antialiased,
-                   tile_size=tile_size, meta={} if return_meta else None)  # fmt: skip
+    settings = dict(width=int(width), height=int(height), sh_degree=sh_degree, normals=normals == "shortest_axis",
+                    near_plane=near_plane, far_plane=far_plane, eps2d=eps2d, antialiased=antialiased,
+                    tile_size=tile_size, meta={} if return_meta else None, options=options)  # fmt: skip
     color, extra_img, alpha, depth, radii, means2d, conics, depths = _Rasterize.apply(
-        means, quats, scales, opacities, colors_or_sh, extra, background, viewmat, K, options
+        means, quats, scales, opacities, colors_or_sh, extra, background, viewmat, K, settings
     )
     out = dict(color=color, alpha=alpha, depth=depth, radii=radii, means2d=means2d, conics=conics, depths=depths)
     offset = 0
-    if options["normals"]:
+    if settings["normals"]:
         out["normal"] = extra_img[..., :3]
         offset = 3
     if extra is not None:
         out["extra"] = extra_img[..., offset:]
     if return_meta:
-        out["meta"] = options["meta"]
+        out["meta"] = settings["meta"]
     return out
 
 

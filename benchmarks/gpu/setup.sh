@@ -19,7 +19,7 @@
 #   5. prints nvidia-smi -L and the versions of python/torch/warp/gsplat/nvcc
 # Writes /root/wp/env.sh (WARP_CACHE_PATH=/root/.cache/warp, plus any PYTHONPATH the fallbacks need).
 # Exit status: 0 when warp and warpgs import; 1 otherwise (gsplat problems only warn).
-# WP_DIR (default /root/wp) and PYTHON (default python) can be overridden; WARPGS_FORCE_TREE=1 skips the
+# WP_DIR (default /root/wp) and PYTHON (default python) can be overridden; FORCE_TREE=1 skips the
 # editable install and uses the symlink tree (to test the fallback).
 set -u
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
@@ -157,18 +157,18 @@ for p in sorted(pkgs, key=lambda s: s.count(".")):
 PYEOF
 }
 
-WARPGS_RC=1
+PKG_RC=1
 if [ -f "$WP/warpgs_mode" ] && [ "$(cat "$WP/warpgs_mode")" = tree ]; then
     build_tree >/dev/null   # refresh (new files in the repo)
 fi
 if warpgs_ok >/dev/null 2>&1 && (cd /tmp && $PY -c "import warpgs,os,sys; sys.exit(not os.path.realpath(warpgs.__file__).startswith(os.path.realpath('$REPO')))"); then
     say "warpgs already importable from this checkout ($(cat "$WP/warpgs_mode" 2>/dev/null || echo editable))"
-    WARPGS_RC=0
+    PKG_RC=0
 else
     rm -f "$WP/warpgs_mode"; write_env; . "$ENV_FILE"
-    if [ "${WARPGS_FORCE_TREE:-0}" != 1 ] \
+    if [ "${FORCE_TREE:-0}" != 1 ] \
        && $PY -m pip install -q --no-deps --no-build-isolation --no-index -e "$REPO" && warpgs_ok; then
-        echo editable > "$WP/warpgs_mode"; say "warpgs installed editable"; WARPGS_RC=0
+        echo editable > "$WP/warpgs_mode"; say "warpgs installed editable"; PKG_RC=0
     else
         say "editable install failed; falling back to a symlink tree on PYTHONPATH"
         $PY -m pip uninstall -q -y warpgs >/dev/null 2>&1 || true
@@ -189,7 +189,7 @@ for p, d in cfg.get("package-dir", {}).items():
             print(f"[setup] in-repo link {os.path.relpath(link, repo)} -> {d}")
 PYEOF
         fi
-        if warpgs_ok; then say "warpgs importable via the symlink tree"; WARPGS_RC=0
+        if warpgs_ok; then say "warpgs importable via the symlink tree"; PKG_RC=0
         else say "ERROR: warpgs does not import"; fi
     fi
 fi
@@ -228,4 +228,4 @@ except Exception as e:
 PYEOF
 echo "env: $(tr '\n' ';' < "$ENV_FILE")"
 echo "----------------------------------------------------------------"
-[ $WARP_RC = 0 ] && [ $WARPGS_RC = 0 ]
+[ $WARP_RC = 0 ] && [ $PKG_RC = 0 ]
