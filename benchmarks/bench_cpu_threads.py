@@ -94,7 +94,7 @@ def main(argv=None):
     for t in counts:  # warm (compile, thread pool)
         time_once(t)
     # the thread counts alternate within every repetition and the median is reported, so a shared or
-    # throttled VM's drift hits every count alike (one block per count gave 1.45x-1.88x on the same machine)
+    # throttled VM's drift hits every count alike (one block per count spreads widely on a shared machine)
     samples = {t: [] for t in counts}
     for _ in range(args.iters):
         for t in counts:
@@ -184,6 +184,14 @@ def ceiling_row(fwd, r, ins, outs, iters: int) -> dict:
     return row
 
 
+def freeze_learning_rates(trainer) -> None:
+    """Every learning rate 0 from now on: the model stays put while each step does the same work (Adam still
+    advances its moments), so the settings compare step for step."""
+    trainer._update_lrs = lambda it: None
+    for name in trainer.opt.groups:
+        trainer.opt.set_lr(name, 0.0)
+
+
 def train_step_row(args, points: int) -> dict:
     """ms per training step with the per-Gaussian launches split over the threads vs one launch each."""
     import tempfile
@@ -195,9 +203,6 @@ def train_step_row(args, points: int) -> dict:
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.data_tools.synthetic import generate
     from warpgs.train import Phase, Trainer
-
-    sys.path.insert(0, HERE)
-    from profile_train import freeze_learning_rates
 
     os.environ.pop("WARPGS_CPU_THREADS", None)  # all cores
     scene = os.path.join(tempfile.mkdtemp(prefix="warpgs_threads_"), "scene")

@@ -178,22 +178,6 @@ def make_scene(n, width, height, channels, sh_degree, seed, device):
     return s
 
 
-def add_diag_scene_args(ap, gaussians: int = 300000, size: int = 800) -> None:
-    """The random-scene options the GPU diagnostics share (benchmarks/gpu/diag_*.py)."""
-    ap.add_argument("--device", default="cuda")
-    ap.add_argument("--gaussians", type=int, default=gaussians)
-    ap.add_argument("--size", type=int, default=size)
-    ap.add_argument("--channels", type=int, default=0)
-
-
-def diag_scene(args):
-    """(scene, run) for :func:`add_diag_scene_args`'s options: SH degree 3, seed 0, through ``warpgs.torch``."""
-    import warpgs.torch as wgt
-
-    s = make_scene(args.gaussians, args.size, args.size, args.channels, 3, 0, args.device)
-    return s, ours_fn(wgt, s)
-
-
 def ours_fn(wgt, s):
     deg = s["sh_degree"] if s["sh_degree"] >= 0 else None
 
@@ -242,15 +226,6 @@ def gsplat_fn(gsplat, s):
 
 
 # ----------------------------------------------------------------------------------------- timing
-def write_results(path: str, obj) -> None:
-    """Write a benchmark's JSON atomically (creating its folder) and say where."""
-    from warpgs.runner import write_json_atomic
-
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    write_json_atomic(path, obj)
-    print("wrote", path)
-
-
 def _sync(device):
     if device.startswith("cuda"):
         torch.cuda.synchronize(device)

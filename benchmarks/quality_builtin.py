@@ -39,7 +39,7 @@ Protocol (fixed once; every number in the table comes from it):
   the ring (GT 0.5) and the box (GT 0), and the learned env map against ``envmap_gt.exr`` (PSNR over the
   directions the reflective surfaces actually reflect in the test views).
 
-Acceptance bar (the issue): reflective: auto - off >= 3 dB test PSNR, auto normal error < 10 deg;
+Acceptance bar: reflective: auto - off >= 3 dB test PSNR, auto normal error < 10 deg;
 diffuse: |auto - off| <= 0.3 dB, auto switched reflection off by itself, auto train time <= 1.1 x off.
 Measured with ``--size 128 --jobs 2`` (the bar, seed 0) and at ``--size 96`` (what ``warpgs train`` generates):
 the reflective gain grows with the image, as the silhouette band (where both methods are about equally bad)
