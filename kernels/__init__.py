@@ -11,7 +11,9 @@
 - :mod:`.order` -- Morton codes of the means: the Gaussians' storage order
 - :mod:`.activations` -- exp / sigmoid parameter activations
 - :mod:`.knn` -- k-nearest-neighbour distances (initial scales)
+- :mod:`.nonfinite` -- one flag per array that holds a NaN or an infinity (NaN safety)
 - :mod:`.reuse` -- host side: recorded launches and the buffer pool kept between iterations
+- :mod:`.options` -- :class:`~.options.KernelOptions` and the environment variables, read there only
 
 This package imports only ``warp`` and ``numpy``.
 """

@@ -273,26 +273,29 @@ def lane_row_width(num_extra: int) -> int:
 @functools.lru_cache(maxsize=None)
 def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int, color_stat: bool, lanes: int,
                    max_regs_fwd, max_regs_bwd):  # fmt: skip
+    """(forward, adjoint, reduce_partials, unpack_lanes) of one configuration (see :func:`blend_kernels`)."""
+    return (_forward_kernel(num_extra, batch, max_regs_fwd),
+            _adjoint_kernel(num_extra, depth_grad, stat_extra, batch, color_stat, lanes, max_regs_bwd),
+            *_row_kernels(num_extra, color_stat))  # fmt: skip
+
+
+@wp.func
+def _falloff(sigma: float):
+    """exp(-sigma), the same way in the forward and the adjoint (so both make the same alpha decisions)."""
+    return wp.exp(-sigma)
+
+
+@functools.lru_cache(maxsize=None)
+def _forward_kernel(num_extra: int, batch: int, max_regs):
+    """The blend forward for ``num_extra`` extra channels, staging ``batch`` entries a round through shared
+    memory (0: the packed geometry rows), built with the CUDA register cap ``max_regs``."""
     E = int(num_extra)
     QUADS = (E + 3) // 4  # the extra channels' quads in a staged entry
     BATCH = int(batch)  # entries staged per round (a constant: the shared buffer's offsets fold), 0: no staging
     SHARED = BATCH > 0
-    DEPTH = 1 if depth_grad else 0
-    STAT_E = int(stat_extra)
-    STAT = 1 if color_stat else 0  # the separate colour statistic is accumulated (only ever with E > 0)
     vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
-    vecP = wp.types.vector(length=PARTIAL_WIDTH + E, dtype=wp.float32)
-    LANES = int(lanes)  # reduce-scatter row width (16 / 32), 0: lane sums and lane 0's atomics
-    vecL = wp.types.vector(length=max(LANES, 1), dtype=wp.float32)
-    # the row's fields that carry a gradient in this configuration (depth and the statistic may not)
-    USED = sum(1 << c for c in range(PARTIAL_WIDTH + E) if (c != 3 or DEPTH) and (c not in (10, 11) or STAT))
 
-    @wp.func
-    def _falloff(sigma: float):
-        """exp(-sigma), the same way in the forward and the adjoint (so both make the same alpha decisions)."""
-        return wp.exp(-sigma)
-
-    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs_fwd)
+    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs)
     def blend_forward(
         means2d: wp.array(dtype=wp.vec2),
         conics: wp.array(dtype=wp.vec3),
@@ -401,7 +404,28 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
             out_T[py, px] = T
             out_last[py, px] = last
 
-    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs_bwd)
+    return blend_forward
+
+
+@functools.lru_cache(maxsize=None)
+def _adjoint_kernel(num_extra: int, depth_grad: bool, stat_extra: int, batch: int, color_stat: bool, lanes: int,
+                    max_regs):  # fmt: skip
+    """The blend adjoint of one configuration (see :func:`blend_kernels`), built with the CUDA register cap
+    ``max_regs``."""
+    E = int(num_extra)
+    QUADS = (E + 3) // 4  # the extra channels' quads in a staged entry
+    BATCH = int(batch)  # entries staged per round (a constant: the shared buffer's offsets fold), 0: no staging
+    SHARED = BATCH > 0
+    DEPTH = 1 if depth_grad else 0
+    STAT_E = int(stat_extra)
+    STAT = 1 if color_stat else 0  # the separate colour statistic is accumulated (only ever with E > 0)
+    vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
+    LANES = int(lanes)  # reduce-scatter row width (16 / 32), 0: lane sums and lane 0's atomics
+    vecL = wp.types.vector(length=max(LANES, 1), dtype=wp.float32)
+    # the row's fields that carry a gradient in this configuration (depth and the statistic may not)
+    USED = sum(1 << c for c in range(PARTIAL_WIDTH + E) if (c != 3 or DEPTH) and (c not in (10, 11) or STAT))
+
+    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_regs)
     def blend_backward(
         means2d: wp.array(dtype=wp.vec2),
         conics: wp.array(dtype=wp.vec3),
@@ -635,6 +659,17 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
                         if STAT != 0:
                             wp.atomic_add(v_means2d_color, g, g_m2d_col)
 
+    return blend_backward
+
+
+@functools.lru_cache(maxsize=None)
+def _row_kernels(num_extra: int, color_stat: bool):
+    """(reduce_partials, unpack_lanes): the adjoint's per-Gaussian rows (the partial-row layout: PARTIAL_WIDTH
+    fields, then the ``num_extra`` extra channels) into the per-field gradients."""
+    E = int(num_extra)
+    STAT = 1 if color_stat else 0  # the separate colour statistic is written (only ever with E > 0)
+    vecP = wp.types.vector(length=PARTIAL_WIDTH + E, dtype=wp.float32)
+
     @wp.func
     def _store_fields(acc: vecP, g: int, v_means2d: wp.array(dtype=wp.vec2), v_conics: wp.array(dtype=wp.vec3),
                       v_opacities: wp.array(dtype=float), v_colors: wp.array(dtype=wp.vec3),
@@ -696,7 +731,7 @@ def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int
             acc[c] = v_lanes[g, c]
         _store_fields(acc, g, v_means2d, v_conics, v_opacities, v_colors, v_extras, v_depths, v_means2d_color)
 
-    return blend_forward, blend_backward, reduce_partials, unpack_lanes
+    return reduce_partials, unpack_lanes
 
 
 @wp.func

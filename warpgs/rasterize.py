@@ -178,16 +178,248 @@ def _camera_constants(viewmat: np.ndarray, K) -> tuple:
     return kept(_CAMERA_CONSTANTS, (viewmat.tobytes(), K.shape, K.tobytes()), make)
 
 
-class Rasterization:
-    """Forward outputs of one render and the state its adjoint needs."""
+@dataclass
+class _BlendGrads:
+    """What the blend adjoint hands to the stages before it: per-Gaussian sums and the per-pixel background
+    gradient (``T_final dL/dcolor``)."""
 
-    def __init__(self, inputs: dict, settings: RasterSettings, device):
+    means2d: wp.array
+    conics: wp.array
+    opac_eff: wp.array
+    colors: wp.array
+    packed_extra: wp.array  # [N, E] (all extra channels, normals first)
+    depths: wp.array
+    means2d_color: wp.array | None  # the separate statistic, or None
+    bg_image: wp.array
+
+
+class Rasterization:
+    """Forward outputs of one render and the state its adjoint needs.
+
+    Outputs, as Warp arrays: color [H, W] vec3, extra [H, W, E] (E = 3 normal channels first, when requested,
+    then the user's), alpha [H, W], depth [H, W]; per Gaussian: radii, means2d, conics, depths. The forward
+    stages run in :func:`rasterize`, the adjoint's in :meth:`backward`, one method per stage."""
+
+    def __init__(self, inputs: dict, settings: RasterSettings, device, options: KernelOptions):
         self.inputs = inputs
         self.settings = settings
         self.device = device
+        self.options = options
 
-    # outputs, as Warp arrays: color [H, W] vec3, extra [H, W, E] (E = 3 normal channels first, when
-    # requested, then the user's), alpha [H, W], depth [H, W]; per Gaussian: radii, means2d, conics, depths.
+    # ---------------------------------------------------------------------------------------- forward
+    def _project(self) -> tuple[wp.array, wp.array]:
+        """EWA projection of every Gaussian: its 2D mean, conic, depth, radii, effective opacity, normal and
+        sigma cut, and the tile rectangle the binning starts from. Returns (tile rectangles, tiles touched)."""
+        s, dev, inp = self.settings, self.device, self.inputs
+        n = inp["means"].shape[0]
+        # (pooled buffers, kernels/reuse.py: an array comes back once nothing references it)
+        self.means2d = buffer("means2d", n, wp.vec2, dev)
+        self.conics = buffer("conics", n, wp.vec3, dev)
+        self.depths = buffer("depths", n, float, dev)
+        self.radii = buffer("radii", n, wp.vec2i, dev)
+        self.opac_eff = buffer("opac_eff", n, float, dev)
+        self.normals = buffer("normals", n, wp.vec3, dev)
+        tile_rect = buffer("tile_rect", n, wp.vec4i, dev)
+        tiles_touched = buffer("tiles_touched", n, wp.int64, dev)
+        self.sigma_cuts = buffer("sigma_cuts", n, float, dev)
+        launch_rows(
+            _projection.project_forward, n,
+            inputs=[Rows(inp["means"]), Rows(inp["quats"]), Rows(inp["scales"]), Rows(inp["opacities"]), self.viewmat,
+                    self.intr, s.width, s.height, s.near_plane, s.far_plane, s.eps2d, int(s.antialiased),
+                    s.tile_size, s.tiles_x, s.tiles_y],
+            outputs=[Rows(self.means2d), Rows(self.conics), Rows(self.depths), Rows(self.radii), Rows(self.opac_eff),
+                     Rows(self.normals), Rows(tile_rect), Rows(tiles_touched), Rows(self.sigma_cuts)],
+            device=dev,
+        )  # fmt: skip
+        return tile_rect, tiles_touched
+
+    def _evaluate_colors(self, shade) -> None:
+        """Each Gaussian's colour: its SH evaluated towards the camera (or the colours given), then ``shade``."""
+        inp, dev = self.inputs, self.device
+        n = inp["means"].shape[0]
+        if self.sh_degree is not None:
+            self.colors = buffer("colors", n, wp.vec3, dev)
+            launch_rows(_sh.sh_forward, n,
+                        inputs=[Rows(inp["means"]), Rows(inp["colors_or_sh"]), self.sh_degree, self.campos,
+                                Rows(self.radii)],
+                        outputs=[Rows(self.colors)], device=dev)  # fmt: skip
+        else:
+            self.colors = inp["colors_or_sh"]
+        self.base_colors = self.colors  # the evaluated colours (the SH adjoint reads its clamp mask from them)
+        if shade is not None:  # per-Gaussian shading between colour evaluation and blending (forward shading)
+            self.colors = shade(self)
+
+    def _pack_extras(self, normals: bool) -> None:
+        """The blend's extra channels per Gaussian: [normal (3)] + the user's."""
+        extra, dev = self.inputs["extra"], self.device
+        n = self.inputs["means"].shape[0]
+        self.with_normals = bool(normals)
+        self.num_user_extra = 0 if extra is None else int(extra.shape[1])
+        self.num_extra = 3 * int(self.with_normals) + self.num_user_extra
+        if self.num_extra > 0:
+            self.packed_extra = buffer("packed_extra", (n, self.num_extra), float, dev)
+            user = extra if extra is not None else placeholder("user_extra", (1, 1), float, dev)
+            if n > 0:
+                launch(_blend.pack_extras, dim=n, inputs=[self.normals, int(self.with_normals), user,
+                                                          self.num_user_extra],
+                       outputs=[self.packed_extra], device=dev)  # fmt: skip
+        else:
+            self.packed_extra = placeholder("packed_extra", (1, 1), float, dev)
+
+    def _set_background(self) -> None:
+        """The background as the blend reads it: [H, W] per pixel, else one colour read as [1, 1]."""
+        background, s = self.inputs["background"], self.settings
+        self.bg_per_pixel = background is not None and background.ndim == 2
+        if self.bg_per_pixel and tuple(background.shape) != (s.height, s.width):
+            raise ValueError(f"per-pixel background must be [{s.height}, {s.width}] vec3")
+        if background is None:
+            self.background = placeholder("black", (1, 1), wp.vec3, self.device)  # only read
+        elif self.bg_per_pixel:
+            self.background = background
+        else:  # (a cached view holding no reference: self.inputs keeps the colour alive)
+            self.background = reshaped_view(background, (1, 1))
+
+    def _bin(self, tile_rect: wp.array, tiles_touched: wp.array) -> None:
+        """Each tile's depth-sorted list of the Gaussians that reach it (``kernels.binning.bin_gaussians``)."""
+        s, dev = self.settings, self.device
+        footprint = (self.means2d, self.conics, self.opac_eff, s.tile_size, s.width, s.height)
+        self.binning = _binning.bin_gaussians(tile_rect, tiles_touched, self.depths, s.tiles_x, s.tiles_y, dev,
+                                              footprint=footprint,
+                                              launch_rows=_binning.one_launch if dev.is_cuda else _binning_rows)
+
+    def _blend_forward(self) -> None:
+        """Front-to-back blending of every pixel over its tile's list (``kernels/blend.py``)."""
+        s, dev = self.settings, self.device
+        H, W = s.height, s.width
+        self.color = buffer("color", (H, W), wp.vec3, dev)
+        self.extra = buffer("extra", (H, W, max(self.num_extra, 1)), float, dev)
+        self.alpha = buffer("alpha", (H, W), float, dev)
+        self.depth = buffer("depth", (H, W), float, dev)
+        self.final_T = buffer("final_T", (H, W), float, dev)
+        self.last_contributor = buffer("last_contributor", (H, W), wp.int32, dev)
+        self.batch = _blend.batch_size(dev, s.tile_size, self.num_extra)
+        blend_fwd = _blend.blend_kernels(self.num_extra, batch=self.batch, options=self.options)[0]
+        self.geometry = pack_blend_geometry(self)
+        fwd_inputs = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
+                      self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
+                      int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x]  # fmt: skip
+        fwd_outputs = [self.color, self.extra, self.alpha, self.depth, self.final_T, self.last_contributor]
+        self.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
+        # (the chunks' pixels are disjoint, so the threads claim them as they go)
+        _launch_tiles(blend_fwd, s, dev, lambda t: fwd_inputs, lambda t: fwd_outputs, dynamic=True)
+
+    # ---------------------------------------------------------------------------------------- adjoint
+    def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
+                 background_grad: bool = True, stat_extra: int = 0, color_stat: bool = True) -> RasterGradients:
+        """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
+        ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
+        v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
+        colours and may add to ``v_means`` and ``v_normals``. ``background_grad=False``: the background is a
+        constant (the trainer's case), its gradient is not reduced and ``RasterGradients.background`` is None
+        for a uniform background. ``color_stat=False``: no separate densification statistic
+        (``RasterGradients.means2d_color`` is None when there are extra channels; with none it is ``means2d``)."""
+        dev = self.device
+        n = self.inputs["means"].shape[0]
+        depth_grad = v_depth is not None  # no depth gradient: the adjoint compiled without the depth terms
+        images = self._image_grads(v_color, v_extra, v_alpha, v_depth)
+        color_stat = bool(color_stat) and self.num_extra > 0  # (with no extra channel the statistic is v_means2d)
+        blended = self._blend_backward(images, depth_grad, stat_extra, color_stat)
+        v_background = self._background_grad(blended.bg_image, background_grad)
+        v_normals, v_user_extra = self._extra_grads(blended.packed_extra, shade_adjoint is not None)
+
+        tok = profiling.begin(dev)
+        v_means = buffer("v_means", n, wp.vec3, dev, zero=True)
+        v_colors = blended.colors
+        if shade_adjoint is not None:
+            v_colors = shade_adjoint(self, v_colors, v_means, v_normals)
+        v_colors_or_sh = self._color_backward(v_colors, v_means)
+        v_quats, v_scales, v_opacities = self._project_backward(blended, v_normals, v_means, shade_adjoint is not None)
+        profiling.end(tok, "projection_sh_backward")
+        return RasterGradients(
+            means=v_means, quats=v_quats, scales=v_scales, opacities=v_opacities, colors_or_sh=v_colors_or_sh,
+            extra=v_user_extra, background=v_background, means2d=blended.means2d,
+            means2d_color=blended.means2d if self.num_extra == 0 else blended.means2d_color,
+        )  # fmt: skip
+
+    def _image_grads(self, v_color, v_extra, v_alpha, v_depth) -> list:
+        """The four image gradients, a zero stand-in for each one not given (only read)."""
+        s, dev = self.settings, self.device
+        H, W = s.height, s.width
+        given = ((v_color, "v_color", (H, W), wp.vec3), (v_extra, "v_extra", (H, W, max(self.num_extra, 1)), float),
+                 (v_alpha, "v_alpha", (H, W), float), (v_depth, "v_depth", (H, W), float))  # fmt: skip
+        return [g if g is not None else placeholder("zero_" + role, shape, dtype, dev) for g, role, shape, dtype in given]
+
+    def _blend_backward(self, images: list, depth_grad: bool, stat_extra: int, color_stat: bool) -> _BlendGrads:
+        """The blend adjoint over every tile: per-Gaussian sums of the 2D mean, conic, opacity, colour, extra
+        channels and depth gradients (and the separate statistic), and the per-pixel background gradient."""
+        s, dev = self.settings, self.device
+        H, W = s.height, s.width
+        n = self.inputs["means"].shape[0]
+        num_e = self.num_extra
+        # deterministic CUDA mode: per-warp partial rows + a fixed-order sum instead of atomics (Warp's
+        # deterministic atomics cannot bound this kernel's data-dependent atomic count)
+        fixed_order = fixed_order_adjoint(dev, self.options) and self.binning.count > 0
+        lane_width = _blend.lane_row_width(num_e)
+        # shared batches sum each Gaussian's gradients across a warp with one reduce-scatter (kernels/blend.py)
+        scatter = self.batch > 0 and not fixed_order and lane_width > 0
+        # (pooled buffers: kernels/reuse.py; the atomically accumulated ones zeroed, unless the reduce-scatter's
+        # rows are: then unpack_lanes overwrites every field)
+        zero_sums = not scatter
+        g = _BlendGrads(
+            means2d=buffer("v_means2d", n, wp.vec2, dev, zero=zero_sums),
+            conics=buffer("v_conics", n, wp.vec3, dev, zero=zero_sums),
+            opac_eff=buffer("v_opac_eff", n, float, dev, zero=zero_sums),
+            colors=buffer("v_colors", n, wp.vec3, dev, zero=zero_sums),
+            packed_extra=buffer("v_packed", (n, max(num_e, 1)), float, dev, zero=zero_sums or num_e == 0),
+            depths=buffer("v_depths", n, float, dev, zero=zero_sums),
+            means2d_color=buffer("v_means2d_color", n, wp.vec2, dev, zero=zero_sums) if color_stat else None,
+            bg_image=buffer("v_bg_image", (H, W), wp.vec3, dev),
+        )  # fmt: skip
+        v_lanes = (buffer("v_lanes", (n, lane_width), float, dev, zero=True) if scatter
+                   else placeholder("v_lanes", (1, 1), float, dev))  # fmt: skip
+
+        tok = profiling.begin(dev)
+        _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, stat_extra,
+                                                                           self.batch, color_stat, scatter,
+                                                                           self.options)
+        bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
+                    self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
+                    int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x]  # fmt: skip
+        bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, *images]
+        # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
+        sums = [g.means2d, g.conics, g.opac_eff, g.colors, g.packed_extra, g.depths]
+        if color_stat:
+            sums.append(g.means2d_color)
+        per_thread = {0: sums}
+        # without the separate statistic the kernel never writes it (with no extra channel it equals v_means2d):
+        # a 1-element stand-in keeps the arguments from aliasing (Warp's deterministic mode refuses that)
+        no_stat = placeholder("colour_stat", 1, wp.vec2, dev)
+        lanes = 32 if dev.is_cuda else 1
+        slots = (s.tile_size * s.tile_size) // lanes if fixed_order else 0
+        partials = (wp.zeros((self.binning.count * slots, _blend.PARTIAL_WIDTH + num_e), dtype=float, device=dev)
+                    if fixed_order else placeholder("partials", (1, 1), float, dev))  # fmt: skip
+
+        def outputs_for(t):
+            if t not in per_thread:
+                per_thread[t] = [buffer(("blend_sums", t, i), a.shape, a.dtype, dev, zero=True)
+                                 for i, a in enumerate(sums)]
+            bufs = per_thread[t]
+            stat = bufs[6] if color_stat else no_stat
+            return [*bwd_tail, *bufs[:6], stat, g.bg_image, slots, lanes, partials, v_lanes]  # the schedule next
+
+        for t in range(tile_threads(s, dev)):
+            outputs_for(t)  # allocate before the threads start
+        threads = _launch_tiles(blend_bwd, s, dev, lambda t: bwd_head, outputs_for)
+        for t in range(1, threads):
+            for dst, src in zip(sums, per_thread[t]):
+                add_into(dst, src)
+        stat = g.means2d_color if color_stat else no_stat
+        if scatter and n > 0:
+            launch(unpack_lanes, dim=n, inputs=[v_lanes], outputs=[*sums[:6], stat], device=dev)
+        if fixed_order:
+            self._reduce_partials(reduce_partials, partials, slots, sums, stat)
+        profiling.end(tok, "blend_backward")
+        return g
 
     def _reduce_partials(self, kernel, partials, slots, sums, color_stat):
         """Deterministic mode: sum each Gaussian's partial rows in (sorted intersection, slot) order."""
@@ -204,137 +436,57 @@ class Rasterization:
         launch(kernel, dim=n, inputs=[seg_start, seg_end, order, partials, slots],
                outputs=[*sums[:6], color_stat], device=dev)  # fmt: skip
 
-    def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
-                 background_grad: bool = True, stat_extra: int = 0, color_stat: bool = True) -> RasterGradients:
-        """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
-        ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
-        v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
-        colours and may add to ``v_means`` and ``v_normals``. ``background_grad=False``: the background is a
-        constant (the trainer's case), its gradient is not reduced and ``RasterGradients.background`` is None
-        for a uniform background. ``color_stat=False``: no separate densification statistic
-        (``RasterGradients.means2d_color`` is None when there are extra channels; with none it is ``means2d``)."""
-        s = self.settings
-        dev = self.device
-        H, W = s.height, s.width
-        inp = self.inputs
-        n = inp["means"].shape[0]
-        num_e = self.num_extra
-
-        def image_grad(g, role, shape, dtype):
-            return g if g is not None else placeholder("zero_" + role, shape, dtype, dev)  # only read
-
-        depth_grad = v_depth is not None  # no depth gradient: the adjoint compiled without the depth terms
-        v_color = image_grad(v_color, "v_color", (H, W), wp.vec3)
-        v_extra = image_grad(v_extra, "v_extra", (H, W, max(num_e, 1)), float)
-        v_alpha = image_grad(v_alpha, "v_alpha", (H, W), float)
-        v_depth = image_grad(v_depth, "v_depth", (H, W), float)
-
-        color_stat = bool(color_stat) and num_e > 0  # (with no extra channel the statistic is v_means2d)
-        # deterministic CUDA mode: per-warp partial rows + a fixed-order sum instead of atomics (Warp's
-        # deterministic atomics cannot bound this kernel's data-dependent atomic count)
-        fixed_order = fixed_order_adjoint(dev, self.options) and self.binning.count > 0
-        lane_width = _blend.lane_row_width(num_e)
-        # shared batches sum each Gaussian's gradients across a warp with one reduce-scatter (kernels/blend.py)
-        scatter = self.batch > 0 and not fixed_order and lane_width > 0
-        # (pooled buffers: kernels/reuse.py; the atomically accumulated ones zeroed, unless the reduce-scatter's
-        # rows are: then unpack_lanes overwrites every field)
-        zero_sums = not scatter
-        v_means2d = buffer("v_means2d", n, wp.vec2, dev, zero=zero_sums)
-        v_conics = buffer("v_conics", n, wp.vec3, dev, zero=zero_sums)
-        v_opac_eff = buffer("v_opac_eff", n, float, dev, zero=zero_sums)
-        v_colors = buffer("v_colors", n, wp.vec3, dev, zero=zero_sums)
-        v_packed = buffer("v_packed", (n, max(num_e, 1)), float, dev, zero=zero_sums or num_e == 0)
-        v_depths = buffer("v_depths", n, float, dev, zero=zero_sums)
-        v_means2d_color = buffer("v_means2d_color", n, wp.vec2, dev, zero=zero_sums) if color_stat else None
-        v_bg_image = buffer("v_bg_image", (H, W), wp.vec3, dev)
-        v_lanes = (buffer("v_lanes", (n, lane_width), float, dev, zero=True) if scatter
-                   else placeholder("v_lanes", (1, 1), float, dev))  # fmt: skip
-
-        tok = profiling.begin(dev)
-        _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, stat_extra,
-                                                                           self.batch, color_stat, scatter,
-                                                                           self.options)
-        bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
-                    self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
-                    int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x]  # fmt: skip
-        bwd_tail = [self.alpha, self.depth, self.final_T, self.last_contributor, v_color, v_extra, v_alpha, v_depth]
-        # gradients accumulate per thread (CPU atomics are plain adds), then reduce in thread order
-        sums = [v_means2d, v_conics, v_opac_eff, v_colors, v_packed, v_depths]
-        if color_stat:
-            sums.append(v_means2d_color)
-        per_thread = {0: sums}
-        no_stat = placeholder("colour_stat", 1, wp.vec2, dev)
-        lanes = 32 if dev.is_cuda else 1
-        slots = (s.tile_size * s.tile_size) // lanes if fixed_order else 0
-        partials = (wp.zeros((self.binning.count * slots, _blend.PARTIAL_WIDTH + num_e), dtype=float, device=dev)
-                    if fixed_order else placeholder("partials", (1, 1), float, dev))  # fmt: skip
-
-        def outputs_for(t):
-            if t not in per_thread:
-                per_thread[t] = [buffer(("blend_sums", t, i), a.shape, a.dtype, dev, zero=True)
-                                 for i, a in enumerate(sums)]
-            bufs = per_thread[t]
-            # without the separate statistic the kernel never writes it (with no extra channel it equals
-            # v_means2d): a 1-element stand-in keeps the arguments from aliasing (Warp's deterministic mode
-            # refuses that)
-            stat = bufs[6] if color_stat else no_stat
-            return [*bwd_tail, *bufs[:6], stat, v_bg_image, slots, lanes, partials, v_lanes]  # the schedule next
-
-        for t in range(tile_threads(s, dev)):
-            outputs_for(t)  # allocate before the threads start
-        threads = _launch_tiles(blend_bwd, s, dev, lambda t: bwd_head, outputs_for)
-
-        for t in range(1, threads):
-            for dst, src in zip(sums, per_thread[t]):
-                add_into(dst, src)
-
-        if scatter and n > 0:
-            launch(unpack_lanes, dim=n, inputs=[v_lanes],
-                   outputs=[*sums[:6], v_means2d_color if color_stat else no_stat], device=dev)  # fmt: skip
-        if fixed_order:
-            self._reduce_partials(reduce_partials, partials, slots, sums, v_means2d_color if color_stat else no_stat)
-        profiling.end(tok, "blend_backward")
+    def _background_grad(self, v_bg_image: wp.array, background_grad: bool) -> wp.array | None:
+        """The background's gradient: per pixel as the blend wrote it, summed for a uniform colour, or None."""
+        s, dev = self.settings, self.device
         if self.bg_per_pixel:
-            v_background = v_bg_image
-        elif background_grad:
-            v_background = buffer("v_background", 1, wp.vec3, dev, zero=True)
-            launch(_blend.sum_background_grad, dim=H, inputs=[v_bg_image, W], outputs=[v_background], device=dev)
-        else:
-            v_background = None
+            return v_bg_image
+        if not background_grad:
+            return None
+        v_background = buffer("v_background", 1, wp.vec3, dev, zero=True)
+        launch(_blend.sum_background_grad, dim=s.height, inputs=[v_bg_image, s.width], outputs=[v_background],
+               device=dev)  # fmt: skip
+        return v_background
 
+    def _extra_grads(self, v_packed: wp.array, shaded: bool) -> tuple[wp.array, wp.array | None]:
+        """(v_normals [N] vec3, the user's extra-channel gradient [N, C] or None) from the blended channels'."""
+        dev = self.device
+        n = self.inputs["means"].shape[0]
         # (unpack_extras_grad writes every row of v_normals when the normals are blended, and every user column;
         # otherwise only a shade adjoint adds to it, and project_backward reads it only then)
-        v_normals = buffer("v_normals", n, wp.vec3, dev, zero=not self.with_normals and shade_adjoint is not None)
-        v_user_extra = None
-        if num_e > 0:
-            num_user = self.num_user_extra
-            v_user_extra = buffer("v_user_extra", (n, max(num_user, 1)), float, dev)
-            launch(
-                _blend.unpack_extras_grad, dim=n,
-                inputs=[v_packed, int(self.with_normals), num_user], outputs=[v_normals, v_user_extra], device=dev,
-            )  # fmt: skip
-            if num_user == 0:
-                v_user_extra = None
+        v_normals = buffer("v_normals", n, wp.vec3, dev, zero=not self.with_normals and shaded)
+        if self.num_extra == 0:
+            return v_normals, None
+        num_user = self.num_user_extra
+        v_user_extra = buffer("v_user_extra", (n, max(num_user, 1)), float, dev)
+        launch(_blend.unpack_extras_grad, dim=n, inputs=[v_packed, int(self.with_normals), num_user],
+               outputs=[v_normals, v_user_extra], device=dev)  # fmt: skip
+        return v_normals, (v_user_extra if num_user > 0 else None)
 
-        tok = profiling.begin(dev)
-        v_means = buffer("v_means", n, wp.vec3, dev, zero=True)
-        if shade_adjoint is not None:
-            v_colors = shade_adjoint(self, v_colors, v_means, v_normals)
-        if self.sh_degree is not None:
-            sh_shape = inp["colors_or_sh"].shape  # (the kernels write every coefficient up to MAX_COEFFS)
-            v_colors_or_sh = buffer("v_sh", sh_shape, wp.vec3, dev, zero=sh_shape[1] > _sh.MAX_COEFFS)
-            sh_inputs = [inp["means"], inp["colors_or_sh"], self.sh_degree, self.campos, self.radii, self.base_colors,
-                         v_colors]  # fmt: skip
-            if dev.is_cuda and n > 0:  # coalesced coefficient writes, then the direction term
-                launch(_sh.sh_backward_coefficients, dim=n * sh_shape[1],
-                       inputs=[sh_inputs[0], *sh_inputs[2:]], outputs=[v_colors_or_sh], device=dev)  # fmt: skip
-                launch(_sh.sh_backward_direction, dim=n, inputs=sh_inputs, outputs=[v_means], device=dev)
-            else:
-                launch_rows(_sh.sh_backward, n, inputs=[Rows(a) if isinstance(a, wp.array) else a for a in sh_inputs],
-                            outputs=[Rows(v_colors_or_sh), Rows(v_means)], device=dev)  # fmt: skip
+    def _color_backward(self, v_colors: wp.array, v_means: wp.array) -> wp.array:
+        """The colour gradient back through the SH evaluation (adding the view-direction term to ``v_means``):
+        the SH coefficients' gradient, or ``v_colors`` itself for colours given directly."""
+        inp, dev = self.inputs, self.device
+        n = inp["means"].shape[0]
+        if self.sh_degree is None:
+            return v_colors
+        sh_shape = inp["colors_or_sh"].shape  # (the kernels write every coefficient up to MAX_COEFFS)
+        v_sh = buffer("v_sh", sh_shape, wp.vec3, dev, zero=sh_shape[1] > _sh.MAX_COEFFS)
+        sh_inputs = [inp["means"], inp["colors_or_sh"], self.sh_degree, self.campos, self.radii, self.base_colors,
+                     v_colors]  # fmt: skip
+        if dev.is_cuda and n > 0:  # coalesced coefficient writes, then the direction term
+            launch(_sh.sh_backward_coefficients, dim=n * sh_shape[1], inputs=[sh_inputs[0], *sh_inputs[2:]],
+                   outputs=[v_sh], device=dev)  # fmt: skip
+            launch(_sh.sh_backward_direction, dim=n, inputs=sh_inputs, outputs=[v_means], device=dev)
         else:
-            v_colors_or_sh = v_colors
+            launch_rows(_sh.sh_backward, n, inputs=[Rows(a) if isinstance(a, wp.array) else a for a in sh_inputs],
+                        outputs=[Rows(v_sh), Rows(v_means)], device=dev)  # fmt: skip
+        return v_sh
 
+    def _project_backward(self, g: _BlendGrads, v_normals: wp.array, v_means: wp.array, shaded: bool) -> tuple:
+        """The projection's adjoint: (v_quats, v_scales, v_opacities), adding to ``v_means``."""
+        s, inp, dev = self.settings, self.inputs, self.device
+        n = inp["means"].shape[0]
         v_quats = buffer("v_quats", n, wp.vec4, dev)
         v_scales = buffer("v_scales", n, wp.vec3, dev)
         v_opacities = buffer("v_opacities", n, float, dev)
@@ -342,18 +494,13 @@ class Rasterization:
             _projection.project_backward, n,
             inputs=[
                 Rows(inp["means"]), Rows(inp["quats"]), Rows(inp["scales"]), Rows(inp["opacities"]), self.viewmat,
-                self.intr, W, H, s.eps2d, int(s.antialiased), Rows(self.radii), Rows(self.normals),
-                Rows(v_means2d), Rows(v_conics), Rows(v_depths), Rows(v_opac_eff), Rows(v_normals),
-                int(self.with_normals or shade_adjoint is not None),
+                self.intr, s.width, s.height, s.eps2d, int(s.antialiased), Rows(self.radii), Rows(self.normals),
+                Rows(g.means2d), Rows(g.conics), Rows(g.depths), Rows(g.opac_eff), Rows(v_normals),
+                int(self.with_normals or shaded),
             ],
             outputs=[Rows(v_means), Rows(v_quats), Rows(v_scales), Rows(v_opacities)], device=dev,
         )  # fmt: skip
-        profiling.end(tok, "projection_sh_backward")
-        return RasterGradients(
-            means=v_means, quats=v_quats, scales=v_scales, opacities=v_opacities, colors_or_sh=v_colors_or_sh,
-            extra=v_user_extra, background=v_background, means2d=v_means2d,
-            means2d_color=v_means2d if num_e == 0 else v_means2d_color,
-        )  # fmt: skip
+        return v_quats, v_scales, v_opacities
 
 
 def rasterize(
@@ -395,22 +542,20 @@ def rasterize(
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
     device = means.device
-    n = means.shape[0]
     tile_size = default_tile_size(device) if tile_size is None else int(tile_size)
     if tile_size <= 0 or (device.is_cuda and (tile_size * tile_size) % 32 != 0):
         raise ValueError(f"tile_size {tile_size}: must be positive, and on CUDA its square a multiple of 32")
+    options = DEFAULT_OPTIONS if options is None else options
+    if not isinstance(options, KernelOptions):
+        raise TypeError(f"options must be a KernelOptions, got {type(options).__name__}")
     settings = RasterSettings(int(width), int(height), float(near_plane), float(far_plane), float(eps2d),
                               bool(antialiased), int(tile_size))  # fmt: skip
-    viewmat = np.asarray(viewmat, dtype=np.float32).reshape(4, 4)
     r = Rasterization(
         dict(means=means, quats=quats, scales=scales, opacities=opacities, colors_or_sh=colors_or_sh, extra=extra,
              background=background),
-        settings, device,
+        settings, device, options,
     )  # fmt: skip
-    r.options = DEFAULT_OPTIONS if options is None else options
-    if not isinstance(r.options, KernelOptions):
-        raise TypeError(f"options must be a KernelOptions, got {type(r.options).__name__}")
-    r.viewmat, r.intr, r.campos = _camera_constants(viewmat, K)
+    r.viewmat, r.intr, r.campos = _camera_constants(np.asarray(viewmat, dtype=np.float32).reshape(4, 4), K)
     r.sh_degree = None if sh_degree is None and colors_or_sh.ndim == 1 else int(sh_degree or 0)
     if r.sh_degree is not None and colors_or_sh.ndim != 2:
         raise ValueError("SH coefficients must be an [N, K] array of vec3 when sh_degree is given")
@@ -419,89 +564,16 @@ def rasterize(
                          f"got {colors_or_sh.shape[1]}")  # fmt: skip
 
     tok = profiling.begin(device)
-    # projection
-    # (pooled buffers, kernels/reuse.py: an array comes back once nothing references it)
-    r.means2d = buffer("means2d", n, wp.vec2, device)
-    r.conics = buffer("conics", n, wp.vec3, device)
-    r.depths = buffer("depths", n, float, device)
-    r.radii = buffer("radii", n, wp.vec2i, device)
-    r.opac_eff = buffer("opac_eff", n, float, device)
-    r.normals = buffer("normals", n, wp.vec3, device)
-    tile_rect = buffer("tile_rect", n, wp.vec4i, device)
-    tiles_touched = buffer("tiles_touched", n, wp.int64, device)
-    r.sigma_cuts = buffer("sigma_cuts", n, float, device)
-    launch_rows(
-        _projection.project_forward, n,
-        inputs=[Rows(means), Rows(quats), Rows(scales), Rows(opacities), r.viewmat, r.intr, settings.width,
-                settings.height, settings.near_plane, settings.far_plane, settings.eps2d, int(settings.antialiased),
-                settings.tile_size, settings.tiles_x, settings.tiles_y],
-        outputs=[Rows(r.means2d), Rows(r.conics), Rows(r.depths), Rows(r.radii), Rows(r.opac_eff), Rows(r.normals),
-                 Rows(tile_rect), Rows(tiles_touched), Rows(r.sigma_cuts)],
-        device=device,
-    )  # fmt: skip
-
-    # colour
-    if r.sh_degree is not None:
-        r.colors = buffer("colors", n, wp.vec3, device)
-        launch_rows(_sh.sh_forward, n, inputs=[Rows(means), Rows(colors_or_sh), r.sh_degree, r.campos, Rows(r.radii)],
-                    outputs=[Rows(r.colors)], device=device)  # fmt: skip
-    else:
-        r.colors = colors_or_sh
-    r.base_colors = r.colors  # the evaluated colours (the SH adjoint reads its clamp mask from them)
-    if shade is not None:  # per-Gaussian shading between colour evaluation and blending (forward shading)
-        r.colors = shade(r)
-
-    # extra channels: [normal (3)] + user extras
-    r.with_normals = bool(normals)
-    r.num_user_extra = 0 if extra is None else int(extra.shape[1])
-    r.num_extra = 3 * int(r.with_normals) + r.num_user_extra
-    if r.num_extra > 0:
-        r.packed_extra = buffer("packed_extra", (n, r.num_extra), float, device)
-        user = extra if extra is not None else placeholder("user_extra", (1, 1), float, device)
-        if n > 0:
-            launch(_blend.pack_extras, dim=n, inputs=[r.normals, int(r.with_normals), user, r.num_user_extra],
-                   outputs=[r.packed_extra], device=device)  # fmt: skip
-    else:
-        r.packed_extra = placeholder("packed_extra", (1, 1), float, device)
-
-    # background: [H, W] per pixel, else one colour read as [1, 1]
-    r.bg_per_pixel = background is not None and background.ndim == 2
-    if r.bg_per_pixel and tuple(background.shape) != (settings.height, settings.width):
-        raise ValueError(f"per-pixel background must be [{settings.height}, {settings.width}] vec3")
-    if background is None:
-        r.background = placeholder("black", (1, 1), wp.vec3, device)  # only read
-    elif r.bg_per_pixel:
-        r.background = background
-    else:  # (a cached view holding no reference: r.inputs keeps the colour alive; Warp's reshape costs ~12 us)
-        r.background = reshaped_view(background, (1, 1))
-
+    tile_rect, tiles_touched = r._project()
+    r._evaluate_colors(shade)
+    r._pack_extras(normals)
+    r._set_background()
     profiling.end(tok, "projection_sh")
     tok = profiling.begin(device)
-    # binning and sort
-    footprint = (r.means2d, r.conics, r.opac_eff, settings.tile_size, settings.width, settings.height)
-    r.binning = _binning.bin_gaussians(tile_rect, tiles_touched, r.depths, settings.tiles_x, settings.tiles_y,
-                                       device, footprint=footprint,
-                                       launch_rows=_binning.one_launch if device.is_cuda else _binning_rows)  # fmt: skip
-
+    r._bin(tile_rect, tiles_touched)
     profiling.end(tok, "binning_sort")
     tok = profiling.begin(device)
-    # blend
-    H, W = settings.height, settings.width
-    r.color = buffer("color", (H, W), wp.vec3, device)
-    r.extra = buffer("extra", (H, W, max(r.num_extra, 1)), float, device)
-    r.alpha = buffer("alpha", (H, W), float, device)
-    r.depth = buffer("depth", (H, W), float, device)
-    r.final_T = buffer("final_T", (H, W), float, device)
-    r.last_contributor = buffer("last_contributor", (H, W), wp.int32, device)
-    r.batch = _blend.batch_size(device, settings.tile_size, r.num_extra)
-    blend_fwd = _blend.blend_kernels(r.num_extra, batch=r.batch, options=r.options)[0]
-    r.geometry = pack_blend_geometry(r)
-    fwd_inputs = [r.means2d, r.conics, r.opac_eff, r.sigma_cuts, r.geometry, r.colors, r.packed_extra, r.depths,
-                  r.binning.ranges, r.binning.id_storage, r.background, int(r.bg_per_pixel), W, H, settings.tile_size,
-                  settings.tiles_x]  # fmt: skip
-    fwd_outputs = [r.color, r.extra, r.alpha, r.depth, r.final_T, r.last_contributor]  # disjoint pixels per chunk
-    r.blend_forward_args = (fwd_inputs, fwd_outputs)  # (benchmarks relaunch the blend alone)
-    _launch_tiles(blend_fwd, settings, device, lambda t: fwd_inputs, lambda t: fwd_outputs, dynamic=True)
+    r._blend_forward()
     profiling.end(tok, "blend_forward")
     return r
 

@@ -39,7 +39,7 @@ from .optim import Adam, expon_lr
 from .rasterize import accumulate_densify_stats
 from .render import render
 from .kernels import order as _order
-from .kernels import robust as _robust
+from .kernels import nonfinite as _robust
 from .kernels import scope as _scope
 from .kernels.reuse import launch
 from .kernels.sh import num_sh_coeffs
