@@ -44,7 +44,8 @@ def main(argv=None):
     ap.add_argument("--train-blocks", type=int, default=6, help="alternating blocks per setting")
     ap.add_argument("--train-block-steps", type=int, default=8)
     ap.add_argument("--ceiling", action="store_true", help="also two whole launches at once (see above)")
-    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/bench_cpu_threads.jsonl)")
+    ap.add_argument("--results", default=None,
+                        help="JSON-lines file for the row (default results/bench_cpu_threads.jsonl; '-': none)")
     args = ap.parse_args(argv)
 
     import numpy as np

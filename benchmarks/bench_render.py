@@ -36,7 +36,8 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=50, help="renders per timed block")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=5)
-    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/bench_render.jsonl)")
+    ap.add_argument("--results", default=None,
+                        help="JSON-lines file for the row (default results/bench_render.jsonl; '-': none)")
     args = ap.parse_args(argv)
 
     import warp as wp

@@ -38,7 +38,8 @@ def main(argv=None):
     ap.add_argument("--reflection", default="auto")
     ap.add_argument("--deterministic", action="store_true")
     ap.add_argument("--psnr-levels", default="20,25,30")
-    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/bench_train.jsonl)")
+    ap.add_argument("--results", default=None,
+                        help="JSON-lines file for the row (default results/bench_train.jsonl; '-': none)")
     ap.add_argument("--checkpoint-every", type=int, default=None, help="default: the preset's")
     ap.add_argument("--work", default=None, help="folder for the run (checkpoints kept; default: a new temp folder)")
     args = ap.parse_args(argv)

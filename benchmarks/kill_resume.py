@@ -131,7 +131,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--min-delay", type=float, default=2.0, help="seconds (Warp's start-up is ~1-2 s of it)")
     ap.add_argument("--max-delay", type=float, default=6.0)
-    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/kill_resume.jsonl)")
+    ap.add_argument("--results", default=None,
+                        help="JSON-lines file for the row (default results/kill_resume.jsonl; '-': none)")
     args = ap.parse_args(argv)
     work = tempfile.mkdtemp(prefix="warpgs_kill_")
     try:

@@ -361,7 +361,8 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=1, help="runs at a time, within one scene (>1: timings share the CPU)")
     p.add_argument("--override", default=None, help="JSON merged into the config (experiments only)")
     p.add_argument("--tag", default=None, help="run-directory name suffix (recorded in the row)")
-    p.add_argument("--results", default=None, help="JSON-lines file for the row (default results/quality_builtin.jsonl)")
+    p.add_argument("--results", default=None,
+                       help="JSON-lines file for the row (default results/quality_builtin.jsonl; '-': none)")
     p.add_argument("--work", default=DEFAULT_WORK, help="folder of the generated scenes and the run directories")
     a = p.parse_args(argv)
     scenes = [s for s in a.scenes.split(",") if s]

@@ -101,7 +101,8 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, default=60, help="training views of the generated scene")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", default=os.path.join(tempfile.gettempdir(), "warpgs_rte"))
-    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/run_time_vs_error.jsonl)")
+    ap.add_argument("--results", default=None,
+                        help="JSON-lines file for the row (default results/run_time_vs_error.jsonl; '-': none)")
     ap.add_argument("--plot", default=None, help="default: WORK/run_time_vs_error_<device>.png")
     args = ap.parse_args(argv)
 

@@ -385,7 +385,8 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seeds", type=int, default=None, help="reseeded repetitions of the grid (default 3; 1 quick)")
     ap.add_argument("--no-f32-reference", action="store_true", help="skip the float32-reference column")
-    ap.add_argument("--results", default=None, help="JSON-lines file for the row (default results/stress_sweep.jsonl)")
+    ap.add_argument("--results", default=None,
+                        help="JSON-lines file for the row (default results/stress_sweep.jsonl; '-': none)")
     ap.add_argument("--json", default=None, help="also write every configuration's errors to this JSON file")
     a = ap.parse_args(argv)
     a.seeds = a.seeds or (1 if a.quick else 3)

@@ -146,8 +146,7 @@ def adam_step_groups(
     same arithmetic, so the same bits), described by the group table (:func:`adam_group_table`): thread ``t``
     belongs to the last group ``k`` with ``first[k] <= t`` and updates float ``l = t - first[k]`` of it (with
     ``active > 0``, float ``(l // active) row + l % active``). One launch instead of one per group: on CUDA the
-    step is host-bound (benchmarks/profile_train.py, H200: the 6-7 group launches 0.5-0.9 ms of host time
-    against ~0.05 ms of kernels)."""
+    step is bound by the host's launch cost, not by these kernels."""
     t = wp.tid()
     k = int(0)
     for q in range(1, num_groups):

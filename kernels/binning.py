@@ -21,14 +21,12 @@ tiles on CUDA, 8x8 on CPU by default) and its area ``tiles_touched``. Then:
    row-major in its rectangle, ``key = tile id`` (int32), ``value = g``. For a rectangle of at most
    ``MASK_TILES`` (64) tiles it replays step 1's decisions, which ``count_tiles`` stored as one bit per tile
    (``reached``, bit ``i`` = the rectangle's ``i``-th tile in row-major order): the ellipse test runs once
-   per tile instead of twice (the 96 px built-in scene on 2 CPU threads: the binning 7.4-8.1 -> 6.3 ms per
-   view, the same lists). A larger rectangle re-runs the test, and two
-   compiled kernels need not round alike (on CUDA the compiler may fuse multiply-adds differently in each),
+   per tile instead of twice (the same lists; ``docs/performance.md``). A larger rectangle re-runs the test,
+   and two compiled kernels need not round alike (on CUDA the compiler may fuse multiply-adds differently in each),
    so a Gaussian never writes outside its own slots: extra tiles are dropped, and missing ones are filled
    with the sentinel tile id ``num_tiles``, which sorts after every real tile and which ``tile_ranges``
-   leaves out of every range. (Without this guard an unwritten slot's garbage tile id made ``tile_ranges``
-   write out of bounds: a CUDA illegal address, seen on an H200 in the first iterations of a 800x800
-   training run.)
+   leaves out of every range. (Without this guard an unwritten slot's garbage tile id would make
+   ``tile_ranges`` write out of bounds.)
 4. a stable LSD radix sort of (tile id, value) pairs over the bits a tile id uses (ceil(log2(tiles + 1))).
    Step 3 laid the entries out in depth order, so they end up by tile, then by depth, ties by index: the
    order of sorting 64-bit ``tile << 32 | bits(depth)`` keys (the Inria / gsplat key), from a sort of 32-bit

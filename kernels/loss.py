@@ -45,10 +45,9 @@ symmetric), so with ``U = G*(dS/dmx)``, ``V = G*(dS/dexx)``, ``W = G*(dS/dexy)``
    ``R = ROWS_PER_THREAD``, ``Wp = W``, ``spread = 1`` (lane sums are the identity, every thread a leader;
    ``atomic_add`` is a plain add, correct because a CPU launch runs serially on one thread and concurrent
    launches add to different slots). CUDA: ``R = CUDA_ROWS_PER_THREAD`` (enough threads to hide the loads'
-   latency: 16 rows per thread left an 800x800 image's pass at 40k threads, 0.21 ms on an H200, against
-   0.04 ms for the one-row vertical pass of the adjoint), ``Wp`` = W rounded up to 32 (a warp never spans two
-   strips, and every lane exists for the shuffles; the padding lanes add zeros), ``spread = CUDA_SUM_SLOTS``
-   rows of ``sums``, so the leaders' atomics do not queue on two addresses.
+   latency; 16 rows per thread leave too few threads for an 800x800 image), ``Wp`` = W rounded up to 32 (a warp
+   never spans two strips, and every lane exists for the shuffles; the padding lanes add zeros),
+   ``spread = CUDA_SUM_SLOTS`` rows of ``sums``, so the leaders' atomics do not queue on two addresses.
 3. :func:`loss_finalize` ``dim=1``: ``values = (L, L1, SSIM)`` (float32) from ``sums`` (slots added in order).
 4. :func:`filter_h` ``dim=(H, W)``: horizontal pass of ``coef``'s 3 planes -> ``hbuf[0..2]``.
 5. :func:`ssim_backward_v` ``dim=(H, W)``: vertical pass and the combination above -> ``grad`` [H, W] vec3.

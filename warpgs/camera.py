@@ -53,7 +53,7 @@ class Camera:
 
     def _warp_values(self) -> tuple:
         """(camera-to-world rotation ``wp.mat33``, ``wp.vec4(fx, fy, cx, cy)``), kept per camera by value (the
-        deferred pass asks for them every render; building them costs ~22 us of Python on the 2-core VM)."""
+        deferred pass asks for them every render, and building them costs more Python time than the lookup)."""
 
         def make():
             return wp.mat33(*self.viewmat[:3, :3].T.astype(np.float32).flatten().tolist()), intrinsics_vec4(self.K)

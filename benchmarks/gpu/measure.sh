@@ -5,7 +5,8 @@
 # scene. Each step is capped by what is left of DEADLINE seconds (default 420), so a slow step cannot eat the
 # whole call.
 #
-#   STEPS="tests raster det quality rte train render" COMMIT=$(git rev-parse --short=12 HEAD) bash benchmarks/gpu/measure.sh
+#   STEPS="tests raster det quality rte train render" COMMIT=$(git rev-parse --short=12 HEAD) \
+#       bash benchmarks/gpu/measure.sh
 #
 # Every benchmark appends its row to $OUT/rows/<benchmark>.jsonl (the rows of benchmarks/results/, with COMMIT
 # filled in where the copied tree has no git); the logs go with them. Afterwards, on the development machine:
