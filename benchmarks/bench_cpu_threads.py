@@ -1,7 +1,8 @@
 """CPU scaling of the blend forward and backward over threads (Warp runs one CPU launch on one core; warpgs
 splits the tiles over ``WARPGS_CPU_THREADS`` threads). Times the blend kernels alone, on the scene of
 bench_raster.py, for 1..N threads (the forward as the trainer runs it, its chunks claimed as the threads go, and
-with the fixed deal of chunks the adjoint uses); prints a table and writes JSON.
+with the fixed deal of chunks the adjoint uses); prints a table and appends one row to
+``benchmarks/results/bench_cpu_threads.jsonl`` (``--results``: another file, ``-``: none).
 
     python benchmarks/bench_cpu_threads.py --size 256 --gaussians 20000 --threads 1,2
     python benchmarks/bench_cpu_threads.py --train-points 100000,20000      # + whole training steps
@@ -23,12 +24,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import os
 import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from results_log import append_row  # noqa: E402
 
 
 def main(argv=None):
@@ -42,7 +44,8 @@ def main(argv=None):
     ap.add_argument("--train-blocks", type=int, default=6, help="alternating blocks per setting")
     ap.add_argument("--train-block-steps", type=int, default=8)
     ap.add_argument("--ceiling", action="store_true", help="also two whole launches at once (see above)")
-    ap.add_argument("--json", default=os.path.join(HERE, "results", "bench_cpu_threads.json"))
+    ap.add_argument("--results", default=None,
+                        help="JSON-lines file for the row (default results/bench_cpu_threads.jsonl; '-': none)")
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -82,7 +85,7 @@ def main(argv=None):
         """(blend forward, blend backward incl. its reduction, whole backward, blend forward with the fixed deal
         of chunks) in ms, one run each."""
         os.environ["WARPGS_CPU_THREADS"] = str(t)
-        t_fwd = forward_ms(R.DYNAMIC_FORWARD)
+        t_fwd = forward_ms(True)
         t0 = time.perf_counter()
         with profiling.collect() as stages:
             r.backward(v_color=v_color)
@@ -92,7 +95,7 @@ def main(argv=None):
     for t in counts:  # warm (compile, thread pool)
         time_once(t)
     # the thread counts alternate within every repetition and the median is reported, so a shared or
-    # throttled VM's drift hits every count alike (one block per count gave 1.45x-1.88x on the same machine)
+    # throttled VM's drift hits every count alike (one block per count spreads widely on a shared machine)
     samples = {t: [] for t in counts}
     for _ in range(args.iters):
         for t in counts:
@@ -103,7 +106,7 @@ def main(argv=None):
     for t in counts:
         t_fwd, t_blend_bwd, t_bwd, t_fixed = (float(x) for x in med[t])
         spread = np.array(samples[t])
-        rows.append(dict(threads=t, tile_size=r.settings.tile_size, dynamic_forward=R.DYNAMIC_FORWARD,
+        rows.append(dict(threads=t, tile_size=r.settings.tile_size, dynamic_forward=True,
                          blend_fwd_ms=t_fwd, blend_bwd_ms=t_blend_bwd, backward_ms=t_bwd, blend_fwd_fixed_deal_ms=t_fixed,
                          speedup_fwd=base[0] / t_fwd, speedup_blend_bwd=base[1] / t_blend_bwd,
                          speedup_bwd=base[2] / t_bwd, speedup_fwd_fixed_deal=base[0] / t_fixed,
@@ -114,11 +117,10 @@ def main(argv=None):
               f"[median of {args.iters}, counts interleaved]", flush=True)  # fmt: skip
     ceiling = ceiling_row(fwd, r, ins, outs, args.iters) if args.ceiling else None
     train_rows = [train_step_row(args, int(p)) for p in args.train_points.split(",") if p.strip()]
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json + ".tmp", "w") as fh:
-        json.dump(dict(rows=rows, ceiling=ceiling, train_steps=train_rows, args=vars(args), cores=os.cpu_count()), fh,
-                  indent=2)  # fmt: skip
-    os.replace(args.json + ".tmp", args.json)
+    if args.results != "-":
+        append_row("bench_cpu_threads", device="cpu", path=args.results,
+                   options={k: v for k, v in vars(args).items() if k != "results"},
+                   metrics=dict(rows=rows, ceiling=ceiling, train_steps=train_rows, cores=os.cpu_count()))
     return 0
 
 
@@ -183,6 +185,14 @@ def ceiling_row(fwd, r, ins, outs, iters: int) -> dict:
     return row
 
 
+def freeze_learning_rates(trainer) -> None:
+    """Every learning rate 0 from now on: the model stays put while each step does the same work (Adam still
+    advances its moments), so the settings compare step for step."""
+    trainer._update_lrs = lambda it: None
+    for name in trainer.opt.groups:
+        trainer.opt.set_lr(name, 0.0)
+
+
 def train_step_row(args, points: int) -> dict:
     """ms per training step with the per-Gaussian launches split over the threads vs one launch each."""
     import tempfile
@@ -194,9 +204,6 @@ def train_step_row(args, points: int) -> dict:
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.data_tools.synthetic import generate
     from warpgs.train import Phase, Trainer
-
-    sys.path.insert(0, HERE)
-    from profile_train import freeze_learning_rates
 
     os.environ.pop("WARPGS_CPU_THREADS", None)  # all cores
     scene = os.path.join(tempfile.mkdtemp(prefix="warpgs_threads_"), "scene")

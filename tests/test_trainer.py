@@ -116,8 +116,8 @@ def test_resumed_run_equals_uninterrupted(tmp_path, mirror_data):
     assert a["test"]["psnr"] == b["test"]["psnr"]
 
 
-def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data, monkeypatch):
-    # every unzeroed buffer handed out poisoned (kernels/reuse.py POISONED: NaN, integers all bits set): the run
+def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data):
+    # every unzeroed buffer handed out poisoned (kernels/reuse.py: NaN, integers all bits set): the run
     # must not change, so no kernel of any phase (colour-only, deferred, densification) reads an element that no
     # one wrote
     from warpgs.kernels import reuse
@@ -125,9 +125,9 @@ def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data,
     cfg = _tiny_config(mode="on")
     cfg.schedule.total = 45
     want = train(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
-    monkeypatch.setattr(reuse, "POISONED", True)
     reuse.clear()
-    got = train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False)
+    with reuse.poisoned_buffers():
+        got = train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False)
     (_, xa), (_, xb) = ckpt.load(want["checkpoint"]), ckpt.load(got["checkpoint"])
     assert set(xa) == set(xb)
     for k in xa:

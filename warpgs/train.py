@@ -40,7 +40,7 @@ from .rasterize import accumulate_densify_stats
 from .strategy import Strategy
 from .render import render
 from .kernels import order as _order
-from .kernels import robust as _robust
+from .kernels import nonfinite as _nonfinite
 from .kernels import scope as _scope
 from .kernels.reuse import launch
 from .kernels.sh import num_sh_coeffs
@@ -267,7 +267,7 @@ class Trainer:
         vals = getattr(self, "_last_values", None)
         for slot, arr in enumerate([self.opt.groups[n].flat for n in names] + [vals]):
             if arr is not None and arr.shape[0] > 0:
-                launch(_robust.flag_nonfinite, dim=arr.shape[0], inputs=[arr, slot], outputs=[flags],
+                launch(_nonfinite.flag_nonfinite, dim=arr.shape[0], inputs=[arr, slot], outputs=[flags],
                        device=self.device, site=slot)  # fmt: skip
         f = flags.numpy()
         return (["loss"] if f[-1] else []) + [n for n, x in zip(names, f) if x]
