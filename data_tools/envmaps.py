@@ -3,11 +3,9 @@ relighting) and learned cube maps -> lat-long EXR (linear) and PNG for viewing."
 
 from __future__ import annotations
 
-import os
-import tempfile
-
 import numpy as np
 
+from warpgs.atomic import atomic_path
 from warpgs.envmap import DEFAULT_RESOLUTION, EnvMap
 
 from .exr import read_panorama, write_exr
@@ -31,13 +29,7 @@ def save_envmap(env: EnvMap, path_prefix: str, height: int = 256, up: str = "z")
     exr_path, png_path = path_prefix + ".exr", path_prefix + ".png"
     write_exr(exr_path, img)
     png = (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)[..., ::-1]
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=os.path.dirname(os.path.abspath(png_path)))
-    os.close(fd)
-    try:
+    with atomic_path(png_path, ".png") as tmp:
         if not cv2.imwrite(tmp, png):
             raise OSError(f"could not write {png_path}")
-        os.replace(tmp, png_path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return exr_path, png_path

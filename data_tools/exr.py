@@ -7,9 +7,10 @@ Equirectangular convention (the same as Blender's world and ``warpgs.kernels.env
 from __future__ import annotations
 
 import os
-import tempfile
 
 import numpy as np
+
+from warpgs.atomic import atomic_path
 
 
 class ImageReadError(ValueError):
@@ -49,16 +50,9 @@ def write_exr(path: str, image: np.ndarray) -> None:
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"write_exr expects [H, W, 3] or [H, W], got {image.shape}")
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(suffix=".exr", dir=directory)
-    os.close(fd)
-    try:
+    with atomic_path(path, ".exr") as tmp:
         with OpenEXR.File(header, {"RGB": img}) as f:
             f.write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def read_panorama(path: str) -> np.ndarray:

@@ -47,11 +47,11 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from warpgs.atomic import atomic_open
 from warpgs.kernels.envmap import ACTIVATIONS as _ENV_ACTIVATIONS
 from warpgs.model import INIT_REFL, PARAM_NAMES
 
@@ -130,19 +130,6 @@ def _as_numpy_params(gaussians) -> dict:
     return p
 
 
-def _atomic_write(path: str, chunks) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            for c in chunks:
-                f.write(c)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | None = 256,
               eps2d: float | None = None) -> dict:
     """Write Gaussians (a dict of numpy arrays with the :class:`warpgs.Gaussians` field names, or a
@@ -192,7 +179,9 @@ def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | 
     header = ["ply", "format binary_little_endian 1.0"]
     header += [f"comment {c}" for c in comments]
     header += [f"element vertex {n}"] + [f"property float {name}" for name in names] + ["end_header"]
-    _atomic_write(path, [("\n".join(header) + "\n").encode("ascii"), cols.tobytes()])
+    with atomic_open(path, binary=True, prefix="." + os.path.basename(path) + ".") as f:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        f.write(cols.tobytes())
     return written
 
 

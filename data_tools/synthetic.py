@@ -60,11 +60,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from warpgs.atomic import atomic_path, file_mode
 
 CAMERA_ANGLE_X = 0.6911112070083618
 CAMERA_RADIUS = 4.0
@@ -477,26 +478,12 @@ def render_view(c2w, width, height, objects, env_lookup, ss: int = SUPERSAMPLE):
 
 
 # --------------------------------------------------------------------------- output
-def _file_mode() -> int:
-    """0o666 less the umask (read by setting it: call from the main thread only, never from workers)."""
-    umask = os.umask(0o022)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
 def _write_png(path: str, img: np.ndarray, mode: int | None = None) -> None:
     import cv2
 
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    try:
+    with atomic_path(path, ".png", mode=mode) as tmp:
         if not cv2.imwrite(tmp, img):
             raise OSError(f"could not write {path}")
-        os.chmod(tmp, _file_mode() if mode is None else mode)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def _write_json(path: str, obj) -> None:
@@ -522,7 +509,7 @@ def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: i
     os.makedirs(os.path.join(out_dir, "test"), exist_ok=True)
     train, test = camera_poses(n_train, n_test, seed)
 
-    mode = _file_mode()
+    mode = file_mode()
 
     def one(job):
         split, i, c2w = job
@@ -547,8 +534,7 @@ def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: i
     for name, fr in (("train", frames["train"]), ("val", frames["test"]), ("test", frames["test"])):
         _write_json(os.path.join(out_dir, f"transforms_{name}.json"), {"camera_angle_x": CAMERA_ANGLE_X, "frames": fr})
 
-    for path in save_envmap(lookup.env, os.path.join(out_dir, "envmap_gt"), height=ENV_GT_HEIGHT, up="z"):
-        os.chmod(path, mode)  # (written through mkstemp: 0600)
+    save_envmap(lookup.env, os.path.join(out_dir, "envmap_gt"), height=ENV_GT_HEIGHT, up="z")
     light = (np.asarray(LIGHT_DIR) / np.linalg.norm(LIGHT_DIR)).tolist()
     _write_json(os.path.join(out_dir, "scene.json"), {
         "generator": "warpgs.data_tools.synthetic", "scene": scene, "seed": seed, "width": width, "height": height,

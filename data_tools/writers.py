@@ -2,16 +2,9 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
-
 import numpy as np
 
-
-def _tmp_beside(path: str, suffix: str) -> str:
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=suffix, dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    return tmp
+from warpgs.atomic import atomic_path
 
 
 def write_png(path: str, image: np.ndarray, bits: int = 8) -> None:
@@ -23,14 +16,9 @@ def write_png(path: str, image: np.ndarray, bits: int = 8) -> None:
     img = (img * scale + 0.5).astype(dtype)
     if img.ndim == 3:
         img = img[..., ::-1]
-    tmp = _tmp_beside(path, ".png")
-    try:
+    with atomic_path(path, ".png") as tmp:
         if not cv2.imwrite(tmp, np.ascontiguousarray(img)):
             raise OSError(f"{path}: could not write PNG")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def write_mp4(path: str, frames: list, fps: float = 30.0) -> None:
@@ -40,15 +28,10 @@ def write_mp4(path: str, frames: list, fps: float = 30.0) -> None:
     if not frames:
         raise ValueError("no frames to write")
     h, w = frames[0].shape[:2]
-    tmp = _tmp_beside(path, ".mp4")
-    try:
+    with atomic_path(path, ".mp4") as tmp:
         writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
         if not writer.isOpened():
             raise OSError(f"{path}: OpenCV cannot write MP4 here")
         for f in frames:
             writer.write(np.ascontiguousarray((np.clip(f, 0, 1) * 255 + 0.5).astype(np.uint8)[..., ::-1]))
         writer.release()
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)

@@ -12,10 +12,11 @@ import glob
 import json
 import os
 import re
-import tempfile
 import zipfile
 
 import numpy as np
+
+from .atomic import atomic_open
 
 FORMAT_VERSION = 1
 NAME_RE = re.compile(r"^ckpt_(\d{8})\.npz$")
@@ -36,16 +37,8 @@ def save(path: str, meta: dict, arrays: dict) -> str:
     os.makedirs(directory, exist_ok=True)
     payload = dict(arrays)
     payload["meta"] = np.frombuffer(json.dumps(dict(meta, format_version=FORMAT_VERSION)).encode(), dtype=np.uint8)
-    fd, tmp = tempfile.mkstemp(prefix=".ckpt_", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    with atomic_open(path, binary=True, fsync=True, prefix=".ckpt_") as f:
+        np.savez(f, **payload)
     return path
 
 

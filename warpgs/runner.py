@@ -7,13 +7,13 @@ import json
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 
 from tqdm import tqdm
 
 from . import checkpoint as ckpt
+from .atomic import atomic_open
 from .config import TrainConfig
 from .dataset import Dataset
 from .train import Phase, Trainer
@@ -24,16 +24,9 @@ LOG_EVERY = 10  # [ours] iterations between metrics-log lines (loss is read back
 
 
 def write_json_atomic(path: str, obj) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".json", dir=directory)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, sort_keys=True, default=float)
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    with atomic_open(path, suffix=".json") as f:
+        json.dump(obj, f, indent=2, sort_keys=True, default=float)
+        f.write("\n")
 
 
 class RunLog:
