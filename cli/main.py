@@ -66,12 +66,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _merge(base: dict, override: dict, where: str) -> dict:
+def _merge(base: dict, override: dict, file: str, prefix: str = "") -> dict:
+    """``base`` with ``override``'s values; an unknown key is an error naming its dotted path and the closest
+    known one."""
+    import difflib
+
     out = dict(base)
     for k, v in override.items():
+        path = prefix + str(k)
         if k not in base:
-            raise UserError(f"{where}: unknown config key {k!r}")
-        out[k] = _merge(base[k], v, f"{where}.{k}") if isinstance(base[k], dict) and isinstance(v, dict) else v
+            close = difflib.get_close_matches(str(k), [str(b) for b in base], n=1, cutoff=0.6)
+            hint = f" (did you mean {prefix + close[0]}?)" if close else f" (known: {', '.join(map(str, base))})"
+            raise UserError(f"{file}: unknown config key {path}{hint}")
+        out[k] = _merge(base[k], v, file, path + ".") if isinstance(base[k], dict) and isinstance(v, dict) else v
     return out
 
 

@@ -14,6 +14,12 @@ def run(*args, cwd=None):
                           cwd=cwd, env=env, timeout=300)  # fmt: skip
 
 
+def generate_tiny(path, scene="diffuse", size=16):
+    from warpgs.data_tools.synthetic import generate
+
+    return generate(str(path), scene, width=size, height=size, n_train=3, n_test=1)
+
+
 def _one_line_error(p, what):
     assert p.returncode == 2, (p.returncode, p.stderr)
     lines = [line for line in p.stderr.splitlines() if line.startswith("warpgs: error:")]
@@ -29,7 +35,8 @@ def test_version_and_help():
 
 
 @pytest.mark.parametrize("case", ["missing_data", "bad_config_json", "unknown_config_key", "bad_config_choice",
-                                  "out_is_file", "bad_iterations", "not_a_dataset"])
+                                  "bad_config_type", "bad_config_range", "bad_config_group", "out_is_file",
+                                  "bad_iterations", "not_a_dataset"])
 def test_bad_input_is_one_line_exit_2(tmp_path, case):
     out = str(tmp_path / "run")
     if case == "missing_data":
@@ -41,12 +48,21 @@ def test_bad_input_is_one_line_exit_2(tmp_path, case):
     elif case == "unknown_config_key":
         cfg = tmp_path / "c.json"
         cfg.write_text(json.dumps({"schedule": {"totl": 5}}))
-        p, what = run("train", str(tmp_path), "--out", out, "--config", str(cfg)), "unknown config key 'totl'"
+        p = run("train", str(tmp_path), "--out", out, "--config", str(cfg))
+        what = f"{cfg}: unknown config key schedule.totl (did you mean schedule.total?)"
     elif case == "bad_config_choice":
         cfg = tmp_path / "c.json"
         cfg.write_text(json.dumps({"reflection": {"deferred_blend": "fancy"}}))
         p = run("train", str(tmp_path), "--out", out, "--config", str(cfg))
         what = "reflection.deferred_blend must be one of reference, coverage, got 'fancy'"
+    elif case in ("bad_config_type", "bad_config_range", "bad_config_group"):
+        value, what = {"bad_config_type": ({"schedule": {"eval_every": "abc"}}, "schedule.eval_every must be an integer, got 'abc'"),
+                       "bad_config_range": ({"schedule": {"eval_every": -1}}, "schedule.eval_every must be >= 0, got -1"),
+                       "bad_config_group": ({"schedule": 5}, "schedule must be an object")}[case]  # fmt: skip
+        cfg = tmp_path / "c.json"
+        cfg.write_text(json.dumps(value))
+        data = generate_tiny(tmp_path / "data")  # a real dataset: the config is refused before training starts
+        p = run("train", data, "--out", out, "--config", str(cfg), "--device", "cpu")
     elif case == "out_is_file":
         (tmp_path / "file").write_text("x")
         p, what = run("train", str(tmp_path), "--out", str(tmp_path / "file")), "not a directory"

@@ -403,8 +403,43 @@ def test_config_choices_are_checked_on_read():
     for bad in (-0.1, float("nan"), "wide", True):
         d = preset("quick").to_dict()
         d["raster"]["eps2d"] = bad
-        with pytest.raises(ValueError, match="raster.eps2d must be a non-negative"):
+        with pytest.raises(ValueError, match="raster.eps2d must be"):
             TrainConfig.from_dict(d)
+
+
+def test_every_config_field_is_type_and_range_checked():
+    from warpgs.config import RANGES
+
+    cfg = TrainConfig()
+    for group, obj in [(None, cfg)] + [(f.name, getattr(cfg, f.name)) for f in dataclasses.fields(cfg)]:
+        if not dataclasses.is_dataclass(obj):
+            continue
+        for f in dataclasses.fields(obj):
+            if {"int", "float"} & {t.strip() for t in str(f.type).split("|")}:
+                assert (group, f.name) in RANGES, f"{group}.{f.name}: numeric field without a range in config.RANGES"
+    cases = [("schedule", "eval_every", -1, "schedule.eval_every must be >= 0"),
+             ("schedule", "eval_every", "abc", "schedule.eval_every must be an integer"),
+             ("schedule", "total", 0, "schedule.total must be >= 1"),
+             ("schedule", "total", 10.5, "schedule.total must be an integer"),
+             ("densify", "min_opacity", 2.0, r"densify.min_opacity must be in \[0, 1\]"),
+             ("lr", "envmap_final", 0.0, "lr.envmap_final must be > 0"),
+             ("lr", "opacity", float("inf"), "lr.opacity must be >= 0"),
+             ("reflection", "envmap_refine_resolution", "big", "must be an integer or null"),
+             ("densify", "spatial_order", 1, "densify.spatial_order must be true or false"),
+             ("scope", "center", [0, 0], "scope.center must be null or three numbers"),
+             (None, "sh_degree", 4, "sh_degree must be in 0..3"),
+             (None, "eval_views", 0, "eval_views must be >= 1")]  # fmt: skip
+    for group, name, value, message in cases:
+        d = preset("quick").to_dict()
+        if group is None:
+            d[name] = value
+        else:
+            d[group][name] = value
+        with pytest.raises(ValueError, match=message):
+            TrainConfig.from_dict(d)
+    d = preset("quick").to_dict()
+    d["lr"]["envmap_final"] = None  # None where the field allows it
+    assert TrainConfig.from_dict(d).lr.envmap_final is None
 
 
 def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):

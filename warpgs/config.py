@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 
 from .kernels import deferred as _deferred_kernels
@@ -227,6 +228,10 @@ class TrainConfig:
 
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
+        """A config from its dict form (a checkpoint's, or a preset merged with ``--config``): unknown keys, a wrong
+        type or a value out of range (:data:`RANGES`) raise ValueError naming the field."""
+        if not isinstance(d, dict):
+            raise ValueError(f"the config must be a JSON object, got {type(d).__name__}")
         kinds = dict(schedule=Schedule, lr=LearningRates, densify=Densification, reflection=Reflection, loss=Loss,
                      init=Init, scope=Scope, robustness=Robustness, raster=Raster)  # fmt: skip
         known = {f.name for f in dataclasses.fields(TrainConfig)}
@@ -236,6 +241,8 @@ class TrainConfig:
         kw = {}
         for k, v in d.items():
             if k in kinds:
+                if not isinstance(v, dict):
+                    raise ValueError(f"{k} must be an object of {kinds[k].__name__} fields, got {v!r}")
                 sub_known = {f.name for f in dataclasses.fields(kinds[k])}
                 bad = set(v) - sub_known
                 if bad:
@@ -244,13 +251,7 @@ class TrainConfig:
             else:
                 kw[k] = v
         cfg = TrainConfig(**kw)
-        for (group, name), allowed in CHOICES.items():
-            value = getattr(getattr(cfg, group), name)
-            if value not in allowed:
-                raise ValueError(f"{group}.{name} must be one of {', '.join(allowed)}, got {value!r}")
-        eps2d = cfg.raster.eps2d
-        if isinstance(eps2d, bool) or not isinstance(eps2d, (int, float)) or not eps2d >= 0.0:  # (NaN too)
-            raise ValueError(f"raster.eps2d must be a non-negative number of px^2, got {cfg.raster.eps2d!r}")
+        validate(cfg)
         return cfg
 
 
@@ -264,6 +265,84 @@ CHOICES = {
     ("reflection", "deferred_blend"): tuple(_deferred_kernels.BLENDS),
     ("densify", "grad_channels"): ("color", "color_normal", "all"),
 }
+
+# the range of every numeric setting: (lowest, highest, description); None = unbounded. A value of the wrong type
+# or outside its range is refused when the config is read (a periodic task every -1 iterations, a probability of
+# 2), before anything is written.
+_GE0, _GT0, _GE1 = (0, None, ">= 0"), (1e-300, None, "> 0"), (1, None, ">= 1")
+_UNIT, _OPEN_UNIT = (0, 1, "in [0, 1]"), (1e-300, 1 - 1e-16, "in (0, 1)")
+RANGES = {
+    **{("schedule", f.name): _GE0 for f in dataclasses.fields(Schedule)},
+    ("schedule", "total"): _GE1, ("schedule", "min_period"): _GE1, ("schedule", "propagation_every"): _GE1,
+    ("schedule", "opacity_reset_every"): _GE1, ("schedule", "densify_every"): _GE1,
+    ("schedule", "densify_every_during_propagation"): _GE1, ("schedule", "sh_up_every"): _GE1,
+    ("schedule", "termination_check_every"): _GE1,
+    **{("lr", f.name): _GE0 for f in dataclasses.fields(LearningRates)},
+    ("lr", "position_init"): _GT0, ("lr", "position_final"): _GT0, ("lr", "envmap_final"): _GT0,
+    ("lr", "rotation_final"): _GT0,
+    ("densify", "grad_threshold"): _GE0, ("densify", "min_opacity"): _UNIT, ("densify", "percent_dense"): _GE0,
+    ("densify", "split_count"): _GE1, ("densify", "split_scale_divisor"): _GT0, ("densify", "max_screen_radius"): _GE0,
+    ("densify", "max_world_scale"): _GT0, ("densify", "max_gaussians"): _GE1,
+    ("reflection", "init_refl"): _OPEN_UNIT, ("reflection", "refl_floor"): (0, 1 - 1e-16, "in [0, 1)"),
+    ("reflection", "propagation_opacity"): (0, 1 - 1e-16, "in [0, 1)"), ("reflection", "enlarge_min_refl"): _UNIT,
+    ("reflection", "enlarge_factor"): _GT0, ("reflection", "sabotage_max_refl"): _UNIT,
+    ("reflection", "sabotage_noise"): _GE0, ("reflection", "paper_sabotage_max_refl"): _UNIT,
+    ("reflection", "paper_sabotage_fraction"): _GE0, ("reflection", "reflective_threshold"): _OPEN_UNIT,
+    ("reflection", "diffuse_pixel_strength"): _UNIT, ("reflection", "diffuse_min_pixel_fraction"): _UNIT,
+    ("reflection", "envmap_resolution"): _GE1, ("reflection", "envmap_refine_resolution"): _GE1,
+    ("raster", "eps2d"): _GE0,
+    ("scope", "radius"): _GE0, ("scope", "refl_penalty"): _GE0,
+    ("loss", "ssim_weight"): _UNIT,
+    ("robustness", "check_every"): _GE1, ("robustness", "snapshot_every"): _GE1,
+    ("robustness", "lr_backoff"): (1e-300, 1, "in (0, 1]"), ("robustness", "max_rollbacks"): _GE0,
+    ("init", "random_points"): _GE1, ("init", "random_extent"): _GT0, ("init", "reference_scene_extent"): _GT0,
+    ("init", "opacity"): _OPEN_UNIT, ("init", "knn"): _GE1, ("init", "min_scale"): _GT0,
+    (None, "sh_degree"): (0, 3, "in 0..3"), (None, "seed"): _GE0, (None, "eval_views"): _GE1,
+}  # fmt: skip
+
+
+def _type_ok(value, annotation: str) -> tuple[bool, str]:
+    """Whether ``value`` fits a field annotated ``annotation`` (the dataclasses' string annotations), and the
+    type's name for the message."""
+    kinds = [a.strip() for a in annotation.split("|")]
+    if value is None:
+        return "None" in kinds, " or ".join(kinds)
+    checks = {"int": lambda v: isinstance(v, int) and not isinstance(v, bool),
+              "float": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+              "bool": lambda v: isinstance(v, bool), "str": lambda v: isinstance(v, str),
+              "list": lambda v: isinstance(v, list)}  # fmt: skip
+    names = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string", "list": "a list"}
+    wanted = [k for k in kinds if k != "None"]
+    ok = any(checks[k](value) for k in wanted if k in checks)
+    return ok, " or ".join(names.get(k, k) for k in wanted) + (" or null" if "None" in kinds else "")
+
+
+def validate(cfg: "TrainConfig") -> None:
+    """Raise ValueError naming the first field of ``cfg`` with a wrong type or a value outside its range."""
+    groups = [(None, cfg)] + [(f.name, getattr(cfg, f.name)) for f in dataclasses.fields(cfg)
+                              if dataclasses.is_dataclass(getattr(cfg, f.name))]  # fmt: skip
+    for group, obj in groups:
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                continue
+            where = f.name if group is None else f"{group}.{f.name}"
+            ok, kind = _type_ok(value, str(f.type))
+            if not ok:
+                raise ValueError(f"{where} must be {kind}, got {value!r}")
+            if (group, f.name) in CHOICES and value not in CHOICES[group, f.name]:
+                raise ValueError(f"{where} must be one of {', '.join(CHOICES[group, f.name])}, got {value!r}")
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                lo, hi, desc = RANGES[group, f.name]
+                if not (math.isfinite(value) and value >= lo and (hi is None or value <= hi)):
+                    raise ValueError(f"{where} must be {desc}, got {value!r}")
+    center = cfg.scope.center
+    if center is not None and (len(center) != 3 or not all(
+            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in center)):  # fmt: skip
+        raise ValueError(f"scope.center must be null or three numbers [x, y, z], got {center!r}")
+    for start, final in (("rotation", "rotation_final"), ("envmap", "envmap_final")):
+        if getattr(cfg.lr, final) is not None and not getattr(cfg.lr, start) > 0:
+            raise ValueError(f"lr.{start} must be > 0 when lr.{final} decays it, got {getattr(cfg.lr, start)!r}")
 
 
 def quick_schedule() -> Schedule:
