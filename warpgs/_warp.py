@@ -1,33 +1,60 @@
 """Warp start-up in one place: kernel cache location and quiet output."""
 
 import os
+import sys
+import tempfile
 
 import warp as wp
 
 _initialised = False
+CUDA_DRIVER_WARNING = "Could not find or load the NVIDIA CUDA driver"  # Warp's native start-up message
 
 
-def init_warp():
+def init_warp(verbose: bool | None = None, cuda_warning: bool = False):
     """Initialise Warp once: a stable kernel cache (``WARPGS_KERNEL_CACHE`` or ``WARP_CACHE_PATH``, else
     Warp's per-user default) so repeated runs reuse compiled kernels, and no per-module load chatter unless
-    ``WARPGS_VERBOSE=1``; ``WARPGS_VERIFY_CUDA=1`` checks for a CUDA error after every launch."""
+    ``verbose`` (default: ``WARPGS_VERBOSE=1``); ``WARPGS_VERIFY_CUDA=1`` checks for a CUDA error after every
+    launch. Warp's warning that no CUDA driver was found is shown only when verbose or with ``cuda_warning``
+    (CUDA was asked for): on a CPU machine every command would print it."""
     global _initialised
     if _initialised:
         return
+    if verbose is None:
+        verbose = os.environ.get("WARPGS_VERBOSE", "0") == "1"
     cache = os.environ.get("WARPGS_KERNEL_CACHE")
     if cache:
         wp.config.kernel_cache_dir = cache
-    if os.environ.get("WARPGS_VERBOSE", "0") != "1":
+    if not verbose:
         wp.config.log_level = wp.LOG_WARNING
     if os.environ.get("WARPGS_VERIFY_CUDA", "0") == "1":  # debugging: a CUDA fault names its kernel (slow)
         wp.config.verify_cuda = True
-    wp.init()
+    if verbose or cuda_warning:
+        wp.init()
+    else:
+        _init_without_driver_warning()
     _initialised = True
+
+
+def _init_without_driver_warning():
+    """``wp.init()`` with its native stderr caught, passed on less the missing-driver line (Warp prints it
+    from C, past Python's ``sys.stderr``)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as caught:
+        os.dup2(caught.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        caught.seek(0)
+        text = caught.read().decode(errors="replace")
+    sys.stderr.write("".join(line for line in text.splitlines(True) if CUDA_DRIVER_WARNING not in line))
 
 
 def resolve_device(device=None):
     """``None`` -> CUDA when available, else CPU; otherwise whatever Warp accepts ("cpu", "cuda", "cuda:0")."""
-    init_warp()
+    init_warp(cuda_warning=device is not None and str(device).startswith("cuda"))
     if device is None:
         return wp.get_device("cuda:0") if wp.is_cuda_available() else wp.get_device("cpu")
     return wp.get_device(device)
