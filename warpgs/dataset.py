@@ -56,6 +56,7 @@ class Dataset:
     points: np.ndarray | None = None  # [P, 3] initial points, if the format has them
     point_colors: np.ndarray | None = None  # [P, 3] in [0, 1]
     envmap_gt: str | None = None  # path of a ground-truth equirectangular env map, if known
+    load_options: dict = field(default_factory=dict)  # how it was loaded (images, resolution, ...): runs record it
 
     def __post_init__(self):
         if not self.train:
@@ -79,15 +80,19 @@ class Dataset:
         radius = float(np.linalg.norm(centers - centers.mean(0), axis=1).max())
         return 1.1 * max(radius, 1e-6)
 
-    def fingerprint(self) -> str:
-        """A hash of the cameras, image names and sizes: a checkpoint trained on another dataset is refused."""
+    def fingerprint(self, poses_only: bool = False) -> str:
+        """A hash of the cameras, image names and sizes: a checkpoint trained on another dataset is refused.
+        ``poses_only``: names and poses alone (the same scene loaded at another resolution)."""
         h = hashlib.sha256()
         for split, views in (("train", self.train), ("test", self.test)):
             h.update(split.encode())
             for v in views:
                 h.update(v.name.encode())
-                h.update(np.asarray([v.camera.width, v.camera.height], np.int64).tobytes())
+                if not poses_only:
+                    h.update(np.asarray([v.camera.width, v.camera.height], np.int64).tobytes())
                 h.update(np.round(v.camera.viewmat, 5).astype(np.float64).tobytes())
-                h.update(np.round(v.camera.K, 4).astype(np.float64).tobytes())
-        h.update(np.round(self.background, 4).astype(np.float64).tobytes())
+                if not poses_only:
+                    h.update(np.round(v.camera.K, 4).astype(np.float64).tobytes())
+        if not poses_only:
+            h.update(np.round(self.background, 4).astype(np.float64).tobytes())
         return h.hexdigest()[:16]

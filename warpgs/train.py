@@ -67,7 +67,8 @@ def _quat_to_rotmat_np(q: np.ndarray) -> np.ndarray:
 
 
 class Trainer:
-    def __init__(self, dataset: Dataset, cfg: TrainConfig, device, log=None, init_params: dict | None = None):
+    def __init__(self, dataset: Dataset, cfg: TrainConfig, device, log=None, init_params: dict | None = None,
+                 init_envmap: EnvMap | None = None):
         self.data = dataset
         self.cfg = cfg
         self.device = wp.get_device(device)
@@ -89,6 +90,7 @@ class Trainer:
         self.last_loss = float("nan")
         self.last_psnr = float("nan")
         self.lr_scale: dict[str, float] = {}  # NaN-safety learning-rate factors per group
+        self.decay_end = None  # set when a run is extended past its schedule: where the decays ended
         if init_params is not None:  # e.g. a PLY: SH bands beyond its degree start at zero
             k = (cfg.sh_degree + 1) ** 2
             sh = np.zeros((len(init_params["means"]), k, 3), np.float32)
@@ -104,7 +106,9 @@ class Trainer:
                                                                  and len(dataset.points) > 0 else "random")
         self.log(dict(event="init", source=init_kind, gaussians=self.gaussians.count))
         self.envmap = None
-        if self.reflection_active:
+        if self.reflection_active and init_envmap is not None:  # e.g. a PLY's
+            self.envmap = EnvMap(wp.clone(init_envmap.raw, device=self.device), init_envmap.activation)
+        elif self.reflection_active:
             self.envmap = EnvMap.random(cfg.reflection.envmap_resolution, seed=cfg.seed, device=self.device,
                                         activation=cfg.reflection.envmap_activation)  # fmt: skip
         self._build_optimizer()
@@ -206,6 +210,26 @@ class Trainer:
             self.sh_degree = min(self.cfg.sh_degree, steps)
         if it > s.total:
             self._enter(Phase.DONE, it)
+
+    def continue_refinement(self):
+        """Trained parameters (``init_params``, e.g. a PLY) go on in refinement from the first iteration with every
+        SH band of ``cfg.sh_degree`` in use (:func:`warpgs.continuation.continuation_config` gives the config:
+        end-of-schedule learning rates, no densification, no opacity reset)."""
+        self.phase = Phase.REFINEMENT
+        self.phase_history = [dict(phase=Phase.REFINEMENT.value, start=1, reason="continuation")]
+        self.refinement_start = 1 - self.cfg.sh_degree * self.schedule.sh_up_every  # every band already trained
+        self.sh_degree = self.cfg.sh_degree
+        self.log(dict(event="phase", phase=Phase.REFINEMENT.value, iteration=1, reason="continuation"))
+
+    def extend_schedule(self, total: int):
+        """Run on to ``total`` iterations: the phases stay where the schedule put them, the refinement goes on
+        at the learning rates the schedule ends with."""
+        if self.decay_end is None:
+            self.decay_end = self.schedule.total
+        self.cfg.schedule.total = int(total)
+        if self.phase == Phase.DONE:
+            self.phase = Phase.REFINEMENT
+        self.log(dict(event="extend", iteration=self.iteration, total=int(total), decay_end=self.decay_end))
 
     def _enter(self, phase: Phase, it: int, **info):
         if phase == self.phase:
@@ -318,7 +342,7 @@ class Trainer:
         """``start`` until refinement begins, then log-linear to ``final`` at the last iteration (None: constant)."""
         if final is None or self.refinement_start is None:
             return start
-        span = max(1, self.schedule.total - self.refinement_start)
+        span = max(1, (self.decay_end or self.schedule.total) - self.refinement_start)
         return expon_lr(it - self.refinement_start, start, final, span)
 
     def _update_lrs(self, it: int):
@@ -590,11 +614,12 @@ class Trainer:
             best_reflective_at=self.best_reflective_at, opacity_frozen_until=self.opacity_frozen_until,
             train_seconds=self.train_seconds, view_pos=self.view_pos, rng=self.rng.bit_generator.state,
             config=self.cfg.to_dict(), dataset=self.data.fingerprint(), dataset_source=self.data.source,
-            dataset_format=self.data.format, optimizer=dict(betas=opt_state["betas"], eps=opt_state["eps"],
+            dataset_format=self.data.format, dataset_options=self.data.load_options,
+            dataset_poses=self.data.fingerprint(poses_only=True), optimizer=dict(betas=opt_state["betas"], eps=opt_state["eps"],
                                                             groups=groups),
             extent=self.extent, num_gaussians=self.gaussians.count, background=self.data.background.tolist(),
             render_mode=self.render_mode(), deferred_blend=self.cfg.reflection.deferred_blend, lr_scale=self.lr_scale,
-            eps2d=self.cfg.raster.eps2d,
+            eps2d=self.cfg.raster.eps2d, decay_end=self.decay_end,
             envmap_activation=None if self.envmap is None else self.envmap.activation,
         )  # fmt: skip
         return meta, arrays
@@ -635,6 +660,7 @@ class Trainer:
         self.view_pos = int(meta["view_pos"])
         self.rng.bit_generator.state = meta["rng"]
         self.lr_scale = dict(meta.get("lr_scale", {}))
+        self.decay_end = meta.get("decay_end")
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> dict:
