@@ -519,3 +519,55 @@ def test_spatial_order_only_moves_storage(mirror_data):
     cam = mirror_data.test[0].camera
     images = [trainers[k].render_view(cam, "deferred").image.numpy() for k in (False, True)]
     np.testing.assert_allclose(images[0], images[1], rtol=0, atol=1e-6)
+
+
+def test_a_continuation_refines_only(tmp_path, mirror_data):
+    """Trained parameters go on in refinement from iteration 1: every SH band of the model in use, its env map,
+    the schedule's final learning rates, no densification, opacity reset or propagation."""
+    from warpgs.continuation import continuation_config
+
+    base = _tiny_config(mode="on")
+    base.lr.rotation_final = 0.1 * base.lr.rotation
+    base.lr.envmap_final = 0.1 * base.lr.envmap
+    done = train(mirror_data, base, str(tmp_path / "a"), "cpu", progress=False, curves=False)
+    meta, arrays = ckpt.load(done["checkpoint"])
+    params = {n: arrays[f"opt/{n}/param"] for n in warpgs.model.PARAM_NAMES}
+    env = warpgs.EnvMap(wp.array(arrays["opt/envmap/param"], dtype=wp.vec3), meta["envmap_activation"])
+    cfg = continuation_config(base, sh_degree=3, reflection=True, eps2d=base.raster.eps2d)
+    cfg.schedule.total = 25
+    events = []
+    t = Trainer(mirror_data, cfg, "cpu", log=events.append, init_params=params, init_envmap=env)
+    t.continue_refinement()
+    before = t.evaluate()["psnr"]
+    np.testing.assert_array_equal(t.envmap.raw.numpy(), arrays["opt/envmap/param"])
+    while t.iteration < cfg.schedule.total:
+        t.step()
+        assert t.phase == Phase.REFINEMENT and t.sh_degree == 3 and t.render_mode() == "deferred"
+    kinds = {e["event"] for e in events}
+    assert not kinds & {"densify", "opacity_reset", "propagation", "envmap_refined"}, kinds
+    assert t.gaussians.count == len(params["means"])
+    lrs = t._base_lrs(t.iteration)
+    assert lrs["means"] == pytest.approx(base.lr.position_final * t.extent)
+    assert lrs["quats"] == pytest.approx(base.lr.rotation_final) and lrs["envmap"] == pytest.approx(base.lr.envmap_final)
+    assert [p["phase"] for p in t.phase_history] == ["refinement"]
+    assert t.evaluate()["psnr"] > before - 0.5, "a short continuation must not undo the model"
+
+
+def test_an_extended_run_refines_on_at_the_final_rates(tmp_path, mirror_data):
+    """``extend_to`` on a resumed run: the phases stay, the refinement goes on to the new total with the decays
+    ended where the schedule ended them; a checkpoint of it resumes the same way."""
+    cfg = _tiny_config(mode="on")
+    cfg.lr.envmap_final = 0.1 * cfg.lr.envmap
+    out = str(tmp_path / "run")
+    first = train(mirror_data, cfg, out, "cpu", progress=False, curves=False)
+    with pytest.raises(ckpt.CheckpointError, match="extended, not shortened"):
+        train(mirror_data, cfg, out, "cpu", progress=False, resume=out, extend_to=50, curves=False)
+    more = train(mirror_data, cfg, out, "cpu", progress=False, resume=out, extend_to=100, stop_after=90, curves=False)
+    assert more["iterations"] == 90 and more["phase_history"] == first["phase_history"]
+    meta, _ = ckpt.load(more["checkpoint"])
+    assert meta["config"]["schedule"]["total"] == 100 and meta["decay_end"] == 80
+    t = Trainer(mirror_data, TrainConfig.from_dict(meta["config"]), "cpu")
+    t.load_state(meta, ckpt.load(more["checkpoint"])[1])
+    assert t._base_lrs(95)["envmap"] == pytest.approx(cfg.lr.envmap_final)
+    last = train(mirror_data, cfg, out, "cpu", progress=False, resume=out, curves=False)
+    assert last["iterations"] == 100 and last["phase"] == "refinement"

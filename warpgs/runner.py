@@ -21,6 +21,7 @@ from .train import Phase, Trainer
 METRICS_FILE = "metrics.jsonl"
 SUMMARY_FILE = "summary.json"
 LOG_EVERY = 10  # [ours] iterations between metrics-log lines (loss is read back only then)
+REFLECTIVE_EVERY = 100  # [ours] iterations between logged counts of reflective Gaussians (a read-back of refl)
 
 
 def write_json_atomic(path: str, obj) -> None:
@@ -42,6 +43,12 @@ class RunLog:
 
     def close(self):
         self.file.close()
+
+
+def _bar_text(trainer, rec: dict, last_eval) -> str:
+    """The progress bar's postfix: phase, loss, the latest periodic test PSNR with its iteration, count."""
+    psnr = "" if last_eval is None else f" test_psnr@{last_eval[0]}={last_eval[1]:.2f}"
+    return f"{trainer.phase.value} loss={rec['loss']:.4f}{psnr} n={trainer.gaussians.count}"
 
 
 class CheckpointWriteError(OSError):
@@ -83,29 +90,60 @@ class _StopOnSigint:
             self._previous = None
 
 
+def _curves(out_dir: str, noted: list):
+    """Redraw ``curves.png``; without matplotlib say once how to get it, and never stop a run over a plot."""
+    from .plots import PlotUnavailable, write_run_curves
+
+    try:
+        write_run_curves(out_dir)
+    except PlotUnavailable as e:
+        if not noted:
+            print(f"warpgs: note: no curves.png: {e}", file=sys.stderr)
+            noted.append(True)
+    except (OSError, ValueError, RuntimeError) as e:
+        print(f"warpgs: warning: curves.png not written: {e}", file=sys.stderr)
+
+
 def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: str | None = None,
-          progress: bool = True, stop_after: int | None = None, init_params: dict | None = None) -> dict:  # fmt: skip
+          progress: bool = True, stop_after: int | None = None, init_params: dict | None = None,
+          init_envmap=None, continuation: bool = False, extend_to: int | None = None,
+          curves: bool = True) -> dict:  # fmt: skip
     """Train (or continue a run from ``resume``: a checkpoint file or a run directory) and return the summary.
     ``stop_after`` ends the run after that many iterations in total (a checkpoint is written), for tests and
-    interrupted-run experiments. ``init_params`` (raw parameters, e.g. from a PLY) replaces the initialisation."""
-    os.makedirs(out_dir, exist_ok=True)
-    ckpt_dir = os.path.join(out_dir, "checkpoints")
-    ckpt.remove_stale_temps(ckpt_dir)
+    interrupted-run experiments. ``init_params`` (raw parameters, e.g. from a PLY) and ``init_envmap`` replace
+    the initialisation; ``continuation``: they are a trained model, refined from the first iteration (``cfg``
+    from :func:`warpgs.continuation.continuation_config`). ``extend_to``: a resumed run goes on to that many
+    iterations (:meth:`Trainer.extend_schedule`; at least its schedule's total). ``curves``: keep
+    ``curves.png`` up to date (at every checkpoint and at the end)."""
     meta = arrays = None
-    if resume is not None:
+    if resume is not None:  # read before anything is written: a bad checkpoint leaves no trace
         path = ckpt.resolve(resume)
         meta, arrays = ckpt.load(path)
         if meta["dataset"] != dataset.fingerprint():
             raise ckpt.CheckpointError(f"{path}: it was trained on another dataset ({meta.get('dataset_source')})")
         cfg = TrainConfig.from_dict(meta["config"])  # a resumed run continues with the config it started with
+        if extend_to is not None and extend_to < cfg.schedule.total:
+            raise ckpt.CheckpointError(f"{path}: its schedule ends at iteration {cfg.schedule.total}; a resumed run "
+                                       f"can be extended, not shortened (asked for {extend_to})")  # fmt: skip
+    os.makedirs(out_dir, exist_ok=True)
+    ckpt_dir = os.path.join(out_dir, "checkpoints")
+    ckpt.remove_stale_temps(ckpt_dir)
     log = RunLog(out_dir)
-    trainer = Trainer(dataset, cfg, device, log=log, init_params=init_params if meta is None else None)
+    fresh = meta is None
+    trainer = Trainer(dataset, cfg, device, log=log, init_params=init_params if fresh else None,
+                      init_envmap=init_envmap if fresh else None)  # fmt: skip
     if meta is not None:
         trainer.load_state(meta, arrays, source=path)
         log(dict(event="resume", iteration=trainer.iteration, checkpoint=path))
+        if extend_to is not None and extend_to > trainer.schedule.total:
+            trainer.extend_schedule(extend_to)
+    elif continuation:
+        trainer.continue_refinement()
+    noted: list = []
     s = cfg.schedule
     end = s.total if stop_after is None else min(s.total, stop_after)
     bar = tqdm(total=s.total, initial=trainer.iteration, disable=not progress, dynamic_ncols=True, unit="it")
+    last_eval = None  # (iteration, test PSNR) of the latest periodic evaluation, for the progress bar
     rb = cfg.robustness
     trainer.snapshot()
     stop = _StopOnSigint()
@@ -130,17 +168,21 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
                 rec = dict(event="train", iteration=it, phase=trainer.phase.value, loss=float(vals[0]),
                            l1=float(vals[1]), ssim=float(vals[2]), gaussians=trainer.gaussians.count,
                            elapsed=trainer.train_seconds + time.perf_counter() - t0)  # fmt: skip
+                if it % REFLECTIVE_EVERY == 0 or it == end:
+                    rec["reflective"] = trainer.count_reflective()
                 log(rec)
-                bar.set_postfix(phase=trainer.phase.value[:5], loss=f"{rec['loss']:.4f}", psnr=f"{trainer.last_psnr:.2f}",
-                                n=trainer.gaussians.count, refresh=False)  # fmt: skip
+                bar.set_postfix_str(_bar_text(trainer, rec, last_eval), refresh=False)
                 bar.update(LOG_EVERY if it % LOG_EVERY == 0 else it % LOG_EVERY)
             trainer.train_seconds += time.perf_counter() - t0
             if s.eval_every and it % s.eval_every == 0 and dataset.test:
                 ev = trainer.evaluate(dataset.test[: cfg.eval_views])
                 trainer.last_psnr = ev["psnr"]
+                last_eval = (it, ev["psnr"])
                 log(dict(event="eval", iteration=it, elapsed=trainer.train_seconds, **ev))
             if s.checkpoint_every and it % s.checkpoint_every == 0:
                 _save_or_warn(trainer, ckpt_dir, log)
+                if curves:
+                    _curves(out_dir, noted)
     finally:
         stop.restore()
         bar.close()
@@ -157,6 +199,8 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
         log(dict(event="final_eval", iteration=trainer.iteration, elapsed=trainer.train_seconds, **summary["test"]))
     write_json_atomic(os.path.join(out_dir, SUMMARY_FILE), summary)
     log.close()
+    if curves:
+        _curves(out_dir, noted)
     if interrupted:
         raise KeyboardInterrupt
     return summary
