@@ -20,9 +20,11 @@ in this order (the 3DGS reference's ``save_ply``; all values raw, i.e. pre-activ
 
 Header comments (``comment warpgs KEY VALUE``, one per line, before the element): ``version``, ``sh_degree``,
 ``eps2d`` (the low-pass dilation, px^2, added to every projected 2D covariance when the scene was trained; a
-viewer should use it instead of its own, usually 3DGS's 0.3), and with an env map ``envmap`` (the sidecar's file
-name), ``envmap_resolution`` (L) and ``envmap_activation`` (``sigmoid``, ``exp``, ``softplus`` or ``identity``;
-see :mod:`warpgs.envmap`).
+viewer should use it instead of its own, usually 3DGS's 0.3), ``render_mode`` (``deferred`` / ``forward`` /
+``color``), ``deferred_blend``, ``background`` (three floats: what the images were composited onto), ``preset``
+(the training preset, whose final learning rates a continuation uses), and with an
+env map ``envmap`` (the sidecar's file name), ``envmap_resolution`` (L) and ``envmap_activation`` (``sigmoid``,
+``exp``, ``softplus`` or ``identity``; see :mod:`warpgs.envmap`).
 
 With an env map, two sidecars beside the PLY (``<path without .ply>`` = ``BASE``):
 
@@ -55,7 +57,8 @@ from warpgs.atomic import atomic_open
 from warpgs.kernels.envmap import ACTIVATIONS as _ENV_ACTIVATIONS
 from warpgs.model import INIT_REFL, PARAM_NAMES
 
-__all__ = ["PlyError", "PlyHeader", "write_ply", "read_ply", "read_header", "load_ply", "sidecar_paths"]
+__all__ = ["PlyError", "PlyHeader", "write_ply", "read_ply", "read_header", "load_ply", "load_scene", "ply_settings",
+           "sidecar_paths"]
 
 FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
 SCALAR_TYPES = {
@@ -131,13 +134,15 @@ def _as_numpy_params(gaussians) -> dict:
 
 
 def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | None = 256,
-              eps2d: float | None = None) -> dict:
+              eps2d: float | None = None, render_mode: str | None = None, deferred_blend: str | None = None,
+              background=None, preset: str | None = None) -> dict:  # fmt: skip
     """Write Gaussians (a dict of numpy arrays with the :class:`warpgs.Gaussians` field names, or a
     ``Gaussians``) as a 3DGS PLY (layout: module docstring) and, with ``envmap`` (a :class:`warpgs.EnvMap`),
     its raw-texel sidecar ``<base>.envmap.exr`` and, unless ``latlong_height`` is None, a viewable lat-long
-    ``<base>.envmap_latlong.exr``/``.png``. ``eps2d`` (the 2D dilation the scene was trained with) is recorded
-    as a header comment when given. Returns the paths written (``ply``, ``envmap``, ``latlong``,
-    ``latlong_png``)."""
+    ``<base>.envmap_latlong.exr``/``.png``. ``eps2d`` (the 2D dilation the scene was trained with),
+    ``render_mode``, ``deferred_blend``, ``background`` (RGB) and ``preset`` (the training preset) are recorded
+    as header comments when given, so that rendering or continuing the PLY later matches the run. Returns the paths written (``ply``, ``envmap``,
+    ``latlong``, ``latlong_png``)."""
     from warpgs import __version__
 
     p = _as_numpy_params(gaussians_numpy)
@@ -156,6 +161,14 @@ def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | 
     comments = [f"warpgs version {__version__}", f"warpgs sh_degree {degree}"]
     if eps2d is not None:
         comments.append(f"warpgs eps2d {float(eps2d)!r}")
+    if render_mode is not None:
+        comments.append(f"warpgs render_mode {render_mode}")
+    if deferred_blend is not None:
+        comments.append(f"warpgs deferred_blend {deferred_blend}")
+    if background is not None:
+        comments.append("warpgs background " + " ".join(repr(float(c)) for c in np.asarray(background).reshape(3)))
+    if preset is not None:
+        comments.append(f"warpgs preset {preset}")
     written = {"ply": path}
     if envmap is not None:
         from .envmaps import save_envmap
@@ -421,6 +434,44 @@ def _read_envmap_sidecar(path: str, header: PlyHeader):
         raise PlyError(f"{path}: env-map sidecar {side} is {img.shape[1]}x{img.shape[0]}, expected "
                        f"{res}x{6 * res} (6 stacked {res}x{res} faces)")  # fmt: skip
     return np.ascontiguousarray(img.reshape(6, res, res, 3)), activation
+
+
+def ply_settings(header: PlyHeader) -> dict:
+    """The settings a PLY records in its ``warpgs`` comments: ``eps2d`` (3DGS's 0.3 when absent, as for another
+    tool's PLY), ``render_mode``, ``deferred_blend``, ``background`` and ``preset`` (None when absent)."""
+    from warpgs.kernels.projection import EPS2D_3DGS
+
+    tags = header.warpgs
+    try:
+        eps2d = float(tags.get("eps2d", EPS2D_3DGS))
+        background = [float(x) for x in tags["background"].split()] if "background" in tags else None
+    except ValueError:
+        raise PlyError("a warpgs header comment (eps2d or background) is not a number") from None
+    if background is not None and len(background) != 3:
+        raise PlyError(f"the warpgs background comment has {len(background)} values, not 3")
+    return dict(eps2d=eps2d, render_mode=tags.get("render_mode"), deferred_blend=tags.get("deferred_blend"),
+                background=background, preset=tags.get("preset"))  # fmt: skip
+
+
+def load_scene(path: str, device=None):
+    """A PLY as a :class:`warpgs.scene_io.TrainedScene` for ``eval`` / ``render``: with its env map (ours) it
+    renders deferred reflection, without one (another tool's 3DGS PLY) colour only; the render settings come from
+    :func:`ply_settings`. A PLY records no dataset: its ``dataset_source`` is empty, and ``background`` is absent
+    unless our export recorded it."""
+    from warpgs.scene_io import TrainedScene
+
+    header = read_header(path)
+    try:
+        st = ply_settings(header)
+    except PlyError as e:
+        raise PlyError(f"{path}: {e}") from None
+    g, env = load_ply(path, device)
+    meta = dict(sh_degree=int(round(g.sh.shape[1] ** 0.5)) - 1, eps2d=st["eps2d"],
+                render_mode=st["render_mode"] or ("deferred" if env is not None else "color"),
+                deferred_blend=st["deferred_blend"] or "reference", train_seconds=0.0, source_format="ply")  # fmt: skip
+    if st["background"] is not None:
+        meta["background"] = st["background"]
+    return TrainedScene(g, env, meta, path)
 
 
 def load_ply(path: str, device=None, *, load_envmap: bool = True):
