@@ -8,8 +8,8 @@ import sys
 import pytest
 
 
-def run(*args, cwd=None):
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
+def run(*args, cwd=None, env=None):
+    env = dict(os.environ, PYTHONWARNINGS="ignore", **(env or {}))
     return subprocess.run([sys.executable, "-m", "warpgs.cli.main", *args], capture_output=True, text=True,
                           cwd=cwd, env=env, timeout=300)  # fmt: skip
 

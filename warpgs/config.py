@@ -358,6 +358,9 @@ def quick_schedule() -> Schedule:
                     checkpoint_every=1_000)  # fmt: skip
 
 
+PRESETS = ("synthetic", "real", "quick")
+
+
 def preset(name: str, iterations: int | None = None) -> TrainConfig:
     """``synthetic`` (the full 61k schedule) or ``quick`` (:func:`quick_schedule`, for CPU runs and tests).
     ``iterations`` rescales the preset's schedule to that total (every boundary and period proportionally,
