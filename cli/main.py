@@ -169,11 +169,14 @@ def _resumed(args):
     if done >= (args.iterations or total):
         print(f"warpgs: note: the run is complete ({done} of {total} iterations); pass --iterations N (> {done}) "
               f"to extend its refinement", file=sys.stderr)  # fmt: skip
-    for flag, given in (("--config", args.config), ("--preset", args.preset), ("--init-ply", args.init_ply),
-                        ("--reflection", args.reflection), ("--seed", args.seed), ("--scope", args.scope),
-                        ("--builtin-size", args.builtin_size)):
-        if given is not None:
-            raise UserError(f"{flag} cannot change a resumed run (it continues with the config it started with)")
+    ignored = [flag for flag, given in (("--config", args.config), ("--preset", args.preset),
+                                        ("--init-ply", args.init_ply), ("--reflection", args.reflection),
+                                        ("--seed", args.seed), ("--scope", args.scope),
+                                        ("--builtin-size", args.builtin_size)) if given is not None]  # fmt: skip
+    if ignored:
+        print(f"warpgs: note: {', '.join(ignored)} ignored: a resumed run continues with the config it started with",
+              file=sys.stderr)  # fmt: skip
+    args.init_ply = args.scope = None
     return path, meta
 
 
@@ -216,18 +219,22 @@ def _init_ply(path: str, cfg, device):
     try:
         header = read_header(path)
         gaussians, env = load_ply(path, device)
+        st = ply_settings(header)
     except (PlyError, OSError) as e:
-        raise UserError(str(e)) from None
+        raise UserError(f"{path}: {e}" if isinstance(e, PlyError) and path not in str(e) else str(e)) from None
     params = gaussians.to_numpy()
     if env is None and cfg.reflection.mode == "on":
         print(f"warpgs: {path} has no env map: --reflection on trains it through the whole schedule",
               file=sys.stderr)  # fmt: skip
         return cfg, params, None, False
-    st = ply_settings(header)
     reflection = env is not None and cfg.reflection.mode != "off"
     degree = int(round(params["sh"].shape[1] ** 0.5)) - 1
-    cfg = continuation_config(cfg, sh_degree=degree, reflection=reflection, eps2d=st["eps2d"],
-                              render_mode=st["render_mode"], deferred_blend=st["deferred_blend"])  # fmt: skip
+    try:
+        cfg = continuation_config(cfg, sh_degree=degree, reflection=reflection, eps2d=st["eps2d"],
+                                  render_mode=st["render_mode"] if reflection else None,
+                                  deferred_blend=st["deferred_blend"])  # fmt: skip
+    except ValueError as e:
+        raise UserError(f"{path}: cannot continue this PLY ({e})") from None
     kind = "with its env map" if reflection else "as plain 3DGS (no env map)" if env is None else "without reflection"
     print(f"warpgs: continuing {path} {kind}: refinement at SH degree {degree}, final learning rates, "
           f"no densification", file=sys.stderr)  # fmt: skip

@@ -150,7 +150,7 @@ def cmd_eval(args) -> int:
         except ImageReadError as e:
             raise UserError(str(e)) from None
     res = evaluate(scene, ds, args.split, gt_env)
-    if gt_path and not args.envmap_gt:
+    if gt_path and not args.envmap_gt and res["envmap_psnr"] is not None:
         res["notes"].append(f"env-map error against the dataset's {gt_path}")
     _print_eval(res)
     if args.json:

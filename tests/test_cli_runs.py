@@ -90,8 +90,8 @@ def test_resume_uses_the_recorded_dataset_and_extends(builtin_run, tmp_path):
     assert sorted(os.listdir(run2 / "checkpoints"))[-1] == "ckpt_00000060.npz"
     _one_line_error(run("train", "--resume", str(run2), "--iterations", "30", "--device", "cpu"),
                     "cannot shorten it")  # fmt: skip
-    _one_line_error(run("train", "--resume", str(run2), "--preset", "quick", "--device", "cpu"),
-                    "--preset cannot change a resumed run")  # fmt: skip
+    p = run("train", "--resume", str(run2), "--preset", "quick", "--iterations", "60", "--device", "cpu")
+    assert p.returncode == 0 and "--preset ignored: a resumed run continues with the config" in p.stderr, p.stderr
 
 
 @pytest.mark.parametrize("case", ["resume_empty", "render_frames_0", "render_frames_with_file"])

@@ -17,7 +17,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 
-from .config import TrainConfig
+from .config import TrainConfig, validate
 
 
 def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, eps2d: float,
@@ -42,4 +42,5 @@ def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, e
         c.reflection.render_mode = render_mode
     if deferred_blend is not None:
         c.reflection.deferred_blend = deferred_blend
+    validate(c)  # a PLY's SH degree or settings beyond what warpgs renders: ValueError naming the field
     return c

@@ -168,10 +168,9 @@ def plot_runs(runs: list, out_path: str, title: str | None = None) -> str:
             if len(rf.get("iteration", [])):
                 ax[3].plot(rf[xkey], rf["count"], color=colour, lw=1.4, label=label)
     _shade_phases(axes, runs)
-    for ax in axes[:, 0]:
-        ax.set_xlim(left=0)
-    for ax in axes[:, 1]:
-        ax.set_xlim(left=0)
+    for col, key in enumerate(("iteration", "elapsed")):
+        ends = [r.train[key][-1] for r in runs if len(r.train.get(key, []))]
+        axes[0, col].set_xlim(0, max(ends) * 1.01 if ends and max(ends) > 0 else None)
     for r, name in enumerate(rows):
         axes[r, 0].set_ylabel(name)
         for ax in axes[r]:
@@ -186,7 +185,8 @@ def plot_runs(runs: list, out_path: str, title: str | None = None) -> str:
     axes[-1, 1].set_xlabel("wall time (s of training)")
     axes[1, 0].plot([], [], "*", color="grey", ms=10, mec="black", mew=0.6, label="final (all test views)")
     axes[1, 0].legend(loc="lower right", fontsize=8)
-    handles = [Patch(color=c, label=p) for p, c in PHASE_COLOURS.items()]
+    present = {p for p, _ in runs[0].phases}
+    handles = [Patch(color=c, alpha=0.6, label=p) for p, c in PHASE_COLOURS.items() if p in present]
     if many:
         handles += [plt.Line2D([], [], color=RUN_COLOURS[k % len(RUN_COLOURS)], lw=2, label=r.name)
                     for k, r in enumerate(runs)]  # fmt: skip

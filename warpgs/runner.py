@@ -144,6 +144,7 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
     end = s.total if stop_after is None else min(s.total, stop_after)
     bar = tqdm(total=s.total, initial=trainer.iteration, disable=not progress, dynamic_ncols=True, unit="it")
     last_eval = None  # (iteration, test PSNR) of the latest periodic evaluation, for the progress bar
+    counted_reflective = False
     rb = cfg.robustness
     trainer.snapshot()
     stop = _StopOnSigint()
@@ -168,8 +169,9 @@ def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: s
                 rec = dict(event="train", iteration=it, phase=trainer.phase.value, loss=float(vals[0]),
                            l1=float(vals[1]), ssim=float(vals[2]), gaussians=trainer.gaussians.count,
                            elapsed=trainer.train_seconds + time.perf_counter() - t0)  # fmt: skip
-                if it % REFLECTIVE_EVERY == 0 or it == end:
+                if it % REFLECTIVE_EVERY == 0 or it == end or not counted_reflective:
                     rec["reflective"] = trainer.count_reflective()
+                    counted_reflective = True
                 log(rec)
                 bar.set_postfix_str(_bar_text(trainer, rec, last_eval), refresh=False)
                 bar.update(LOG_EVERY if it % LOG_EVERY == 0 else it % LOG_EVERY)
