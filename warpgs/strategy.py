@@ -210,14 +210,17 @@ class Strategy:
         out[:, 0] = np.where(covered, rgb_to_sh_dc((1.0 - refl) * base + refl * env_mean), sh[:, 0])
         return out
 
-    def reflection_evidence(self, trainer, views=None, env=None) -> ReflectionEvidence:
+    def reflection_evidence(self, trainer, views=None, env=None, fit_views=None) -> ReflectionEvidence:
         """PSNRs on ``views`` (default: the decision's fixed sample of training views) of the deferred render
         ``final = ... + R E(reflect(d, N))``, of the same render with the reflected term replaced by the blend of
         the Gaussians' view-independent means, ``final - R E + sum_i w_i r_i E_i`` (the deferred formula, both
         blends, is linear in ``R E``, so only the reflections' dependence on the view differs), and of the plain
-        render with R = 0. ``env``: :meth:`environment_means` of ``views``, if already known."""
+        render with R = 0. The means ``E_i`` come from ``fit_views`` (default: ``views``); ``env``: their
+        :meth:`environment_means`, if already known."""
         views = self.evidence_views(trainer) if views is None else views
-        env_mean, covered = self.environment_means(trainer, views) if env is None else env
+        if env is None:
+            env = self.environment_means(trainer, views if fit_views is None else fit_views)
+        env_mean, covered = env
         g = trainer.gaussians
         refl = 1.0 / (1.0 + np.exp(-g.refl_logits.numpy().astype(np.float64)))[:, None]
         sh = np.zeros((g.count, 1, 3), np.float32)  # colours r_i E_i, rendered on black
