@@ -4,10 +4,8 @@ runs, then test PSNR, SSIM and normal MAE (object pixels) and the training time.
     python benchmarks/pbr_quality.py --data /work/data/pbr/256/* --modes auto,on,off --preset quick --seed 0 \\
         --work /work/runs/pbr_quality
 
-A run whose folder already holds a finished run is evaluated, not retrained (so the table accumulates). With
-``--reuse-auto``, ``on`` is not trained where ``auto`` kept reflection: a decision that keeps reflection changes
-nothing, so that run is the ``on`` run bit for bit (tests/test_strategy.py). Prints a table and appends one row per
-(scene, mode, seed) to ``benchmarks/results/pbr_quality.jsonl``.
+A run whose folder already holds a finished run is evaluated, not retrained (so the table accumulates). Prints a
+table and appends one row per (scene, mode, seed) to ``benchmarks/results/pbr_quality.jsonl``.
 """
 
 from __future__ import annotations
@@ -61,7 +59,6 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--device", default=None)
     ap.add_argument("--work", required=True, help="folder of the runs (kept: a finished run is not retrained)")
-    ap.add_argument("--reuse-auto", action="store_true", help="on = the auto run where auto kept reflection")
     args = ap.parse_args(argv)
 
     from warpgs._warp import resolve_device
@@ -70,13 +67,8 @@ def main(argv=None):
     os.makedirs(args.work, exist_ok=True)
     rows = []
     for data in args.data:
-        done = {}
         for mode in args.modes.split(","):
-            if mode == "on" and args.reuse_auto and done.get("auto", {}).get("reflection_active"):
-                row = dict(done["auto"], mode="on", same_run_as="auto")
-            else:
-                row = run_one(data, mode, args.seed, args, device)
-            done[mode] = row
+            row = run_one(data, mode, args.seed, args, device)
             rows.append(row)
             append_row("pbr_quality", device=device, options=dict(data=data, mode=mode, seed=args.seed,
                        preset=args.preset, iterations=args.iterations),

@@ -1,8 +1,8 @@
 """The ``--reflection auto`` decision on labelled scenes: the evidence it sees over time, the confusion table, and
 auto against the right manual choice.
 
-    # the evidence (strategy.py) at every settled point of discovery of a --reflection on run, on the decision's
-    # training views and on held-out validation views (every 8th training view, left out of training)
+    # the evidence (strategy.py) the decision would see at every settled point of discovery: judged on the
+    # held-out views (as the decision does) and on the views the environment means were taken on
     python benchmarks/reflection_decision.py evidence --data /work/data/pbr/256/shiny_ball --preset quick --until 1400
 
     # the decision itself: `warpgs train --reflection auto` runs stopped once it is taken, scenes x seeds
@@ -61,36 +61,30 @@ def _config(args, mode: str, seed: int):
 def cmd_evidence(args):
     from warpgs._warp import resolve_device
     from warpgs.data_tools.loaders import load_dataset
-    from warpgs.dataset import Dataset
     from warpgs.train import Phase, Trainer
 
     device = resolve_device(args.device)
-    full = load_dataset(args.data)
-    k = args.holdout
-    train = [v for i, v in enumerate(full.train) if not k or i % k != 0]
-    val = [v for i, v in enumerate(full.train) if k and i % k == 0]
-    ds = Dataset(train=train, test=full.test, background=full.background, source=full.source, format=full.format,
-                 points=full.points, point_colors=full.point_colors)  # fmt: skip
-    cfg = _config(args, "on", args.seed)
+    ds = load_dataset(args.data)
+    cfg = _config(args, "auto", args.seed)
+    cfg.schedule.decision_window = 10**9  # probe every settled point; decide only if discovery ends
     t = Trainer(ds, cfg, device)
     rows = []
     t0 = time.time()
 
     def probe(it):
-        if t.phase != Phase.DISCOVERY or not t.strategy.disturbs(it):
+        if t.phase != Phase.DISCOVERY or not t.strategy.disturbs(it) or not t.strategy.deciding():
             return
         tp = time.time()
         st = t.strategy
-        ev_train = st.reflection_evidence(t)
-        ev_val = st.reflection_evidence(t, val) if val else None
-        rows.append(dict(iteration=it, into_discovery=it - t.discovery_start() + 1, train=ev_train.as_dict(),
-                         val=ev_val.as_dict() if ev_val else None, probe_seconds=time.time() - tp))  # fmt: skip
-        r = rows[-1]
-        print(f"  it {it:6d} (+{r['into_discovery']:5d})  train gain {ev_train.gain_db:6.2f} dB "
-              f"(R=0 {ev_train.psnr_deferred - ev_train.psnr_no_env:6.2f})"
-              + (f"  val gain {ev_val.gain_db:6.2f} dB (R=0 {ev_val.psnr_deferred - ev_val.psnr_no_env:6.2f})"
-                 if ev_val else "")
-              + f"  r>0.1 {ev_train.reflective_gaussians:6d}  n {t.gaussians.count}", flush=True)
+        fit, judge = st.evidence_views(t)
+        env = st.environment_means(t, fit)
+        ev = st.reflection_evidence(t, judge, fit, env)
+        ev_fit = st.reflection_evidence(t, fit, fit, env)
+        rows.append(dict(iteration=it, into_discovery=it - t.discovery_start() + 1, judged=ev.as_dict(),
+                         fitted=ev_fit.as_dict(), probe_seconds=time.time() - tp))  # fmt: skip
+        print(f"  it {it:6d} (+{rows[-1]['into_discovery']:5d})  held-out gain {ev.gain_db:6.2f} dB "
+              f"(R=0 {ev.psnr_deferred - ev.psnr_no_env:6.2f}, deferred {ev.psnr_deferred:6.2f})  fitted-view gain "
+              f"{ev_fit.gain_db:6.2f} dB  r>0.1 {ev.reflective_gaussians:6d}  n {t.gaussians.count}", flush=True)
 
     t.before_events = probe
     while t.iteration < args.until and t.phase != Phase.DONE:
@@ -98,7 +92,7 @@ def cmd_evidence(args):
     label = scene_label(args.data)
     print(f"{os.path.basename(os.path.normpath(args.data))} ({label}): {len(rows)} probes, {time.time() - t0:.0f} s")
     append_row("reflection_decision", device=device, options=dict(kind="evidence", data=args.data, preset=args.preset,
-               seed=args.seed, holdout=k, until=args.until, iterations=args.iterations, config=args.config),
+               seed=args.seed, until=args.until, iterations=args.iterations, config=args.config),
                metrics=dict(label=label, scene=os.path.basename(os.path.normpath(args.data)), probes=rows,
                             wall_seconds=time.time() - t0))  # fmt: skip
 
@@ -153,7 +147,6 @@ def main(argv=None):
         if name == "evidence":
             p.add_argument("--seed", type=int, default=0)
             p.add_argument("--until", type=int, default=1400, help="stop after this iteration")
-            p.add_argument("--holdout", type=int, default=8, help="every k-th training view is held out (0: none)")
         else:
             p.add_argument("--seeds", default="0,1,2")
     args = ap.parse_args(argv)

@@ -168,19 +168,29 @@ def test_periodic_eval_sees_the_model_before_an_opacity_reset(tmp_path, mirror_d
     assert logged[0]["psnr"] > after_reset + 3.0, (logged[0]["psnr"], after_reset)
 
 
-def test_a_kept_decision_changes_nothing(mirror_data):
-    """auto that keeps reflection trains exactly as --reflection on (the evidence only renders), so its run
-    is the `on` run bit for bit."""
-    runs = {}
-    for mode in ("auto", "on"):
-        cfg = _tiny_config(mode=mode, keep_margin_db=-1e9, decision_views=3)
-        cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=10)
-        t = Trainer(mirror_data, cfg, "cpu")
-        while t.iteration < 50:
-            t.step()
-        runs[mode] = t
-    assert runs["auto"].strategy.reflection_decision["keep"] and runs["auto"].reflection_active
-    a, b = runs["auto"].params_np(), runs["on"].params_np()
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    np.testing.assert_array_equal(runs["auto"].envmap.raw.numpy(), runs["on"].envmap.raw.numpy())
+def test_held_out_views_train_only_after_the_decision():
+    """Until the decision every 8th training view is kept out of training and judges the evidence; from the
+    decision on, every view trains."""
+    data = _dataset(refl=0.9, n_train=16, n_test=1)
+    cfg = _tiny_config(mode="auto", keep_margin_db=-1e9, decision_views=4)
+    cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=10)
+    t = Trainer(data, cfg, "cpu")
+    fit, judge = t.strategy.evidence_views(t)
+    assert [v.name for v in judge] == ["train_0", "train_8"] and not {v.name for v in fit} & {"train_0", "train_8"}
+    seen = {True: [], False: []}
+    next_view = t._next_view
+
+    def spy():
+        v = next_view()
+        seen[t.strategy.deciding()].append(v.name)
+        return v
+
+    t._next_view = spy
+    while t.iteration < 70:
+        t.step()
+    assert t.strategy.reflection_decision["iteration"] == 30 and t.strategy.reflection_decision["views"] == 2
+    assert not {"train_0", "train_8"} & set(seen[True]) and len(seen[True]) == 30
+    assert {"train_0", "train_8"} <= set(seen[False])
+    assert t.strategy.held_out(16) == frozenset()
+    on = Trainer(data, _tiny_config(mode="on"), "cpu")
+    assert on.strategy.held_out(16) == frozenset(), "on and off never hold views out"

@@ -132,11 +132,15 @@ class Reflection:
     paper_sabotage_max_refl: float = 0.1  # [paper]
     paper_sabotage_fraction: float = 0.1  # [paper] +-10% colour noise
     reflective_threshold: float = 0.1  # [paper] a Gaussian counts as reflective above this
-    # [ours] auto: reflection is kept when the deferred render beats the same Gaussians with the environment
-    # folded into their colours by at least this many dB on decision_views training views (strategy.py; the
-    # margin and the data it was chosen on: docs/performance.md)
-    keep_margin_db: float = 0.25
+    # [ours] auto: reflection is kept when the deferred render beats the same render with a view-independent
+    # reflected colour by at least this many dB on the held-out views (strategy.py; the margin and the data it
+    # was chosen on: docs/performance.md)
+    keep_margin_db: float = 0.05
     decision_views: int = 16
+    # [ours] until the decision every k-th training view is held out of training, and the evidence is judged on
+    # those views (the environment means are taken on decision_views of the others): a reflection that only
+    # fits the training views is no evidence. The final model trains on every view. 0: judge on the fitted views.
+    decision_holdout: int = 8
     termination: str = "adaptive"  # [paper] "adaptive" (stop when the count stalls) | "fixed" ([ref] at 24k)
     envmap_resolution: int = 128  # [ref] face size during discovery
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
@@ -273,6 +277,7 @@ RANGES = {
     ("reflection", "sabotage_noise"): _GE0, ("reflection", "paper_sabotage_max_refl"): _UNIT,
     ("reflection", "paper_sabotage_fraction"): _GE0, ("reflection", "reflective_threshold"): _OPEN_UNIT,
     ("reflection", "keep_margin_db"): (-1e300, 1e300, "a finite number of dB"), ("reflection", "decision_views"): _GE1,
+    ("reflection", "decision_holdout"): _GE0,
     ("reflection", "envmap_resolution"): _GE1, ("reflection", "envmap_refine_resolution"): _GE1,
     ("raster", "eps2d"): _GE0,
     ("scope", "radius"): _GE0, ("scope", "refl_penalty"): _GE0,

@@ -5,20 +5,22 @@ model, the optimiser and the phases; it calls :meth:`Strategy.after_step` at the
 
 The reflection decision (``reflection.mode = "auto"``) is taken once, at the most settled state of a discovery
 cycle at least ``schedule.decision_window`` iterations into discovery (the end of the first iteration that an
-opacity reset or a propagation ends, before those events), or when discovery ends, if that comes first. Its
-evidence is what the environment term explains that no view-independent colour can, on a fixed sample of
-``reflection.decision_views`` training views:
+opacity reset or a propagation ends, before those events), or when discovery ends, if that comes first. Until
+then every ``reflection.decision_holdout``-th training view is held out of training. The evidence is what the
+environment term predicts on those unseen views that no view-independent colour can:
 
 * the deferred render, ``final = ... + R E(reflect(d, N))`` (either blend is linear in the reflected term),
   against
 * the same render with that term made view-independent: ``final - R E + sum_i w_i r_i E_i``, where ``E_i`` is
-  the reflected env colour averaged over every pixel Gaussian ``i`` contributes to, weighted by its blend weight
-  there (for one Gaussian per pixel, the least-squares view-independent value).
+  the reflected env colour averaged over every pixel Gaussian ``i`` contributes to in ``reflection.decision_views``
+  of the training views, weighted by its blend weight there (for one Gaussian per pixel, the least-squares
+  view-independent value).
 
 The difference of the two PSNRs (``gain``) is the quality the environment term buys over the best plain-colour
 model of the same geometry: a mirror's moving reflections cannot be averaged away and lose many dB; a diffuse
-surface that borrowed the env map as a colour loses nothing. It does not depend on how large the strengths are,
-only on how much of the image their view dependence explains. Reflection is kept when ``gain >=
+surface that borrowed the env map as a colour, or fitted the training views' detail with it, gains nothing on
+views it has not seen. It does not depend on how large the strengths are, only on how much of the unseen images
+their view dependence explains. Reflection is kept when ``gain >=
 reflection.keep_margin_db``; otherwise each Gaussian's colour becomes ``(1 - r) c + r E_i`` and training
 continues as plain 3DGS. The margin and the data it was chosen on: ``docs/performance.md``.
 """
@@ -173,10 +175,24 @@ class Strategy:
         """auto and not yet decided."""
         return self.cfg.reflection.mode == "auto" and self.reflection_decision is None
 
-    def evidence_views(self, trainer) -> list:
+    def held_out(self, n_train: int) -> frozenset:
+        """Indices of the training views kept out of training until the reflection decision, which judges its
+        evidence on them: every ``decision_holdout``-th view (none when not deciding, or too few views)."""
+        k = self.cfg.reflection.decision_holdout
+        if not self.deciding() or not k or n_train < 2 * k:
+            return frozenset()
+        return frozenset(range(0, n_train, k))
+
+    def evidence_views(self, trainer) -> tuple[list, list]:
+        """(fit, judge): a fixed sample of ``decision_views`` training views that the environment means are
+        taken on, and the held-out views the two renders are compared on (the sample itself without a
+        holdout)."""
         train = trainer.data.train
+        held = self.held_out(len(train))
+        fit_pool = [v for i, v in enumerate(train) if i not in held]
         k = self.cfg.reflection.decision_views
-        return train[:: max(1, len(train) // k)][:k]
+        fit = fit_pool[:: max(1, len(fit_pool) // k)][:k]
+        return fit, ([train[i] for i in sorted(held)] or fit)
 
     def count_reflective(self, trainer) -> int:
         thr = logit(self.cfg.reflection.reflective_threshold)
@@ -210,14 +226,15 @@ class Strategy:
         out[:, 0] = np.where(covered, rgb_to_sh_dc((1.0 - refl) * base + refl * env_mean), sh[:, 0])
         return out
 
-    def reflection_evidence(self, trainer, views=None, env=None, fit_views=None) -> ReflectionEvidence:
+    def reflection_evidence(self, trainer, views=None, fit_views=None, env=None) -> ReflectionEvidence:
         """PSNRs on ``views`` (default: the decision's fixed sample of training views) of the deferred render
         ``final = ... + R E(reflect(d, N))``, of the same render with the reflected term replaced by the blend of
         the Gaussians' view-independent means, ``final - R E + sum_i w_i r_i E_i`` (the deferred formula, both
         blends, is linear in ``R E``, so only the reflections' dependence on the view differs), and of the plain
         render with R = 0. The means ``E_i`` come from ``fit_views`` (default: ``views``); ``env``: their
-        :meth:`environment_means`, if already known."""
-        views = self.evidence_views(trainer) if views is None else views
+        :meth:`environment_means`, if already known. Default views: :meth:`evidence_views`."""
+        if views is None:
+            fit_views, views = self.evidence_views(trainer)
         if env is None:
             env = self.environment_means(trainer, views if fit_views is None else fit_views)
         env_mean, covered = env
@@ -245,17 +262,17 @@ class Strategy:
         """Take the auto decision at the end of iteration ``it``: returns True to keep reflection. Dropping it
         folds the environment into the colours (:meth:`folded_sh`) and removes the env map."""
         rc = self.cfg.reflection
-        views = self.evidence_views(trainer)
-        env = self.environment_means(trainer, views)
-        ev = self.reflection_evidence(trainer, views, env)
+        fit, judge = self.evidence_views(trainer)
+        env = self.environment_means(trainer, fit)
+        ev = self.reflection_evidence(trainer, judge, fit, env)
         keep = ev.gain_db >= rc.keep_margin_db
         if keep:
-            reason = (f"reflection kept: the environment term explains {ev.gain_db:.2f} dB on {ev.views} training "
-                      f"views that no view-independent colour does (margin {rc.keep_margin_db:.2f} dB)")
+            reason = (f"reflection kept: the environment term explains {ev.gain_db:.2f} dB on {ev.views} held-out "
+                      f"training views that no view-independent colour does (margin {rc.keep_margin_db:.2f} dB)")
         else:
             reason = (f"reflection dropped: the environment term explains only {ev.gain_db:.2f} dB on {ev.views} "
-                      f"training views beyond view-independent colours (margin {rc.keep_margin_db:.2f} dB); "
-                      f"the scene trains on as plain 3DGS")
+                      f"held-out training views beyond view-independent colours (margin {rc.keep_margin_db:.2f} "
+                      f"dB); the scene trains on as plain 3DGS")
         self.reflection_decision = dict(iteration=it, keep=keep, margin_db=rc.keep_margin_db, reason=reason,
                                         **ev.as_dict())  # fmt: skip
         trainer.log(dict(event="reflection_decision", **self.reflection_decision))

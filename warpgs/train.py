@@ -254,12 +254,15 @@ class Trainer:
 
     # ------------------------------------------------------------------ one iteration
     def _next_view(self):
-        if self.view_pos >= len(self.view_order):
-            self.view_order = self.rng.permutation(len(self.data.train))
-            self.view_pos = 0
-        v = self.data.train[int(self.view_order[self.view_pos])]
-        self.view_pos += 1
-        return v
+        held = self.strategy.held_out(len(self.data.train))  # the reflection decision's validation views
+        while True:
+            if self.view_pos >= len(self.view_order):
+                self.view_order = self.rng.permutation(len(self.data.train))
+                self.view_pos = 0
+            i = int(self.view_order[self.view_pos])
+            self.view_pos += 1
+            if i not in held:
+                return self.data.train[i]
 
     def _base_lrs(self, it: int) -> dict:
         lr = self.cfg.lr
