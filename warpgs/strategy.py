@@ -37,6 +37,7 @@ import warp as wp
 from .config import TrainConfig
 from .losses import mse as _mse
 from .model import SH_C0, logit, rgb_to_sh_dc
+from .kernels import envmap as _envmap_kernels
 from .render import render
 
 
@@ -57,17 +58,20 @@ class ReflectionEvidence:
 
     psnr_deferred: float
     psnr_folded: float
+    psnr_normal_indexed: float
     psnr_no_env: float
     views: int
     reflective_gaussians: int
 
     @property
     def gain_db(self) -> float:
-        return self.psnr_deferred - self.psnr_folded
+        """What the reflections buy over the better view-independent explanation of the same term."""
+        return self.psnr_deferred - max(self.psnr_folded, self.psnr_normal_indexed)
 
     def as_dict(self) -> dict:
-        return dict(psnr_deferred=self.psnr_deferred, psnr_folded=self.psnr_folded, psnr_no_env=self.psnr_no_env,
-                    gain_db=self.gain_db, views=self.views, reflective_gaussians=self.reflective_gaussians)
+        return dict(psnr_deferred=self.psnr_deferred, psnr_folded=self.psnr_folded,
+                    psnr_normal_indexed=self.psnr_normal_indexed, psnr_no_env=self.psnr_no_env, gain_db=self.gain_db,
+                    views=self.views, reflective_gaussians=self.reflective_gaussians)  # fmt: skip
 
 
 def _aggregate_psnr(mses: list[float]) -> float:
@@ -243,19 +247,21 @@ class Strategy:
         sh = np.zeros((g.count, 1, 3), np.float32)  # colours r_i E_i, rendered on black
         sh[:, 0] = rgb_to_sh_dc(np.where(covered, refl * env_mean, 0.0))
         means = dataclasses.replace(g, sh=wp.array(sh, dtype=wp.vec3, device=trainer.device))
-        mse = dict(deferred=[], folded=[], no_env=[])
+        shading = _NormalIndexed([trainer.render_view(v.camera, "deferred").maps() for v in fit_views or views])
+        mse = dict(deferred=[], folded=[], normal_indexed=[], no_env=[])
         for v in views:
             r = trainer.render_view(v.camera, "deferred")
             final = r.image.numpy()
             m = r.maps()
+            reflected = m["strength"][..., None] * m["reflection"]
             blended = render(means, v.camera, None, mode="color", sh_degree=0, background=(0.0, 0.0, 0.0),
                              eps2d=self.cfg.raster.eps2d).image.numpy()  # fmt: skip
             mse["deferred"].append(_mse(final, v.image))
-            mse["folded"].append(_mse(final - m["strength"][..., None] * m["reflection"] + blended, v.image))
+            mse["folded"].append(_mse(final - reflected + blended, v.image))
+            mse["normal_indexed"].append(_mse(final - reflected + m["strength"][..., None] * shading(m["normal"]),
+                                              v.image))  # fmt: skip
             mse["no_env"].append(_mse(trainer.render_view(v.camera, "color").image, v.image))
-        return ReflectionEvidence(psnr_deferred=_aggregate_psnr(mse["deferred"]),
-                                  psnr_folded=_aggregate_psnr(mse["folded"]),
-                                  psnr_no_env=_aggregate_psnr(mse["no_env"]), views=len(views),
+        return ReflectionEvidence(**{f"psnr_{k}": _aggregate_psnr(v) for k, v in mse.items()}, views=len(views),
                                   reflective_gaussians=self.count_reflective(trainer))  # fmt: skip
 
     def decide_reflection(self, trainer, it: int) -> bool:
@@ -392,3 +398,40 @@ class Strategy:
                          pruned=int((~keep).sum()), count=trainer.gaussians.count,
                          pruned_by=dict(transparent=int(transparent.sum()), world_size=int(too_big_world.sum()),
                                         screen_size=int(too_big_screen.sum()))))  # fmt: skip
+
+
+class _NormalIndexed:
+    """The reflected term explained by the surface normal alone: a coarse cube map ``G`` indexed by the
+    rendered normal, fitted to the deferred renders' ``E`` by least squares weighted by ``R^2`` (``R G(N)``
+    against ``R E``). Diffuse shading under a small light is such a function of the normal, and a
+    reflection-strength map can carry it through ``E``; a reflection moves with the view and cannot."""
+
+    RESOLUTION = 8  # texels per face: smooth like diffuse shading, far coarser than a reflection
+
+    def __init__(self, fit_maps: list[dict]):
+        L = self.RESOLUTION
+        num = np.zeros((6 * L * L, 3), np.float64)
+        den = np.zeros(6 * L * L, np.float64)
+        for m in fit_maps:
+            w = m["strength"].astype(np.float64) ** 2
+            keep = w > 1e-10
+            idx = self._texels(m["normal"][keep])
+            np.add.at(num, idx, w[keep][:, None] * m["reflection"][keep])
+            np.add.at(den, idx, w[keep])
+        mean = num.sum(0) / max(den.sum(), 1e-12)
+        self.values = np.where(den[:, None] > 0, num / np.maximum(den, 1e-12)[:, None], mean)
+
+    def _texels(self, normals: np.ndarray) -> np.ndarray:
+        L = self.RESOLUTION
+        face, u, v = _envmap_kernels.face_uv_numpy(normals)
+        col = np.clip((u * L).astype(np.int64), 0, L - 1)
+        row = np.clip((v * L).astype(np.int64), 0, L - 1)
+        return (face * L + row) * L + col
+
+    def __call__(self, normal_map: np.ndarray) -> np.ndarray:
+        flat = normal_map.reshape(-1, 3)
+        out = np.zeros((len(flat), 3), np.float64)
+        ok = np.linalg.norm(flat, axis=1) > 1e-12
+        out[ok] = self.values[self._texels(flat[ok])]
+        return out.reshape(normal_map.shape)
+
