@@ -12,7 +12,10 @@
 Cameras: ``camera_angle_x`` = 0.6911112070083618 (NeRF-synthetic's), on a sphere of radius 4 around the
 origin, looking at it with world z up; elevations with sin(elev) in [-0.35, 0.95] (upper hemisphere plus a
 band below the equator). Train cameras are a jittered Fibonacci spiral over that band, test cameras are
-uniform random on it; both from ``numpy.random.default_rng(seed)``. ``transform_matrix`` is camera-to-world in
+uniform random on it; both from ``numpy.random.default_rng(seed)``. ``cameras="orbit"`` instead walks once
+around the objects (azimuths evenly spaced from a random start, elevation 20 + 12 sin(2 azimuth) degrees),
+with the test views half-way between train views: the overlap between neighbours that photos taken for
+structure from motion have. ``transform_matrix`` is camera-to-world in
 the Blender/OpenGL convention (x right, y up, z backward); K = [[f, 0, W/2], [0, f, H/2]] with
 f = W / (2 tan(camera_angle_x / 2)), pixel centres at +0.5 (warpgs' convention).
 
@@ -25,6 +28,14 @@ Objects (all inside [-1.2, 1.2]^3, floating: no ground plane, the background is 
 
 ``scene="diffuse"`` is the same geometry with every strength 0 and a light-grey matte sphere (a black matte
 sphere would be indistinguishable from a mirror in a black world, so "diffuse" would be ambiguous).
+
+``textured=True`` gives a structure-from-motion feature detector something to match (the plain objects are
+nearly uniform colours, while photos of a real object show its surface, the table and the room): each object's
+albedo is mixed half and half with :func:`texture_color` at the hit point (a "dead leaves" colour texture fixed
+in world space), and the scene stands on a floor (z = -1.2, just under the box) inside a sphere (radius 8, twice
+the cameras'), both unshaded :func:`texture_color` (alpha 1 everywhere, their normals facing into the room; the
+floor's nearby points give the wide triangulation angles that the far wall cannot). Reflections still see only
+the env map.
 
 Shading is exactly the paper's model (and warpgs' deferred pass), per ray::
 
@@ -79,6 +90,11 @@ LDR_PERCENTILE, LDR_TARGET = 90.0, 0.5
 ASSET_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets")
 SUNRISE_ASSET = "sunrise_ldr_256x128.png"
 SCENES = ("reflective", "diffuse")
+ROOM_RADIUS = 8.0  # textured scenes: twice the camera radius (parallax against the objects, overlap between views)
+FLOOR_Z = -1.2  # textured scenes: the floor under the objects (the box's bottom is at z = -1.1)
+TEXTURE_LAYERS = 4
+LAYOUTS = ("spiral", "orbit")
+ORBIT_ELEVATION_DEG = (30.0, 10.0)  # elevation = a + b sin(2 azimuth): up and down twice per round
 
 _TORUS_TRACE_STEPS = 48
 _TORUS_EPS = 1e-6
@@ -403,9 +419,24 @@ def _eye(z: np.ndarray, az: np.ndarray) -> np.ndarray:
     return CAMERA_RADIUS * np.stack([s * np.cos(az), s * np.sin(az), z], -1)
 
 
-def camera_poses(n_train: int, n_test: int, seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """(train, test) camera-to-world 4x4 (Blender convention), deterministic from ``seed``."""
+def _orbit_eyes(az: np.ndarray) -> np.ndarray:
+    elev = np.radians(ORBIT_ELEVATION_DEG[0] + ORBIT_ELEVATION_DEG[1] * np.sin(2.0 * az))
+    return _eye(np.sin(elev), az)
+
+
+def camera_poses(n_train: int, n_test: int, seed: int = 0,
+                 layout: str = "spiral") -> tuple[list[np.ndarray], list[np.ndarray]]:  # fmt: skip
+    """(train, test) camera-to-world 4x4 (Blender convention), deterministic from ``seed``. ``layout``:
+    ``"spiral"`` (the module docstring) or ``"orbit"``: a walk around the objects, as a person films them."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown camera layout {layout!r}; one of {LAYOUTS}")
     rng = np.random.default_rng(seed)
+    if layout == "orbit":
+        az0 = rng.uniform(0, 2 * np.pi)
+        step = 2 * np.pi / n_train
+        az_te = az0 + step * (np.arange(n_test) * n_train / max(n_test, 1) + 0.5)  # between two train views
+        return ([_look_at_c2w(e) for e in _orbit_eyes(az0 + step * np.arange(n_train))],
+                [_look_at_c2w(e) for e in _orbit_eyes(az_te)])  # fmt: skip
     z_lo, z_hi = ELEVATION_SIN_RANGE
     i = np.arange(n_train)
     z_tr = z_lo + (z_hi - z_lo) * (i + rng.uniform(0.1, 0.9, n_train)) / max(n_train, 1)
@@ -441,9 +472,12 @@ def reflect_dirs(d: np.ndarray, n: np.ndarray) -> np.ndarray:
     return d - 2.0 * np.einsum("ij,ij->i", d, n)[:, None] * n
 
 
-def shade(dirs, k, n, objects, env_lookup) -> np.ndarray:
-    """The paper's colour for rays ``dirs`` hitting object ``k`` (>= 0) with normal ``n``. [N, 3]."""
+def shade(dirs, k, n, objects, env_lookup, points=None) -> np.ndarray:
+    """The paper's colour for rays ``dirs`` hitting object ``k`` (>= 0) with normal ``n``. [N, 3]. With the hit
+    ``points``, the albedo is textured (half :func:`texture_color`)."""
     albedo = np.array([o["albedo"] for o in objects], np.float64)[k]
+    if points is not None:
+        albedo = 0.5 * (albedo + texture_color(points))
     strength = np.array([o["strength"] for o in objects], np.float64)[k]
     light = np.asarray(LIGHT_DIR) / np.linalg.norm(LIGHT_DIR)
     base = albedo * (AMBIENT + DIFFUSE * np.maximum(n @ light, 0.0))[:, None]
@@ -455,14 +489,86 @@ def shade(dirs, k, n, objects, env_lookup) -> np.ndarray:
     return col
 
 
-def render_view(c2w, width, height, objects, env_lookup, ss: int = SUPERSAMPLE):
-    """(rgb [H, W, 3] straight colour, alpha [H, W], normal [H, W, 3] (0 on background)), float64."""
+def _value_noise(p: np.ndarray, freq: float, seed: int) -> np.ndarray:
+    """Smooth RGB value noise at points ``p`` [N, 3]: random lattice colours (spacing 1 / ``freq``), blended
+    with the smoothstep of the position inside each cell. [N, 3] in [0, 1]."""
+    table = np.random.default_rng(seed).uniform(0.0, 1.0, (4096, 3))
+    q = p * freq
+    i = np.floor(q).astype(np.int64)
+    f = q - i
+    w = f * f * (3.0 - 2.0 * f)
+    out = np.zeros_like(p)
+    for c in np.ndindex(2, 2, 2):
+        j = i + np.asarray(c)
+        h = _lattice_hash(j, table.shape[0])
+        wc = np.prod(np.where(np.asarray(c, bool), w, 1.0 - w), axis=1)
+        out += wc[:, None] * table[h]
+    return out
+
+
+def _lattice_hash(j: np.ndarray, size: int) -> np.ndarray:
+    """Deterministic table indices of integer lattice points ``j`` [N, 3]."""
+    return ((j[:, 0] * 73856093) ^ (j[:, 1] * 19349663) ^ (j[:, 2] * 83492791)) % size
+
+
+def _ball_layer(p: np.ndarray, cell: float, seed: int):
+    """One layer of random balls, one per lattice cell of size ``cell`` (centre anywhere in the cell, radius
+    0.2-0.5 cells, a random colour): (covered [N] bool, colour [N, 3]) at points ``p`` [N, 3]. A ball never
+    leaves its cell by more than half a cell, so only the 2 x 2 x 2 cells nearest a point can cover it."""
+    rng = np.random.default_rng(seed)
+    centre, radius, colour = rng.uniform(0, 1, (4096, 3)), rng.uniform(0.2, 0.5, 4096), rng.uniform(0, 1, (4096, 3))
+    q = p / cell
+    base = np.floor(q - 0.5).astype(np.int64)
+    covered = np.zeros(len(p), bool)
+    out = np.zeros_like(p)
+    for c in np.ndindex(2, 2, 2):
+        j = base + np.asarray(c)
+        h = _lattice_hash(j, 4096)
+        inside = np.sum((q - j - centre[h]) ** 2, axis=1) < radius[h] ** 2
+        out[inside] = colour[h[inside]]
+        covered |= inside
+    return covered, out
+
+
+def texture_color(p: np.ndarray) -> np.ndarray:
+    """The textured scenes' colour at points ``p`` [N, 3]: smooth colour noise under three layers of
+    sharp-edged random balls (cells of 1, 0.5 and 0.25 units, finer ones on top), a "dead leaves" texture, whose
+    edges and blobs at every scale are what a feature detector such as SIFT finds again from another
+    viewpoint. [N, 3] in [0, 1]."""
+    acc = 0.5 * (_value_noise(p, 0.6, 0) - 0.5) + 0.25 * (_value_noise(p, 1.2, 1) - 0.5)
+    col = np.clip(0.5 + 1.6 * acc, 0.0, 1.0)
+    for level in range(TEXTURE_LAYERS):
+        covered, layer = _ball_layer(p, 0.5**level, 10 + level)
+        col[covered] = layer[covered]
+    return col
+
+
+def render_view(c2w, width, height, objects, env_lookup, ss: int = SUPERSAMPLE, textured: bool = False):
+    """(rgb [H, W, 3] straight colour, alpha [H, W], normal [H, W, 3] (0 on background)), float64.
+    ``textured``: textured albedos, and rays that miss every object hit the floor at ``z = FLOOR_Z`` or the
+    inside of the sphere of radius ``ROOM_RADIUS`` around the origin (unshaded :func:`texture_color`, alpha 1,
+    normals facing into the room)."""
+    o = c2w[:3, 3]
     d = pixel_rays(c2w, width, height, ss).reshape(-1, 3)
-    _, k, n = trace(c2w[:3, 3], d, objects)
+    t, k, n = trace(o, d, objects)
     hit = k >= 0
     col = np.zeros_like(d)
-    col[hit] = shade(d[hit], k[hit], n[hit], objects, env_lookup)
+    points = o + t[hit, None] * d[hit] if textured else None
+    col[hit] = shade(d[hit], k[hit], n[hit], objects, env_lookup, points)
     n = np.where(hit[:, None], n, 0.0)
+    if textured:
+        miss = ~hit
+        dm = d[miss]
+        _, t_far = _sphere_interval(o, dm, np.zeros(3), ROOM_RADIUS)  # cameras are inside the sphere
+        nb = -(o + t_far[:, None] * dm) / ROOM_RADIUS
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_floor = (FLOOR_Z - o[2]) / dm[:, 2]
+        floor = (t_floor > 0) & (t_floor < t_far)  # (nan: parallel rays miss)
+        t_far = np.where(floor, t_floor, t_far)
+        nb[floor] = (0.0, 0.0, 1.0)
+        col[miss] = texture_color(o + t_far[:, None] * dm)
+        n[miss] = nb
+        hit = np.ones_like(hit)
 
     def box(a):  # [H*ss*W*ss, C] -> per-pixel sums [H, W, C]
         return a.reshape(height, ss, width, ss, -1).sum((1, 3))
@@ -506,27 +612,31 @@ def _write_json(path: str, obj) -> None:
 
 
 def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: int = 96, n_train: int = 60,
-             n_test: int = 10, seed: int = 0, envmap=None) -> str:  # fmt: skip
+             n_test: int = 10, seed: int = 0, envmap=None, textured: bool = False,
+             cameras: str = "spiral", supersample: int = SUPERSAMPLE) -> str:  # fmt: skip
     """Write a built-in synthetic scene in the Blender / NeRF-synthetic format to ``out_dir``; returns it.
-    See the module docstring for the layout, the cameras, the objects and the shading model."""
+    See the module docstring for the layout, the cameras, the objects and the shading model; ``supersample``
+    rays per pixel and axis (1: one ray through each pixel centre, 9x faster, aliased edges)."""
     from .envmaps import save_envmap
 
     if scene not in SCENES:
         raise ValueError(f"unknown synthetic scene {scene!r}; one of {SCENES}")
     if width <= 0 or height <= 0 or n_train <= 0 or n_test < 0:
         raise ValueError("width, height and n_train must be positive, n_test non-negative")
+    if supersample < 1:
+        raise ValueError("supersample must be positive")
     objects = scene_objects(scene)
     latlong, env_source = load_envmap_source(envmap)
     lookup = _EnvLookup(latlong)
     os.makedirs(os.path.join(out_dir, "train"), exist_ok=True)
     os.makedirs(os.path.join(out_dir, "test"), exist_ok=True)
-    train, test = camera_poses(n_train, n_test, seed)
+    train, test = camera_poses(n_train, n_test, seed, cameras)
 
     mode = _file_mode()
 
     def one(job):
         split, i, c2w = job
-        rgb, alpha, nrm = render_view(c2w, width, height, objects, lookup)
+        rgb, alpha, nrm = render_view(c2w, width, height, objects, lookup, supersample, textured)
         stem = os.path.join(out_dir, split, f"r_{i}")
         rgba = np.concatenate([np.clip(rgb, 0.0, 1.0), alpha[..., None]], -1)
         rgba8 = np.round(rgba * 255.0).astype(np.uint8)
@@ -556,8 +666,10 @@ def generate(out_dir: str, scene: str = "reflective", width: int = 96, height: i
         "shading": "colour = (1 - strength) * base + strength * E(d - 2 (d.n) n); "
                    "base = albedo * (ambient + diffuse * max(n.light_dir, 0)); no shadows, no inter-reflections",
         "ambient": AMBIENT, "diffuse": DIFFUSE, "light_dir": light,
-        "supersample": SUPERSAMPLE, "supersample_offsets": ((np.arange(SUPERSAMPLE) + 0.5) / SUPERSAMPLE).tolist(),
-        "background": "transparent (alpha 0); Blender convention: loaders composite onto white",
+        "supersample": supersample, "supersample_offsets": ((np.arange(supersample) + 0.5) / supersample).tolist(),
+        "background": "transparent (alpha 0); Blender convention: loaders composite onto white"
+                      if not textured else f"textured floor (z = {FLOOR_Z}) and sphere (radius {ROOM_RADIUS}), alpha 1",
+        "textured": bool(textured),
         "camera": {"camera_angle_x": CAMERA_ANGLE_X, "radius": CAMERA_RADIUS, "target": [0.0, 0.0, 0.0],
                    "up": [0.0, 0.0, 1.0], "elevation_sin_range": list(ELEVATION_SIN_RANGE),
                    "intrinsics": "fx = fy = W / (2 tan(camera_angle_x / 2)), cx = W / 2, cy = H / 2, "

@@ -367,6 +367,50 @@ def test_trace_against_brute_force_quartic():
     assert np.abs(t[hit] - ref[hit]).max() < 1e-8
 
 
+def test_orbit_cameras_walk_around_the_objects():
+    """cameras="orbit": one turn, evenly spaced, looking at the origin from radius 4, elevations 20-40 degrees,
+    test views half-way between train views."""
+    train, test = synthetic.camera_poses(24, 4, seed=3, layout="orbit")
+    eyes = np.array([m[:3, 3] for m in train])
+    assert np.allclose(np.linalg.norm(eyes, axis=1), synthetic.CAMERA_RADIUS)
+    elev = np.degrees(np.arcsin(eyes[:, 2] / synthetic.CAMERA_RADIUS))
+    assert elev.min() >= 20.0 - 1e-9 and elev.max() <= 40.0 + 1e-9
+    az = np.unwrap(np.arctan2(eyes[:, 1], eyes[:, 0]))
+    assert np.allclose(np.diff(az), 2 * np.pi / 24)
+    for m in train + test:  # looking at the origin (Blender camera: -z forward)
+        assert np.allclose(-m[:3, 2], -m[:3, 3] / np.linalg.norm(m[:3, 3]))
+    az_te = np.arctan2([m[1, 3] for m in test], [m[0, 3] for m in test])
+    gap = np.angle(np.exp(1j * (az_te[:, None] - az[None, :])))
+    assert np.allclose(np.abs(gap).min(axis=1), np.pi / 24)
+
+
+def test_textured_scene(tmp_path):
+    """textured=True: every pixel is covered (floor and walls), the objects' albedo carries the texture (a box
+    face is no longer one colour), the floor faces up; supersample=1 renders one ray a pixel."""
+    out = synthetic.generate(str(tmp_path / "t"), "diffuse", 48, 48, 2, 1, seed=2, textured=True, cameras="orbit",
+                             supersample=1)  # fmt: skip
+    rgba = cv2.imread(os.path.join(out, "train", "r_0.png"), cv2.IMREAD_UNCHANGED)
+    assert rgba.shape == (48, 48, 4) and (rgba[..., 3] == 255).all()
+    meta = json.load(open(os.path.join(out, "scene.json")))
+    assert meta["textured"] and meta["supersample"] == 1
+    objs = synthetic.scene_objects("diffuse")
+    c2w = synthetic.camera_poses(2, 1, 2, "orbit")[0][0]
+    look = synthetic._EnvLookup(synthetic.load_envmap_source(None)[0])
+    plain, _, _ = synthetic.render_view(c2w, 48, 48, objs, look, ss=1)
+    tex, alpha, nrm = synthetic.render_view(c2w, 48, 48, objs, look, ss=1, textured=True)
+    assert (alpha == 1).all()
+    d = synthetic.pixel_rays(c2w, 48, 48, 1).reshape(-1, 3)
+    _, k, _ = synthetic.trace(c2w[:3, 3], d, objs)
+    box = (k == 2).reshape(48, 48)
+    assert box.sum() > 20
+    def colours(img):
+        return len(np.unique(np.round(img[box], 6), axis=0))
+
+    assert colours(plain) <= 3 and colours(tex) > 10  # one colour per visible face, against a texture
+    floor = ~(k >= 0).reshape(48, 48) & (nrm[..., 2] > 0.99)
+    assert floor.sum() > 50  # the cameras look down at the floor
+
+
 def test_bad_arguments(tmp_path):
     with pytest.raises(ValueError):
         synthetic.generate(str(tmp_path / "x"), scene="glossy")
