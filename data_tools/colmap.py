@@ -206,19 +206,21 @@ def opencv_distortion(cam) -> tuple[np.ndarray, bool] | None:
     return None
 
 
-def generic_undistorter(cam, size: tuple[int, int]) -> imgs.Undistorter:
+def generic_undistorter(cam, size: tuple[int, int], out_K=None, out_size=None) -> imgs.Undistorter:
     """The undistortion map of any perspective pycolmap camera at image size ``size = (w, h)`` (the camera's
-    size or a smaller copy): output K = :func:`camera_K` scaled to ``size``; each output pixel's ray
-    ``K^-1 (u + 0.5, v + 0.5, 1)`` projected with ``cam.img_from_cam`` (at the camera's size, then scaled)."""
+    size or a smaller copy): output K = ``out_K`` (default :func:`camera_K` scaled to ``size``) and size
+    ``out_size`` (default ``size``); each output pixel's ray ``K^-1 (u + 0.5, v + 0.5, 1)`` projected with
+    ``cam.img_from_cam`` (at the camera's size, then scaled to ``size``)."""
     W, H = int(cam.width), int(cam.height)
     w, h = int(size[0]), int(size[1])
-    K = imgs.scale_intrinsics(camera_K(cam), (W, H), (w, h))
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64) + 0.5, np.arange(h, dtype=np.float64) + 0.5)
+    K = imgs.scale_intrinsics(camera_K(cam), (W, H), (w, h)) if out_K is None else np.asarray(out_K, np.float64)
+    ow, oh = (w, h) if out_size is None else (int(out_size[0]), int(out_size[1]))
+    u, v = np.meshgrid(np.arange(ow, dtype=np.float64) + 0.5, np.arange(oh, dtype=np.float64) + 0.5)
     rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
     px = np.asarray(cam.img_from_cam(rays), np.float64).reshape(-1, 2)  # +0.5 convention, camera size
     mx = px[:, 0] * (w / W) - 0.5
     my = px[:, 1] * (h / H) - 0.5
-    return imgs.Undistorter(mx.reshape(h, w), my.reshape(h, w), K, (w, h))
+    return imgs.Undistorter(mx.reshape(oh, ow), my.reshape(oh, ow), K, (w, h))
 
 
 def undistorter_for(cam, size: tuple[int, int]) -> imgs.Undistorter | None:
