@@ -1,4 +1,4 @@
-"""``warpgs`` command line: ``train``, ``render``, ``eval``, ``export``, ``prepare``.
+"""``warpgs`` command line: ``train``, ``render``, ``eval``, ``export``, ``prepare``, ``view``.
 
 User mistakes (missing folders, unreadable files, bad options) print one ``warpgs: error: ...`` line and exit
 with status 2; nothing half-written is left behind.
@@ -12,7 +12,7 @@ import os
 import shutil
 import sys
 
-from . import prepare, scene_cmds
+from . import prepare, scene_cmds, view
 from .errors import EXIT_USAGE, UserError
 
 FRUSTUM_INIT_FORMATS = ("llff", "ingp")  # loaders that sample initial points themselves
@@ -64,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CUDA: run-to-run deterministic atomics (slower; for reproducing a run). CPU is always")
     scene_cmds.add_parsers(sub)
     prepare.add_parser(sub)
+    view.add_parser(sub)
     return p
 
 
@@ -230,7 +231,7 @@ def _print_summary(s: dict):
     print("\n".join(lines))
 
 
-COMMANDS = {"train": cmd_train, **scene_cmds.COMMANDS, **prepare.COMMANDS}
+COMMANDS = {"train": cmd_train, **scene_cmds.COMMANDS, **prepare.COMMANDS, **view.COMMANDS}
 
 
 def main(argv=None) -> int:

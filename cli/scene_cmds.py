@@ -116,9 +116,19 @@ def _check_parent_writable(path):
         raise UserError(f"{path}: cannot write there")
 
 
+def relight_envmap(scene, path: str, exposure: float = 1.0):
+    """The env map that relights ``scene`` with the equirectangular panorama at ``path``: the resolution and
+    activation of its learned one. Raises ImageReadError (a ValueError) for an unreadable file."""
+    from warpgs.data_tools.envmaps import envmap_from_panorama
+
+    res = scene.envmap.resolution if scene.envmap is not None else 128
+    act = scene.envmap.activation if scene.envmap is not None else "sigmoid"
+    return envmap_from_panorama(path, res, exposure=exposure, activation=act, device=scene.gaussians.device)
+
+
 def cmd_render(args) -> int:
     from warpgs.camera_paths import fit_path
-    from warpgs.data_tools.envmaps import envmap_from_panorama, save_envmap
+    from warpgs.data_tools.envmaps import save_envmap
     from warpgs.data_tools.exr import ImageReadError, write_exr
     from warpgs.data_tools.writers import write_mp4, write_png
     from warpgs.evaluate import render_scene, views_of
@@ -131,11 +141,8 @@ def cmd_render(args) -> int:
     ds = _dataset(args, scene)
     env = None
     if args.envmap:
-        res = scene.envmap.resolution if scene.envmap is not None else 128
-        act = scene.envmap.activation if scene.envmap is not None else "sigmoid"
         try:
-            env = envmap_from_panorama(args.envmap, res, exposure=args.exposure, activation=act,
-                                       device=scene.gaussians.device)  # fmt: skip
+            env = relight_envmap(scene, args.envmap, args.exposure)
         except ImageReadError as e:
             raise UserError(str(e)) from None
         if scene.render_mode == "color":
