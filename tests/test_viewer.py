@@ -91,6 +91,7 @@ def browser(tmp_path_factory):
     opts = Options()
     for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--disable-dev-shm-usage",
                  f"--window-size={WINDOW[0]},{WINDOW[1]}",
                  f"--user-data-dir={tmp_path_factory.mktemp('chromium')}"):  # fmt: skip
         opts.add_argument(flag)
@@ -208,7 +209,7 @@ def test_browser_relights_with_an_exr(run, viewer, browser, tmp_path):
     before = wait_for_picture(browser, differs_from=before)
     h, w = before.shape[:2]
     path = next(e for e in browser.find_elements(By.TAG_NAME, "input")
-                if e.get_attribute("type") == "text" and e.get_attribute("value") == "" and e.is_displayed())  # fmt: skip
+                if e.get_attribute("type") == "text" and not e.get_attribute("value") and e.is_displayed())  # fmt: skip
     path.send_keys(str(exr))
     time.sleep(0.5)
     next(e for e in browser.find_elements(By.TAG_NAME, "button") if e.text == "Relight").click()
@@ -229,7 +230,7 @@ def test_viser_camera_is_the_look_at_camera():
     want = Camera.look_at(eye, target, up, 2.0 * np.arctan(np.tan(0.5 * fov_y) * w / h), w, h)
     R = np.linalg.inv(want.viewmat)[:3, :3]  # camera to world, OpenCV axes: what viser's wxyz encodes
     wq = np.sqrt(max(1e-12, 1.0 + np.trace(R))) / 2.0
-    wxyz = np.array([wq, (R[2, 1] - R[1, 2]) / (4 * wq), (R[0, 2] - R[2, 0]) / (4 * wq), (R[1, 0] - R[0, 1]) / (4 * wq)])
+    wxyz = np.array([wq, R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) * np.array([1] + [0.25 / wq] * 3)
     got = viser_camera(eye, wxyz, fov_y, w, h)
     np.testing.assert_allclose(got.viewmat, want.viewmat, atol=1e-9)
     np.testing.assert_allclose(got.K, want.K, atol=1e-9)

@@ -90,7 +90,7 @@ def start_view_from_cameras(cameras: list[Camera], target) -> StartView:
 
 
 def start_view_from_gaussians(means: np.ndarray, up=(0.0, 0.0, 1.0)) -> StartView:
-    """A view of the Gaussians' bulk: looking at their median from 2.5 times the radius holding 80 % of them,
+    """A view of the Gaussians' bulk: looking at their median from 3 times the radius holding 80 % of them,
     30 degrees above the horizontal plane of ``up``."""
     up = np.asarray(up, np.float64) / np.linalg.norm(up)
     target = np.median(means, axis=0) if len(means) else np.zeros(3)
@@ -98,7 +98,7 @@ def start_view_from_gaussians(means: np.ndarray, up=(0.0, 0.0, 1.0)) -> StartVie
     side = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     side /= np.linalg.norm(side)
     direction = math.cos(math.radians(30)) * side + math.sin(math.radians(30)) * up
-    return StartView(target + 2.5 * max(radius, 1e-3) * direction, target, up)
+    return StartView(target + 3.0 * max(radius, 1e-3) * direction, target, up)
 
 
 def display_image(maps: dict, name: str) -> np.ndarray:
@@ -122,7 +122,6 @@ class _Client:
     handle: object
     moved_at: float = 0.0
     shown: tuple | None = None  # what the browser shows: (camera state, size, output, env version)
-    output: str = "final"
 
 
 @dataclass
@@ -131,6 +130,7 @@ class _State:
     env_version: int = 0
     env_request: tuple | None = None  # (path, exposure) to load in the render thread, or ("", _) for learned
     max_size: int = 1024
+    output: str = "final"  # the panel is shared: every browser shows this map
     clients: dict = field(default_factory=dict)
 
 
@@ -153,7 +153,7 @@ class Viewer:
         self.outputs = {k: v for k, v in OUTPUTS.items() if self.reflective or v not in REFLECTION_MAPS}
         if options.output not in self.outputs.values():
             raise ValueError(f"this scene has no {options.output!r} map (it was trained without reflection)")
-        self._state = _State(max_size=int(options.max_size))
+        self._state = _State(max_size=int(options.max_size), output=options.output)
         self._wake = threading.Condition()
         self._stop = threading.Event()
         self._thread = None
@@ -201,7 +201,7 @@ class Viewer:
             self._wake.notify_all()
 
     def _connect(self, client):
-        c = _Client(client, output=self.outputs[self._output.value])
+        c = _Client(client)
         with self._wake:
             self._state.clients[client.client_id] = c
 
@@ -226,11 +226,8 @@ class Viewer:
         self._info = s.gui.add_markdown(self._info_text())
 
         @self._output.on_update
-        def _(event):
-            key = self.outputs[self._output.value]
-            with self._wake:
-                for c in self._state.clients.values():  # the panel is shared: every browser follows it
-                    c.output = key
+        def _(_event):
+            self._state.output = self.outputs[self._output.value]
             self._notify()
 
         @self._size.on_update
@@ -345,12 +342,13 @@ class Viewer:
             long_side = max(16, int(long_side * self.options.moving_scale))
         scale = long_side / max(state[3], state[4])
         w, h = max(1, round(state[3] * scale)), max(1, round(state[4] * scale))
-        key = (state, (w, h), c.output, self._state.env_version)
+        output = self._state.output
+        key = (state, (w, h), output, self._state.env_version)
         if key == c.shown:
             return
         camera = viser_camera(state[0], state[1], state[2], w, h)
         t0 = time.perf_counter()
-        image = self.render_image(camera, c.output)
+        image = self.render_image(camera, output)
         self.last_render_ms = 1000.0 * (time.perf_counter() - t0)
         c.handle.scene.set_background_image(image, format="jpeg", jpeg_quality=self.options.jpeg_quality)
         c.shown = key
