@@ -1,4 +1,4 @@
-"""``warpgs`` command line: ``train``, ``render``, ``eval``, ``export``.
+"""``warpgs`` command line: ``train``, ``render``, ``eval``, ``export``, ``prepare``, ``view``.
 
 User mistakes (missing folders, unreadable files, bad options) print one ``warpgs: error: ...`` line and exit
 with status 2; nothing half-written is left behind.
@@ -12,7 +12,7 @@ import os
 import shutil
 import sys
 
-from . import datasets, scene_cmds
+from . import datasets, prepare, scene_cmds, view
 from .errors import EXIT_USAGE, UserError
 
 FORMATS_HELP = ("Blender / NeRF-synthetic (transforms_train.json), COLMAP (sparse/0), LLFF (poses_bounds.npy) or "
@@ -94,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "always deterministic")  # fmt: skip
     scene_cmds.add_verbose(t)
     scene_cmds.add_parsers(sub, HelpFormatter)
+    prepare.add_parser(sub, HelpFormatter)
+    view.add_parser(sub, HelpFormatter)
     return p
 
 
@@ -331,7 +333,7 @@ def _print_summary(s: dict):
     print("\n".join(lines))
 
 
-COMMANDS = {"train": cmd_train, **scene_cmds.COMMANDS}
+COMMANDS = {"train": cmd_train, **scene_cmds.COMMANDS, **prepare.COMMANDS, **view.COMMANDS}
 
 
 def _new_dirs(path) -> list:
