@@ -45,13 +45,13 @@ def main(argv=None):
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.evaluate import render_scene, views_of
     from warpgs.render import render
-    from warpgs.scene_io import load_trained
+    from warpgs.scene_io import load_run
 
     from warpgs.checkpoint import CheckpointError
     from warpgs.dataset import DatasetError
 
     try:
-        scene = load_trained(args.ckpt, device=args.device)
+        scene = load_run(args.ckpt, device=args.device)
         data = args.data or scene.dataset_source
         views = views_of(load_dataset(data), args.split)
     except (CheckpointError, DatasetError) as e:

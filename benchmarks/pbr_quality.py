@@ -28,7 +28,7 @@ def run_one(data: str, mode: str, seed: int, args, device) -> dict:
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.evaluate import evaluate
     from warpgs.runner import SUMMARY_FILE, train
-    from warpgs.scene_io import load_trained
+    from warpgs.scene_io import load_run
 
     name = os.path.basename(os.path.normpath(data))
     out = os.path.join(args.work, f"{name}_{mode}_s{seed}")
@@ -42,7 +42,7 @@ def run_one(data: str, mode: str, seed: int, args, device) -> dict:
         t0 = time.time()
         summary = train(ds, cfg, out, device, progress=False)
         print(f"  trained {name} {mode} seed {seed} in {time.time() - t0:.0f} s", flush=True)
-    scene = load_trained(out, device)
+    scene = load_run(out, device)
     ev = evaluate(scene, ds, "test")
     return dict(scene=name, label=scene_label(data), mode=mode, seed=seed, psnr=ev["psnr"], ssim=ev["ssim"],
                 normal_mae_deg=ev["normal_mae_deg"], train_seconds=summary["train_seconds"],

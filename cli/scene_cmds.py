@@ -80,10 +80,6 @@ def _common(p):
     add_verbose(p)
 
 
-def _is_ply(path: str) -> bool:
-    return os.path.isfile(path) and path.lower().endswith(".ply")
-
-
 def device_of(args):
     """The Warp device of ``--device`` (default: CUDA when available), Warp started with ``--verbose``'s
     messages; ``--device cuda`` without a CUDA device is a user error."""
@@ -98,15 +94,9 @@ def device_of(args):
 
 
 def _scene(args):
-    from warpgs.checkpoint import CheckpointError
-    from warpgs.data_tools.ply import PlyError, load_scene
-    from warpgs.scene_io import load_trained
+    from .view import load_scene
 
-    device = device_of(args)
-    try:
-        return load_scene(args.ckpt, device) if _is_ply(args.ckpt) else load_trained(args.ckpt, device)
-    except (CheckpointError, PlyError, OSError) as e:
-        raise UserError(str(e)) from None
+    return load_scene(args.ckpt, device_of(args))
 
 
 def _dataset(args, scene):

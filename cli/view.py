@@ -33,30 +33,19 @@ def add_parser(sub, formatter=None):
 
 
 def load_scene(path: str, device):
-    """A run directory or checkpoint (:func:`warpgs.scene_io.load_trained`), or a 3DGS PLY read with
-    :func:`warpgs.data_tools.ply.load_ply` (rendered as it records: deferred with its env map, else colour only,
-    with its SH degree and dilation, on black)."""
+    """A run directory or checkpoint (:func:`warpgs.load_run`), or a 3DGS PLY
+    (:func:`warpgs.data_tools.ply.load_scene`: deferred with its env map, else colour only)."""
     from warpgs.checkpoint import CheckpointError
-    from warpgs.kernels.projection import EPS2D_3DGS
-    from warpgs.scene_io import TrainedScene, load_trained
+    from warpgs.data_tools.ply import PlyError
+    from warpgs.data_tools.ply import load_scene as load_ply_scene
+    from warpgs.scene_io import load_run
 
-    if not path.lower().endswith(".ply"):
-        try:
-            return load_trained(path, device)
-        except CheckpointError as e:
-            raise UserError(str(e)) from None
-    from warpgs._warp import init_warp
-    from warpgs.data_tools.ply import PlyError, load_ply, read_header
-
-    init_warp()
     try:
-        g, env = load_ply(path, device)
-        eps2d = float(read_header(path).warpgs.get("eps2d", EPS2D_3DGS))
-    except (PlyError, OSError, ValueError) as e:
+        if path.lower().endswith(".ply"):
+            return load_ply_scene(path, device)
+        return load_run(path, device)
+    except (CheckpointError, PlyError, OSError, ValueError) as e:
         raise UserError(" ".join(str(e).split())) from None
-    meta = {"render_mode": "deferred" if env is not None else "color", "sh_degree": g.max_sh_degree,
-            "eps2d": eps2d, "background": [0.0, 0.0, 0.0]}  # fmt: skip
-    return TrainedScene(g, env, meta, path)
 
 
 def dataset_cameras(scene, data: str | None = None):

@@ -9,7 +9,7 @@ import pytest
 from test_cli import _one_line_error, run
 
 from warpgs.data_tools.ply import read_header
-from warpgs.scene_io import load_trained
+from warpgs.scene_io import load_run
 
 EVAL_KEYS = {"psnr", "psnr_clamped", "ssim", "normal_mae_deg", "normal_mae_deg_weighted", "envmap_psnr", "fps",
              "num_gaussians", "train_seconds", "split", "per_image"}  # fmt: skip
@@ -62,7 +62,7 @@ def test_export_ply(trained, tmp_path):
     assert p.returncode == 0, p.stderr
     assert ply.read_bytes().startswith(b"ply\n")
     # the dilation the scene was trained with travels in the header (viewers default to their own, e.g. 0.3)
-    assert float(read_header(str(ply)).warpgs["eps2d"]) == load_trained(str(trained), device="cpu").eps2d
+    assert float(read_header(str(ply)).warpgs["eps2d"]) == load_run(str(trained), device="cpu").eps2d
 
 
 @pytest.mark.parametrize("case", ["missing_ckpt", "corrupt_ckpt", "dataset_mismatch", "bad_outputs", "bad_envmap",
@@ -158,7 +158,7 @@ def test_init_ply_continues_the_model(trained, tmp_path):
     n = len(read_ply(str(ply))[0]["means"])
     assert records[0] == {"event": "init", "source": "params", "gaussians": n}  # started from the PLY's Gaussians
     assert not {r["event"] for r in records} & {"densify", "opacity_reset", "propagation"}
-    meta = load_trained(str(out), device="cpu").meta
+    meta = load_run(str(out), device="cpu").meta
     assert meta["config"]["preset"] == "quick" and meta["eps2d"] == float(read_header(str(ply)).warpgs["eps2d"])
     # another tool's PLY: plain 3DGS refinement; with --reflection on, the whole schedule from its Gaussians
     other = _foreign(ply, tmp_path / "other.ply")

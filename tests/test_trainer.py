@@ -365,12 +365,12 @@ def test_every_config_field_is_type_and_range_checked():
 def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
     """``raster.eps2d`` reaches the training renders, the checkpoint and what ``eval``/``render`` draw later."""
     from warpgs.evaluate import render_scene
-    from warpgs.scene_io import load_trained
+    from warpgs.scene_io import load_run
 
     cfg = _tiny_config(mode="on")
     cfg.raster.eps2d = 0.05
     summary = train(mirror_data, cfg, str(tmp_path / "run"), "cpu", progress=False)
-    scene = load_trained(summary["checkpoint"])
+    scene = load_run(summary["checkpoint"])
     assert scene.eps2d == 0.05 and scene.config.raster.eps2d == 0.05
     cam = mirror_data.test[0].camera
     kw = dict(mode=scene.render_mode, sh_degree=scene.sh_degree, background=scene.background)

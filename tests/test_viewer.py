@@ -262,10 +262,10 @@ def test_view_bad_input_is_one_line_exit_2(tmp_path, run, case):
         p, what = warpgs("view", tmp_path / "x.ply"), "x.ply"
     else:
         from warpgs.data_tools.ply import write_ply
-        from warpgs.scene_io import load_trained
+        from warpgs.scene_io import load_run
 
         ply = tmp_path / "diffuse.ply"
-        write_ply(str(ply), load_trained(str(run), "cpu").gaussians.to_numpy())  # no env map: colour only
+        write_ply(str(ply), load_run(str(run), "cpu").gaussians.to_numpy())  # no env map: colour only
         p, what = warpgs("view", ply, "--output", "normal"), "no 'normal' map"
     assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("warpgs: error:")]

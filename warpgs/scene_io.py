@@ -55,7 +55,7 @@ class TrainedScene:
         return float(self.meta.get("train_seconds", 0.0))
 
 
-def load_trained(path: str, device=None) -> TrainedScene:
+def load_run(path: str, device=None) -> TrainedScene:
     """The newest complete checkpoint of a run directory, or a checkpoint file. Raises CheckpointError."""
     init_warp()
     file = ckpt.resolve(path)
