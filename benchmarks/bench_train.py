@@ -5,7 +5,7 @@ device memory, final test metrics, time to reach PSNR levels.
     python benchmarks/bench_train.py --device cuda --size 800 --views 30 --iterations 6100
     python benchmarks/bench_train.py --data path/to/scene --device cuda --preset synthetic
 
-Trains with ``warpgs.runner.train`` (the run's own timer: ``train_seconds`` excludes evaluation and checkpoints),
+Trains with ``warpgs.runner.run_training`` (the run's own timer: ``train_seconds`` excludes evaluation and checkpoints),
 then reads the run's ``metrics.jsonl``: iterations per second per phase from its training records, the test PSNR
 curve from its evaluations. Prints the summary and appends one row to ``benchmarks/results/bench_train.jsonl``
 (``--results``: another file, ``-``: none).
@@ -49,7 +49,7 @@ def main(argv=None):
     from warpgs._warp import resolve_device, set_deterministic
     from warpgs.config import preset
     from warpgs.data_tools.loaders import load_dataset
-    from warpgs.runner import train
+    from warpgs.runner import run_training
 
     if args.deterministic:
         set_deterministic(True)
@@ -76,7 +76,7 @@ def main(argv=None):
     t0 = time.time()
     interrupted = False
     try:
-        summary = train(ds, cfg, out, device, progress=False)
+        summary = run_training(ds, cfg, out, device, progress=False)
     except KeyboardInterrupt:  # e.g. `timeout -s INT`: the runner saved a checkpoint and its summary
         interrupted = True
         with open(os.path.join(out, "summary.json")) as f:

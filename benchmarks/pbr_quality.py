@@ -27,7 +27,7 @@ def run_one(data: str, mode: str, seed: int, args, device) -> dict:
     from warpgs.config import preset
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.evaluate import evaluate
-    from warpgs.runner import SUMMARY_FILE, train
+    from warpgs.runner import SUMMARY_FILE, run_training
     from warpgs.scene_io import load_run
 
     name = os.path.basename(os.path.normpath(data))
@@ -40,7 +40,7 @@ def run_one(data: str, mode: str, seed: int, args, device) -> dict:
     summary = json.load(open(summary_path)) if os.path.isfile(summary_path) else None
     if summary is None or summary.get("interrupted") or summary["iterations"] < cfg.schedule.total:
         t0 = time.time()
-        summary = train(ds, cfg, out, device, progress=False)
+        summary = run_training(ds, cfg, out, device, progress=False)
         print(f"  trained {name} {mode} seed {seed} in {time.time() - t0:.0f} s", flush=True)
     scene = load_run(out, device)
     ev = evaluate(scene, ds, "test")

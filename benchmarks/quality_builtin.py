@@ -15,7 +15,7 @@ Protocol (fixed once; every number in the table comes from it):
   into ``<work>/scenes/<scene>_<size>`` (reused when already there; ``--work`` defaults to
   ``$TMPDIR/warpgs_quality_builtin``, runs go to ``<work>/runs/``); loaded with ``load_dataset`` (white
   background, the Blender convention).
-* Training: ``warpgs.runner.train(dataset, cfg, run_dir, --device, progress=False)`` (default cpu) with
+* Training: ``warpgs.runner.run_training(dataset, cfg, run_dir, --device, progress=False)`` (default cpu) with
   ``cfg = warpgs.config.preset(--preset, iterations=--iterations)`` (default: quick, its own total),
   ``cfg.seed = --seed`` and ``cfg.reflection.mode`` = auto / off; nothing else changes (``--override`` merges a
   JSON object into the config for experiments, and the row records it).
@@ -263,7 +263,7 @@ def make_cfg(mode: str, iterations, seed: int, override: dict | None, preset_nam
 def one_run(job: dict) -> dict:
     from warpgs._warp import init_warp
     from warpgs.data_tools.loaders import load_dataset
-    from warpgs.runner import train
+    from warpgs.runner import run_training
 
     init_warp()
     ds = load_dataset(job["scene_dir"])
@@ -275,7 +275,7 @@ def one_run(job: dict) -> dict:
 
         shutil.rmtree(run_dir)
     t0 = time.perf_counter()
-    summary = train(ds, cfg, run_dir, device, progress=False)
+    summary = run_training(ds, cfg, run_dir, device, progress=False)
     wall = time.perf_counter() - t0
     ev = evaluate_run(run_dir, ds, device)
     test = summary.get("test") or {}

@@ -10,7 +10,7 @@ plot (PSNR against train time, one line per preset and size). The curve a user r
 
 Protocol: scenes from ``warpgs.data_tools.synthetic.generate`` (``--views`` train views, 10 test views, seed 0);
 ``cfg = preset(P, iterations=I)`` (phase boundaries scale with the total; ``synthetic`` at its own 61k when
-``I`` is 0); training with ``warpgs.runner.train``; ``train_seconds`` excludes evaluation and checkpoints; the
+``I`` is 0); training with ``warpgs.runner.run_training``; ``train_seconds`` excludes evaluation and checkpoints; the
 errors come from ``quality_builtin.evaluate_run`` (the same protocol as the quality bar).
 """
 
@@ -110,7 +110,7 @@ def main(argv=None) -> int:
     from warpgs._warp import init_warp, resolve_device
     from warpgs.config import preset
     from warpgs.data_tools.loaders import load_dataset
-    from warpgs.runner import train
+    from warpgs.runner import run_training
 
     init_warp()
     device = str(resolve_device(args.device))
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
                 run_dir = os.path.join(args.work, "runs", f"{pname}_{size}_{its}")
                 shutil.rmtree(run_dir, ignore_errors=True)
                 t = time.perf_counter()
-                s = train(ds, cfg, run_dir, device, progress=False)
+                s = run_training(ds, cfg, run_dir, device, progress=False)
                 wall = time.perf_counter() - t
                 ev = qb.evaluate_run(run_dir, ds, device)
                 test = s.get("test") or {}

@@ -246,7 +246,7 @@ def _init_ply(path: str, cfg, device):
 
 def cmd_train(args) -> int:
     from warpgs.checkpoint import CheckpointError
-    from warpgs.runner import CheckpointWriteError, train
+    from warpgs.runner import CheckpointWriteError, run_training
     from warpgs.train import TrainingDiverged
 
     resumed = _resumed(args) if args.resume else None
@@ -288,7 +288,7 @@ def cmd_train(args) -> int:
         cfg, init_params, init_env, continuation = _init_ply(args.init_ply, cfg, device)
     os.makedirs(args.out, exist_ok=True)
     try:
-        summary = train(dataset, cfg, args.out, device, resume=resumed[0] if resumed else None,
+        summary = run_training(dataset, cfg, args.out, device, resume=resumed[0] if resumed else None,
                         progress=not args.no_progress, init_params=init_params, init_envmap=init_env,
                         continuation=continuation, extend_to=args.iterations if resumed else None)  # fmt: skip
     except CheckpointError as e:
@@ -307,7 +307,7 @@ def cmd_train(args) -> int:
 
 
 def _apply_scope(text: str, dataset, cfg):
-    from warpgs.scope import estimate_scope, parse_scope, validate_scope
+    from warpgs.sphere_domain import estimate_scope, parse_scope, validate_scope
 
     parsed = parse_scope(text)
     center, radius = estimate_scope(dataset) if parsed is None else parsed

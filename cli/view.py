@@ -53,7 +53,7 @@ def dataset_cameras(scene, data: str | None = None):
     look, or (None, None) without one."""
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.dataset import DatasetError
-    from warpgs.scope import estimate_scope
+    from warpgs.sphere_domain import estimate_scope
 
     folder = data or scene.meta.get("dataset_source") or ""
     if not folder or not os.path.isdir(folder):

@@ -9,7 +9,7 @@ import warpgs
 from warpgs import checkpoint as ckpt
 from warpgs import profiling
 from warpgs.kernels import envmap as _k
-from warpgs.runner import train
+from warpgs.runner import run_training
 from warpgs.train import Phase, Trainer
 
 from test_trainer import _dataset, _tiny_config
@@ -64,7 +64,7 @@ def test_refinement_upsamples_the_env_map_and_resume_keeps_it(tmp_path):
     assert rotation_lrs[0] > rotation_lrs[-1] and rotation_lrs[-1] == pytest.approx(cfg.lr.rotation_final, rel=0.1)
     assert refl_lrs[0] == refl_lrs[-1] == cfg.lr.refl
     # checkpoint written after the refine resumes at the fine resolution
-    a = train(data, cfg, str(tmp_path / "a"), "cpu", progress=False)
+    a = run_training(data, cfg, str(tmp_path / "a"), "cpu", progress=False)
     meta, arrays = ckpt.load(a["checkpoint"])
     t2 = Trainer(data, cfg, "cpu")
     t2.load_state(meta, arrays)

@@ -12,7 +12,7 @@ import warpgs
 from warpgs import checkpoint as ckpt
 from warpgs.dataset import Dataset, View
 from warpgs.kernels.envmap import texel_directions_numpy
-from warpgs.runner import train
+from warpgs.runner import run_training
 from warpgs.train import Phase, Trainer
 
 from test_optimisation import _mirror_sphere
@@ -155,7 +155,7 @@ def test_periodic_eval_sees_the_model_before_an_opacity_reset(tmp_path, mirror_d
     cfg = _tiny_config(mode="on")
     cfg.schedule = dataclasses.replace(cfg.schedule, eval_every=30, checkpoint_every=30)
     out = str(tmp_path / "run")
-    train(mirror_data, cfg, out, "cpu", progress=False, stop_after=31)
+    run_training(mirror_data, cfg, out, "cpu", progress=False, stop_after=31)
     recs = [json.loads(x) for x in open(os.path.join(out, "metrics.jsonl"))]
     logged = [r for r in recs if r["event"] == "eval" and r["iteration"] == 30]
     assert len(logged) == 1

@@ -12,7 +12,7 @@ import warpgs
 from warpgs import checkpoint as ckpt
 from warpgs.config import Schedule, TrainConfig, preset
 from warpgs.dataset import Dataset, View
-from warpgs.runner import train
+from warpgs.runner import run_training
 from warpgs.model import logit
 from warpgs.train import Phase, Trainer
 
@@ -102,9 +102,9 @@ def test_reflection_off_is_plain_3dgs(mirror_data):
 
 def test_resumed_run_equals_uninterrupted(tmp_path, mirror_data):
     cfg = _tiny_config(mode="on")
-    a = train(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
-    train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False, stop_after=37)
-    b = train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False, resume=str(tmp_path / "b"))
+    a = run_training(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
+    run_training(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False, stop_after=37)
+    b = run_training(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False, resume=str(tmp_path / "b"))
     ma, xa = ckpt.load(a["checkpoint"])
     mb, xb = ckpt.load(b["checkpoint"])
     assert ma["iteration"] == mb["iteration"] == cfg.schedule.total
@@ -124,10 +124,10 @@ def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data)
 
     cfg = _tiny_config(mode="on")
     cfg.schedule.total = 45
-    want = train(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
+    want = run_training(mirror_data, cfg, str(tmp_path / "a"), "cpu", progress=False)
     reuse.clear()
     with reuse.poisoned_buffers():
-        got = train(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False)
+        got = run_training(mirror_data, cfg, str(tmp_path / "b"), "cpu", progress=False)
     (_, xa), (_, xb) = ckpt.load(want["checkpoint"]), ckpt.load(got["checkpoint"])
     assert set(xa) == set(xb)
     for k in xa:
@@ -137,7 +137,7 @@ def test_no_training_step_reads_a_buffer_it_did_not_write(tmp_path, mirror_data)
 def test_checkpoints_newest_corrupt_and_foreign(tmp_path, mirror_data):
     cfg = _tiny_config(mode="on")
     out = tmp_path / "run"
-    train(mirror_data, cfg, str(out), "cpu", progress=False, stop_after=52)
+    run_training(mirror_data, cfg, str(out), "cpu", progress=False, stop_after=52)
     names = sorted(os.listdir(out / "checkpoints"))
     assert names == ["ckpt_00000025.npz", "ckpt_00000050.npz", "ckpt_00000052.npz"], names
     assert ckpt.resolve(str(out)).endswith("ckpt_00000052.npz")
@@ -149,7 +149,7 @@ def test_checkpoints_newest_corrupt_and_foreign(tmp_path, mirror_data):
     bad.unlink()
     other = _dataset(seed=1)
     with pytest.raises(ckpt.CheckpointError, match="another dataset"):
-        train(other, cfg, str(tmp_path / "other"), "cpu", progress=False, resume=str(out))
+        run_training(other, cfg, str(tmp_path / "other"), "cpu", progress=False, resume=str(out))
     # a checkpoint of another format version is refused
     with np.load(ckpt.resolve(str(out))) as z:
         payload = {k: z[k] for k in z.files}
@@ -223,7 +223,7 @@ def test_nan_rolls_back_lowers_lr_and_finishes(tmp_path, mirror_data, monkeypatc
         return t
 
     monkeypatch.setattr(runner, "Trainer", make)
-    s = train(mirror_data, cfg, str(tmp_path / "nan"), "cpu", progress=False)
+    s = run_training(mirror_data, cfg, str(tmp_path / "nan"), "cpu", progress=False)
     events = [json.loads(x) for x in (tmp_path / "nan" / "metrics.jsonl").read_text().splitlines()]
     rb = [e for e in events if e["event"] == "rollback"]
     assert len(rb) == 1 and rb[0]["to"] == 20 and rb[0]["nonfinite"] == ["means"]
@@ -249,7 +249,7 @@ def test_repeated_nan_gives_up_with_a_clear_message(tmp_path, mirror_data, monke
 
     monkeypatch.setattr(runner, "Trainer", make)
     with pytest.raises(TrainingDiverged, match="non-finite means at iteration 40 after 5 rollbacks to iteration 20"):
-        train(mirror_data, cfg, str(tmp_path / "nan"), "cpu", progress=False)
+        run_training(mirror_data, cfg, str(tmp_path / "nan"), "cpu", progress=False)
 
 
 def test_disk_full_is_reported_and_the_last_checkpoint_kept(tmp_path, mirror_data, monkeypatch, capsys):
@@ -268,7 +268,7 @@ def test_disk_full_is_reported_and_the_last_checkpoint_kept(tmp_path, mirror_dat
         return real_save(path, meta, arrays)
 
     monkeypatch.setattr(ckpt, "save", flaky)
-    s = runner.train(mirror_data, cfg, str(tmp_path / "full"), "cpu", progress=False)
+    s = runner.run_training(mirror_data, cfg, str(tmp_path / "full"), "cpu", progress=False)
     err = capsys.readouterr().err
     assert "checkpoint at iteration 50 not written: No space left on device" in err
     names = sorted(os.listdir(tmp_path / "full" / "checkpoints"))
@@ -369,7 +369,7 @@ def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
 
     cfg = _tiny_config(mode="on")
     cfg.raster.eps2d = 0.05
-    summary = train(mirror_data, cfg, str(tmp_path / "run"), "cpu", progress=False)
+    summary = run_training(mirror_data, cfg, str(tmp_path / "run"), "cpu", progress=False)
     scene = load_run(summary["checkpoint"])
     assert scene.eps2d == 0.05 and scene.config.raster.eps2d == 0.05
     cam = mirror_data.test[0].camera
@@ -449,7 +449,7 @@ def test_a_continuation_refines_only(tmp_path, mirror_data):
     base = _tiny_config(mode="on")
     base.lr.rotation_final = 0.1 * base.lr.rotation
     base.lr.envmap_final = 0.1 * base.lr.envmap
-    done = train(mirror_data, base, str(tmp_path / "a"), "cpu", progress=False, curves=False)
+    done = run_training(mirror_data, base, str(tmp_path / "a"), "cpu", progress=False, curves=False)
     meta, arrays = ckpt.load(done["checkpoint"])
     params = {n: arrays[f"opt/{n}/param"] for n in warpgs.model.PARAM_NAMES}
     env = warpgs.EnvMap(wp.array(arrays["opt/envmap/param"], dtype=wp.vec3), meta["envmap_activation"])
@@ -479,15 +479,15 @@ def test_an_extended_run_refines_on_at_the_final_rates(tmp_path, mirror_data):
     cfg = _tiny_config(mode="on")
     cfg.lr.envmap_final = 0.1 * cfg.lr.envmap
     out = str(tmp_path / "run")
-    first = train(mirror_data, cfg, out, "cpu", progress=False, curves=False)
+    first = run_training(mirror_data, cfg, out, "cpu", progress=False, curves=False)
     with pytest.raises(ckpt.CheckpointError, match="extended, not shortened"):
-        train(mirror_data, cfg, out, "cpu", progress=False, resume=out, extend_to=50, curves=False)
-    more = train(mirror_data, cfg, out, "cpu", progress=False, resume=out, extend_to=100, stop_after=90, curves=False)
+        run_training(mirror_data, cfg, out, "cpu", progress=False, resume=out, extend_to=50, curves=False)
+    more = run_training(mirror_data, cfg, out, "cpu", progress=False, resume=out, extend_to=100, stop_after=90, curves=False)
     assert more["iterations"] == 90 and more["phase_history"] == first["phase_history"]
     meta, _ = ckpt.load(more["checkpoint"])
     assert meta["config"]["schedule"]["total"] == 100 and meta["decay_end"] == 80
     t = Trainer(mirror_data, TrainConfig.from_dict(meta["config"]), "cpu")
     t.load_state(meta, ckpt.load(more["checkpoint"])[1])
     assert t._base_lrs(95)["envmap"] == pytest.approx(cfg.lr.envmap_final)
-    last = train(mirror_data, cfg, out, "cpu", progress=False, resume=out, curves=False)
+    last = run_training(mirror_data, cfg, out, "cpu", progress=False, resume=out, curves=False)
     assert last["iterations"] == 100 and last["phase"] == "refinement"

@@ -2,7 +2,7 @@
 
 Public API (Warp arrays, no torch needed): :func:`render` (Gaussians + camera + env map) and
 :func:`rasterize` (the splatting core), both taking a :class:`KernelOptions` (the kernels' documented choices);
-:func:`load_run` reads a trained run back. The PyTorch API is :mod:`warpgs.torch`; PLY files are
+:func:`run_training` trains a run (what ``warpgs train`` does) and :func:`load_run` reads one back. The PyTorch API is :mod:`warpgs.torch`; PLY files are
 :mod:`warpgs.data_tools.ply`.
 """
 
@@ -14,7 +14,8 @@ from .kernels.options import KernelOptions
 from .model import Gaussians
 from .rasterize import RasterGradients, Rasterization, RasterSettings, accumulate_densify_stats, rasterize
 from .render import Render, RenderGradients, render
+from .runner import run_training
 from .scene_io import TrainedScene, load_run
 
 __all__ = ["rasterize", "Rasterization", "RasterGradients", "RasterSettings", "accumulate_densify_stats", "render",
-           "Render", "RenderGradients", "Camera", "EnvMap", "Gaussians", "KernelOptions", "TrainedScene", "load_run", "__version__"]
+           "Render", "RenderGradients", "Camera", "EnvMap", "Gaussians", "KernelOptions", "TrainedScene", "load_run", "run_training", "__version__"]

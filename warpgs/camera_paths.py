@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import Camera
-from .scope import estimate_scope
+from .sphere_domain import estimate_scope
 
 
 def fit_path(dataset, kind: str, frames: int) -> list[Camera]:

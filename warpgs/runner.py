@@ -104,7 +104,7 @@ def _curves(out_dir: str, noted: list):
         print(f"warpgs: warning: curves.png not written: {e}", file=sys.stderr)
 
 
-def train(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: str | None = None,
+def run_training(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, resume: str | None = None,
           progress: bool = True, stop_after: int | None = None, init_params: dict | None = None,
           init_envmap=None, continuation: bool = False, extend_to: int | None = None,
           curves: bool = True) -> dict:  # fmt: skip

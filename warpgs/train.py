@@ -41,7 +41,7 @@ from .strategy import Strategy
 from .render import render
 from .kernels import order as _order
 from .kernels import nonfinite as _nonfinite
-from .kernels import scope as _scope
+from .kernels import sphere_domain as _sphere_domain
 from .kernels.reuse import launch
 from .kernels.sh import num_sh_coeffs
 
@@ -365,16 +365,16 @@ class Trainer:
         self._last_values = values
 
     def _scope_penalty(self, v_refl_logits):
-        """[ref] 0.4 * mean(sigmoid(refl)) over Gaussians outside the sphere domain (kernels/scope.py)."""
+        """[ref] 0.4 * mean(sigmoid(refl)) over Gaussians outside the sphere domain (kernels/sphere_domain.py)."""
         sc = self.cfg.scope
         n = self.gaussians.count
         if n == 0:
             return
         c = wp.vec3(*[float(x) for x in sc.center])
         count = wp.zeros(1, dtype=wp.int32, device=self.device)
-        launch(_scope.count_outside, dim=n, inputs=[self.gaussians.means, c, sc.radius**2], outputs=[count],
+        launch(_sphere_domain.count_outside, dim=n, inputs=[self.gaussians.means, c, sc.radius**2], outputs=[count],
                device=self.device)  # fmt: skip
-        launch(_scope.add_outside_refl_penalty, dim=n,
+        launch(_sphere_domain.add_outside_refl_penalty, dim=n,
                inputs=[self.gaussians.means, c, sc.radius**2, self.gaussians.refl_logits, sc.refl_penalty, count],
                outputs=[v_refl_logits], device=self.device)  # fmt: skip
 

@@ -6,8 +6,8 @@ import warp as wp
 
 import warpgs
 from warpgs.dataset import DatasetError
-from warpgs.kernels import scope as ks
-from warpgs.scope import estimate_scope, parse_scope, validate_scope
+from warpgs.kernels import sphere_domain as ks
+from warpgs.sphere_domain import estimate_scope, parse_scope, validate_scope
 from warpgs.train import Trainer
 
 from test_trainer import _dataset, _tiny_config
