@@ -671,6 +671,8 @@ def make_scene(mi, name: str, args, log) -> dict | None:
     camera_angle_x, cams = cameras()
     t0 = time.time()
     env0, env_info = base_envmap(spec, args.envmap_cache)
+    if args.smoke:
+        return smoke_scene(mi, name, args, env0, camera_angle_x, cams, log)
     plan_path = os.path.join(tmp, "plan.json")
     options = {"size": args.size, "variant": args.variant, "spp": args.spp}
     plan = None
@@ -768,6 +770,61 @@ def make_scene(mi, name: str, args, log) -> dict | None:
             "seconds_per_view": sec_per_view, "exposure": scale}  # fmt: skip
 
 
+def smoke_scene(mi, name: str, args, env0: np.ndarray, camera_angle_x: float, cams, log) -> None:
+    """The first ``args.smoke`` test and train views at ``--spp`` (default one pass), written to
+    ``OUT/<scene>.smoke`` with the env map: a check that a size and variant work, not a dataset."""
+    folder = os.path.join(args.out, name + ".smoke")
+    for split in ("train", "test"):
+        os.makedirs(os.path.join(folder, split), exist_ok=True)
+    scale = choose_exposure(mi, name, SCENES[name], env0, camera_angle_x, cams)
+    env = (env0 * scale).astype(np.float32)
+    scene = build_scene(mi, SCENES[name]["objects"], env, args.size, camera_angle_x)
+    passes = max(1, (args.spp or PASS_SPP) // PASS_SPP)
+    times = []
+    for split in ("test", "train"):
+        for i in range(min(args.smoke, len(cams[split]))):
+            t = time.time()
+            out = decode(render_view(mi, scene, name, split, i, cams[split][i], passes), cams[split][i])
+            times.append(time.time() - t)
+            write_view(folder, split, i, out)
+    write_envmap_exr(os.path.join(folder, "envmap_gt.exr"), env)
+    log(f"{name}: smoke test, {len(times)} views {args.size}x{args.size} at {passes * PASS_SPP} spp, "
+        f"{np.mean(times):.2f} s a view (first {times[0]:.2f} s, with compilation) -> {folder}")
+    return None
+
+
+def table_from_scenes(out: str, names: list[str]) -> str:
+    """A markdown table of the finished scenes' metadata under ``out``."""
+    lines = ["| scene | label | material | env map (exposure) | spp | noise floor PSNR, full / object (dB, worst of 3 views) | s / view |",
+             "|---|---|---|---|---:|---:|---:|"]  # fmt: skip
+    for name in names:
+        path = os.path.join(out, name, "scene.json")
+        if not os.path.isfile(path):
+            continue
+        with open(path) as f:
+            m = json.load(f)
+        mats = ", ".join(sorted({_material(o["bsdf"]) for o in m["objects"]}))
+        nf = m["noise_floor"]
+        obj = min(v["psnr_object"] for v in nf["views"])
+        spv = f"{m['seconds_per_view']:.2f}" if m.get("seconds_per_view") else "-"
+        sun = " + sun disc" if "sun" in m["envmap"] else ""
+        lines.append(f"| {name} | {m['label']} | {mats} | {m['envmap']['source_file'][:-4]}{sun} "
+                     f"(x{m['envmap']['exposure']:.3g}) | {m['spp']} | {nf['worst_psnr_full']:.2f} / {obj:.2f} | {spv} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def _material(bsdf: dict) -> str:
+    t = bsdf["type"]
+    if t in ("roughconductor", "roughplastic"):
+        extra = f" {bsdf['material']}" if "material" in bsdf else ""
+        return f"{t}{extra} a={bsdf['alpha']}"
+    if t == "conductor":
+        return "mirror" if bsdf.get("material") == "none" else f"conductor {bsdf.get('material')}"
+    if t == "diffuse" and isinstance(bsdf.get("reflectance"), str):
+        return "diffuse (texture)"
+    return t
+
+
 def print_table(rows: list[dict]) -> None:
     print(f"{'scene':18s} {'label':9s} {'spp':>5s} {'noise PSNR full (worst)':>24s} {'object':>8s} {'s/view':>7s}")
     for r in rows:
@@ -788,6 +845,9 @@ def parse_args(argv=None):
     ap.add_argument("--measure-noise", action="store_true", help="only choose spp and measure the noise floor; "
                     "print the table, write no scene")  # fmt: skip
     ap.add_argument("--envmap-cache", default=DEFAULT_ENV_CACHE, help="fetch_envmaps.py cache (default %(default)s)")
+    ap.add_argument("--smoke", type=int, default=0, metavar="K", help="render only the first K test and train "
+                    "views into OUT/<scene>.smoke (checks a size / variant; no dataset, no noise measurement)")
+    ap.add_argument("--table", action="store_true", help="print a markdown table of the finished scenes in OUT")
     ap.add_argument("--list", action="store_true", help="list the scenes and exit")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
@@ -802,6 +862,8 @@ def parse_args(argv=None):
             raise UsageError(f"unknown scene(s) {', '.join(bad) or '(none given)'}; one of {', '.join(SCENES)}")
     if args.size < 8 or args.size > 4096:
         raise UsageError(f"--size must be in [8, 4096], got {args.size}")
+    if args.smoke < 0:
+        raise UsageError(f"--smoke must be >= 0, got {args.smoke}")
     if args.spp is not None and (args.spp < PASS_SPP or args.spp % PASS_SPP):
         raise UsageError(f"--spp must be a positive multiple of {PASS_SPP}, got {args.spp}")
     return args
@@ -813,6 +875,9 @@ def main(argv=None) -> int:
         if args.list:
             for n, s in SCENES.items():
                 print(f"{n:18s} {s['label']:9s} {s['envmap']:10s} {s['description']}")
+            return 0
+        if args.table:
+            print(table_from_scenes(args.out, args.scene_list))
             return 0
         mi = import_mitsuba(args.variant)
         if not args.measure_noise:
