@@ -58,6 +58,8 @@ def main(argv=None):
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--device", default=None)
+    ap.add_argument("--results", default=None, help="JSON-lines file for the rows (default "
+                    "benchmarks/results/pbr_quality.jsonl)")
     ap.add_argument("--work", required=True, help="folder of the runs (kept: a finished run is not retrained)")
     args = ap.parse_args(argv)
 
@@ -70,8 +72,8 @@ def main(argv=None):
         for mode in args.modes.split(","):
             row = run_one(data, mode, args.seed, args, device)
             rows.append(row)
-            append_row("pbr_quality", device=device, options=dict(data=data, mode=mode, seed=args.seed,
-                       preset=args.preset, iterations=args.iterations),
+            append_row("pbr_quality", path=args.results, device=device,
+                       options=dict(data=data, mode=mode, seed=args.seed, preset=args.preset, iterations=args.iterations),
                        metrics={k: v for k, v in row.items() if k not in ("run",)})  # fmt: skip
             nm = row["normal_mae_deg"]
             print(f"  {row['scene']:24s} {mode:4s} PSNR {row['psnr']:6.2f}  SSIM {row['ssim']:.4f}  normal "
