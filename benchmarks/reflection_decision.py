@@ -76,10 +76,10 @@ def cmd_evidence(args):
             return
         tp = time.time()
         st = t.strategy
-        fit, judge = st.evidence_views(t)
-        env = st.environment_means(t, fit)
-        ev = st.reflection_evidence(t, judge, fit, env)
-        ev_fit = st.reflection_evidence(t, fit, fit, env)
+        fit_views, judge = st.evidence_views(t)
+        fit = st.fit_view_independent(t, fit_views)
+        ev = st.reflection_evidence(t, judge, fit)
+        ev_fit = st.reflection_evidence(t, fit_views, fit)
         rows.append(dict(iteration=it, into_discovery=it - t.discovery_start() + 1, judged=ev.as_dict(),
                          fitted=ev_fit.as_dict(), probe_seconds=time.time() - tp))  # fmt: skip
         print(f"  it {it:6d} (+{rows[-1]['into_discovery']:5d})  held-out gain {ev.gain_db:6.2f} dB "

@@ -54,8 +54,8 @@ def device_name(device) -> str:
 
 def append_row(benchmark: str, *, device, options: dict, metrics: dict, command: str | None = None,
                date: str | None = None, commit: str | None = None, path: str | None = None) -> dict:  # fmt: skip
-    """Append one row to ``benchmarks/results/<benchmark>.jsonl`` (or ``path``) and return it. ``command``
-    defaults to this process's command line; ``device`` is a Warp device or a name."""
+    """Append one row to ``benchmarks/results/<benchmark>.jsonl`` (or ``path``; ``"-"``: nowhere) and return it.
+    ``command`` defaults to this process's command line; ``device`` is a Warp device or a name."""
     row = dict(
         date=date or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         commit=commit if commit is not None else git_commit(),
@@ -64,6 +64,8 @@ def append_row(benchmark: str, *, device, options: dict, metrics: dict, command:
         options=options,
         metrics=metrics,
     )
+    if path == "-":
+        return row
     path = path or os.path.join(RESULTS_DIR, f"{benchmark}.jsonl")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "a") as f:

@@ -74,6 +74,16 @@ class ReflectionEvidence:
                     views=self.views, reflective_gaussians=self.reflective_gaussians)  # fmt: skip
 
 
+@dataclass
+class ViewIndependentFit:
+    """The view-independent explanations of the reflected term, taken on some training views
+    (:meth:`Strategy.fit_view_independent`)."""
+
+    mean: np.ndarray  # [N, 3] each Gaussian's blend-weighted mean reflected colour E_i
+    covered: np.ndarray  # [N, 3] bool: the Gaussian covers a pixel of those views (unclamped colour)
+    by_normal: "_NormalIndexed"  # G(N): the reflected colour as a function of the normal alone
+
+
 def _aggregate_psnr(mses: list[float]) -> float:
     """PSNR of the mean squared error over several views (a PSNR of all their pixels together)."""
     m = float(np.mean(mses)) if mses else float("nan")
@@ -202,24 +212,26 @@ class Strategy:
         thr = logit(self.cfg.reflection.reflective_threshold)
         return int((trainer.gaussians.refl_logits.numpy() > thr).sum())
 
-    def environment_means(self, trainer, views) -> tuple[np.ndarray, np.ndarray]:
-        """Each Gaussian's reflected env colour ``E_i`` averaged over the pixels of the deferred renders of
-        ``views`` that it contributes to, weighted by its blend weights there (the colour adjoint of the plain
-        render returns them: dL/dDC = C0 sum_px w E for dL/dimage = E). Returns (E_i [N, 3], covered [N, 3]);
-        a Gaussian that covers no pixel, or whose colour is clamped at 0, is not covered."""
+    def fit_view_independent(self, trainer, views) -> "ViewIndependentFit":
+        """The view-independent explanations of the reflected term ``R E`` on the deferred renders of ``views``:
+        each Gaussian's reflected colour ``E_i`` averaged over the pixels it contributes to, weighted by its blend
+        weights there (the colour adjoint of the plain render returns them: dL/dDC = C0 sum_px w E for
+        dL/dimage = E; a Gaussian that covers no pixel, or whose colour is clamped at 0, is not covered), and a
+        coarse cube map indexed by the normal (:class:`_NormalIndexed`)."""
         n = trainer.gaussians.count
         num = np.zeros((n, 3), np.float64)
         den = np.zeros((n, 3), np.float64)
+        maps = []
         for v in views:
-            refl_color = trainer.render_view(v.camera, "deferred").refl_color.numpy()
+            maps.append(trainer.render_view(v.camera, "deferred").maps())
             plain = trainer.render_view(v.camera, "color")
-            for acc, target in ((num, refl_color), (den, np.ones_like(refl_color))):
+            for acc, target in ((num, maps[-1]["reflection"]), (den, np.ones_like(maps[-1]["reflection"]))):
                 v_img = wp.array(np.ascontiguousarray(target, np.float32), dtype=wp.vec3, device=trainer.device)
                 acc += plain.backward(v_img, envmap_grad=False, statistic=False).sh.numpy()[:, 0].astype(np.float64)
         covered = den > 1e-8 * SH_C0
-        return num / np.where(covered, den, 1.0), covered
+        return ViewIndependentFit(num / np.where(covered, den, 1.0), covered, _NormalIndexed(maps))
 
-    def folded_sh(self, trainer, env_mean: np.ndarray, covered: np.ndarray) -> np.ndarray:
+    def folded_sh(self, trainer, fit: "ViewIndependentFit") -> np.ndarray:
         """The SH array with each Gaussian's environment share folded into its DC colour: ``c' = (1 - r) c +
         r E_i`` (the least-squares view-independent colour where one Gaussian covers a pixel)."""
         g = trainer.gaussians
@@ -227,38 +239,35 @@ class Strategy:
         refl = 1.0 / (1.0 + np.exp(-g.refl_logits.numpy().astype(np.float64)))[:, None]
         base = np.maximum(sh[:, 0].astype(np.float64) * SH_C0 + 0.5, 0.0)
         out = sh.copy()
-        out[:, 0] = np.where(covered, rgb_to_sh_dc((1.0 - refl) * base + refl * env_mean), sh[:, 0])
+        out[:, 0] = np.where(fit.covered, rgb_to_sh_dc((1.0 - refl) * base + refl * fit.mean), sh[:, 0])
         return out
 
-    def reflection_evidence(self, trainer, views=None, fit_views=None, env=None) -> ReflectionEvidence:
-        """PSNRs on ``views`` (default: the decision's fixed sample of training views) of the deferred render
-        ``final = ... + R E(reflect(d, N))``, of the same render with the reflected term replaced by the blend of
-        the Gaussians' view-independent means, ``final - R E + sum_i w_i r_i E_i`` (the deferred formula, both
-        blends, is linear in ``R E``, so only the reflections' dependence on the view differs), and of the plain
-        render with R = 0. The means ``E_i`` come from ``fit_views`` (default: ``views``); ``env``: their
-        :meth:`environment_means`, if already known. Default views: :meth:`evidence_views`."""
-        if views is None:
-            fit_views, views = self.evidence_views(trainer)
-        if env is None:
-            env = self.environment_means(trainer, views if fit_views is None else fit_views)
-        env_mean, covered = env
+    def reflection_evidence(self, trainer, views=None, fit=None) -> ReflectionEvidence:
+        """PSNRs on ``views`` of the deferred render ``final = ... + R E(reflect(d, N))``, of the same render with
+        the reflected term replaced by a view-independent explanation (the deferred formula, both blends, is
+        linear in ``R E``): the blend of the Gaussians' means ``final - R E + sum_i w_i r_i E_i``, or ``final - R E
+        + R G(N)``, and of the plain render with R = 0. ``fit``: :meth:`fit_view_independent` (default: on the
+        decision's sample of training views); default views: the held-out ones (:meth:`evidence_views`)."""
+        if views is None or fit is None:
+            fit_views, judge = self.evidence_views(trainer)
+            views = judge if views is None else views
+            fit = self.fit_view_independent(trainer, fit_views) if fit is None else fit
         g = trainer.gaussians
         refl = 1.0 / (1.0 + np.exp(-g.refl_logits.numpy().astype(np.float64)))[:, None]
         sh = np.zeros((g.count, 1, 3), np.float32)  # colours r_i E_i, rendered on black
-        sh[:, 0] = rgb_to_sh_dc(np.where(covered, refl * env_mean, 0.0))
+        sh[:, 0] = rgb_to_sh_dc(np.where(fit.covered, refl * fit.mean, 0.0))
         means = dataclasses.replace(g, sh=wp.array(sh, dtype=wp.vec3, device=trainer.device))
-        shading = _NormalIndexed([trainer.render_view(v.camera, "deferred").maps() for v in fit_views or views])
         mse = dict(deferred=[], folded=[], normal_indexed=[], no_env=[])
         for v in views:
             r = trainer.render_view(v.camera, "deferred")
             final = r.image.numpy()
             m = r.maps()
-            reflected = m["strength"][..., None] * m["reflection"]
+            strength = m["strength"][..., None]
             blended = render(means, v.camera, None, mode="color", sh_degree=0, background=(0.0, 0.0, 0.0),
                              eps2d=self.cfg.raster.eps2d).image.numpy()  # fmt: skip
             mse["deferred"].append(_mse(final, v.image))
-            mse["folded"].append(_mse(final - reflected + blended, v.image))
-            mse["normal_indexed"].append(_mse(final - reflected + m["strength"][..., None] * shading(m["normal"]),
+            mse["folded"].append(_mse(final - strength * m["reflection"] + blended, v.image))
+            mse["normal_indexed"].append(_mse(final - strength * (m["reflection"] - fit.by_normal(m["normal"])),
                                               v.image))  # fmt: skip
             mse["no_env"].append(_mse(trainer.render_view(v.camera, "color").image, v.image))
         return ReflectionEvidence(**{f"psnr_{k}": _aggregate_psnr(v) for k, v in mse.items()}, views=len(views),
@@ -268,22 +277,23 @@ class Strategy:
         """Take the auto decision at the end of iteration ``it``: returns True to keep reflection. Dropping it
         folds the environment into the colours (:meth:`folded_sh`) and removes the env map."""
         rc = self.cfg.reflection
-        fit, judge = self.evidence_views(trainer)
-        env = self.environment_means(trainer, fit)
-        ev = self.reflection_evidence(trainer, judge, fit, env)
+        fit_views, judge = self.evidence_views(trainer)
+        fit = self.fit_view_independent(trainer, fit_views)
+        ev = self.reflection_evidence(trainer, judge, fit)
         keep = ev.gain_db >= rc.keep_margin_db
+        where = f"{ev.views} {'held-out ' if self.held_out(len(trainer.data.train)) else ''}training views"
         if keep:
-            reason = (f"reflection kept: the environment term explains {ev.gain_db:.2f} dB on {ev.views} held-out "
-                      f"training views that no view-independent colour does (margin {rc.keep_margin_db:.2f} dB)")
+            reason = (f"reflection kept: the environment term explains {ev.gain_db:.2f} dB on {where} that no "
+                      f"view-independent colour does (margin {rc.keep_margin_db:.2f} dB)")
         else:
-            reason = (f"reflection dropped: the environment term explains only {ev.gain_db:.2f} dB on {ev.views} "
-                      f"held-out training views beyond view-independent colours (margin {rc.keep_margin_db:.2f} "
-                      f"dB); the scene trains on as plain 3DGS")
+            reason = (f"reflection dropped: the environment term explains only {ev.gain_db:.2f} dB on {where} "
+                      f"beyond view-independent colours (margin {rc.keep_margin_db:.2f} dB); the scene trains on as "
+                      f"plain 3DGS")
         self.reflection_decision = dict(iteration=it, keep=keep, margin_db=rc.keep_margin_db, reason=reason,
                                         **ev.as_dict())  # fmt: skip
         trainer.log(dict(event="reflection_decision", **self.reflection_decision))
         if not keep:
-            trainer.set_sh(self.folded_sh(trainer, *env))
+            trainer.set_sh(self.folded_sh(trainer, fit))
             trainer.drop_reflection(it + 1, reason)
         return keep
 
