@@ -112,25 +112,30 @@ def test_the_decision_sees_the_state_before_an_opacity_reset():
     assert t.strategy.decision_iteration(t.discovery_start()) == 30 and t.strategy.is_opacity_reset(30)
     assert [s[0] for s in seen] == [30]
     assert seen[0][2] > 0.011, "the decision saw the opacities of a fresh reset"
-    # the full synthetic schedule: discovery from 3001, the window 2000: the decision at the end of 5000, before
-    # its propagation
+    # the full synthetic schedule: discovery from 3001, the window 6000: the decision at the end of 9000, before
+    # its opacity reset
     syn = warpgs.config.preset("synthetic")
     t.cfg.schedule = syn.schedule
     t.strategy._decision_cache = None
-    assert t.strategy.decision_iteration(3001) == 5000 and t.strategy.is_propagation(5000)
+    assert t.strategy.decision_iteration(3001) == 9000 and t.strategy.is_opacity_reset(9000)
 
 
-def test_auto_decides_when_discovery_ends_first():
-    """A window longer than discovery: the decision is taken when discovery ends, once, and the run goes on
-    with what it decided."""
+@pytest.mark.parametrize("stall", [False, True])
+def test_auto_decides_at_the_last_settled_point_when_discovery_ends_first(stall):
+    """A window longer than discovery: the decision is taken once, at the last settled point before discovery
+    ends (propagation_until, or the stall of the reflective count), and the run goes on with what it decided.
+    Here discovery runs from 21; settled points (reset or propagation) at 30, 40, 50, 60 (a reset); it ends
+    after 60, or with a stall window of 25 after 46 (the count never grows)."""
     cfg = _tiny_config(mode="auto")
-    cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=500)
+    cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=500, termination_check_every=5,
+                                       termination_window=25 if stall else 200)  # fmt: skip
     events = []
     t = Trainer(_dataset(refl=0.0, n_train=4, n_test=1), cfg, "cpu", log=events.append)
+    t.strategy.count_reflective = lambda trainer: 0
     while t.iteration < cfg.schedule.propagation_until + 5:
         t.step()
     decisions = [e for e in events if e["event"] == "reflection_decision"]
-    assert len(decisions) == 1 and decisions[0]["iteration"] == cfg.schedule.propagation_until
+    assert len(decisions) == 1 and decisions[0]["iteration"] == (40 if stall else 60)
     assert t.phase == Phase.REFINEMENT and t.reflection_active == decisions[0]["keep"]
 
 

@@ -178,16 +178,16 @@ def test_scaled_schedules_keep_the_discovery_windows():
     """Scaling shortens phases, not the optimiser steps reflection needs to grow and show or colour needs to
     recover: windows, propagation period and opacity freeze never shrink (windows capped at the span)."""
     cfg = preset("synthetic", iterations=9000).schedule
-    assert cfg.termination_window == 3000 and cfg.decision_window == 2000
+    assert cfg.termination_window == 3000 and cfg.decision_window == 3541 - 443  # span 443..3541 caps 6000
     assert cfg.propagation_every == 1000 and cfg.opacity_lr0_iterations == 200
     q = preset("quick", iterations=1000).schedule  # span 100..667
     assert q.decision_window == 400 and q.termination_window == q.propagation_until - q.bootstrap_until == 567
     assert q.propagation_every == 200 and q.opacity_lr0_iterations == 40
     full = preset("synthetic").schedule
-    assert full.termination_window == 3000 and full.decision_window == 2000
+    assert full.termination_window == 3000 and full.decision_window == 6000
     longer = preset("quick", iterations=6000).schedule  # a longer run may grow them
     assert longer.propagation_every == 400 and longer.decision_window == 800
-    short = preset("synthetic", iterations=4000).schedule  # span 197..1574 caps 2000
+    short = preset("synthetic", iterations=4000).schedule  # span 197..1574 caps 6000
     assert short.decision_window == 1574 - 197
 
 

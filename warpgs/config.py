@@ -61,9 +61,9 @@ class Schedule:
     sh_up_every: int = 1_000  # [paper]/[ref] one SH band per 1000 iterations, after termination
     termination_window: int = 3_000  # [paper] r>0.1 count not increased for this long -> stop discovery
     # [ours] auto: the reflection decision runs at the first settled point (strategy.py) at least this many
-    # iterations into discovery; it must come before the earliest stall (termination_window), and long enough
-    # for the reference's refl lr to carry a strength from 1e-3 past 0.1 (~800 steps). docs/performance.md
-    decision_window: int = 2_000
+    # iterations into discovery (or at the last one before discovery ends): long enough for the reference's refl
+    # lr to make reflections show (2000 dropped a mirror at 512 px; docs/performance.md)
+    decision_window: int = 6_000
     termination_check_every: int = 100  # [ours] how often the r>0.1 count is taken
     eval_every: int = 5_000  # [ours] periodic test PSNR
     checkpoint_every: int = 5_000  # [ours]
@@ -135,7 +135,7 @@ class Reflection:
     # [ours] auto: reflection is kept when the deferred render beats the same render with a view-independent
     # reflected colour by at least this many dB on the held-out views (strategy.py; the margin and the data it
     # was chosen on: docs/performance.md)
-    keep_margin_db: float = 0.05
+    keep_margin_db: float = 0.08
     decision_views: int = 16
     # [ours] until the decision every k-th training view is held out of training, and the evidence is judged on
     # those views (the environment means are taken on decision_views of the others): a reflection that only

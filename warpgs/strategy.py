@@ -5,7 +5,8 @@ model, the optimiser and the phases; it calls :meth:`Strategy.after_step` at the
 
 The reflection decision (``reflection.mode = "auto"``) is taken once, at the most settled state of a discovery
 cycle at least ``schedule.decision_window`` iterations into discovery (the end of the first iteration that an
-opacity reset or a propagation ends, before those events), or when discovery ends, if that comes first. Until
+opacity reset or a propagation ends, before those events), or at the last such state before discovery ends,
+if that comes first. Until
 then every ``reflection.decision_holdout``-th training view is held out of training. The evidence is what the
 environment term predicts on those unseen views that no view-independent colour can:
 
@@ -153,6 +154,16 @@ class Strategy:
             self._decision_cache = (base, at)
         return self._decision_cache[1]
 
+    def last_settled_point(self, it: int) -> bool:
+        """Iteration ``it`` is a settled point (an opacity reset or propagation ends it) and discovery ends before
+        the next one, unless the reflective count grows: a decision the window would bring later is taken here,
+        so that it never sees a model just disturbed."""
+        s = self.schedule
+        if not self.disturbs(it):
+            return False
+        nxt = next((c for c in range(it + 1, s.propagation_until + 2) if self.disturbs(c)), s.propagation_until + 2)
+        return nxt > s.propagation_until + 1 or self.discovery_stalled(nxt - 1)
+
     def discovery_stalled(self, it: int) -> bool:
         """[paper] the count of reflective Gaussians has not grown for ``termination_window`` iterations."""
         rc, s = self.cfg.reflection, self.schedule
@@ -170,7 +181,8 @@ class Strategy:
         if it < s.densify_until and it > s.densify_from and it % self.densify_interval(discovering) == 0:
             self.densify_and_prune(trainer, it, use_screen_size=self.cfg.densify.screen_size_prune
                                    and it > s.bootstrap_until)  # fmt: skip
-        if discovering and self.deciding() and it == self.decision_iteration(trainer.discovery_start()):
+        if discovering and self.deciding() and (it == self.decision_iteration(trainer.discovery_start())
+                                                or self.last_settled_point(it)):  # fmt: skip
             discovering = self.decide_reflection(trainer, it)  # (dropping it ends discovery)
         if self.is_opacity_reset(it):  # (none from densify_until on)
             self.opacity_reset(trainer, it)
