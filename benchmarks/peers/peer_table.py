@@ -1,0 +1,226 @@
+"""The side-by-side tables of issue #31 from the rows score_renders.py wrote, and the speed ratio of two runs.
+
+    python benchmarks/peers/peer_table.py table [--results FILE] [--tools warpgs,warpgs-on,3dgs,3dgs-dr]
+    python benchmarks/peers/peer_table.py curve lego [--warpgs-run RUN]
+    python benchmarks/peers/peer_table.py speed --authors DR_RUN --warpgs RUN [--at 10000]
+
+``table``: per scene and tool the latest row of its final iteration (PSNR, SSIM, normal MAE, training time), the
+means over the specular scenes, and the targets (``--ours``, ``--authors``, ``--plain`` name the tools; the speed
+target reads the latest ``peer_speed`` row). ``curve``: PSNR against iteration on one scene, from the rows of
+``score_renders.py --iteration all`` and, with ``--warpgs-run``, warpgs's periodic evaluations (its
+``metrics.jsonl``, taken before each iteration's events: the settled points). ``speed``: seconds to reach
+iteration ``--at`` in each tool's training loop, timed alone on the same card: the authors' from ``timing.json``
+(its progress bar; ``elapsed_at``), warpgs's from ``metrics.jsonl`` (its ``train`` record, evaluations and
+checkpoints excluded); appends a row to ``benchmarks/results/peer_speed.jsonl``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+from results_log import RESULTS_DIR, append_row  # noqa: E402
+
+TARGETS_DB = dict(mean_gain=0.0, worst_scene=-0.3, plain_gain=1.0)  # issue #31
+SPEED_TARGET = 5.0
+
+
+class TableError(Exception):
+    pass
+
+
+def read_rows(path: str) -> list[dict]:
+    if not os.path.isfile(path):
+        raise TableError(f"{path}: no such file (score_renders.py writes it)")
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def final_rows(rows: list[dict]) -> dict[tuple[str, str], dict]:
+    """(tool, scene) -> the latest row of the highest iteration (a row without an iteration is a final render)."""
+    best = {}
+    for r in rows:
+        o = r["options"]
+        key = (o["tool"], o["scene"])
+        rank = (float("inf") if o.get("iteration") is None else o["iteration"], r["date"])
+        if key not in best or rank >= best[key][0]:
+            best[key] = (rank, r)
+    return {k: v[1] for k, v in best.items()}
+
+
+def _f(x, spec="{:.2f}") -> str:
+    return "-" if x is None else spec.format(x)
+
+
+def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: str, speed: dict | None) -> str:
+    fin = final_rows(rows)
+    scenes = sorted({s for _, s in fin}, key=lambda s: (fin_label(fin, s) != "specular", s))
+    out = ["| scene | label | tool | settings | PSNR | SSIM | normal MAE (deg) | train s | it/s | Gaussians |",
+           "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for s in scenes:
+        for t in tools:
+            r = fin.get((t, s))
+            if r is None:
+                continue
+            m, o = r["metrics"], r["options"]
+            out.append(f"| {s} | {o.get('label') or '-'} | {t} | {o['settings'] or '-'} | {_f(m['psnr'])} | "
+                       f"{_f(m['ssim'], '{:.4f}')} | {_f(m['normal_mae_deg'])} | {_f(m.get('train_seconds'), '{:.0f}')} | "
+                       f"{_f(m.get('it_per_s'), '{:.1f}')} | {m.get('gaussians', '-')} |")  # fmt: skip
+    for s in scenes:  # every tool must have been scored against the same ground truth
+        hashes = {r["options"].get("gt_hash") for (_, sc), r in fin.items() if sc == s} - {None}
+        if len(hashes) > 1:
+            out.append(f"| {s} | WARNING | the rows were scored against {len(hashes)} different ground truths "
+                       f"(gt_hash {', '.join(sorted(hashes))}) |||||||")  # fmt: skip
+    spec = [s for s in scenes if fin_label(fin, s) == "specular"]
+
+    def per_scene(tool, key):
+        return {s: fin[(tool, s)]["metrics"][key] for s in spec if (tool, s) in fin}
+
+    out += ["", "| mean over the specular scenes | scenes | PSNR | SSIM | normal MAE (deg) |", "|---|---|---|---|---|"]
+    for t in tools:
+        p, q, n = per_scene(t, "psnr"), per_scene(t, "ssim"), per_scene(t, "normal_mae_deg")
+        if p:
+            nn = [v for v in n.values() if v is not None]
+            out.append(f"| {t} | {len(p)} | {_f(sum(p.values()) / len(p))} | {_f(sum(q.values()) / len(q), '{:.4f}')} | "
+                       f"{_f(sum(nn) / len(nn) if nn else None)} |")  # fmt: skip
+    out += ["", "| target (#31) | measured | met |", "|---|---|---|"]
+    ours_p, auth_p, plain_p = per_scene(ours, "psnr"), per_scene(authors, "psnr"), per_scene(plain, "psnr")
+    ours_n, auth_n = per_scene(ours, "normal_mae_deg"), per_scene(authors, "normal_mae_deg")
+
+    def line(name, diffs, ok, unit="dB"):
+        if not diffs:
+            out.append(f"| {name} | no rows | - |")
+            return
+        worst = min(diffs, key=diffs.get)
+        out.append(f"| {name} | worst {worst} {diffs[worst]:+.2f} {unit} "
+                   f"({', '.join(f'{s} {d:+.2f}' for s, d in sorted(diffs.items()))}) | {'yes' if ok(diffs[worst]) else 'NO'} |")  # fmt: skip
+
+    both = [s for s in ours_p if s in auth_p]
+    if both:
+        gain = sum(ours_p[s] - auth_p[s] for s in both) / len(both)
+        out.append(f"| {ours} at least as good as {authors} on average (specular) | {gain:+.2f} dB over {len(both)} "
+                   f"scenes | {'yes' if gain >= TARGETS_DB['mean_gain'] else 'NO'} |")  # fmt: skip
+    line(f"{ours} never more than 0.3 dB below {authors} (specular)", {s: ours_p[s] - auth_p[s] for s in both},
+         lambda d: d >= TARGETS_DB["worst_scene"])  # fmt: skip
+    line(f"{ours} normal MAE at most {authors}'s (specular; {authors} minus {ours})",
+         {s: auth_n[s] - ours_n[s] for s in ours_n if s in auth_n and None not in (ours_n[s], auth_n[s])},
+         lambda d: d >= 0.0, unit="deg")  # fmt: skip
+    line(f"{ours} beats {plain} by at least 1 dB (specular)", {s: ours_p[s] - plain_p[s] for s in ours_p if s in plain_p},
+         lambda d: d >= TARGETS_DB["plain_gain"])  # fmt: skip
+    if speed:
+        m = speed["metrics"]
+        out.append(f"| {ours} trains at least 5x faster than {authors} | {m['ratio']:.2f}x ({m['authors_seconds']:.0f} "
+                   f"vs {m['warpgs_seconds']:.0f} s to iteration {speed['options']['at']}, {speed['device']}) | "
+                   f"{'yes' if m['ratio'] >= SPEED_TARGET else 'NO'} |")  # fmt: skip
+    else:
+        out.append(f"| {ours} trains at least 5x faster than {authors} | no peer_speed row | - |")
+    return "\n".join(out)
+
+
+def fin_label(fin, scene):
+    return next((r["options"].get("label") for (_, s), r in fin.items() if s == scene), None)
+
+
+def warpgs_evals(run: str) -> dict[int, float]:
+    path = os.path.join(run, "metrics.jsonl")
+    if not os.path.isfile(path):
+        raise TableError(f"{path}: no such file (a warpgs run directory?)")
+    with open(path) as f:
+        recs = [json.loads(x) for x in f if x.strip()]
+    return {r["iteration"]: r["psnr"] for r in recs if r.get("event") == "eval"}
+
+
+def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
+    pts: dict[str, dict[int, float]] = {}
+    for r in rows:
+        o = r["options"]
+        if o["scene"] == scene and o.get("iteration") is not None:
+            pts.setdefault(o["tool"], {})[o["iteration"]] = r["metrics"]["psnr"]
+    if warpgs_run:
+        pts["warpgs (periodic eval)"] = warpgs_evals(warpgs_run)
+    if not pts:
+        raise TableError(f"no rows with an iteration for scene {scene!r} (score_renders.py --iteration all)")
+    tools = sorted(pts)
+    its = sorted({i for p in pts.values() for i in p})
+    out = ["| iteration | " + " | ".join(tools) + " |", "|---" * (len(tools) + 1) + "|"]
+    out += [f"| {i} | " + " | ".join(_f(pts[t].get(i)) for t in tools) + " |" for i in its]
+    return "\n".join(out)
+
+
+def speed(authors_run: str, warpgs_run: str, at: int) -> tuple[dict, dict, str | None]:
+    tpath = os.path.join(authors_run, "timing.json")
+    try:
+        with open(tpath) as f:
+            t = json.load(f)
+    except (OSError, ValueError) as e:
+        raise TableError(f"{tpath}: not readable ({e})") from None
+    ea = {int(k): v for k, v in (t.get("elapsed_at") or {}).items()}
+    if at in ea:
+        a = float(ea[at])
+    elif t.get("iterations") == at and t.get("train_seconds"):
+        a = float(t["train_seconds"])
+    else:
+        raise TableError(f"{tpath}: its training did not reach iteration {at}")
+    path = os.path.join(warpgs_run, "metrics.jsonl")
+    if not os.path.isfile(path):
+        raise TableError(f"{path}: no such file (a warpgs run directory?)")
+    with open(path) as f:
+        w = next((r["elapsed"] for r in map(json.loads, filter(str.strip, f))
+                  if r.get("event") == "train" and r.get("iteration") == at), None)  # fmt: skip
+    if w is None:
+        raise TableError(f"{path}: no train record at iteration {at} (not reached, or not a multiple of 10)")
+    metrics = dict(authors_seconds=a, warpgs_seconds=w, ratio=a / w, authors_it_per_s=at / a, warpgs_it_per_s=at / w)
+    options = dict(at=at, authors_run=os.path.abspath(authors_run), warpgs_run=os.path.abspath(warpgs_run),
+                   authors_settings=t.get("settings"))  # fmt: skip
+    return metrics, options, t.get("gpu")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    default = os.path.join(RESULTS_DIR, "peer_scores.jsonl")
+    t = sub.add_parser("table")
+    t.add_argument("--results", default=default)
+    t.add_argument("--speed-results", default=os.path.join(RESULTS_DIR, "peer_speed.jsonl"))
+    t.add_argument("--tools", default="warpgs,warpgs-on,3dgs,3dgs-dr", help="column order (tool names in the rows)")
+    t.add_argument("--ours", default="warpgs")
+    t.add_argument("--authors", default="3dgs-dr")
+    t.add_argument("--plain", default="3dgs")
+    c = sub.add_parser("curve")
+    c.add_argument("scene")
+    c.add_argument("--results", default=default)
+    c.add_argument("--warpgs-run", metavar="RUN")
+    s = sub.add_parser("speed")
+    s.add_argument("--authors", required=True, metavar="DR_RUN", help="dr_authors.sh train's OUT")
+    s.add_argument("--warpgs", required=True, metavar="RUN", help="warpgs run directory")
+    s.add_argument("--at", type=int, default=10_000)
+    s.add_argument("--results", help="JSON-lines file (default benchmarks/results/peer_speed.jsonl; '-': none)")
+    s.add_argument("--commit", help="the commit measured, where this copy of the tree has no git")
+    args = ap.parse_args(argv)
+    try:
+        if args.cmd == "table":
+            sp = read_rows(args.speed_results)[-1] if os.path.isfile(args.speed_results) else None
+            tools = [x for x in args.tools.split(",") if x]
+            print(table(read_rows(args.results), tools, args.ours, args.authors, args.plain, sp))
+        elif args.cmd == "curve":
+            print(curve(read_rows(args.results), args.scene, args.warpgs_run))
+        else:
+            metrics, options, gpu = speed(args.authors, args.warpgs, args.at)
+            append_row("peer_speed", device=gpu or "unknown", options=options, metrics=metrics, path=args.results,
+                       commit=args.commit)  # fmt: skip
+            print(f"to iteration {args.at}: 3dgs-dr {metrics['authors_seconds']:.1f} s ({metrics['authors_it_per_s']:.1f} "
+                  f"it/s), warpgs {metrics['warpgs_seconds']:.1f} s ({metrics['warpgs_it_per_s']:.1f} it/s): "
+                  f"{metrics['ratio']:.2f}x")  # fmt: skip
+    except TableError as e:
+        print(f"warpgs: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

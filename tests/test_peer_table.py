@@ -1,0 +1,64 @@
+"""benchmarks/peers/peer_table.py: the side-by-side table, its #31 target lines, the curve and the speed ratio,
+from hand-made rows of known values."""
+
+import json
+import os
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "benchmarks", "peers"))
+
+import peer_table  # noqa: E402
+
+
+def row(tool, scene, psnr, mae=None, label="specular", iteration=None, date="2026-12-24T00:00:00+00:00"):
+    return dict(date=date, device="x", options=dict(tool=tool, scene=scene, label=label, settings="s", iteration=iteration),
+                metrics=dict(psnr=psnr, ssim=0.9, normal_mae_deg=mae, views=25))  # fmt: skip
+
+
+def write(path, rows):
+    with open(path, "w") as f:
+        for r in rows:
+            f.write(json.dumps(r) + "\n")
+    return str(path)
+
+
+def test_table_targets(tmp_path, capsys):
+    rows = [row("warpgs", "a", 30.0, 2.0), row("3dgs-dr", "a", 29.0, 3.0), row("3dgs", "a", 28.5),
+            row("warpgs", "b", 31.0, 4.0), row("3dgs-dr", "b", 31.5, 3.5), row("3dgs", "b", 29.0),
+            row("warpgs", "d", 40.0, label="diffuse"), row("3dgs-dr", "d", 45.0, label="diffuse"),
+            row("3dgs-dr", "a", 20.0, iteration=3000), row("3dgs-dr", "a", 10.0, date="2026-12-01T00:00:00+00:00")]  # fmt: skip
+    speed = write(tmp_path / "speed.jsonl", [dict(date="d", device="H100", options=dict(at=10000),
+                                                  metrics=dict(ratio=5.5, authors_seconds=220.0, warpgs_seconds=40.0))])  # fmt: skip
+    assert peer_table.main(["table", "--results", write(tmp_path / "r.jsonl", rows), "--speed-results", speed]) == 0
+    out = capsys.readouterr().out
+    assert "| a | specular | 3dgs-dr | s | 29.00 |" in out  # the final, latest row: not the iteration-3000 or older one
+    assert "| warpgs | 2 | 30.50 |" in out  # mean over the two specular scenes; d is diffuse
+    assert "+0.25 dB over 2 scenes | yes |" in out  # (1.0 - 0.5) / 2
+    assert "worst b -0.50 dB (a +1.00, b -0.50) | NO |" in out
+    assert "worst b -0.50 deg (a +1.00, b -0.50) | NO |" in out  # MAE: 3.5 - 4.0 on b
+    assert "worst a +1.50 dB (a +1.50, b +2.00) | yes |" in out
+    assert "| 5.50x (220 vs 40 s to iteration 10000, H100) | yes |" in out
+    rows[0]["options"]["gt_hash"], rows[1]["options"]["gt_hash"] = "aaaa", "bbbb"
+    assert peer_table.main(["table", "--results", write(tmp_path / "r.jsonl", rows), "--speed-results", speed]) == 0
+    assert "| a | WARNING | the rows were scored against 2 different ground truths (gt_hash aaaa, bbbb)" in capsys.readouterr().out
+
+
+def test_curve_and_speed(tmp_path, capsys):
+    rows = [row("3dgs-dr", "lego", p, label=None, iteration=i) for i, p in ((3000, 25.0), (6000, 28.0))]
+    run = tmp_path / "wg"
+    run.mkdir()
+    write(run / "metrics.jsonl", [{"event": "eval", "iteration": 3000, "psnr": 26.0},
+                                  {"event": "train", "iteration": 10000, "elapsed": 40.0}])  # fmt: skip
+    assert peer_table.main(["curve", "lego", "--results", write(tmp_path / "r.jsonl", rows), "--warpgs-run", str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "| 3000 | 25.00 | 26.00 |" in out and "| 6000 | 28.00 | - |" in out
+    dr = tmp_path / "dr"
+    dr.mkdir()
+    (dr / "timing.json").write_text(json.dumps({"elapsed_at": {"10000": 230}, "iterations": 61000, "gpu": "H100"}))
+    res = str(tmp_path / "speed.jsonl")
+    assert peer_table.main(["speed", "--authors", str(dr), "--warpgs", str(run), "--results", res]) == 0
+    r = json.loads(open(res).read())
+    assert r["metrics"]["ratio"] == 230 / 40 and r["device"] == "H100" and r["options"]["at"] == 10000
+    assert peer_table.main(["speed", "--authors", str(dr), "--warpgs", str(run), "--at", "20000", "--results", res]) == 2
+    assert capsys.readouterr().err.startswith("warpgs: error: ")
