@@ -1,0 +1,204 @@
+#!/usr/bin/env bash
+# The GPU side of docs/peers.md (issue #31): warpgs, plain 3DGS and the authors' code on the same scenes, on the
+# offline GPU machine, in device calls of at most 10 minutes. Trainings run detached (their own process session),
+# so they outlive the call that started them; `wait` follows them, `finish` renders, scores and packs.
+#
+#   bash benchmarks/gpu/peers.sh stage              copy what this call carries (.whl/warp.partNN, mi.partNN,
+#                                                   plyfile-*.whl, 3dgs-dr.tar.gz, dr_site.tgz, lego.tar, envmaps/)
+#                                                   into /root/wp and unpack the authors' code and lego
+#   bash benchmarks/gpu/peers.sh setup              warp + warpgs (setup.sh); needs the four warp pieces
+#   bash benchmarks/gpu/peers.sh scenes             the 512 px set on the GPU (pbr.sh render): /root/wp/pbr512;
+#                                                   exit 3 while a scene is unfinished (run it again: it resumes)
+#   bash benchmarks/gpu/peers.sh dr-build           the authors' code (dr_authors.sh build), detached
+#   bash benchmarks/gpu/peers.sh dr-train SCENE...  its trainings, detached: lego with --nerf-synthetic and saves at
+#                                                   every 3000th iteration (the curve), lego_10k its first 10k
+#                                                   iterations (speed), any other scene of pbr512 with --shiny
+#   bash benchmarks/gpu/peers.sh wg-warm            compile warpgs's CUDA kernels (a short lego run) before timing
+#   bash benchmarks/gpu/peers.sh wg-train MODE SCENE...   warpgs trainings (MODE auto, on or off), detached
+#   bash benchmarks/gpu/peers.sh wait [SECONDS]     until every detached job has finished (default 560 s;
+#                                                   exit 3 while some still run)
+#   bash benchmarks/gpu/peers.sh finish             render and score every finished run not scored yet (and the
+#                                                   speed ratio once lego_10k and warpgs's lego auto run exist);
+#                                                   rows and logs into $OUT/peers.tgz, the authors' build into
+#                                                   $OUT/dr_site.tgz (carry it as .whl/dr_site.tgz next time)
+#
+# Several steps may follow each other in one call (`stage && setup && ...`). Rows: $OUT/peers.tgz holds
+# rows/peer_scores.jsonl and rows/peer_speed.jsonl; append them to benchmarks/results/ afterwards.
+set -u
+cd "$(dirname "$0")/../.." || exit 1
+WP=${WP_DIR:-/root/wp}
+P=$WP/peers
+SRC=$P/3DGS-DR
+RUNS=$P/runs
+JOBS=$P/jobs
+ROWS=$P/rows
+BIN=$P/bin  # a copy of benchmarks/peers for detached jobs: a later call lays the working tree anew
+ENVS=". '$WP/env.sh'; export PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/root/.cache/warp"
+COMMIT_ARG=${COMMIT:+--commit $COMMIT}  # the commit measured (the device's copy of the tree has no git)
+DEVICE=${DEVICE:-cuda}  # (cpu only to try the steps out on a machine without a GPU)
+DR_ARGS=${DR_ARGS:-}    # more dr_authors.sh train options, e.g. "--iterations 500" for a smoke test
+WG_ARGS=${WG_ARGS:-}    # more warpgs train options, e.g. "--iterations 500"
+SCENES512="shiny_ball metal_rough010 mirror_scene diffuse_textured"
+CURVE_SAVES="3000 6000 9000 12000 15000 18000 21000 24000 27000 30000 33000 36000 39000 42000 45000 48000 51000 54000 57000 60000"
+mkdir -p "$WP" "$P" "$RUNS" "$JOBS" "$ROWS"
+say() { echo "== [peers] $*"; }
+die() { echo "warpgs: error: $*" >&2; exit 2; }
+envs() { [ -f "$WP/env.sh" ] || die "warpgs is not set up here (setup)"; eval "$ENVS"; }
+data_of() { case $1 in lego|lego_10k) echo "$WP/lego";; *) echo "$WP/pbr512/$1";; esac; }
+job() {  # NAME COMMAND: COMMAND in its own session; its log, pid and exit status in $JOBS/NAME
+    local d=$JOBS/$1
+    [ ! -e "$d" ] || { say "job $1 exists: not started again"; return 0; }
+    mkdir -p "$d"; printf '%s\n' "$2" > "$d/cmd"
+    setsid nohup bash -c "$2; echo \$? > '$d/rc'" > "$d/log" 2>&1 < /dev/null &
+    echo $! > "$d/pid"
+    say "started $1 (pid $!)"
+}
+
+cmd_stage() {
+    local f
+    for f in .whl/warp.part?? .whl/mi.part?? .whl/plyfile-*.whl .whl/3dgs-dr.tar.gz .whl/dr_site.tgz .whl/lego.tar; do
+        [ -f "$f" ] && cp -f "$f" "$WP/.$(basename "$f")" && mv -f "$WP/.$(basename "$f")" "$WP/$(basename "$f")" \
+            && say "staged $(basename "$f")"
+    done
+    [ -d .whl/envmaps ] && mkdir -p "$WP/envmaps" && cp -f .whl/envmaps/* "$WP/envmaps/" && say "staged envmaps"
+    if [ -f "$WP/3dgs-dr.tar.gz" ] && [ ! -d "$SRC" ]; then tar xzf "$WP/3dgs-dr.tar.gz" -C "$P" && say "unpacked $SRC"; fi
+    if [ -f "$WP/dr_site.tgz" ] && [ -d "$SRC" ] && [ ! -d "$SRC/.dr_site" ]; then
+        tar xzf "$WP/dr_site.tgz" -C "$SRC" && say "unpacked the authors' build"
+    fi
+    if [ -f "$WP/lego.tar" ] && [ ! -d "$WP/lego" ]; then tar xf "$WP/lego.tar" -C "$WP" && say "unpacked lego"; fi
+    rm -rf "$BIN" && cp -r benchmarks/peers "$BIN"
+    ls "$WP"
+}
+
+cmd_setup() {
+    bash benchmarks/gpu/setup.sh > "$P/setup.txt" 2>&1 || { tail -20 "$P/setup.txt"; exit 1; }
+    envs; say "setup: $(python -c 'import warp, warpgs; print("warp", warp.__version__)' 2>&1 | tail -1)"
+}
+
+cmd_scenes() {
+    [ -d .whl/envmaps ] || { mkdir -p .whl && cp -r "$WP/envmaps" .whl/; } || die "no env maps staged (.whl/envmaps)"
+    DEADLINE=${DEADLINE:-450} STEPS=render bash benchmarks/gpu/pbr.sh || exit 1
+    local s missing=""
+    for s in $SCENES512; do [ -f "$WP/pbr512/$s/transforms_test.json" ] || missing="$missing $s"; done
+    [ -z "$missing" ] || { say "not rendered yet:$missing (run scenes again: make_pbr.py resumes)"; exit 3; }
+}
+
+cmd_dr_build() {
+    [ -d "$SRC" ] || die "$SRC: not staged (carry .whl/3dgs-dr.tar.gz and run stage)"
+    job dr_build "WHEELS='$WP' bash '$BIN/dr_authors.sh' build '$SRC'"
+}
+
+cmd_dr_train() {
+    local s args
+    [ -f "$SRC/.dr_site/env.sh" ] || die "the authors' code is not built (dr-build, then wait)"
+    for s in "$@"; do
+        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        case $s in
+            lego) args="--nerf-synthetic $DR_ARGS -- --save_iterations $CURVE_SAVES";;
+            lego_10k) args="--nerf-synthetic --iterations 10000 $DR_ARGS";;
+            *) args="--shiny $DR_ARGS";;
+        esac
+        job "dr_$s" "bash '$BIN/dr_authors.sh' train '$SRC' '$(data_of "$s")' '$RUNS/dr_$s' $args"
+    done
+}
+
+cmd_wg_warm() {
+    envs
+    rm -rf /tmp/wg_warm
+    timeout 400 warpgs train "$WP/lego" --out /tmp/wg_warm --iterations 300 --device "$DEVICE" --no-progress 2>&1 | tail -2
+}
+
+cmd_wg_train() {
+    local mode=$1 s cfg=""
+    case $mode in auto|on|off) ;; *) die "wg-train: MODE is auto, on or off, got '$mode'";; esac
+    shift
+    printf '{"eval_views": 13, "schedule": {"eval_every": 3000}}\n' > "$P/lego_curve.json"
+    for s in "$@"; do
+        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        cfg=""; [ "$s" = lego ] && cfg="--config '$P/lego_curve.json'"
+        job "wg_${mode}_$s" "$ENVS; warpgs train '$(data_of "$s")' --out '$RUNS/wg_${mode}_$s' --device $DEVICE \
+            --reflection $mode $cfg $WG_ARGS"
+    done
+}
+
+cmd_wait() {
+    local limit=${1:-560} t0 d n running failed=0
+    t0=$(date +%s)
+    while :; do
+        running=0
+        for d in "$JOBS"/*/; do
+            [ -d "$d" ] || continue
+            [ -f "$d/rc" ] && continue
+            if kill -0 "$(cat "$d/pid")" 2>/dev/null; then running=$((running + 1)); else echo died > "$d/rc"; fi
+        done
+        [ $running = 0 ] || [ $(( $(date +%s) - t0 )) -ge "$limit" ] && break
+        sleep 5
+    done
+    for d in "$JOBS"/*/; do
+        [ -d "$d" ] || continue
+        n=$(basename "$d")
+        [ "$(cat "$d/rc" 2>/dev/null || echo 0)" = 0 ] || failed=1
+        printf '%-22s %-8s %s\n' "$n" "$(cat "$d/rc" 2>/dev/null || echo running)" \
+            "$(cat "$RUNS/$n/train.log" "$d/log" 2>/dev/null | tr '\r' '\n' | grep -o '[0-9]*/[0-9]* \[[^]]*\]' | tail -1)"
+    done
+    [ $running = 0 ] || exit 3
+    [ $failed = 0 ] || { say "a job failed: see its log ($JOBS/NAME/log)"; exit 1; }
+}
+
+score() {  # RUN DATA TOOL SETTINGS TIMING [ARGS...]
+    local run=$1 data=$2 tool=$3 settings=$4 timing=$5; shift 5
+    python benchmarks/peers/score_renders.py --data "$data" --renders "$run" --tool "$tool" --settings "$settings" \
+        --timing "$timing" --results "$ROWS/peer_scores.jsonl" $COMMIT_ARG "$@" && touch "$run/.scored"
+}
+
+cmd_finish() {
+    local r n s mode tool settings it itargs
+    envs
+    for r in "$RUNS"/dr_*/; do
+        r=${r%/}; n=$(basename "$r"); s=${n#dr_}
+        [ -f "$r/timing.json" ] && [ ! -f "$r/.scored" ] && [ "$s" != lego_10k ] || continue
+        grep -q '"exit_status": 0' "$r/timing.json" || { say "$n failed: not scored"; continue; }
+        it=latest; itargs=()
+        [ "$s" = lego ] && { it=all; itargs=(--iteration all); }  # (lego: every point of the curve, a row each)
+        settings="3DGS-DR $(head -c 7 "$SRC/.commit" 2>/dev/null): $(python -c "import json,sys; print(json.load(open(sys.argv[1]))['settings'])" "$r/timing.json")"
+        bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration "$it" \
+            && score "$r" "$(data_of "$s")" 3dgs-dr "$settings" "$r/timing.json" "${itargs[@]}"
+    done
+    for r in "$RUNS"/wg_*/; do
+        r=${r%/}; n=$(basename "$r"); mode=${n#wg_}; mode=${mode%%_*}; s=${n#wg_"${mode}"_}
+        [ -f "$r/summary.json" ] && [ ! -f "$r/.scored" ] || continue
+        case $mode in auto) tool=warpgs;; on) tool=warpgs-on;; off) tool=3dgs;; esac
+        warpgs render --ckpt "$r" --split test --outputs final,normal --out "$r/test_renders" --device "$DEVICE" \
+            && score "$r/test_renders" "$(data_of "$s")" "$tool" "warpgs synthetic preset, --reflection $mode" \
+                "$r/summary.json" && touch "$r/.scored"
+    done
+    if [ -f "$RUNS/dr_lego_10k/timing.json" ] && [ -f "$RUNS/wg_auto_lego/metrics.jsonl" ] && [ ! -f "$P/.speed" ]; then
+        python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_lego_10k" --warpgs "$RUNS/wg_auto_lego" \
+            --results "$ROWS/peer_speed.jsonl" $COMMIT_ARG && touch "$P/.speed"
+    fi
+    [ -f "$ROWS/peer_scores.jsonl" ] && python benchmarks/peers/peer_table.py table --results "$ROWS/peer_scores.jsonl" \
+        --speed-results "$ROWS/peer_speed.jsonl"
+    local final=${OUT:-/tmp/out}; mkdir -p "$final"
+    (cd "$P" && tar czf "$final/.peers.tgz" rows jobs runs/*/timing.json runs/*/train.log runs/*/summary.json \
+        runs/*/metrics.jsonl runs/*/test/*/views.json dr_build.txt setup.txt 2>/dev/null; \
+        mv -f "$final/.peers.tgz" "$final/peers.tgz")
+    if [ -d "$SRC/.dr_site" ] && [ ! -f "$WP/dr_site.tgz" ]; then
+        tar czf "$final/dr_site.tgz" -C "$SRC" --exclude='build_*.log' .dr_site
+    fi
+    ls -l "$final"
+}
+
+[ $# -ge 1 ] || { { echo "usage:"; sed -n '5,23p' "$0" | sed 's/^#//'; } >&2; exit 2; }
+step=$1; shift
+case $step in
+    stage) cmd_stage;;
+    setup) cmd_setup;;
+    scenes) cmd_scenes;;
+    dr-build) cmd_dr_build;;
+    dr-train) [ $# -ge 1 ] || die "dr-train: name the scenes"; cmd_dr_train "$@";;
+    wg-warm) cmd_wg_warm;;
+    wg-train) [ $# -ge 2 ] || die "wg-train: MODE SCENE..."; cmd_wg_train "$@";;
+    wait) cmd_wait "$@";;
+    finish) cmd_finish;;
+    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wait, finish)";;
+esac
