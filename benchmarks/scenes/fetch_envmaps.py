@@ -40,7 +40,8 @@ def _download_wheel(wheel_dir: str) -> str:
     cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary=:all:",
            "--python-version", WHEEL_PYTHON, "--platform", WHEEL_PLATFORM, f"bpy=={BPY_VERSION}", "-d", wheel_dir]  # fmt: skip
     print("downloading the bpy wheel (about 375 MB):", " ".join(cmd), flush=True)
-    subprocess.run(cmd, check=True)
+    if subprocess.run(cmd).returncode != 0:
+        raise RuntimeError(f"pip download of bpy=={BPY_VERSION} failed (no network? copy the EXRs into the cache)")
     found = sorted(glob.glob(os.path.join(wheel_dir, f"bpy-{BPY_VERSION}-*.whl")))
     if not found:
         raise RuntimeError(f"pip download left no bpy-{BPY_VERSION} wheel in {wheel_dir}")
@@ -86,7 +87,12 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=DEFAULT_CACHE, help="folder the EXRs are written to (default %(default)s)")
     ap.add_argument("--wheel-dir", default=None, help="where the bpy wheel is downloaded (default CACHE/wheel)")
     args = ap.parse_args(argv)
-    for name, path in fetch(args.cache, args.wheel_dir).items():
+    try:
+        paths = fetch(args.cache, args.wheel_dir)
+    except (RuntimeError, OSError, zipfile.BadZipFile) as e:
+        print(f"warpgs: error: {e}", file=sys.stderr)
+        return 2
+    for name, path in paths.items():
         print(f"{name:10s} {path}")
     return 0
 

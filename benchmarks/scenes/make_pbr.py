@@ -901,6 +901,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         log("interrupted: rerun the same command to resume (finished views are kept in <scene>.tmp)")
         return 130
+    except (RuntimeError, OSError) as e:  # env maps that cannot be fetched, an unwritable output folder
+        print(f"warpgs: error: {e}", file=sys.stderr)
+        return 2
     if rows:
         print_table(rows)
     return 0
