@@ -65,22 +65,29 @@ def test_evidence_tells_a_mirror_from_a_borrowed_texture():
     assert ev.psnr_deferred - ev.psnr_no_env > 3.0, "R = 0 is no counterfactual: the colours were fitted with R E"
 
 
-def test_dropping_reflection_folds_the_environment_into_the_colours():
-    t, events = _trained(constant_env=True, refl=0.5)
-    before = t.strategy.reflection_evidence(t)
-    assert not t.strategy.decide_reflection(t, 40)
-    assert not t.reflection_active and t.envmap is None and "envmap" not in t.opt.groups
-    assert t.phase == Phase.REFINEMENT and t.phase_history[-1] == dict(phase="refinement", start=41,
-                                                                       reason="no_reflection")  # fmt: skip
-    d = t.strategy.reflection_decision
-    assert d["keep"] is False and d["iteration"] == 40 and "dropped" in d["reason"] and "dB" in d["reason"]
-    assert [e["event"] for e in events][-3:] == ["reflection_decision", "reflection_off", "phase"]
-    for v in t.data.train:  # where a pixel is covered the plain model renders what the deferred one did
-        covered = t.render_view(v.camera, "color").alpha.numpy() > 0.99
-        diff = np.abs(t.render_view(v.camera, "color").image.numpy() - v.image)[covered]
-        assert covered.sum() > 50 and diff.mean() < 0.01, diff.mean()
-    assert before.psnr_folded > before.psnr_no_env + 3.0
-    assert t.render_mode() == "color"
+def test_a_dropped_reflection_trains_exactly_as_reflection_off(tmp_path):
+    """auto that drops reflection goes back to where discovery began and trains on as --reflection off: the
+    final model is the off run's bit for bit, also when the run was interrupted and resumed in discovery (the
+    start state travels in the checkpoint). The decision, the rewind and the time spent stay in the record."""
+    data = _dataset(refl=0.0, n_train=16, n_test=1)
+    runs = {}
+    for name, mode, stop in (("off", "off", None), ("auto", "auto", None), ("resumed", "auto", 25)):
+        cfg = _tiny_config(mode=mode, keep_margin_db=1e9, decision_views=4)
+        cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=10, eval_every=0)
+        out = str(tmp_path / name)
+        if stop:
+            run_training(data, cfg, out, "cpu", progress=False, stop_after=stop)
+        runs[name] = run_training(data, cfg, out, "cpu", progress=False, resume=out if stop else None)
+        runs[name]["params"] = warpgs.load_run(out, "cpu").gaussians.to_numpy()
+        runs[name]["events"] = [json.loads(x)["event"] for x in open(os.path.join(out, "metrics.jsonl"))]
+    off, auto = runs["off"], runs["auto"]
+    assert auto["reflection_decision"]["keep"] is False and auto["reflection_decision"]["iteration"] == 30
+    assert not auto["reflection_active"] and auto["phase_history"] == off["phase_history"]
+    assert auto["events"].index("rewind") == auto["events"].index("reflection_decision") + 1
+    for other in (auto, runs["resumed"]):
+        for k in off["params"]:
+            np.testing.assert_array_equal(other["params"][k], off["params"][k], err_msg=k)
+    assert auto["iterations"] == off["iterations"] == 80 and auto["train_seconds"] > 0
 
 
 def test_a_mirror_keeps_reflection():
@@ -109,7 +116,7 @@ def test_the_decision_sees_the_state_before_an_opacity_reset():
     t.strategy.decide_reflection = spy
     while t.iteration < 40:
         t.step()
-    assert t.strategy.decision_iteration(t.discovery_start()) == 30 and t.strategy.is_opacity_reset(30)
+    assert t.strategy.decision_iteration(21) == 30 and t.strategy.is_opacity_reset(30)
     assert [s[0] for s in seen] == [30]
     assert seen[0][2] > 0.011, "the decision saw the opacities of a fresh reset"
     # the full synthetic schedule: discovery from 3001, the window 6000: the decision at the end of 9000, before
@@ -174,8 +181,8 @@ def test_periodic_eval_sees_the_model_before_an_opacity_reset(tmp_path, mirror_d
 
 
 def test_held_out_views_train_only_after_the_decision():
-    """Until the decision every 8th training view is kept out of training and judges the evidence; from the
-    decision on, every view trains."""
+    """From the start of discovery to the decision every 8th training view is kept out of training and judges
+    the evidence; the bootstrap and everything after the decision train on every view."""
     data = _dataset(refl=0.9, n_train=16, n_test=1)
     cfg = _tiny_config(mode="auto", keep_margin_db=-1e9, decision_views=4)
     cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=10)
@@ -187,14 +194,14 @@ def test_held_out_views_train_only_after_the_decision():
 
     def spy():
         v = next_view()
-        seen[t.strategy.deciding()].append(v.name)
+        seen[t.strategy.deciding() and t.discovering].append(v.name)
         return v
 
     t._next_view = spy
     while t.iteration < 70:
         t.step()
     assert t.strategy.reflection_decision["iteration"] == 30 and t.strategy.reflection_decision["views"] == 2
-    assert not {"train_0", "train_8"} & set(seen[True]) and len(seen[True]) == 30
+    assert not {"train_0", "train_8"} & set(seen[True]) and len(seen[True]) == 10  # iterations 21-30
     assert {"train_0", "train_8"} <= set(seen[False])
     assert t.strategy.held_out(16) == frozenset()
     on = Trainer(data, _tiny_config(mode="on"), "cpu")

@@ -166,9 +166,16 @@ def run_training(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, re
         while trainer.iteration < end and not stop.requested:
             t0 = time.perf_counter()
             evals.clear()
+            before = trainer.iteration
             trainer.step()
             step_seconds = time.perf_counter() - t0 - sum(sec for _, sec in evals)
             it = trainer.iteration
+            if it < before:  # the reflection decision went back to the end of the bootstrap
+                bar.n = it
+                trainer.train_seconds += step_seconds
+                for rec, _ in evals:
+                    log(dict(rec, elapsed=trainer.train_seconds))
+                continue
             if trainer.phase == Phase.DONE:
                 break
             if it % rb.check_every == 0 or it % rb.snapshot_every == 0:

@@ -6,24 +6,26 @@ model, the optimiser and the phases; it calls :meth:`Strategy.after_step` at the
 The reflection decision (``reflection.mode = "auto"``) is taken once, at the most settled state of a discovery
 cycle at least ``schedule.decision_window`` iterations into discovery (the end of the first iteration that an
 opacity reset or a propagation ends, before those events), or at the last such state before discovery ends,
-if that comes first. Until
-then every ``reflection.decision_holdout``-th training view is held out of training. The evidence is what the
-environment term predicts on those unseen views that no view-independent colour can:
+if that comes first. From the start of discovery to the decision every ``reflection.decision_holdout``-th
+training view is held out of training. The evidence is what the environment term predicts on those unseen views
+that no view-independent explanation of it can:
 
-* the deferred render, ``final = ... + R E(reflect(d, N))`` (either blend is linear in the reflected term),
-  against
-* the same render with that term made view-independent: ``final - R E + sum_i w_i r_i E_i``, where ``E_i`` is
-  the reflected env colour averaged over every pixel Gaussian ``i`` contributes to in ``reflection.decision_views``
-  of the training views, weighted by its blend weight there (for one Gaussian per pixel, the least-squares
-  view-independent value).
+* the deferred render, ``final = (1 - R) C + R E(reflect(d, N))``, against
+* the same render with ``R E`` replaced by the better of two view-independent fits taken on
+  ``reflection.decision_views`` other training views: ``sum_i w_i r_i E_i``, where ``E_i`` is the reflected env
+  colour averaged over every pixel Gaussian ``i`` contributes to, weighted by its blend weight there (for one
+  Gaussian per pixel, the least-squares view-independent value), or ``R G(N)``, a coarse cube map indexed by the
+  normal alone (diffuse shading under a small light, carried by a strength map).
 
-The difference of the two PSNRs (``gain``) is the quality the environment term buys over the best plain-colour
-model of the same geometry: a mirror's moving reflections cannot be averaged away and lose many dB; a diffuse
-surface that borrowed the env map as a colour, or fitted the training views' detail with it, gains nothing on
+The difference of the PSNRs (``gain``) is the quality the environment term buys over a plain-colour model of the
+same geometry: a mirror's moving reflections cannot be explained away and lose many dB; a diffuse surface that
+borrowed the env map as a colour or as shading, or fitted the training views' detail with it, gains nothing on
 views it has not seen. It does not depend on how large the strengths are, only on how much of the unseen images
-their view dependence explains. Reflection is kept when ``gain >=
-reflection.keep_margin_db``; otherwise each Gaussian's colour becomes ``(1 - r) c + r E_i`` and training
-continues as plain 3DGS. The margin and the data it was chosen on: ``docs/performance.md``.
+their view dependence explains. Reflection is kept when ``gain >= reflection.keep_margin_db``; otherwise the
+trainer goes back to the state where discovery began (kept in memory and in checkpoints until the decision) and
+trains on with reflection off, exactly as ``--reflection off`` would have: a diffuse scene pays for the
+discovery iterations before the decision and loses nothing. The margin and the data it was chosen on:
+``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -104,6 +106,8 @@ class Strategy:
         self.best_reflective_at = 0
         self.opacity_frozen_until = 0
         self.reflection_decision: dict | None = None
+        self.start_state: tuple[dict, dict] | None = None  # the trainer's (meta, arrays) where discovery began
+        self.rewind_pending = False
         self._decision_cache = None
 
     @property
@@ -119,6 +123,15 @@ class Strategy:
         self.best_reflective_at = int(meta["best_reflective_at"])
         self.opacity_frozen_until = int(meta["opacity_frozen_until"])
         self.reflection_decision = meta.get("reflection_decision")
+
+    def remember_start(self, state: tuple[dict, dict]):
+        """The trainer's state where discovery begins, while auto has not decided: a dropped reflection goes
+        back to it."""
+        self.start_state = state
+
+    def take_start(self) -> tuple[dict, dict]:
+        state, self.start_state, self.rewind_pending = self.start_state, None, False
+        return state
 
     # ------------------------------------------------------------------ when
     def densify_interval(self, discovering: bool) -> int:
@@ -183,7 +196,8 @@ class Strategy:
                                    and it > s.bootstrap_until)  # fmt: skip
         if discovering and self.deciding() and (it == self.decision_iteration(trainer.discovery_start())
                                                 or self.last_settled_point(it)):  # fmt: skip
-            discovering = self.decide_reflection(trainer, it)  # (dropping it ends discovery)
+            if not self.decide_reflection(trainer, it):
+                return  # the trainer rewinds to where discovery began: this iteration's events are moot
         if self.is_opacity_reset(it):  # (none from densify_until on)
             self.opacity_reset(trainer, it)
         if discovering:
@@ -201,11 +215,12 @@ class Strategy:
         """auto and not yet decided."""
         return self.cfg.reflection.mode == "auto" and self.reflection_decision is None
 
-    def held_out(self, n_train: int) -> frozenset:
-        """Indices of the training views kept out of training until the reflection decision, which judges its
-        evidence on them: every ``decision_holdout``-th view (none when not deciding, or too few views)."""
+    def held_out(self, n_train: int, discovering: bool = True) -> frozenset:
+        """Indices of the training views kept out of discovery until the reflection decision, which judges its
+        evidence on them: every ``decision_holdout``-th view (none when not deciding or not discovering, or with
+        too few views)."""
         k = self.cfg.reflection.decision_holdout
-        if not self.deciding() or not k or n_train < 2 * k:
+        if not discovering or not self.deciding() or not k or n_train < 2 * k:
             return frozenset()
         return frozenset(range(0, n_train, k))
 
@@ -243,17 +258,6 @@ class Strategy:
         covered = den > 1e-8 * SH_C0
         return ViewIndependentFit(num / np.where(covered, den, 1.0), covered, _NormalIndexed(maps))
 
-    def folded_sh(self, trainer, fit: "ViewIndependentFit") -> np.ndarray:
-        """The SH array with each Gaussian's environment share folded into its DC colour: ``c' = (1 - r) c +
-        r E_i`` (the least-squares view-independent colour where one Gaussian covers a pixel)."""
-        g = trainer.gaussians
-        sh = g.sh.numpy()
-        refl = 1.0 / (1.0 + np.exp(-g.refl_logits.numpy().astype(np.float64)))[:, None]
-        base = np.maximum(sh[:, 0].astype(np.float64) * SH_C0 + 0.5, 0.0)
-        out = sh.copy()
-        out[:, 0] = np.where(fit.covered, rgb_to_sh_dc((1.0 - refl) * base + refl * fit.mean), sh[:, 0])
-        return out
-
     def reflection_evidence(self, trainer, views=None, fit=None) -> ReflectionEvidence:
         """PSNRs on ``views`` of the deferred render ``final = ... + R E(reflect(d, N))``, of the same render with
         the reflected term replaced by a view-independent explanation (the deferred formula, both blends, is
@@ -287,7 +291,8 @@ class Strategy:
 
     def decide_reflection(self, trainer, it: int) -> bool:
         """Take the auto decision at the end of iteration ``it``: returns True to keep reflection. Dropping it
-        folds the environment into the colours (:meth:`folded_sh`) and removes the env map."""
+        asks the trainer to go back to where discovery began and train on without reflection, as ``--reflection
+        off`` would have."""
         rc = self.cfg.reflection
         fit_views, judge = self.evidence_views(trainer)
         fit = self.fit_view_independent(trainer, fit_views)
@@ -299,14 +304,14 @@ class Strategy:
                       f"view-independent colour does (margin {rc.keep_margin_db:.2f} dB)")
         else:
             reason = (f"reflection dropped: the environment term explains only {ev.gain_db:.2f} dB on {where} "
-                      f"beyond view-independent colours (margin {rc.keep_margin_db:.2f} dB); the scene trains on as "
-                      f"plain 3DGS")
+                      f"beyond view-independent colours (margin {rc.keep_margin_db:.2f} dB); the scene trains as plain "
+                      f"3DGS from the end of the bootstrap")
         self.reflection_decision = dict(iteration=it, keep=keep, margin_db=rc.keep_margin_db, reason=reason,
                                         **ev.as_dict())  # fmt: skip
         trainer.log(dict(event="reflection_decision", **self.reflection_decision))
-        if not keep:
-            trainer.set_sh(self.folded_sh(trainer, fit))
-            trainer.drop_reflection(it + 1, reason)
+        self.rewind_pending = not keep
+        if keep:
+            self.start_state = None
         return keep
 
     # ------------------------------------------------------------------ periodic operations

@@ -7,8 +7,8 @@ Phases and their transitions (in :meth:`Trainer._advance_phase` and the strategy
     BOOTSTRAP  --(it > bootstrap_until; reflection on/auto)------------------> DISCOVERY
     BOOTSTRAP  --(it > bootstrap_until; reflection off)----------------------> REFINEMENT
     DISCOVERY  --(r>0.1 count stalled for termination_window, or it > propagation_until)--> REFINEMENT
-    DISCOVERY  --(auto: the environment term explains less than keep_margin_db; strategy.py)--> REFINEMENT,
-                  reflection folded into the colours and dropped: plain 3DGS from there on
+    DISCOVERY  --(auto: the environment term explains less than keep_margin_db; strategy.py)--> back to the
+                  state where discovery began, reflection off: REFINEMENT from there, as --reflection off
     REFINEMENT --(it > total)------------------------------------------------> DONE
 
 * BOOTSTRAP: view-independent: SH degree 0, colour-only render, no env map, refl frozen at its init value.
@@ -215,6 +215,8 @@ class Trainer:
     def _enter(self, phase: Phase, it: int, **info):
         if phase == self.phase:
             return
+        if phase == Phase.DISCOVERY and self.strategy.deciding():
+            self.strategy.remember_start(self.state())  # where a scene found diffuse trains on as plain 3DGS
         self.phase = phase
         if phase == Phase.REFINEMENT:
             self.refinement_start = it
@@ -239,22 +241,12 @@ class Trainer:
         self.opt.add_group("envmap", self.envmap.raw, self.cfg.lr.envmap, per_gaussian=False)
         self.log(dict(event="envmap_refined", iteration=it, resolution=[old, int(target)]))
 
-    def drop_reflection(self, it: int, reason: str):
-        """Plain 3DGS from iteration ``it`` on (no env map, no deferred pass, no refl gradient); the phase moves
-        to refinement if discovery was running."""
-        self.reflection_active = False
-        self.envmap = None
-        del self.opt.groups["envmap"]
-        self.log(dict(event="reflection_off", iteration=it, reason=reason))
-        if self.phase == Phase.DISCOVERY:
-            self._enter(Phase.REFINEMENT, it, reason="no_reflection")
-
     def count_reflective(self) -> int:
         return self.strategy.count_reflective(self)
 
     # ------------------------------------------------------------------ one iteration
     def _next_view(self):
-        held = self.strategy.held_out(len(self.data.train))  # the reflection decision's validation views
+        held = self.strategy.held_out(len(self.data.train), self.discovering)  # the decision's validation views
         while True:
             if self.view_pos >= len(self.view_order):
                 self.view_order = self.rng.permutation(len(self.data.train))
@@ -333,7 +325,8 @@ class Trainer:
     def step(self):
         it = self.iteration + 1
         self._advance_phase(it)
-        if self.phase == Phase.DONE:
+        if self.phase == Phase.DONE or self.strategy.rewind_pending:
+            self._rewind_if_pending()
             return
         self._update_lrs(it)
         view = self._next_view()
@@ -363,6 +356,26 @@ class Trainer:
         self.strategy.after_step(self, it)
         self.iteration = it
         self._last_values = values
+        self._rewind_if_pending()
+
+    def _rewind_if_pending(self):
+        """``--reflection auto`` dropped reflection: back to the state where discovery began, with reflection
+        off, so the scene trains on exactly as ``--reflection off`` would have (the decision, its log and the time
+        spent are kept)."""
+        if not self.strategy.rewind_pending:
+            return
+        meta, arrays = self.strategy.take_start()
+        groups = {k: v for k, v in meta["optimizer"]["groups"].items() if k != "envmap"}
+        meta = dict(meta, reflection_active=False, optimizer=dict(meta["optimizer"], groups=groups))
+        arrays = {k: v for k, v in arrays.items() if not k.startswith("opt/envmap/")}
+        decision, spent, at = self.strategy.reflection_decision, self.train_seconds, self.iteration
+        self.load_state(meta, arrays, source="the state where discovery began")
+        self.strategy.reflection_decision = decision
+        self.train_seconds = spent
+        self._last_values = None
+        self.snapshot()  # the NaN-safety state must not be one from discovery
+        self.log(dict(event="rewind", iteration=at, to=self.iteration, reason="reflection dropped: plain 3DGS from "
+                      "the end of the bootstrap, as --reflection off"))  # fmt: skip
 
     def _scope_penalty(self, v_refl_logits):
         """[ref] 0.4 * mean(sigmoid(refl)) over Gaussians outside the sphere domain (kernels/sphere_domain.py)."""
@@ -385,9 +398,6 @@ class Trainer:
     def assign(self, name: str, value: np.ndarray):
         arr = getattr(self.gaussians, name)
         arr.assign(wp.array(np.ascontiguousarray(value, np.float32), dtype=arr.dtype, device=self.device))
-
-    def set_sh(self, sh: np.ndarray):
-        self.assign("sh", sh)
 
     def append_gaussians(self, new: dict):
         """Add rows (numpy arrays per parameter; Adam moments start at zero)."""
@@ -423,12 +433,16 @@ class Trainer:
             for key in ("param", "exp_avg", "exp_avg_sq"):
                 arrays[f"opt/{name}/{key}"] = gstate[key]
             groups[name] = dict(step=gstate["step"], lr=gstate["lr"], per_gaussian=gstate["per_gaussian"])
-        arrays["stats/grad2d_sum"] = self.grad2d_sum.numpy()
-        arrays["stats/visible_count"] = self.visible_count.numpy()
-        arrays["stats/max_radius"] = self.max_radius.numpy()
-        arrays["view_order"] = np.asarray(self.view_order, np.int64)
+        # copies: on CPU .numpy() is a view of the live array, which a kept state must not follow
+        arrays["stats/grad2d_sum"] = self.grad2d_sum.numpy().copy()
+        arrays["stats/visible_count"] = self.visible_count.numpy().copy()
+        arrays["stats/max_radius"] = self.max_radius.numpy().copy()
+        arrays["view_order"] = np.array(self.view_order, np.int64)
+        start = self.strategy.start_state
+        if start is not None:  # (kept in checkpoints so that a resumed run can still rewind)
+            arrays.update({f"discovery_start/{k}": v for k, v in start[1].items()})
         meta = dict(
-            iteration=self.iteration, phase=self.phase.value, phase_history=self.phase_history,
+            iteration=self.iteration, phase=self.phase.value, phase_history=[dict(p) for p in self.phase_history],
             reflection_active=self.reflection_active, sh_degree=self.sh_degree,
             refinement_start=self.refinement_start, **self.strategy.state(),
             train_seconds=self.train_seconds, view_pos=self.view_pos, rng=self.rng.bit_generator.state,
@@ -440,6 +454,7 @@ class Trainer:
             render_mode=self.render_mode(), deferred_blend=self.cfg.reflection.deferred_blend, lr_scale=self.lr_scale,
             eps2d=self.cfg.raster.eps2d, decay_end=self.decay_end,
             envmap_activation=None if self.envmap is None else self.envmap.activation,
+            discovery_start_meta=None if start is None else start[0],
         )  # fmt: skip
         return meta, arrays
 
@@ -473,6 +488,9 @@ class Trainer:
         self.sh_degree = int(meta["sh_degree"])
         self.refinement_start = meta["refinement_start"]
         self.strategy.load_state(meta)
+        start_meta = meta.get("discovery_start_meta")
+        self.strategy.start_state = None if start_meta is None else (start_meta, {
+            k[len("discovery_start/"):]: v for k, v in arrays.items() if k.startswith("discovery_start/")})
         self.train_seconds = float(meta["train_seconds"])
         self.view_pos = int(meta["view_pos"])
         self.rng.bit_generator.state = meta["rng"]
