@@ -67,8 +67,8 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--device", default=None)
     ap.add_argument("--variant", action="append", default=[], metavar="NAME=JSON",
-                    help='also train each mode with these config overrides, e.g. coverage={"reflection": '
-                         '{"deferred_blend": "coverage"}} (repeatable)')
+                    help='also train each mode with these config overrides, e.g. color={"densify": '
+                         '{"grad_channels": "color"}} (repeatable)')
     ap.add_argument("--results", default=None, help="JSON-lines file for the rows (default "
                     "benchmarks/results/pbr_quality.jsonl)")
     ap.add_argument("--work", required=True, help="folder of the runs (kept: a finished run is not retrained)")

@@ -203,8 +203,7 @@ def evaluate_run(run_dir: str, dataset, device: str = "cpu") -> dict:
         if v.normal is None or v.alpha is None:
             raise SystemExit(f"{dataset.source}: test view {v.name} has no GT normal/alpha")
         r = render(tr.gaussians, v.camera, env, mode="deferred", sh_degree=tr.sh_degree,
-                   background=dataset.background, deferred_blend=tr.cfg.reflection.deferred_blend,
-                   eps2d=tr.cfg.raster.eps2d)  # fmt: skip
+                   background=dataset.background, eps2d=tr.cfg.raster.eps2d)  # fmt: skip
         m = r.maps()
         n = m["normal"].astype(np.float64)
         nn = np.linalg.norm(n, axis=-1, keepdims=True)

@@ -234,8 +234,7 @@ def _init_ply(path: str, cfg, device):
     degree = int(round(params["sh"].shape[1] ** 0.5)) - 1
     try:
         cfg = continuation_config(cfg, sh_degree=degree, reflection=reflection, eps2d=st["eps2d"],
-                                  render_mode=st["render_mode"] if reflection else None,
-                                  deferred_blend=st["deferred_blend"])  # fmt: skip
+                                  render_mode=st["render_mode"] if reflection else None)  # fmt: skip
     except ValueError as e:
         raise UserError(f"{path}: cannot continue this PLY ({e})") from None
     kind = "with its env map" if reflection else "as plain 3DGS (no env map)" if env is None else "without reflection"

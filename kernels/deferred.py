@@ -10,27 +10,13 @@ Per pixel (row i, col j), with the splatted base colour C, normal N and reflecti
 Pixels no Gaussian covers (alpha == 0) are skipped exactly: C' = C (the background) and no gradient flows to
 R, N or the env map there. Pixels with small R are *not* skipped: dC'/dR = E - C is what lets R grow.
 
-Two blends (``blend``): the paper's formula above (0, ``"reference"``: C is the splatted colour *with* the
-background T bg already added, as in the reference code), or (1, ``"coverage"``) the same shading applied to the
-covered part of the pixel only::
+C is the splatted colour with the background already composited in (``sum_i w_i c_i + T bg``, T the pixel's
+transmittance), as the paper and the reference code have it: a partly covered pixel's background share is shaded
+with the rest.
 
-    a = alpha,  T = 1 - a,  F = C - T bg (the foreground sum),  rho = min(R / a, 1) (mean strength of the cover)
-    C' = (1 - rho) F + R E + T bg  =  (1 - rho) C + rho T bg + R E
-
-Both agree where a pixel is fully covered (T = 0: rho = R). Where it is not (silhouettes, semi-transparent
-Gaussians) the reference formula also dims the background by (1 - R) and mixes it into what is reflected: at
-a half-covered pixel of a mirror (r = 0.9) in front of a white background it renders 0.55 of the background
-instead of 0.5 plus the wrong base share; the coverage blend is exact for one surface of uniform material.
-
-Adjoint (reference blend; dL/dalpha = 0)::
+Adjoint (alpha only decides the skip: no gradient flows to it)::
 
     dL/dC = (1 - R) g,   dL/dR = (E - C) . g,   dL/dE = R g  (-> texels and dL/dr)
-
-Coverage blend (where R < a; where the min clamps, rho = 1 has no R or alpha gradient)::
-
-    dL/dC = (1 - rho) g,   dL/dR = (E + (T bg - C) / a) . g,   dL/dalpha = (rho / a (C - T bg) - rho bg) . g
-
-and through E as above.
     dL/dn = -2 ((d . n) dL/dr + (dL/dr . n) d),   dL/dN = dL/dn / s - N (N . dL/dn) / s^3,  s = sqrt(|N|^2 + eps^2)
 
 Launch layout: one thread per pixel, ``dim = (rows, W)`` from row ``row0``; on CPU the rows are cut into one band
@@ -47,7 +33,6 @@ import warp as wp
 from .envmap import cube_lookup, cube_lookup_adjoint
 
 NORMAL_EPS = wp.constant(1.0e-6)
-BLENDS = {"reference": 0, "coverage": 1}
 
 
 @wp.func
@@ -66,13 +51,6 @@ def safe_normalize_adjoint(N: wp.vec3, v_n: wp.vec3):
     s2 = wp.dot(N, N) + NORMAL_EPS * NORMAL_EPS
     s = wp.sqrt(s2)
     return v_n / s - N * (wp.dot(N, v_n) / (s2 * s))
-
-
-@wp.func
-def _background(background: wp.array2d(dtype=wp.vec3), per_pixel: int, px: int, py: int):
-    if per_pixel != 0:
-        return background[py, px]
-    return background[0, 0]
 
 
 @wp.func
@@ -98,9 +76,6 @@ def deferred_forward(
     table: wp.array3d(dtype=wp.vec3i),
     L: int,
     act: int,
-    background: wp.array2d(dtype=wp.vec3),  # [1, 1] uniform or [H, W]
-    bg_per_pixel: int,
-    blend: int,  # BLENDS
     row0: int,  # the launch covers rows row0 .. row0 + its rows (a CPU thread's band; 0 for the whole image)
     out: wp.array2d(dtype=wp.vec3),
     out_refl_color: wp.array2d(dtype=wp.vec3),
@@ -117,11 +92,7 @@ def deferred_forward(
     R = extra[py, px, refl_ch]
     d = pixel_ray(px, py, cam_to_world, intr)
     E = cube_lookup(tex, table, reflect(d, safe_normalize(N)), L, act)
-    if blend == 0:
-        out[py, px] = (1.0 - R) * C + R * E
-    else:
-        rho = wp.min(R / a, 1.0)
-        out[py, px] = (1.0 - rho) * C + (rho * (1.0 - a)) * _background(background, bg_per_pixel, px, py) + R * E
+    out[py, px] = (1.0 - R) * C + R * E
     out_refl_color[py, px] = E
 
 
@@ -138,23 +109,18 @@ def deferred_backward(
     table: wp.array3d(dtype=wp.vec3i),
     L: int,
     act: int,
-    background: wp.array2d(dtype=wp.vec3),
-    bg_per_pixel: int,
-    blend: int,
     v_out: wp.array2d(dtype=wp.vec3),
     want_tex_grad: int,
     row0: int,  # as in deferred_forward
-    # outputs: v_color, v_alpha overwritten; the normal/refl channels of v_extra overwritten; v_tex accumulated
+    # outputs: v_color overwritten; the normal/refl channels of v_extra overwritten; v_tex accumulated
     v_color: wp.array2d(dtype=wp.vec3),
     v_extra: wp.array3d(dtype=float),
-    v_alpha: wp.array2d(dtype=float),
     v_tex: wp.array3d(dtype=wp.vec3),
 ):
     band_row, px = wp.tid()
     py = row0 + band_row
     g = v_out[py, px]
     a = alpha[py, px]
-    v_alpha[py, px] = 0.0
     if a <= 0.0:
         v_color[py, px] = g
         v_extra[py, px, refl_ch] = 0.0
@@ -168,22 +134,8 @@ def deferred_backward(
     n = safe_normalize(N)
     r = reflect(d, n)
     E = cube_lookup(tex, table, r, L, act)
-    if blend == 0:
-        v_color[py, px] = (1.0 - R) * g
-        v_extra[py, px, refl_ch] = wp.dot(E - C, g)
-    else:
-        bg = _background(background, bg_per_pixel, px, py)
-        T = 1.0 - a
-        rho = R / a
-        v_R = wp.dot(E, g)
-        if rho < 1.0:
-            v_R += wp.dot(T * bg - C, g) / a
-            v_alpha[py, px] = wp.dot((rho / a) * (C - T * bg) - rho * bg, g)
-        else:
-            rho = 1.0
-            v_alpha[py, px] = -wp.dot(bg, g)  # through T = 1 - a only
-        v_color[py, px] = (1.0 - rho) * g
-        v_extra[py, px, refl_ch] = v_R
+    v_color[py, px] = (1.0 - R) * g
+    v_extra[py, px, refl_ch] = wp.dot(E - C, g)
     v_r = cube_lookup_adjoint(tex, table, r, L, act, R * g, v_tex, want_tex_grad)
     v_N = safe_normalize_adjoint(N, reflect_adjoint_n(d, n, v_r))
     for c in range(3):

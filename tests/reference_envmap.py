@@ -209,11 +209,8 @@ def _ambiguous(r: torch.Tensor, L: int) -> torch.Tensor:
     return (fp["near_line"] | fp["near_edge"]).reshape(r.shape[:-1])
 
 
-def deferred_ref(color, normal, refl, alpha, viewmat, K, tex, activation="sigmoid", return_aux=False,
-                 blend="reference", background=None):  # fmt: skip
+def deferred_ref(color, normal, refl, alpha, viewmat, K, tex, activation="sigmoid", return_aux=False):
     """Deferred reflection pass: out = (1 - R) C + R E(reflect(d, N/sqrt(|N|^2 + 1e-12))) where alpha > 0, else C.
-    ``blend="coverage"``: out = (1 - rho) C + rho (1 - alpha) bg + R E with rho = min(R / alpha, 1) and
-    ``background`` bg [3] or [H, W, 3] (differentiable w.r.t. alpha too).
 
     color [H, W, 3], normal [H, W, 3], refl [H, W], alpha [H, W], viewmat [4, 4] (world-to-camera), K [3, 3],
     tex [6, L, L, 3] raw texels. Returns out [H, W, 3]; with return_aux also a dict with ``refl_color`` (E where
@@ -225,13 +222,7 @@ def deferred_ref(color, normal, refl, alpha, viewmat, K, tex, activation="sigmoi
     r = reflect(d, safe_normalize(normal))
     E = cube_lookup_ref(tex, r.reshape(-1, 3), activation).reshape(H, W, 3)
     R = refl[..., None]
-    if blend == "reference":
-        shaded = (1.0 - R) * color + R * E
-    else:
-        a = alpha[..., None]
-        safe_a = torch.where(a > 0, a, torch.ones_like(a))
-        rho = torch.minimum(R / safe_a, torch.ones_like(R))
-        shaded = (1.0 - rho) * color + rho * (1.0 - a) * background + R * E
+    shaded = (1.0 - R) * color + R * E
     cov = (alpha > 0)[..., None]
     out = torch.where(cov, shaded, color)
     if not return_aux:

@@ -87,15 +87,14 @@ def test_per_row_argument_of_wrong_length_is_refused():
                                                  0.01, 0.3, 1e-15, 1, a, 1, 0, 1], device="cpu")
 
 
-def _render_grads(sc, deferred_blend="reference"):
+def _render_grads(sc):
     params = dict(means=sc.means.numpy(), quats=sc.quats.numpy(), log_scales=np.log(sc.scales.numpy()),
                   opacity_logits=np.log(sc.opacities.numpy() / (1 - sc.opacities.numpy())),
                   sh=sc.colors_or_sh.numpy(), refl_logits=np.full(sc.means.shape[0], -1.0, np.float32))
     g = warpgs.Gaussians.from_numpy(params)
     cam = warpgs.Camera(sc.viewmat.numpy(), sc.K.numpy(), sc.width, sc.height)
     env = warpgs.EnvMap.random(resolution=4, seed=1)
-    r = warpgs.render(g, cam, env, mode="deferred", sh_degree=sc.sh_degree, background=sc.background.numpy(),
-                      deferred_blend=deferred_blend)
+    r = warpgs.render(g, cam, env, mode="deferred", sh_degree=sc.sh_degree, background=sc.background.numpy())
     v = np.random.default_rng(3).normal(size=(sc.height, sc.width, 3)).astype(np.float32)
     grads = r.backward(wp.array(v, dtype=wp.vec3))
     b = r.raster.binning
@@ -127,18 +126,18 @@ def test_row_bands_cover_the_image_once(threads):
         assert sum(n for _, n in bands) == h and all(n > 0 for _, n in bands)
 
 
-@pytest.mark.parametrize("background, deferred_blend", [("rgb", "reference"), ("pixel", "coverage")])
-def test_deferred_pass_in_row_bands(threads, monkeypatch, background, deferred_blend):
+@pytest.mark.parametrize("background", ["rgb", "pixel"])
+def test_deferred_pass_in_row_bands(threads, monkeypatch, background):
     """The deferred pass and its adjoint in 3 row bands (uneven: 20 rows) against one band, the blend split the
     same both times: the image and every per-pixel gradient bit for bit; the env-map gradient (each band adds
     into its own buffer, summed in band order) within float rounding of the order."""
     sc = make_scene(seed=5, n=60, width=24, height=20, sh_degree=1, background=background)
     threads(3)
     monkeypatch.setattr(cpu_parallel, "MIN_PIXELS_PER_BAND", 10**9)
-    img1, g1 = _render_grads(sc, deferred_blend)
+    img1, g1 = _render_grads(sc)
     monkeypatch.setattr(cpu_parallel, "MIN_PIXELS_PER_BAND", 1)
     assert len(cpu_parallel.row_bands(sc.height, sc.width, "cpu")) == 3
-    img3, g3 = _render_grads(sc, deferred_blend)
+    img3, g3 = _render_grads(sc)
     np.testing.assert_array_equal(img1, img3)
     assert np.abs(g1["envmap"]).max() > 0
     for k in g1:

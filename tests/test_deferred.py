@@ -4,18 +4,15 @@ Per pixel (``deferred_forward`` / ``deferred_backward``) on a 37x23 image seen b
 and an off-centre principal point; random C, N, R, alpha images including near-zero normals (|N| ~ 1e-8), exact
 zero normals, alpha == 0 (and < 0) pixels and R == 0 pixels; two layouts of the ``extra`` image (E=4 with
 normal_ch=0, refl_ch=3 and E=7 with normal_ch=3, refl_ch=1, the unused channels NaN so that reading them would
-show); all activations; L = 4 and 16. The coverage blend (``blend=1``) on the same inputs plus alpha ~ 1e-6
-pixels (dL/dalpha ~ 1e6), R > alpha pixels (rho clamped to 1) and alpha == 1 pixels (where it must equal the
-reference blend), with a uniform and a per-pixel background; its dL/dalpha against autograd. Per Gaussian (``forward_shading_forward`` / ``backward``) likewise, with
-radii == 0 Gaussians. Output contract (kernel comments): deferred_backward overwrites v_color, v_alpha (zero for the
-reference blend) and the normal / strength channels of v_extra and accumulates v_tex; forward_shading_backward overwrites v_colors, v_refl and
+show); all activations; L = 4 and 16. Per Gaussian (``forward_shading_forward`` / ``backward``) likewise, with
+radii == 0 Gaussians. Output contract (kernel comments): deferred_backward overwrites v_color and the normal /
+strength channels of v_extra and accumulates v_tex; forward_shading_backward overwrites v_colors, v_refl and
 accumulates v_normals, v_means, v_tex (radii == 0: v_colors = v_refl = 0, the accumulated ones untouched).
 
 Tolerances (float32 kernel vs float64 reference on the same float32 inputs):
   shaded colour, E(r)     |got - ref| <= 2e-5 + 2e-5 |ref|   (E carries the float32 error of r, ~L 1e-7 texel)
   dL/dC                   1e-6 + 1e-5 |ref|
-  dL/dR                   2e-5 sum_c |g_c| (1 + |E_c|)   (coverage blend: + (|C_c| + bg_c) / alpha; dL/dalpha the
-                          same floor + 2e-5 |ref|)
+  dL/dR                   2e-5 sum_c |g_c| (1 + |E_c|)
   dL/dN, dL/dmeans        |got - ref| <= 1e-4 |ref| + 1e-4 (|ref vector| + median |ref vector|), per pixel /
                           Gaussian (the near-zero normals have gradients ~1e2..1e5 times the median, so a
                           global max-based floor would hide errors everywhere else); pixels whose reflected ray lies
@@ -158,8 +155,7 @@ def make_image_inputs(seed, layout):
                 viewmat=f32(viewmat), K=f32(K), E=E, normal_ch=normal_ch, refl_ch=refl_ch, masks=masks)  # fmt: skip
 
 
-def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0=None, blend="reference",
-                 background=None):  # fmt: skip
+def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0=None):
     L = raw.shape[1]
     dev = device
     color = wp.array(inp["color"], dtype=wp.vec3, device=dev)
@@ -172,11 +168,7 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
     tex = wp.array(raw, dtype=wp.vec3, device=dev)
     table = wp.array(kenv.build_edge_table(L), dtype=wp.vec3i, device=dev)
     aid = kenv.ACTIVATIONS[act]
-    bg = np.zeros((1, 1, 3), np.float32) if background is None else f32(background)
-    per_pixel = bg.shape[:2] != (1, 1)
-    bg_arr = wp.array(bg, dtype=wp.vec3, device=dev)
-    common = [color, extra, alpha, inp["normal_ch"], inp["refl_ch"], c2w, intr, tex, table, L, aid, bg_arr,
-              int(per_pixel), kdef.BLENDS[blend]]  # fmt: skip
+    common = [color, extra, alpha, inp["normal_ch"], inp["refl_ch"], c2w, intr, tex, table, L, aid]
     out = wp.zeros((H, W), dtype=wp.vec3, device=dev)
     out_e = wp.zeros((H, W), dtype=wp.vec3, device=dev)
     wp.launch(kdef.deferred_forward, dim=(H, W), inputs=common + [0], outputs=[out, out_e], device=dev)
@@ -187,26 +179,23 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
     v_extra = wp.array(np.zeros((H, W, inp["E"]), np.float32) if v_extra0 is None else v_extra0, dtype=float,
                        device=dev)  # fmt: skip
     v_tex = wp.array(np.zeros((6, L, L, 3), np.float32) if v_tex0 is None else v_tex0, dtype=wp.vec3, device=dev)
-    v_alpha = wp.array(np.full((H, W), np.nan, np.float32), dtype=float, device=dev)  # must be overwritten
     g = wp.array(v_out, dtype=wp.vec3, device=dev)
-    wp.launch(kdef.deferred_backward, dim=(H, W), inputs=common + [g, want_tex, 0],
-              outputs=[v_color, v_extra, v_alpha, v_tex], device=dev)  # fmt: skip
+    wp.launch(kdef.deferred_backward, dim=(H, W), inputs=common + [g, want_tex, 0], outputs=[v_color, v_extra, v_tex],
+              device=dev)  # fmt: skip
     res.update(v_color=v_color.numpy().astype(np.float64), v_extra=v_extra.numpy().astype(np.float64),
-               v_tex=v_tex.numpy().astype(np.float64), v_alpha=v_alpha.numpy().astype(np.float64))  # fmt: skip
+               v_tex=v_tex.numpy().astype(np.float64))  # fmt: skip
     return res
 
 
-def run_deferred_ref(inp, raw, act, v_out, blend="reference", background=None):
+def run_deferred_ref(inp, raw, act, v_out):
     nc, rc = inp["normal_ch"], inp["refl_ch"]
     color = t64(inp["color"], True)
     normal = t64(inp["extra"][..., nc : nc + 3], True)
     refl = t64(inp["extra"][..., rc], True)
     alpha = t64(inp["alpha"], True)
     tex = t64(raw, True)
-    bg = t64(np.zeros(3) if background is None else f32(background).reshape(-1, 3).reshape(
-        (3,) if f32(background).size == 3 else (H, W, 3)))  # fmt: skip
     out, aux = ref.deferred_ref(color, normal, refl, alpha, t64(inp["viewmat"]), t64(inp["K"]), tex, act,
-                                return_aux=True, blend=blend, background=bg)  # fmt: skip
+                                return_aux=True)  # fmt: skip
     (out * t64(v_out)).sum().backward()
     v_alpha = alpha.grad.numpy() if alpha.grad is not None else np.zeros((H, W))
     return dict(out=out.detach().numpy(), refl_color=aux["refl_color"].detach().numpy(), v_color=color.grad.numpy(),
@@ -439,70 +428,22 @@ def test_reference_gradcheck():
     assert torch.autograd.gradcheck(fn, (color, normal, refl, tex), eps=1e-10, atol=1e-4, rtol=1e-4)
 
 
-# --------------------------------------------------------------------------- coverage blend
-def coverage_inputs(seed, per_pixel_bg):
-    """make_image_inputs plus pixels where the coverage blend is delicate: alpha ~ 1e-6 with R < alpha (rho
-    unclamped, dL/dalpha ~ 1e6), R > alpha (rho clamped to 1), alpha == 1 (both blends agree)."""
-    inp = make_image_inputs(seed=seed, layout="E7_n3_r1")
-    rng = np.random.default_rng(seed + 100)
-    rc = inp["refl_ch"]
-    cov = np.flatnonzero((inp["alpha"] > 0).ravel() & (inp["extra"][..., rc] > 0).ravel()
-                         & (inp["extra"][..., rc] < 1).ravel())  # fmt: skip
-    pick = rng.permutation(cov)
-    tiny, full = pick[:30], pick[30:60]
-    a = inp["alpha"].reshape(-1)
-    R = inp["extra"][..., rc].reshape(-1)
-    a[tiny] = 1e-6
-    R[tiny] = a[tiny] * rng.uniform(0.1, 0.9, tiny.size)
-    a[full] = 1.0
-    inp["masks"]["tiny_a"] = np.isin(np.arange(H * W), tiny).reshape(H, W)
-    inp["masks"]["full_a"] = np.isin(np.arange(H * W), full).reshape(H, W)
-    bg = rng.uniform(0.0, 1.0, (H, W, 3) if per_pixel_bg else (3,))
-    # keep rho = R / alpha away from the clamp's kink at 1 (float32 may take either side)
-    ratio = R / np.where(a > 0, a, 1.0)
-    near = (a > 0) & (np.abs(ratio - 1.0) < 1e-3)
-    R[near] *= 0.99
-    return inp, bg
+def test_deferred_pass_has_no_alpha_gradient():
+    """Alpha only decides which pixels pass through (alpha <= 0): the float64 reference's dL/dalpha is zero
+    everywhere, so the adjoint kernel has no alpha output and ``warpgs.torch.deferred_shading`` gives alpha no
+    gradient."""
+    import warpgs.torch as wgt
 
-
-@pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("per_pixel_bg", [False, True], ids=["uniform_bg", "per_pixel_bg"])
-def test_deferred_coverage_blend_matches_reference(per_pixel_bg, device):
-    inp, bg = coverage_inputs(seed=11, per_pixel_bg=per_pixel_bg)
-    raw = random_raw(8, seed=11)
-    v_out = f32(np.random.default_rng(12).normal(size=(H, W, 3)))
-    bg_k = bg.reshape(H, W, 3) if per_pixel_bg else bg.reshape(1, 1, 3)
-    k = run_deferred(inp, raw, "sigmoid", device, v_out, blend="coverage", background=bg_k)
-    r = run_deferred_ref(inp, raw, "sigmoid", v_out, blend="coverage", background=bg)
-    nc, rc = inp["normal_ch"], inp["refl_ch"]
-    cov = inp["alpha"] > 0
-    amb = r["ambiguous"]
-    a = np.where(cov, inp["alpha"], 1.0).astype(np.float64)
-    clamped = cov & (inp["extra"][..., rc] >= inp["alpha"])
-    assert clamped.sum() > 100 and (cov & ~clamped).sum() > 100  # both branches are exercised
-
-    assert_close("out", k["out"], r["out"], atol=OUT_ATOL, rtol=OUT_RTOL)
-    assert_close("dL/dC", k["v_color"], r["v_color"], atol=VC_ATOL, rtol=VC_RTOL)
-    bgp = np.broadcast_to(bg, (H, W, 3))
-    scale = (np.abs(v_out) * (1.0 + np.abs(r["E"]) + (np.abs(inp["color"]) + bgp) / a[..., None])).sum(-1)
-    assert_close("dL/dR", k["v_extra"][..., rc], r["v_refl"], atol=VR_TOL * scale)
-    assert_close("dL/dalpha", k["v_alpha"], r["v_alpha"], atol=VR_TOL * scale, rtol=2e-5)
-    vN = k["v_extra"][..., nc : nc + 3]
-    assert_close("dL/dN", vN, r["v_normal"], atol=vec_atol(r["v_normal"], rows=cov), rtol=VN_RTOL, mask=~amb)
-    assert_close("dL/dtex", k["v_tex"], r["v_tex"], atol=TEX_ATOL_FRAC * np.abs(r["v_tex"]).max(), rtol=TEX_RTOL)
-    # the delicate pixels are really there: huge alpha gradients at alpha ~ 1e-6, and at alpha == 1 both blends
-    # give the same image
-    assert np.median(np.abs(r["v_alpha"][inp["masks"]["tiny_a"]])) > 1e4
-    np.testing.assert_array_equal(k["v_alpha"][~cov], 0.0)
-    k_ref = run_deferred(inp, raw, "sigmoid", device, None, blend="reference", background=bg_k)
-    full = inp["masks"]["full_a"]
-    assert_close("alpha == 1: blends agree", k["out"][full], k_ref["out"][full], atol=1e-6)
-    assert np.abs(k["out"][cov & ~full] - k_ref["out"][cov & ~full]).max() > 1e-2  # and differ elsewhere
-
-
-@pytest.mark.parametrize("device", DEVICES)
-def test_deferred_reference_blend_has_no_alpha_gradient(device):
     inp = make_image_inputs(seed=13, layout="E4_n0_r3")
+    raw = random_raw(4, seed=13)
     g = f32(np.random.default_rng(14).normal(size=(H, W, 3)))
-    k = run_deferred(inp, random_raw(4, seed=13), "sigmoid", device, g, background=np.ones((1, 1, 3)))
-    np.testing.assert_array_equal(k["v_alpha"], 0.0)
+    np.testing.assert_array_equal(run_deferred_ref(inp, raw, "sigmoid", g)["v_alpha"], 0.0)
+    nc, rc = inp["normal_ch"], inp["refl_ch"]
+    leaves = dict(color=inp["color"], normal=inp["extra"][..., nc : nc + 3], strength=inp["extra"][..., rc],
+                  alpha=inp["alpha"], tex=raw)  # fmt: skip
+    leaves = {k: torch.tensor(np.ascontiguousarray(v), requires_grad=True) for k, v in leaves.items()}
+    out = wgt.deferred_shading(leaves["color"], leaves["normal"], leaves["strength"], leaves["alpha"], leaves["tex"],
+                               torch.tensor(inp["viewmat"]), torch.tensor(inp["K"]))  # fmt: skip
+    (out["image"] * torch.tensor(g)).sum().backward()
+    assert leaves["alpha"].grad is None
+    assert leaves["strength"].grad.abs().max() > 0

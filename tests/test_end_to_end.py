@@ -25,7 +25,7 @@ GRAD_ATOL_FRAC = 2e-4
 L_ENV = 8
 
 
-def _unambiguous_scene(mode, first_seed, blend="reference"):
+def _unambiguous_scene(mode, first_seed):
     """A scene whose reference flags no ambiguous pixel (rasterizer or cube-map lookup)."""
     for seed in range(first_seed, first_seed + 40):
         sc = make_scene(seed=seed, n=40, width=26, height=19, sh_degree=3, background="rgb")
@@ -33,13 +33,13 @@ def _unambiguous_scene(mode, first_seed, blend="reference"):
         refl = 0.05 + 0.6 * torch.rand(sc.means.shape[0], generator=gen, dtype=torch.float64)
         tex = torch.rand(6, L_ENV, L_ENV, 3, generator=gen, dtype=torch.float64) * 6.0 - 3.0
         target = torch.rand(sc.height, sc.width, 3, generator=gen, dtype=torch.float64)
-        leaves, image, amb = _reference(sc, refl, tex, target, mode, blend)
+        leaves, image, amb = _reference(sc, refl, tex, target, mode)
         if not amb:
             return sc, refl, tex, target
     raise AssertionError("no unambiguous scene found: the ambiguity bands or the scene builder changed")
 
 
-def _reference(sc, refl, tex, target, mode, blend="reference"):
+def _reference(sc, refl, tex, target, mode):
     f64 = torch.float64
     leaves = dict(
         means=sc.means.to(f64).clone().requires_grad_(True),
@@ -59,7 +59,7 @@ def _reference(sc, refl, tex, target, mode, blend="reference"):
         out = ref.rasterize_dense(leaves["means"], leaves["quats"], scales, opac, leaves["sh"], vm, K, sc.width,
                                   sc.height, sh_degree=sc.sh_degree, **kw)  # fmt: skip
         image, aux = ref_env.deferred_ref(out["color"], out["normal"], out["extra"][..., 0], out["alpha"], vm, K,
-                                          leaves["envmap"], return_aux=True, blend=blend, background=bg)  # fmt: skip
+                                          leaves["envmap"], return_aux=True)  # fmt: skip
         amb = bool(out["ambiguous"].any() or aux["ambiguous"].any())
     else:
         campos = ref.camera_center(vm)
@@ -76,12 +76,11 @@ def _reference(sc, refl, tex, target, mode, blend="reference"):
     return leaves, image, amb
 
 
-@pytest.mark.parametrize("mode,seed,blend", [("deferred", 100, "reference"), ("deferred", 100, "coverage"),
-                                             ("forward", 200, "reference")])  # fmt: skip
+@pytest.mark.parametrize("mode,seed", [("deferred", 100), ("forward", 200)])
 @pytest.mark.parametrize("device", DEVICES)
-def test_render_loss_gradients_match_reference(mode, seed, blend, device):
-    sc, refl, tex, target = _unambiguous_scene(mode, seed, blend)
-    leaves, image, _ = _reference(sc, refl, tex, target, mode, blend)
+def test_render_loss_gradients_match_reference(mode, seed, device):
+    sc, refl, tex, target = _unambiguous_scene(mode, seed)
+    leaves, image, _ = _reference(sc, refl, tex, target, mode)
     L_ref = ref_loss.image_loss(image, target)[0]
     L_ref.backward()
 
@@ -89,8 +88,7 @@ def test_render_loss_gradients_match_reference(mode, seed, blend, device):
     g = warpgs.Gaussians.from_numpy(params, device=device)
     cam = warpgs.Camera(sc.viewmat.numpy(), sc.K.numpy(), sc.width, sc.height)
     env = warpgs.EnvMap(wp.array(tex.numpy().astype(np.float32), dtype=wp.vec3, device=device))
-    r = warpgs.render(g, cam, env, mode=mode, sh_degree=sc.sh_degree, background=sc.background.numpy(),
-                      deferred_blend=blend)  # fmt: skip
+    r = warpgs.render(g, cam, env, mode=mode, sh_degree=sc.sh_degree, background=sc.background.numpy())
     y = wp.array(target.numpy().astype(np.float32), dtype=wp.vec3, device=device)
     values, v_image = image_loss(r.image, y)
     grads = r.backward(v_image)
@@ -117,14 +115,13 @@ def test_color_mode_does_no_envmap_work():
     assert grads.envmap is None and grads.refl_logits is None
 
 
-@pytest.mark.parametrize("blend", ["reference", "coverage"])
 @pytest.mark.parametrize("device", DEVICES)
-def test_torch_render_deferred_matches_reference(blend, device):
+def test_torch_render_deferred_matches_reference(device):
     """``warpgs.torch.render_deferred`` (autograd) against the dense reference: image and every gradient."""
     import warpgs.torch as wgt
 
-    sc, refl, tex, target = _unambiguous_scene("deferred", 300, blend)
-    leaves, image, _ = _reference(sc, refl, tex, target, "deferred", blend)
+    sc, refl, tex, target = _unambiguous_scene("deferred", 300)
+    leaves, image, _ = _reference(sc, refl, tex, target, "deferred")
     W = torch.rand(image.shape, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
     (image * W).sum().backward()
     dev = torch.device(device)
@@ -134,7 +131,7 @@ def test_torch_render_deferred_matches_reference(blend, device):
     ins = {k: v.detach().float().to(dev).requires_grad_(True) for k, v in ins.items()}
     out = wgt.render_deferred(ins["means"], ins["quats"], ins["scales"], ins["opacities"], ins["sh"], ins["refl"],
                               ins["envmap_raw"], sc.viewmat.to(dev), sc.K.to(dev), sc.width, sc.height,
-                              sh_degree=sc.sh_degree, background=sc.background.to(dev), blend=blend)  # fmt: skip
+                              sh_degree=sc.sh_degree, background=sc.background.to(dev))  # fmt: skip
     assert set(out) >= {"image", "color", "normal", "strength", "reflection", "alpha", "depth"}
     np.testing.assert_allclose(out["image"].detach().cpu().numpy(), image.detach().numpy(), atol=3e-5)
     (out["image"] * W.float().to(dev)).sum().backward()

@@ -277,6 +277,17 @@ def test_header_comment_parsing(tmp_path):
                                       "warpgs envmap_activation sigmoid"])  # fmt: skip
     with pytest.raises(PlyError, match="expected 8x48"):
         read_ply(bad_res)  # falls back to the recorded sidecar name e.envmap.exr, whose size does not match
+    # older files record the deferred blend: the paper's (the only one) reads as before, another is refused
+    from warpgs.data_tools.ply import load_scene
+
+    old = str(tmp_path / "old.ply")
+    hand_ply(old, cols, comments=["warpgs deferred_blend reference", "warpgs eps2d 0.1"])
+    assert load_scene(old).eps2d == 0.1
+    coverage = str(tmp_path / "coverage.ply")
+    hand_ply(coverage, cols, comments=["warpgs deferred_blend coverage"])
+    with pytest.raises(PlyError, match="deferred blend 'coverage'") as e:
+        load_scene(coverage)
+    assert "\n" not in str(e.value) and coverage in str(e.value)
 
 
 # --------------------------------------------------------------------------- errors

@@ -161,6 +161,46 @@ def test_checkpoints_newest_corrupt_and_foreign(tmp_path, mirror_data):
         ckpt.load(str(tmp_path / "v.npz"))
 
 
+def _with_meta(src: str, dst: str, change) -> str:
+    """A copy of checkpoint ``src`` at ``dst`` with ``change(meta)`` applied to its metadata."""
+    with np.load(src) as z:
+        payload = {k: z[k] for k in z.files}
+    meta = json.loads(payload["meta"].tobytes())
+    change(meta)
+    payload["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(dst, **payload)
+    return dst
+
+
+def test_older_checkpoints_with_retired_options(tmp_path, mirror_data):
+    """Older checkpoints record ``deferred_blend`` (top level and ``config.reflection``): ``reference``, the only
+    blend, loads and resumes as before; ``coverage`` is refused in one line."""
+    from warpgs.scene_io import load_run
+
+    cfg = _tiny_config(mode="on")
+    run_training(mirror_data, cfg, str(tmp_path / "run"), "cpu", progress=False, stop_after=3)
+    src = ckpt.resolve(str(tmp_path / "run"))
+
+    def blend(value):
+        def change(meta):
+            meta["deferred_blend"] = value
+            meta["config"]["reflection"]["deferred_blend"] = value
+
+        return change
+
+    old = _with_meta(src, str(tmp_path / "old.npz"), blend("reference"))
+    meta, _ = ckpt.load(old)
+    assert "deferred_blend" not in meta and "deferred_blend" not in meta["config"]["reflection"]
+    assert load_run(old).render_mode == load_run(src).render_mode
+    resumed = run_training(mirror_data, cfg, str(tmp_path / "resumed"), "cpu", progress=False, resume=old,
+                           stop_after=4)  # fmt: skip
+    assert resumed["iterations"] == 4
+    coverage = _with_meta(src, str(tmp_path / "coverage.npz"), blend("coverage"))
+    with pytest.raises(ckpt.CheckpointError, match="deferred blend 'coverage'") as e:
+        load_run(coverage)
+    assert "\n" not in str(e.value)
+
+
 def test_presets_scale_every_boundary():
     full = preset("synthetic").schedule
     assert full.total == 61000 and preset("quick").schedule.total == 3000

@@ -61,7 +61,19 @@ def load(path: str) -> tuple[dict, dict]:
     if version != FORMAT_VERSION:
         raise CheckpointError(f"{path}: checkpoint format {version} is not supported (this warpgs reads "
                               f"format {FORMAT_VERSION})")  # fmt: skip
+    _drop_deferred_blend(meta, path)
     return meta, arrays
+
+
+def _drop_deferred_blend(meta: dict, path: str) -> None:
+    """Older checkpoints record the deferred pass's blend (top level and in the config's ``reflection``): the
+    paper's, ``reference``, is the only one warpgs renders, so that key is dropped and any other value refused."""
+    config = meta.get("config")
+    for where in (meta, config.get("reflection") if isinstance(config, dict) else None):
+        blend = where.pop("deferred_blend", "reference") if isinstance(where, dict) else "reference"
+        if blend != "reference":
+            raise CheckpointError(f"{path}: trained with the deferred blend {blend!r}; warpgs renders the paper's "
+                                  f"blend ('reference') only")  # fmt: skip
 
 
 def resolve(path: str) -> str:

@@ -16,7 +16,6 @@ import json
 import math
 from dataclasses import dataclass, field
 
-from .kernels import deferred as _deferred_kernels
 from .kernels import envmap as _envmap_kernels
 from .kernels.projection import EPS2D_3DGS
 
@@ -146,10 +145,6 @@ class Reflection:
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
     envmap_activation: str = "sigmoid"  # [ref] LDR
     render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
-    # how the deferred pass shades partly covered pixels (kernels/deferred.py): "reference" ([paper]/[ref]:
-    # (1 - R) C + R E on the colour with the background already in it) | "coverage" ([ours]: the covered part
-    # only, the background passes through; docs/performance.md compares them)
-    deferred_blend: str = "reference"
 
 
 @dataclass
@@ -250,7 +245,6 @@ CHOICES = {
     ("reflection", "termination"): ("adaptive", "fixed"),
     ("reflection", "envmap_activation"): tuple(_envmap_kernels.ACTIVATIONS),
     ("reflection", "render_mode"): ("deferred", "forward"),
-    ("reflection", "deferred_blend"): tuple(_deferred_kernels.BLENDS),
     ("densify", "grad_channels"): ("color", "color_normal", "all"),
 }
 

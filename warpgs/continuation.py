@@ -7,7 +7,7 @@ iterations). A continuation runs refinement only, from the first iteration: ever
 use, the learning rates at the values the schedule ends with (positions at ``lr.position_final``, rotations and
 the env map at their ``*_final`` rates where the preset decays them; the others are constant anyway), no
 densification, no opacity reset, no normal propagation, and the model's own render settings (dilation, render
-mode, deferred blend). With an env map it goes on rendering deferred reflection with that map; without one
+mode). With an env map it goes on rendering deferred reflection with that map; without one
 (a scene trained with reflection off, or another tool's 3DGS PLY, which has no reflection strengths) it is plain
 3DGS refinement.
 """
@@ -21,7 +21,7 @@ from .config import TrainConfig, validate
 
 
 def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, eps2d: float,
-                        render_mode: str | None = None, deferred_blend: str | None = None) -> TrainConfig:  # fmt: skip
+                        render_mode: str | None = None) -> TrainConfig:
     """``cfg`` (a preset, possibly with ``--config`` and ``--iterations``) turned into a continuation of a model of
     SH degree ``sh_degree`` trained with dilation ``eps2d``; ``reflection``: the model has an env map to go on
     with. The schedule's total, periodic evaluation and checkpoints stay ``cfg``'s."""
@@ -40,7 +40,5 @@ def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, e
     c.reflection.envmap_refine_resolution = None
     if render_mode is not None:
         c.reflection.render_mode = render_mode
-    if deferred_blend is not None:
-        c.reflection.deferred_blend = deferred_blend
     validate(c)  # a PLY's SH degree or settings beyond what warpgs renders: ValueError naming the field
     return c

@@ -28,12 +28,11 @@ def views_of(dataset: Dataset, split: str):
 
 def render_scene(scene: TrainedScene, view, envmap=None):
     """Render a trained scene from ``view`` with the settings it was trained with (mode, SH degree, background,
-    deferred blend, dilation); ``envmap`` replaces its env map (relighting)."""
+    dilation); ``envmap`` replaces its env map (relighting)."""
     env = envmap if envmap is not None else scene.envmap
     mode = scene.render_mode if env is not None else "color"
     return render(scene.gaussians, view.camera, env if mode != "color" else None, mode=mode,
-                  sh_degree=scene.sh_degree, background=scene.background,
-                  deferred_blend=scene.deferred_blend, eps2d=scene.eps2d)  # fmt: skip
+                  sh_degree=scene.sh_degree, background=scene.background, eps2d=scene.eps2d)  # fmt: skip
 
 
 def measure_fps(scene: TrainedScene, views) -> float:

@@ -56,13 +56,11 @@ class RenderGradients:
 class Render:
     """One rendered view. Images are Warp arrays [H, W] (vec3 or float); :meth:`maps` gives numpy copies."""
 
-    def __init__(self, gaussians: Gaussians, camera: Camera, envmap: EnvMap | None, mode: str, raster, act,
-                 deferred_blend: str = "reference"):  # fmt: skip
+    def __init__(self, gaussians: Gaussians, camera: Camera, envmap: EnvMap | None, mode: str, raster, act):
         self.gaussians = gaussians
         self.camera = camera
         self.envmap = envmap
         self.mode = mode
-        self.deferred_blend = deferred_blend
         self.raster = raster
         self.scales, self.opacities, self.refl = act
         self.image = raster.color
@@ -118,13 +116,9 @@ class Render:
         v_extra = None
         shade_adjoint = None
         v_refl = buffer("v_refl", n, float, dev, zero=True) if self.mode != "color" else None
-        v_alpha = None
         if self.mode == "deferred":
-            v_color, v_extra, v_alpha = deferred_shade_backward(
-                r.color, r.extra, r.alpha, cam, env, r.background, r.bg_per_pixel, self.deferred_blend, v_image,
-                dummy_tex, want_tex)  # fmt: skip
-            if self.deferred_blend == "reference":
-                v_alpha = None  # all zero: the blend adjoint need not read it
+            v_color, v_extra = deferred_shade_backward(r.color, r.extra, r.alpha, cam, env, v_image, dummy_tex,
+                                                       want_tex)  # fmt: skip
         else:
             v_color = v_image
         if self.mode == "forward":
@@ -142,9 +136,8 @@ class Render:
 
             shade_adjoint = forward_shade_adjoint
 
-        grads = r.backward(v_color=v_color, v_extra=v_extra, v_alpha=v_alpha, shade_adjoint=shade_adjoint,
-                           background_grad=False, stat_extra=3 * int(stat_normals and r.with_normals),
-                           color_stat=statistic)  # fmt: skip
+        grads = r.backward(v_color=v_color, v_extra=v_extra, shade_adjoint=shade_adjoint, background_grad=False,
+                           stat_extra=3 * int(stat_normals and r.with_normals), color_stat=statistic)  # fmt: skip
         if self.mode == "deferred" and grads.extra is not None:
             v_refl = grads.extra.flatten()
         elif self.mode == "forward" and grads.extra is not None:
@@ -192,21 +185,17 @@ def render(
     near_plane: float = 0.01,
     far_plane: float = 1e10,
     tile_size: int | None = None,
-    deferred_blend: str = "reference",
     eps2d: float = EPS2D_3DGS,
     options: KernelOptions | None = None,
 ) -> Render:
     """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
     the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU;
-    ``deferred_blend`` how the deferred pass treats partly covered pixels: ``"reference"`` (the paper's
-    formula on the composited colour) or ``"coverage"`` (shade the covered part only; kernels/deferred.py);
     ``eps2d`` the dilation (px^2) added to each projected covariance (render with the value the scene was
     trained with: ``TrainConfig.raster.eps2d``); ``options`` the kernels' :class:`KernelOptions` (None: the
     defaults).
     Returns a :class:`Render` (``.image`` is the final image; ``.backward(v_image)`` the adjoint)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    _blend_id(deferred_blend)
     if mode != "color" and envmap is None:
         raise ValueError(f"mode {mode!r} needs an env map")
     dev = gaussians.device
@@ -248,36 +237,27 @@ def render(
         background=bg_arr, normals=mode != "color", near_plane=near_plane, far_plane=far_plane,
         antialiased=antialiased, shade=shade, tile_size=tile_size, eps2d=eps2d, options=options,
     )  # fmt: skip
-    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl), deferred_blend)
+    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl))
     if mode == "deferred":
-        out.image, out.refl_color = deferred_shade(raster.color, raster.extra, raster.alpha, camera, envmap,
-                                                   raster.background, raster.bg_per_pixel, deferred_blend)  # fmt: skip
+        out.image, out.refl_color = deferred_shade(raster.color, raster.extra, raster.alpha, camera, envmap)
     return out
 
 
-def _blend_id(blend: str) -> int:
-    if blend not in _deferred.BLENDS:
-        raise ValueError(f"deferred blend must be one of {tuple(_deferred.BLENDS)}, got {blend!r}")
-    return _deferred.BLENDS[blend]
-
-
-def _shade_inputs(color, extra, alpha, camera: Camera, envmap: EnvMap, background, bg_per_pixel: bool, blend: str,
-                  normal_ch: int, refl_ch: int) -> list:  # fmt: skip
+def _shade_inputs(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int, refl_ch: int) -> list:
     return [color, extra, alpha, normal_ch, refl_ch, camera.cam_to_world_rotation, camera.intrinsics, envmap.raw,
-            envmap.table, envmap.resolution, envmap.activation_id, background, int(bg_per_pixel), _blend_id(blend)]
+            envmap.table, envmap.resolution, envmap.activation_id]
 
 
-def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, background, bg_per_pixel: bool = False,
-                   blend: str = "reference", normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH):  # fmt: skip
+def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int = NORMAL_CH,
+                   refl_ch: int = REFL_CH):  # fmt: skip
     """The deferred pass on splatted maps: color [H,W] vec3 (background included), extra [H,W,E] (normal at
-    ``normal_ch``..+2, strength at ``refl_ch``), alpha [H,W], background [1,1] or [H,W] vec3 (what ``color``
-    was composited on; read by the ``"coverage"`` blend, see kernels/deferred.py). Returns (final image,
-    reflected env colour)."""
+    ``normal_ch``..+2, strength at ``refl_ch``), alpha [H,W] (only where it is 0 does it matter: the pixel
+    passes through). Returns (final image, reflected env colour)."""
     H, W = camera.height, camera.width
     dev = color.device
     image = buffer("deferred_image", (H, W), wp.vec3, dev)
     refl_color = buffer("deferred_refl_color", (H, W), wp.vec3, dev)
-    inputs = _shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch, refl_ch)
+    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch)
     tok = profiling.begin(dev)
     run_bands(lambda t, row0, rows: launch(_deferred.deferred_forward, dim=(rows, W), inputs=[*inputs, row0],
                                            outputs=[image, refl_color], device=dev),
@@ -286,29 +266,27 @@ def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, backgrou
     return image, refl_color
 
 
-def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap, background, bg_per_pixel: bool,
-                            blend: str, v_image, v_tex, want_tex: bool, normal_ch: int = NORMAL_CH,
-                            refl_ch: int = REFL_CH):  # fmt: skip
-    """Adjoint of :func:`deferred_shade`: returns (dL/dcolor, dL/dextra, dL/dalpha) and adds dL/dtexels into
-    ``v_tex`` when ``want_tex``. Channels of ``extra`` other than the normal and strength get zero; dL/dalpha is
-    zero for the reference blend. On CPU each band of rows adds its texel gradient into a buffer of its own (the
-    first band straight into ``v_tex``), summed into ``v_tex`` in band order: deterministic for a thread count."""
+def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap, v_image, v_tex, want_tex: bool,
+                            normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH):  # fmt: skip
+    """Adjoint of :func:`deferred_shade`: returns (dL/dcolor, dL/dextra) and adds dL/dtexels into ``v_tex`` when
+    ``want_tex`` (the pass has no alpha gradient). Channels of ``extra`` other than the normal and strength get
+    zero. On CPU each band of rows adds its texel gradient into a buffer of its own (the first band straight
+    into ``v_tex``), summed into ``v_tex`` in band order: deterministic for a thread count."""
     H, W = camera.height, camera.width
     dev = color.device
     v_color = buffer("deferred_v_color", (H, W), wp.vec3, dev)
     v_extra = buffer("deferred_v_extra", extra.shape, float, dev, zero=True)
-    v_alpha = buffer("deferred_v_alpha", (H, W), float, dev)
-    inputs = _shade_inputs(color, extra, alpha, camera, envmap, background, bg_per_pixel, blend, normal_ch, refl_ch)
+    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch)
     bands = row_bands(H, W, dev)
     band_tex = [v_tex] + [buffer(("deferred_band_v_tex", t), v_tex.shape, v_tex.dtype, dev, zero=True) if want_tex
                           else v_tex for t in range(1, len(bands))]  # fmt: skip
     tok = profiling.begin(dev)
     run_bands(lambda t, row0, rows: launch(_deferred.deferred_backward, dim=(rows, W),
                                            inputs=[*inputs, v_image, int(want_tex), row0],
-                                           outputs=[v_color, v_extra, v_alpha, band_tex[t]], device=dev),
+                                           outputs=[v_color, v_extra, band_tex[t]], device=dev),
               bands)  # fmt: skip
     if want_tex:
         for t in range(1, len(bands)):
             add_into(v_tex, band_tex[t])
     profiling.end(tok, "deferred_backward")
-    return v_color, v_extra, v_alpha
+    return v_color, v_extra

@@ -31,10 +31,6 @@ class TrainedScene:
         return self.meta.get("render_mode", "deferred" if self.envmap is not None else "color")
 
     @property
-    def deferred_blend(self) -> str:
-        return self.meta.get("deferred_blend", "reference")  # checkpoints from before the option: the paper's
-
-    @property
     def eps2d(self) -> float:
         return float(self.meta.get("eps2d", EPS2D_3DGS))  # checkpoints from before the option
 

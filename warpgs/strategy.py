@@ -10,7 +10,7 @@ if that comes first. Until
 then every ``reflection.decision_holdout``-th training view is held out of training. The evidence is what the
 environment term predicts on those unseen views that no view-independent colour can:
 
-* the deferred render, ``final = ... + R E(reflect(d, N))`` (either blend is linear in the reflected term),
+* the deferred render, ``final = ... + R E(reflect(d, N))`` (linear in the reflected term),
   against
 * the same render with that term made view-independent: ``final - R E + sum_i w_i r_i E_i``, where ``E_i`` is
   the reflected env colour averaged over every pixel Gaussian ``i`` contributes to in ``reflection.decision_views``
@@ -256,8 +256,8 @@ class Strategy:
 
     def reflection_evidence(self, trainer, views=None, fit=None) -> ReflectionEvidence:
         """PSNRs on ``views`` of the deferred render ``final = ... + R E(reflect(d, N))``, of the same render with
-        the reflected term replaced by a view-independent explanation (the deferred formula, both blends, is
-        linear in ``R E``): the blend of the Gaussians' means ``final - R E + sum_i w_i r_i E_i``, or ``final - R E
+        the reflected term replaced by a view-independent explanation (the deferred formula is linear
+        in ``R E``): the blend of the Gaussians' means ``final - R E + sum_i w_i r_i E_i``, or ``final - R E
         + R G(N)``, and of the plain render with R = 0. ``fit``: :meth:`fit_view_independent` (default: on the
         decision's sample of training views); default views: the held-out ones (:meth:`evidence_views`)."""
         if views is None or fit is None:

@@ -243,50 +243,42 @@ def rasterize(
 
 class _DeferredShade(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, color, extra, alpha, envmap_raw, camera, activation, background, blend):
+    def forward(ctx, color, extra, alpha, envmap_raw, camera, activation):
         init_warp()
         env = EnvMap(_wp(envmap_raw, wp.vec3), activation)
-        per_pixel = background.dim() == 3
-        bg = _wp(background if per_pixel else background.reshape(1, 1, 3), wp.vec3)
-        args = (_wp(color, wp.vec3), _wp(extra), _wp(alpha), camera, env, bg, per_pixel, blend)
+        args = (_wp(color, wp.vec3), _wp(extra), _wp(alpha), camera, env)
         with _stream_scope(color.device):
             image, refl_color = deferred_shade(*args)
         ctx.args = args
-        ctx.keep = (color, extra, alpha, envmap_raw, background)
+        ctx.keep = (color, extra, alpha, envmap_raw)
         ctx.want_tex = envmap_raw.requires_grad
         return _torch(image), _torch(refl_color)
 
     @staticmethod
     def backward(ctx, v_image, _v_refl_color):
-        color, extra, alpha, env_raw, _ = ctx.keep
+        color, extra, alpha, env_raw = ctx.keep
         v_tex = torch.zeros_like(env_raw, dtype=torch.float32)
         with _stream_scope(color.device):
-            v_color, v_extra, v_alpha = deferred_shade_backward(*ctx.args, _wp(v_image.contiguous(), wp.vec3),
-                                                                wp.from_torch(v_tex, dtype=wp.vec3), ctx.want_tex)
-        return (_torch(v_color), _torch(v_extra), _torch(v_alpha), (v_tex if ctx.want_tex else None), None, None,
-                None, None)  # fmt: skip
+            v_color, v_extra = deferred_shade_backward(*ctx.args, _wp(v_image.contiguous(), wp.vec3),
+                                                       wp.from_torch(v_tex, dtype=wp.vec3), ctx.want_tex)
+        return _torch(v_color), _torch(v_extra), None, (v_tex if ctx.want_tex else None), None, None
 
 
-def deferred_shading(color, normal, strength, alpha, envmap_raw, viewmat, K, *, activation: str = "sigmoid",
-                     blend: str = "reference", background=None) -> dict:  # fmt: skip
-    """The paper's deferred pass on splatted maps, differentiable w.r.t. color [H,W,3], normal [H,W,3],
-    strength [H,W], the raw cube-map texels ``envmap_raw`` [6,L,L,3] (see ``warpgs.kernels.envmap``) and, with
-    ``blend="coverage"``, ``alpha`` [H,W] (the reference blend does not depend on it). Pixels with alpha == 0
-    pass ``color`` through. ``background`` [3] or [H,W,3] (default black) is what ``color`` was composited on; only the
-    coverage blend reads it. Returns ``image`` and ``reflection`` [H,W,3]."""
+def deferred_shading(color, normal, strength, alpha, envmap_raw, viewmat, K, *, activation: str = "sigmoid") -> dict:
+    """The paper's deferred pass on splatted maps, differentiable w.r.t. color [H,W,3] (the splatted colour, the
+    background composited in), normal [H,W,3], strength [H,W] and the raw cube-map texels ``envmap_raw``
+    [6,L,L,3] (see ``warpgs.kernels.envmap``). ``alpha`` [H,W] only marks the pixels no Gaussian covers
+    (alpha == 0), which pass ``color`` through: no gradient flows to it. Returns ``image`` and ``reflection``
+    [H,W,3]."""
     H, W = color.shape[0], color.shape[1]
     camera = Camera(_host(viewmat), _host(K), W, H)
     extra = torch.cat([normal, strength[..., None]], dim=-1)
-    bg = (torch.zeros(3, device=color.device) if background is None else background).detach().float()
-    if blend == "reference":
-        alpha = alpha.detach()
-    image, refl_color = _DeferredShade.apply(color, extra, alpha, envmap_raw, camera, activation, bg, blend)
+    image, refl_color = _DeferredShade.apply(color, extra, alpha.detach(), envmap_raw, camera, activation)
     return dict(image=image, reflection=refl_color)
 
 
 def render_deferred(means, quats, scales, opacities, sh, refl, envmap_raw, viewmat, K, width, height, *,
-                    sh_degree=None, background=None, activation: str = "sigmoid", blend: str = "reference",
-                    **raster_kwargs) -> dict:  # fmt: skip
+                    sh_degree=None, background=None, activation: str = "sigmoid", **raster_kwargs) -> dict:
     """Full deferred-reflection render with autograd: splat colour, shortest-axis normal and reflection
     strength ``refl`` [N] (activated), then :func:`deferred_shading`. Returns the rasterizer's dict plus
     ``image`` (final), ``reflection`` and ``strength``."""
@@ -294,5 +286,5 @@ def render_deferred(means, quats, scales, opacities, sh, refl, envmap_raw, viewm
                     extra=refl[:, None], background=background, normals="shortest_axis", **raster_kwargs)  # fmt: skip
     out["strength"] = out.pop("extra")[..., 0]
     out.update(deferred_shading(out["color"], out["normal"], out["strength"], out["alpha"], envmap_raw, viewmat, K,
-                                activation=activation, blend=blend, background=background))  # fmt: skip
+                                activation=activation))
     return out

@@ -172,8 +172,7 @@ class Trainer:
     def render_view(self, camera, mode: str):
         """Render the current model from ``camera`` in ``mode`` with the run's render settings."""
         return render(self.gaussians, camera, self.envmap if mode != "color" else None, mode=mode,
-                      sh_degree=self.sh_degree, background=self.data.background,
-                      deferred_blend=self.cfg.reflection.deferred_blend, eps2d=self.cfg.raster.eps2d)  # fmt: skip
+                      sh_degree=self.sh_degree, background=self.data.background, eps2d=self.cfg.raster.eps2d)
 
     def _advance_phase(self, it: int):
         """Phase transitions at the start of iteration ``it`` (1-based)."""
@@ -437,7 +436,7 @@ class Trainer:
             dataset_poses=self.data.fingerprint(poses_only=True), optimizer=dict(betas=opt_state["betas"], eps=opt_state["eps"],
                                                             groups=groups),
             extent=self.extent, num_gaussians=self.gaussians.count, background=self.data.background.tolist(),
-            render_mode=self.render_mode(), deferred_blend=self.cfg.reflection.deferred_blend, lr_scale=self.lr_scale,
+            render_mode=self.render_mode(), lr_scale=self.lr_scale,
             eps2d=self.cfg.raster.eps2d, decay_end=self.decay_end,
             envmap_activation=None if self.envmap is None else self.envmap.activation,
         )  # fmt: skip

@@ -9,8 +9,6 @@
 #   decide   the reflection decision, `synthetic` preset, 1 seed, one run per scene at once, each stopped once
 #            it has decided (reflection_decision.py confusion)
 #   quality  complete `quick` runs of the 256 px scenes, auto / on / off, seed 0 (pbr_quality.py), JOBS at once
-#   variants the options no preset uses, on the specular 256 px scenes with reflection on: the coverage blend
-#            and densifying on the colour and normal channels
 #
 # Rows go to $OUT/rows/<benchmark>.jsonl (append them to benchmarks/results/ afterwards, as measure.sh says),
 # the logs with them, packed into $OUT/pbr.tgz after every step.
@@ -19,7 +17,7 @@ T0=$(date +%s)
 cd "$(dirname "$0")/../.."
 FINAL=${OUT:-/tmp/out}; WORK=/tmp/pbr_out; rm -rf "$WORK"; mkdir -p "$WORK/rows" "$FINAL"
 ROWS=$WORK/rows
-STEPS=${STEPS:-render decide quality variants}
+STEPS=${STEPS:-render decide quality}
 DEADLINE=${DEADLINE:-560}
 JOBS=${JOBS:-8}
 WP=/root/wp
@@ -72,16 +70,6 @@ if has quality; then
         --data {} --modes auto,on,off --preset quick --seed 0 --device cuda --work /root/wp/q \
         --results '"$ROWS"'/pbr_quality.jsonl > '"$WORK"'/quality_$n.txt 2>&1'
     grep -h -A20 "^scene" "$WORK"/quality_*.txt | grep -v "^scene\|^--" | sort
-fi
-pack
-if has variants; then
-    say "variants: coverage blend, colour + normal densification statistic"
-    for d in $WP/pbr256/*/; do grep -q '"label": "specular"' "$d/scene.json" && echo "$d"; done | xargs -P "$JOBS" -I{} \
-        sh -c 'n=$(basename {}); timeout '"$(left)"' python benchmarks/pbr_quality.py --data {} --modes on --preset quick \
-        --seed 0 --device cuda --work /root/wp/q --results '"$ROWS"'/pbr_quality.jsonl \
-        --variant '"'"'coverage={"reflection": {"deferred_blend": "coverage"}}'"'"' \
-        --variant '"'"'color_normal={"densify": {"grad_channels": "color_normal"}}'"'"' > '"$WORK"'/variants_$n.txt 2>&1'
-    grep -h -A20 "^scene" "$WORK"/variants_*.txt | grep -v "^scene\|^--" | sort
 fi
 pack
 say "done"
