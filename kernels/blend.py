@@ -64,9 +64,8 @@ rows of a partial buffer instead, and ``reduce_partials`` adds each Gaussian's r
 slot) order: bit-reproducible without float atomics. On CPU each thread is its own leader; the math is the same.
 
 The densification statistic (the 2D-mean gradient of the colour channels only, as the reference
-implementation, or of the colour and the first ``stat_extra`` extra channels, a compile-time constant:
-``dL/dalpha`` summed over those channels only) is accumulated separately when extra channels exist; with
-none it equals the full gradient. Once densification has ended nothing reads it: ``color_stat=False``
+implementation: ``dL/dalpha`` summed over the colour channels) is accumulated separately when extra channels
+exist; with none it equals the full gradient. Once densification has ended nothing reads it: ``color_stat=False``
 compiles the adjoint without it (one vec2 lane sum and atomic fewer per Gaussian and warp).
 
 The channel count ``E`` is a compile-time constant: :func:`blend_kernels` builds (and caches) one kernel set
@@ -242,24 +241,22 @@ def _fetch_extra_quad(smem: wp.uint64, batch: int, staged: int, slot: int, g: in
     return _extra_quad(extras, g, quad, num_extra)
 
 
-def blend_kernels(num_extra: int, depth_grad: bool = True, stat_extra: int = 0, batch: int = 0,
-                  color_stat: bool = True, scatter: bool = False, options: KernelOptions = DEFAULT_OPTIONS):
+def blend_kernels(num_extra: int, depth_grad: bool = True, batch: int = 0, color_stat: bool = True,
+                  scatter: bool = False, options: KernelOptions = DEFAULT_OPTIONS):
     """(forward, backward, reduce_partials) kernels specialised for ``num_extra`` extra channels; with
     ``depth_grad=False`` the adjoint treats dL/ddepth as zero and skips the depth terms (the trainer's case);
-    ``stat_extra``: how many leading extra channels the densification statistic counts (compiled in, so the
-    colour-only statistic costs the adjoint nothing); ``color_stat=False``: no separate statistic at all
-    (``v_means2d_color`` is then neither read nor written); ``scatter``: the shared (CUDA) adjoint reduces
-    each Gaussian's gradients across the warp with one reduce-scatter into ``v_lanes`` rows instead of a lane
-    sum per field and lane 0's atomics (see :func:`lane_row_width`; unpack with the returned
-    ``unpack_lanes``); ``batch > 0``: the CUDA variant that stages ``batch`` entries a round in
-    shared-memory (``batch_size(...)``), else (0) the one that
-    reads the packed ``geometry`` rows. Both are compile-time, so neither path carries the other's branches
+    ``color_stat=False``: no separate colour statistic (``v_means2d_color`` is then neither read nor written);
+    ``scatter``: the shared (CUDA) adjoint reduces each Gaussian's gradients across the warp with one
+    reduce-scatter into ``v_lanes`` rows instead of a lane sum per field and lane 0's atomics (see
+    :func:`lane_row_width`; unpack with the returned ``unpack_lanes``); ``batch > 0``: the CUDA variant that
+    stages ``batch`` entries a round in shared-memory (``batch_size(...)``), else (0) the one that reads the
+    packed ``geometry`` rows. Both are compile-time, so neither path carries the other's branches
     and the shared buffer's field offsets are constants. Built with the CUDA register caps of ``options``
     (:class:`~warpgs.kernels.options.KernelOptions`)."""
     stat = bool(color_stat) and int(num_extra) > 0  # (with no extra channel the statistic is v_means2d itself)
     lanes = lane_row_width(num_extra) if scatter and batch > 0 else 0
-    return _blend_kernels(int(num_extra), bool(depth_grad), min(int(stat_extra), int(num_extra)), int(batch),
-                          stat, lanes, options.max_registers_forward, options.max_registers_backward)  # fmt: skip
+    return _blend_kernels(int(num_extra), bool(depth_grad), int(batch), stat, lanes, options.max_registers_forward,
+                          options.max_registers_backward)  # fmt: skip
 
 
 def lane_row_width(num_extra: int) -> int:
@@ -271,11 +268,11 @@ def lane_row_width(num_extra: int) -> int:
 
 
 @functools.lru_cache(maxsize=None)
-def _blend_kernels(num_extra: int, depth_grad: bool, stat_extra: int, batch: int, color_stat: bool, lanes: int,
-                   max_regs_fwd, max_regs_bwd):  # fmt: skip
+def _blend_kernels(num_extra: int, depth_grad: bool, batch: int, color_stat: bool, lanes: int, max_regs_fwd,
+                   max_regs_bwd):  # fmt: skip
     """(forward, adjoint, reduce_partials, unpack_lanes) of one configuration (see :func:`blend_kernels`)."""
     return (_forward_kernel(num_extra, batch, max_regs_fwd),
-            _adjoint_kernel(num_extra, depth_grad, stat_extra, batch, color_stat, lanes, max_regs_bwd),
+            _adjoint_kernel(num_extra, depth_grad, batch, color_stat, lanes, max_regs_bwd),
             *_row_kernels(num_extra, color_stat))  # fmt: skip
 
 
@@ -408,8 +405,7 @@ def _forward_kernel(num_extra: int, batch: int, max_regs):
 
 
 @functools.lru_cache(maxsize=None)
-def _adjoint_kernel(num_extra: int, depth_grad: bool, stat_extra: int, batch: int, color_stat: bool, lanes: int,
-                    max_regs):  # fmt: skip
+def _adjoint_kernel(num_extra: int, depth_grad: bool, batch: int, color_stat: bool, lanes: int, max_regs):
     """The blend adjoint of one configuration (see :func:`blend_kernels`), built with the CUDA register cap
     ``max_regs``."""
     E = int(num_extra)
@@ -417,7 +413,6 @@ def _adjoint_kernel(num_extra: int, depth_grad: bool, stat_extra: int, batch: in
     BATCH = int(batch)  # entries staged per round (a constant: the shared buffer's offsets fold), 0: no staging
     SHARED = BATCH > 0
     DEPTH = 1 if depth_grad else 0
-    STAT_E = int(stat_extra)
     STAT = 1 if color_stat else 0  # the separate colour statistic is accumulated (only ever with E > 0)
     vecE = wp.types.vector(length=max(E, 1), dtype=wp.float32)
     LANES = int(lanes)  # reduce-scatter row width (16 / 32), 0: lane sums and lane 0's atomics
@@ -573,7 +568,6 @@ def _adjoint_kernel(num_extra: int, depth_grad: bool, stat_extra: int, batch: in
                     g_col = w * vc
                     va_color = wp.dot(c * T_i - buf_c * inv_one_minus_a, vc)
                     va = va_color + va_T * inv_one_minus_a
-                    va_stat = va_color
                     if DEPTH != 0:
                         g_dep = w * v_D
                         va += (z * T_i - buf_d * inv_one_minus_a) * v_D
@@ -585,10 +579,7 @@ def _adjoint_kernel(num_extra: int, depth_grad: bool, stat_extra: int, batch: in
                             if e < E:
                                 f = f4[r]
                                 g_ext[e] = w * ve[e]
-                                va_e = (f * T_i - buf_e[e] * inv_one_minus_a) * ve[e]
-                                va += va_e
-                                if e < STAT_E:
-                                    va_stat += va_e
+                                va += (f * T_i - buf_e[e] * inv_one_minus_a) * ve[e]
                                 buf_e[e] += w * f
                     buf_c += w * c
                     T = T_i
@@ -601,7 +592,7 @@ def _adjoint_kernel(num_extra: int, depth_grad: bool, stat_extra: int, batch: in
                         g_con = v_sigma * wp.vec3(0.5 * dx * dx, dx * dy, 0.5 * dy * dy)
                         g_m2d = v_sigma * dsig
                         if STAT != 0:
-                            g_m2d_col = (-o * G * va_stat) * dsig
+                            g_m2d_col = (-o * G * va_color) * dsig
                 if wp.static(LANES > 0):  # (the host never pairs it with the deterministic mode: slots == 0)
                     row_v = vecL()
                     row_v[0] = g_col[0]

@@ -54,7 +54,7 @@ def test_bad_input_is_one_line_exit_2(tmp_path, case):
         cfg = tmp_path / "c.json"
         cfg.write_text(json.dumps({"densify": {"grad_channels": "fancy"}}))
         p = run("train", str(tmp_path), "--out", out, "--config", str(cfg))
-        what = "densify.grad_channels must be one of color, color_normal, all, got 'fancy'"
+        what = "densify.grad_channels must be one of color, all, got 'fancy'"
     elif case in ("bad_config_type", "bad_config_range", "bad_config_group"):
         value, what = {"bad_config_type": ({"schedule": {"eval_every": "abc"}}, "schedule.eval_every must be an integer, got 'abc'"),
                        "bad_config_range": ({"schedule": {"eval_every": -1}}, "schedule.eval_every must be >= 0, got -1"),

@@ -23,17 +23,17 @@ from warpgs._warp import init_warp
 
 ARCH = 90  # H100 / H200: the GPUs the benchmarks run on
 
-# the kernel factories' variants: (num_extra, depth_grad, stat_extra, batch (entries staged a round, 0: packed
-# geometry rows), color_stat, reduce-scatter row width, max registers forward / backward)
+# the kernel factories' variants: (num_extra, depth_grad, batch (entries staged a round, 0: packed geometry rows),
+# color_stat, reduce-scatter row width, max registers forward / backward)
 BLEND_VARIANTS = [
-    (0, True, 0, 256, False, 0, None, None),
-    (4, False, 3, 256, True, 0, None, None),
-    (4, False, 0, 0, True, 0, None, None),  # the packed-geometry path (CUDA runs it for tiles too big to stage)
-    (4, False, 0, 256, True, 0, 40, 64),  # a register-capped build (KernelOptions)
-    (4, False, 0, 256, True, 16, None, 80),  # the reduce-scatter adjoint (the trainer's deferred render)
-    (4, False, 0, 256, False, 16, None, 80),  # ... after densification
-    (0, True, 0, 256, False, 16, None, 80),  # ... colour only, with depth
-    (9, True, 0, 64, True, 32, None, None),  # ... the 32-float rows, 8x8 tiles
+    (0, True, 256, False, 0, None, None),
+    (4, False, 256, True, 0, None, None),
+    (4, False, 0, True, 0, None, None),  # the packed-geometry path (CUDA runs it for tiles too big to stage)
+    (4, False, 256, True, 0, 40, 64),  # a register-capped build (KernelOptions)
+    (4, False, 256, True, 16, None, 80),  # the reduce-scatter adjoint (the trainer's deferred render)
+    (4, False, 256, False, 16, None, 80),  # ... after densification
+    (0, True, 256, False, 16, None, 80),  # ... colour only, with depth
+    (9, True, 64, True, 32, None, None),  # ... the 32-float rows, 8x8 tiles
 ]
 
 

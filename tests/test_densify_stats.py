@@ -63,27 +63,6 @@ def test_color_only_mean2d_gradient(device):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_statistic_with_the_normal_channels(device):
-    """``stat_extra = 3`` (``densify.grad_channels = "color_normal"``): the statistic is the mean2d gradient of
-    the colour and normal channels' cotangent, the other extras (here 2 user channels) left out."""
-    rng = np.random.default_rng(1)
-    arrs, extra, viewmat, K = _scene(rng, device=device)
-    W, H = 41, 27
-    r = warpgs.rasterize(**arrs, viewmat=viewmat, K=K, width=W, height=H, extra=extra, normals=True)
-    v_color = wp.array(rng.normal(size=(H, W, 3)).astype(np.float32), dtype=wp.vec3, device=device)
-    v_extra = rng.normal(size=(H, W, 5)).astype(np.float32)
-    stat = r.backward(v_color=v_color, v_extra=wp.array(v_extra, dtype=float, device=device), stat_extra=3)
-    v_colour_normal = v_extra.copy()
-    v_colour_normal[..., 3:] = 0.0
-    want = r.backward(v_color=v_color, v_extra=wp.array(v_colour_normal, dtype=float, device=device)).means2d.numpy()
-    colour_only = r.backward(v_color=v_color).means2d.numpy()
-    scale = np.abs(want).max()
-    np.testing.assert_allclose(stat.means2d_color.numpy(), want, rtol=1e-5, atol=1e-6 * scale)
-    assert np.abs(want - colour_only).max() > 1e-3 * scale  # the normal channels do count
-    assert np.abs(want - stat.means2d.numpy()).max() > 1e-3 * scale  # the user channels do not
-
-
-@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("num_extra", [0, 2])
 def test_adjoint_without_the_statistic(device, num_extra):
     """``color_stat=False`` (after densification): the adjoint compiled without the separate statistic gives

@@ -244,7 +244,7 @@ def test_unused_depth_skips_its_adjoint_terms(device, monkeypatch):
             loss = loss + 0.0 * out["depth"].sum()
         requested.clear()
         loss.backward()
-        assert [a[:3] for a in requested] == [(5, with_zero_depth, 0)], \
+        assert [a[:2] for a in requested] == [(5, with_zero_depth)], \
             f"adjoint variant {requested}, expected depth_grad={with_zero_depth}"
         grads[with_zero_depth] = {k: v.grad.detach().cpu() for k, v in lv.items()}
     for k, g0 in grads[False].items():

@@ -174,7 +174,8 @@ def _with_meta(src: str, dst: str, change) -> str:
 
 def test_older_checkpoints_with_retired_options(tmp_path, mirror_data):
     """Older checkpoints record ``deferred_blend`` (top level and ``config.reflection``): ``reference``, the only
-    blend, loads and resumes as before; ``coverage`` is refused in one line."""
+    blend, loads and resumes as before; ``coverage`` is refused in one line, and so is resuming a run whose
+    ``densify.grad_channels`` is no longer a choice (``color_normal``); the model itself still renders."""
     from warpgs.scene_io import load_run
 
     cfg = _tiny_config(mode="on")
@@ -199,6 +200,15 @@ def test_older_checkpoints_with_retired_options(tmp_path, mirror_data):
     with pytest.raises(ckpt.CheckpointError, match="deferred blend 'coverage'") as e:
         load_run(coverage)
     assert "\n" not in str(e.value)
+
+    def colour_normal(meta):
+        meta["config"]["densify"]["grad_channels"] = "color_normal"
+
+    cn = _with_meta(src, str(tmp_path / "cn.npz"), colour_normal)
+    assert load_run(cn).gaussians.count > 0
+    with pytest.raises(ckpt.CheckpointError, match="grad_channels must be one of color, all, got 'color_normal'"):
+        run_training(mirror_data, cfg, str(tmp_path / "cn_run"), "cpu", progress=False, resume=cn)
+    assert not os.path.exists(tmp_path / "cn_run")  # refused before anything is written
 
 
 def test_presets_scale_every_boundary():
@@ -430,11 +440,11 @@ def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
 
 def test_densify_statistic_channels(mirror_data):
     """``densify.grad_channels``: "color" (the reference) accumulates the base-colour-only 2D-mean gradient,
-    "color_normal" that of the colour and normal channels, "all" the gradient of every splatted channel;
+    "all" the gradient of every splatted channel;
     identical while the render is colour only (bootstrap), and different in the deferred phases, where the
     normal and strength channels carry the mirror's gradient."""
     stats = {}
-    for channels in ("color", "color_normal", "all"):
+    for channels in ("color", "all"):
         cfg = _tiny_config(mode="on")
         cfg.densify.grad_channels = channels
         t = Trainer(mirror_data, cfg, "cpu")
@@ -448,12 +458,9 @@ def test_densify_statistic_channels(mirror_data):
         assert t.render_mode() == "deferred"
         stats[channels] = boot, t.grad2d_sum.numpy().copy()
     np.testing.assert_array_equal(stats["color"][0], stats["all"][0])
-    np.testing.assert_array_equal(stats["color"][0], stats["color_normal"][0])
-    deferred_c, deferred_n, deferred_a = stats["color"][1], stats["color_normal"][1], stats["all"][1]
+    deferred_c, deferred_a = stats["color"][1], stats["all"][1]
     assert deferred_c.max() > 0
     assert np.abs(deferred_a - deferred_c).max() > 0.5 * deferred_c.max()
-    assert np.abs(deferred_n - deferred_c).max() > 1e-3 * deferred_c.max()
-    assert np.abs(deferred_n - deferred_a).max() > 1e-3 * deferred_c.max()
 
 
 def test_spatial_order_only_moves_storage(mirror_data):

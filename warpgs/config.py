@@ -107,9 +107,8 @@ class Densification:
     max_world_scale: float = 0.1  # [3dgs] prune if max scale > this x extent
     max_gaussians: int = 3_000_000  # [ours] growth cap so a run cannot exhaust memory
     # Which 2D-mean gradient the statistic above averages: "color" ([ref]: the base-colour channels only, so on
-    # a mirror (r = 0.9) it sees a tenth of the image gradient), "color_normal" ([ours]: base colour and normal
-    # channels) or "all" ([ours]: every splatted channel, the normal and strength ones included, i.e. the
-    # gradient of the final deferred image).
+    # a mirror (r = 0.9) it sees a tenth of the image gradient) or "all" ([ours]: every splatted channel, the
+    # normal and strength ones included, i.e. the gradient of the final deferred image).
     grad_channels: str = "color"
     # [ours] after every densification (and at the start) the Gaussians are stored in Morton (Z-curve) order of
     # their means, so the Gaussians of one tile lie near each other in memory and the blend's gathers and
@@ -245,7 +244,7 @@ CHOICES = {
     ("reflection", "termination"): ("adaptive", "fixed"),
     ("reflection", "envmap_activation"): tuple(_envmap_kernels.ACTIVATIONS),
     ("reflection", "render_mode"): ("deferred", "forward"),
-    ("densify", "grad_channels"): ("color", "color_normal", "all"),
+    ("densify", "grad_channels"): ("color", "all"),
 }
 
 # the range of every numeric setting: (lowest, highest, description); None = unbounded. A value of the wrong type

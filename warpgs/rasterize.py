@@ -64,7 +64,7 @@ class RasterGradients:
     extra: wp.array | None  # [N, C] user extra channels
     background: wp.array | None  # [1] vec3 (summed) or [H, W] vec3, matching the input; None if not requested
     means2d: wp.array  # pixel units, all channels
-    means2d_color: wp.array | None  # pixels, colour (+ the first ``stat_extra`` extra) channels: the statistic
+    means2d_color: wp.array | None  # pixels, colour channels only: the densification statistic
 
 
 def fixed_order_adjoint(device, options: KernelOptions = DEFAULT_OPTIONS) -> bool:
@@ -310,7 +310,7 @@ class Rasterization:
 
     # ---------------------------------------------------------------------------------------- adjoint
     def backward(self, v_color=None, v_extra=None, v_alpha=None, v_depth=None, shade_adjoint=None,
-                 background_grad: bool = True, stat_extra: int = 0, color_stat: bool = True) -> RasterGradients:
+                 background_grad: bool = True, color_stat: bool = True) -> RasterGradients:
         """Adjoint of the render. Each image gradient may be None (treated as zero). ``v_extra`` covers all
         ``E`` extra channels in output order (normal channels first). ``shade_adjoint(r, v_shaded, v_means,
         v_normals)`` is the adjoint of ``rasterize``'s ``shade``: it returns the gradient of the evaluated
@@ -323,7 +323,7 @@ class Rasterization:
         depth_grad = v_depth is not None  # no depth gradient: the adjoint compiled without the depth terms
         images = self._image_grads(v_color, v_extra, v_alpha, v_depth)
         color_stat = bool(color_stat) and self.num_extra > 0  # (with no extra channel the statistic is v_means2d)
-        blended = self._blend_backward(images, depth_grad, stat_extra, color_stat)
+        blended = self._blend_backward(images, depth_grad, color_stat)
         v_background = self._background_grad(blended.bg_image, background_grad)
         v_normals, v_user_extra = self._extra_grads(blended.packed_extra, shade_adjoint is not None)
 
@@ -349,7 +349,7 @@ class Rasterization:
                  (v_alpha, "v_alpha", (H, W), float), (v_depth, "v_depth", (H, W), float))  # fmt: skip
         return [g if g is not None else placeholder("zero_" + role, shape, dtype, dev) for g, role, shape, dtype in given]
 
-    def _blend_backward(self, images: list, depth_grad: bool, stat_extra: int, color_stat: bool) -> _BlendGrads:
+    def _blend_backward(self, images: list, depth_grad: bool, color_stat: bool) -> _BlendGrads:
         """The blend adjoint over every tile: per-Gaussian sums of the 2D mean, conic, opacity, colour, extra
         channels and depth gradients (and the separate statistic), and the per-pixel background gradient."""
         s, dev = self.settings, self.device
@@ -379,9 +379,8 @@ class Rasterization:
                    else placeholder("v_lanes", (1, 1), float, dev))  # fmt: skip
 
         tok = profiling.begin(dev)
-        _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, stat_extra,
-                                                                           self.batch, color_stat, scatter,
-                                                                           self.options)
+        _, blend_bwd, reduce_partials, unpack_lanes = _blend.blend_kernels(num_e, depth_grad, self.batch, color_stat,
+                                                                           scatter, self.options)
         bwd_head = [self.means2d, self.conics, self.opac_eff, self.sigma_cuts, self.geometry, self.colors,
                     self.packed_extra, self.depths, self.binning.ranges, self.binning.id_storage, self.background,
                     int(self.bg_per_pixel), W, H, s.tile_size, s.tiles_x]  # fmt: skip

@@ -45,7 +45,7 @@ class RenderGradients:
     sh: wp.array
     refl_logits: wp.array | None  # None in "color" mode
     envmap: wp.array | None  # None without an env map (or when not requested)
-    means2d_color: wp.array | None  # 2D-mean gradient of the base colour (+ normals: stat_normals), pixels
+    means2d_color: wp.array | None  # 2D-mean gradient of the base colour, pixels
     # (the statistic; None when backward(statistic=False) had extra channels)
     means2d: wp.array  # the same over every splatted channel (the other densification statistic)
 
@@ -95,13 +95,12 @@ class Render:
             out["reflection"] = self.refl_color.numpy()
         return out
 
-    def backward(self, v_image: wp.array, envmap_grad: bool = True, stat_normals: bool = False,
-                 statistic: bool = True) -> RenderGradients:
+    def backward(self, v_image: wp.array, envmap_grad: bool = True, statistic: bool = True) -> RenderGradients:
         """Adjoint of the render for ``dL/dimage`` [H, W] vec3. ``envmap_grad=False`` skips the texel
-        gradient (e.g. while the env map is frozen) but still trains normals and strengths. ``stat_normals``:
-        ``means2d_color`` (the densification statistic) counts the normal channels' gradient as well as the
-        base colour's (deferred mode). ``statistic=False``: the statistic is not needed (densification is over):
-        the adjoint skips it and ``means2d_color`` is None in the deferred and forward modes."""
+        gradient (e.g. while the env map is frozen) but still trains normals and strengths.
+        ``statistic=False``: the base-colour statistic ``means2d_color`` is not needed (densification is over,
+        or it reads ``means2d``): the adjoint skips it and ``means2d_color`` is None in the deferred and forward
+        modes."""
         g = self.gaussians
         r = self.raster
         dev = g.device
@@ -137,7 +136,7 @@ class Render:
             shade_adjoint = forward_shade_adjoint
 
         grads = r.backward(v_color=v_color, v_extra=v_extra, shade_adjoint=shade_adjoint, background_grad=False,
-                           stat_extra=3 * int(stat_normals and r.with_normals), color_stat=statistic)  # fmt: skip
+                           color_stat=statistic)  # fmt: skip
         if self.mode == "deferred" and grads.extra is not None:
             v_refl = grads.extra.flatten()
         elif self.mode == "forward" and grads.extra is not None:

@@ -121,7 +121,10 @@ def run_training(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, re
         meta, arrays = ckpt.load(path)
         if meta["dataset"] != dataset.fingerprint():
             raise ckpt.CheckpointError(f"{path}: it was trained on another dataset ({meta.get('dataset_source')})")
-        cfg = TrainConfig.from_dict(meta["config"])  # a resumed run continues with the config it started with
+        try:  # a resumed run continues with the config it started with
+            cfg = TrainConfig.from_dict(meta["config"])
+        except ValueError as e:
+            raise ckpt.CheckpointError(f"{path}: its config cannot be trained by this warpgs ({e})") from None
         if extend_to is not None and extend_to < cfg.schedule.total:
             raise ckpt.CheckpointError(f"{path}: its schedule ends at iteration {cfg.schedule.total}; a resumed run "
                                        f"can be extended, not shortened (asked for {extend_to})")  # fmt: skip

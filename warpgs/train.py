@@ -341,7 +341,6 @@ class Trainer:
         values, v_image = image_loss(r.image, view.image_on(self.device), lam=self.cfg.loss.ssim_weight, sync=False)
         densifying = it < self.schedule.densify_until  # (the statistic is read only while densifying)
         grads = r.backward(v_image, envmap_grad=mode != "color",
-                           stat_normals=self.cfg.densify.grad_channels == "color_normal",
                            statistic=densifying and self.cfg.densify.grad_channels != "all")  # fmt: skip
         step_grads = {name: getattr(grads, name) for name in PARAM_NAMES}
         if mode == "color":
