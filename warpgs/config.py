@@ -16,7 +16,6 @@ import json
 import math
 from dataclasses import dataclass, field
 
-from .kernels import deferred as _deferred_kernels
 from .kernels import envmap as _envmap_kernels
 from .kernels.projection import EPS2D_3DGS
 
@@ -108,9 +107,8 @@ class Densification:
     max_world_scale: float = 0.1  # [3dgs] prune if max scale > this x extent
     max_gaussians: int = 3_000_000  # [ours] growth cap so a run cannot exhaust memory
     # Which 2D-mean gradient the statistic above averages: "color" ([ref]: the base-colour channels only, so on
-    # a mirror (r = 0.9) it sees a tenth of the image gradient), "color_normal" ([ours]: base colour and normal
-    # channels) or "all" ([ours]: every splatted channel, the normal and strength ones included, i.e. the
-    # gradient of the final deferred image).
+    # a mirror (r = 0.9) it sees a tenth of the image gradient) or "all" ([ours]: every splatted channel, the
+    # normal and strength ones included, i.e. the gradient of the final deferred image).
     grad_channels: str = "color"
     # [ours] after every densification (and at the start) the Gaussians are stored in Morton (Z-curve) order of
     # their means, so the Gaussians of one tile lie near each other in memory and the blend's gathers and
@@ -146,10 +144,6 @@ class Reflection:
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
     envmap_activation: str = "sigmoid"  # [ref] LDR
     render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
-    # how the deferred pass shades partly covered pixels (kernels/deferred.py): "reference" ([paper]/[ref]:
-    # (1 - R) C + R E on the colour with the background already in it) | "coverage" ([ours]: the covered part
-    # only, the background passes through; docs/performance.md compares them)
-    deferred_blend: str = "reference"
 
 
 @dataclass
@@ -250,8 +244,7 @@ CHOICES = {
     ("reflection", "termination"): ("adaptive", "fixed"),
     ("reflection", "envmap_activation"): tuple(_envmap_kernels.ACTIVATIONS),
     ("reflection", "render_mode"): ("deferred", "forward"),
-    ("reflection", "deferred_blend"): tuple(_deferred_kernels.BLENDS),
-    ("densify", "grad_channels"): ("color", "color_normal", "all"),
+    ("densify", "grad_channels"): ("color", "all"),
 }
 
 # the range of every numeric setting: (lowest, highest, description); None = unbounded. A value of the wrong type
