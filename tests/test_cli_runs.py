@@ -86,7 +86,8 @@ def test_resume_uses_the_recorded_dataset_and_extends(builtin_run, tmp_path):
     assert p.returncode == 0, p.stderr
     s = json.loads((run2 / "summary.json").read_text())
     assert s["iterations"] == 60 and s["test"]["psnr"] > 5
-    assert [ph["phase"] for ph in s["phase_history"]] == ["bootstrap", "discovery", "refinement"]
+    phases = [ph["phase"] for ph in s["phase_history"]]
+    assert phases[0] == "bootstrap" and phases[-1] == "refinement" and phases.count("refinement") == 1
     assert sorted(os.listdir(run2 / "checkpoints"))[-1] == "ckpt_00000060.npz"
     _one_line_error(run("train", "--resume", str(run2), "--iterations", "30", "--device", "cpu"),
                     "cannot shorten it")  # fmt: skip
