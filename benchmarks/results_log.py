@@ -19,13 +19,15 @@ RESULTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"
 
 
 def git_commit() -> str | None:
-    """The checked-out commit (with ``+dirty`` when tracked files differ from it), or None outside git."""
+    """The checked-out commit (with ``+dirty`` when tracked files other than the results differ from it), or None
+    outside git."""
     here = os.path.dirname(os.path.abspath(__file__))
     try:
         sha = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=here, capture_output=True, text=True,
                              check=True).stdout.strip()  # fmt: skip
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                ":!benchmarks/results"], cwd=os.path.dirname(here), capture_output=True, text=True,
+                               check=True).stdout.strip()  # (the rows appended here do not make the code dirty)
     except (OSError, subprocess.CalledProcessError):
         return None
     return sha + ("+dirty" if dirty else "")
