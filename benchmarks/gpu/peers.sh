@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU side of docs/peers.md (issue #31): warpgs, plain 3DGS and the authors' code on the same scenes, on the
-# offline GPU machine, in device calls of at most 10 minutes. Trainings run detached (their own process session),
+# offline GPU machine, in device calls of at most 10 minutes. Trainings run detached (setsid: their own process group),
 # so they outlive the call that started them; `wait` follows them, `finish` renders, scores and packs.
 #
 #   bash benchmarks/gpu/peers.sh stage              copy what this call carries (.whl/warp.partNN, mi.partNN,
@@ -45,7 +45,7 @@ say() { echo "== [peers] $*"; }
 die() { echo "warpgs: error: $*" >&2; exit 2; }
 envs() { [ -f "$WP/env.sh" ] || die "warpgs is not set up here (setup)"; eval "$ENVS"; }
 data_of() { case $1 in lego|lego_10k) echo "$WP/lego";; *) echo "$WP/pbr512/$1";; esac; }
-job() {  # NAME COMMAND: COMMAND in its own session; its log, pid and exit status in $JOBS/NAME
+job() {  # NAME COMMAND: COMMAND detached (setsid); its log, pid and exit status in $JOBS/NAME
     local d=$JOBS/$1
     [ ! -e "$d" ] || { say "job $1 exists: not started again"; return 0; }
     mkdir -p "$d"; printf '%s\n' "$2" > "$d/cmd"
