@@ -198,3 +198,21 @@ def test_eval_and_render_load_what_the_run_trained_on(tmp_path):
     assert p.returncode == 0, p.stderr
     assert cv2.imread(str(tmp_path / "r1" / "img_00_final.png")).shape[:2] == (20, 24), "--resolution overrides"
     _one_line_error(run("eval", "--ckpt", str(out), "--images", "images", "--device", "cpu"), "images")
+
+
+def test_curves_keep_the_run_that_counts_after_a_rewind(tmp_path):
+    """A reflection decision that goes back to the end of the bootstrap: the curves show the run from there
+    once (the abandoned discovery dropped from the iteration axis), its time still counted."""
+    from warpgs.plots import read_run
+
+    recs = [dict(event="phase", phase="discovery", iteration=21)]
+    recs += [dict(event="train", iteration=i, loss=1.0, gaussians=10, elapsed=float(i)) for i in (10, 20, 30, 40)]
+    recs += [dict(event="reflection_decision", iteration=40), dict(event="rewind", iteration=40, to=20),
+             dict(event="phase", phase="refinement", iteration=21)]  # fmt: skip
+    recs += [dict(event="train", iteration=i, loss=0.5, gaussians=10, elapsed=40.0 + i - 20) for i in (30, 40)]
+    path = tmp_path / "metrics.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    c = read_run(str(path))
+    assert list(c.train["iteration"]) == [10, 20, 30, 40] and list(c.train["loss"]) == [1.0, 1.0, 0.5, 0.5]
+    assert list(c.train["elapsed"]) == [10.0, 20.0, 50.0, 60.0]
+    assert c.phases == [("bootstrap", 1), ("refinement", 21)]

@@ -27,7 +27,8 @@ class PlotUnavailable(RuntimeError):
 
 @dataclass
 class RunCurves:
-    """One run's curves, read from its ``metrics.jsonl`` (what a resume or a rollback redid counted once)."""
+    """One run's curves, read from its ``metrics.jsonl`` (what a resume, a rollback or the reflection decision's
+    rewind redid counted once; the time it cost stays in the wall-time axis)."""
 
     name: str
     train: dict = field(default_factory=dict)  # iteration, elapsed, loss, gaussians: arrays
@@ -72,7 +73,7 @@ def read_run(run: str) -> RunCurves:
         back_to = None
         if rec.get("event") == "resume":
             back_to = rec.get("iteration")
-        elif rec.get("event") == "rollback":
+        elif rec.get("event") in ("rollback", "rewind"):  # (rewind: auto dropped reflection, back to the bootstrap)
             back_to = rec.get("to")
         if back_to is not None:  # what came after that state was redone: keep the latest account only
             kept = [r for r in kept if "iteration" not in r or r["iteration"] <= back_to]
