@@ -39,19 +39,9 @@ import warp as wp
 
 from .config import TrainConfig
 from .losses import mse as _mse
-from .model import SH_C0, logit, rgb_to_sh_dc
+from .model import SH_C0, logit, quat_to_rotmat, rgb_to_sh_dc
 from .kernels import envmap as _envmap_kernels
 from .render import render
-
-
-def _quat_to_rotmat_np(q: np.ndarray) -> np.ndarray:
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)  # fmt: skip
 
 
 @dataclass
@@ -399,7 +389,7 @@ class Strategy:
         si = np.nonzero(split)[0]
         new = {k: [v[ci]] for k, v in p.items()}
         if len(si):
-            R = _quat_to_rotmat_np(p["quats"][si].astype(np.float64))
+            R = quat_to_rotmat(p["quats"][si])
             for _ in range(d.split_count):
                 offs = np.einsum("nij,nj->ni", R, scales[si] * trainer.rng.standard_normal((len(si), 3)))
                 for k, v in p.items():

@@ -29,6 +29,7 @@ import numpy as np
 
 from .camera import Camera
 from .evaluate import render_scene
+from .model import quat_to_rotmat
 from .scene_io import TrainedScene
 
 OUTPUTS = {"final": "final", "base colour": "base", "normal": "normal", "reflection strength": "strength",
@@ -62,17 +63,10 @@ class StartView:
     fov_y: float = math.radians(50.0)
 
 
-def quat_to_matrix(wxyz) -> np.ndarray:
-    w, x, y, z = (float(v) for v in np.asarray(wxyz, np.float64) / np.linalg.norm(wxyz))
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
-
-
 def viser_camera(position, wxyz, fov_y: float, width: int, height: int) -> Camera:
     """The :class:`Camera` of a viser camera state: ``wxyz`` rotates camera to world with OpenCV axes (viser's
     convention, like ours), ``fov_y`` is vertical; square pixels, principal point at the image centre."""
-    R = quat_to_matrix(wxyz)
+    R = quat_to_rotmat(wxyz)
     viewmat = np.eye(4)
     viewmat[:3, :3] = R.T
     viewmat[:3, 3] = -R.T @ np.asarray(position, np.float64)
