@@ -11,6 +11,7 @@ table and appends one row per (scene, mode, seed) to ``benchmarks/results/pbr_qu
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -21,6 +22,8 @@ sys.path.insert(0, HERE)
 
 from reflection_decision import scene_label  # noqa: E402
 from results_log import append_row  # noqa: E402
+
+VAL_EVERY = 8
 
 
 def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, dict] | None = None) -> dict:
@@ -33,8 +36,12 @@ def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, d
     from warpgs.config import TrainConfig
 
     name = os.path.basename(os.path.normpath(data))
-    out = os.path.join(args.work, f"{name}_{mode}_s{seed}" + (f"_{variant[0]}" if variant else ""))
+    out = os.path.join(args.work, f"{name}_{mode}_s{seed}" + (f"_{variant[0]}" if variant else "")
+                       + ("_val" if args.split == "val" else ""))
     ds = load_dataset(data)
+    if args.split == "val":  # every 8th training view becomes the evaluation set; the test views stay unseen
+        ds = dataclasses.replace(ds, train=[v for i, v in enumerate(ds.train) if i % VAL_EVERY],
+                                 test=ds.train[::VAL_EVERY])
     cfg = preset(args.preset, args.iterations)
     cfg.reflection.mode = mode
     cfg.seed = seed
@@ -66,6 +73,9 @@ def main(argv=None):
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--device", default=None)
+    ap.add_argument("--split", choices=("test", "val"), default="test",
+                    help="test: train on the training views, score the test views; val: hold out every 8th "
+                         "training view and score those (for choosing methods and settings)")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME=JSON",
                     help='also train each mode with these config overrides, e.g. color={"densify": '
                          '{"grad_channels": "color"}} (repeatable)')
@@ -86,7 +96,7 @@ def main(argv=None):
             rows.append(row)
             append_row("pbr_quality", path=args.results, device=device,
                        options=dict(data=data, mode=mode, seed=args.seed, preset=args.preset, iterations=args.iterations,
-                                    variant=variant),
+                                    variant=variant, split=args.split),
                        metrics={k: v for k, v in row.items() if k not in ("run",)})  # fmt: skip
             nm = row["normal_mae_deg"]
             print(f"  {row['scene']:24s} {mode:4s} {row['variant'] or '':12s} PSNR {row['psnr']:6.2f}  SSIM {row['ssim']:.4f}  normal "

@@ -66,6 +66,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto (default): keep reflection only where the environment term explains the training "
                         "views better than view-independent colours can (decided once, early in discovery); "
                         "on: always; off: plain 3DGS")  # fmt: skip
+    t.add_argument("--fresnel", metavar="K", type=float, default=None,
+                   help="Fresnel strength, for glossy dielectric objects (paint, plastic, ceramics, clear coats): "
+                        "the reflection grows toward grazing angles as Schlick's curve, in full where the strength "
+                        "is at least K (0.02 suits a clear coat). Default 0: the paper's constant strength, "
+                        "better on metals and mirrors (docs/performance.md)")  # fmt: skip
     t.add_argument("--config", metavar="FILE", help="JSON file overriding config fields, e.g. {\"schedule\": {\"eval_every\": 500}}")
     t.add_argument("--resume", metavar="RUN", help="continue from a checkpoint file or a run directory (its newest checkpoint), "
                                     "on the dataset the run recorded unless DATA is given")  # fmt: skip
@@ -140,6 +145,10 @@ def _config(args):
         cfg.reflection.mode = args.reflection
     if args.seed is not None:
         cfg.seed = args.seed
+    if args.fresnel is not None:
+        if not 0.0 <= args.fresnel <= 1.0:
+            raise UserError(f"--fresnel {args.fresnel}: must be in [0, 1]")
+        cfg.reflection.fresnel = args.fresnel
     return cfg
 
 
@@ -174,7 +183,7 @@ def _resumed(args):
               f"to extend its refinement", file=sys.stderr)  # fmt: skip
     ignored = [flag for flag, given in (("--config", args.config), ("--preset", args.preset),
                                         ("--init-ply", args.init_ply), ("--reflection", args.reflection),
-                                        ("--seed", args.seed), ("--scope", args.scope),
+                                        ("--seed", args.seed), ("--scope", args.scope), ("--fresnel", args.fresnel),
                                         ("--builtin-size", args.builtin_size)) if given is not None]  # fmt: skip
     if ignored:
         print(f"warpgs: note: {', '.join(ignored)} ignored: a resumed run continues with the config it started with",
@@ -234,7 +243,8 @@ def _init_ply(path: str, cfg, device):
     degree = int(round(params["sh"].shape[1] ** 0.5)) - 1
     try:
         cfg = continuation_config(cfg, sh_degree=degree, reflection=reflection, eps2d=st["eps2d"],
-                                  render_mode=st["render_mode"] if reflection else None)  # fmt: skip
+                                  render_mode=st["render_mode"] if reflection else None,
+                                  fresnel=st["fresnel"])  # fmt: skip
     except ValueError as e:
         raise UserError(f"{path}: cannot continue this PLY ({e})") from None
     kind = "with its env map" if reflection else "as plain 3DGS (no env map)" if env is None else "without reflection"

@@ -5,7 +5,13 @@ Per pixel (row i, col j), with the splatted base colour C, normal N and reflecti
     d  = normalize(Rv^T ((j + 0.5 - cx) / fx, (i + 0.5 - cy) / fy, 1))     view ray, world space
     n  = N / sqrt(|N|^2 + eps^2)                                            (eps = 1e-6: smooth at N = 0)
     r  = d - 2 (d . n) n                                                    reflected ray
-    C' = (1 - R) C + R E(r)                                                 E: the cube map (envmap.py)
+    R' = R + (1 - R) (1 - c)^5 clamp(R / k, 0, 1),   c = min(|d . n|, 1)     Fresnel (k > 0; k = 0: R' = R)
+    C' = (1 - R') C + R' E(r)                                               E: the cube map (envmap.py)
+
+R' is Schlick's approximation with the splatted strength as the reflectance at normal incidence: a dielectric
+coat reflects a few per cent head-on and most of the light at grazing angles, which one strength per Gaussian
+cannot show. The gate ``clamp(R / k)`` keeps surfaces without a reflection (R = 0) free of the grazing term;
+k = ``ReflectionConfig.fresnel`` (docs/performance.md has its measurement).
 
 Pixels no Gaussian covers (alpha == 0) are skipped exactly: C' = C (the background) and no gradient flows to
 R, N or the env map there. Pixels with small R are *not* skipped: dC'/dR = E - C is what lets R grow.
@@ -16,15 +22,17 @@ with the rest.
 
 Adjoint (alpha only decides the skip: no gradient flows to it)::
 
-    dL/dC = (1 - R) g,   dL/dR = (E - C) . g,   dL/dE = R g  (-> texels and dL/dr)
-    dL/dn = -2 ((d . n) dL/dr + (dL/dr . n) d),   dL/dN = dL/dn / s - N (N . dL/dn) / s^3,  s = sqrt(|N|^2 + eps^2)
+    dL/dC = (1 - R') g,   dL/dR' = (E - C) . g,   dL/dE = R' g  (-> texels and dL/dr)
+    dL/dR = dL/dR' (1 - f h + (1 - R) f h'),   f = (1 - c)^5, h = clamp(R / k, 0, 1), h' = 1/k on 0 <= R <= k
+    dL/dn = -2 ((d . n) dL/dr + (dL/dr . n) d) - 5 dL/dR' (1 - R) h (1 - c)^4 sign(d . n) d   (0 where c >= 1)
+    dL/dN = dL/dn / s - N (N . dL/dn) / s^3,  s = sqrt(|N|^2 + eps^2)
 
 Launch layout: one thread per pixel, ``dim = (rows, W)`` from row ``row0``; on CPU the rows are cut into one band
 per thread (``warpgs.cpu_parallel.row_bands``), each adjoint band adding its texel gradient into its own buffer,
 summed in band order afterwards (CPU atomics are plain adds).
 
-The forward-shading variant (the paper's "Ours, forward" ablation) evaluates the same formula once per
-Gaussian, with d the direction from the camera to the Gaussian's centre and n, R its own normal and strength;
+The forward-shading variant (the paper's "Ours, forward" ablation) evaluates the paper's formula (R' = R) once
+per Gaussian, with d the direction from the camera to the Gaussian's centre and n, R its own normal and strength;
 the result is then splatted as colour.
 """
 
@@ -63,6 +71,44 @@ def reflect_adjoint_n(d: wp.vec3, n: wp.vec3, v_r: wp.vec3):
     return -2.0 * (wp.dot(d, n) * v_r + wp.dot(v_r, n) * d)
 
 
+@wp.func
+def fresnel_strength(R: float, d: wp.vec3, n: wp.vec3, kappa: float):
+    """R' of the module docstring (kappa = k)."""
+    if kappa <= 0.0:
+        return R
+    c = wp.min(wp.abs(wp.dot(d, n)), 1.0)
+    m = 1.0 - c
+    f = m * m * m * m * m
+    s = wp.clamp(R / kappa, 0.0, 1.0)
+    return R + (1.0 - R) * f * s
+
+
+@wp.func
+def fresnel_strength_adjoint(R: float, d: wp.vec3, n: wp.vec3, kappa: float, v_Rp: float):
+    """(dL/dR, dL/dn) of fresnel_strength for dL/dR' = v_Rp, packed as (dL/dR, dL/dn.x, .y, .z)."""
+    if kappa <= 0.0:
+        return wp.vec4(v_Rp, 0.0, 0.0, 0.0)
+    dn = wp.dot(d, n)
+    c = wp.min(wp.abs(dn), 1.0)
+    m = 1.0 - c
+    m4 = m * m * m * m
+    f = m4 * m
+    q = R / kappa
+    s = wp.clamp(q, 0.0, 1.0)
+    ds = 0.0
+    if q >= 0.0 and q <= 1.0:  # the right-hand slope at R = 0: the grazing term helps R grow
+        ds = 1.0 / kappa
+    v_R = v_Rp * (1.0 - f * s + (1.0 - R) * f * ds)
+    v_c = v_Rp * (-5.0 * m4 * (1.0 - R) * s)
+    sg = wp.sign(dn)
+    if dn == 0.0:
+        sg = 0.0
+    if wp.abs(dn) >= 1.0:
+        v_c = 0.0
+    v_n = (v_c * sg) * d
+    return wp.vec4(v_R, v_n[0], v_n[1], v_n[2])
+
+
 @wp.kernel(enable_backward=False)
 def deferred_forward(
     color: wp.array2d(dtype=wp.vec3),
@@ -76,9 +122,11 @@ def deferred_forward(
     table: wp.array3d(dtype=wp.vec3i),
     L: int,
     act: int,
+    kappa: float,
     row0: int,  # the launch covers rows row0 .. row0 + its rows (a CPU thread's band; 0 for the whole image)
     out: wp.array2d(dtype=wp.vec3),
     out_refl_color: wp.array2d(dtype=wp.vec3),
+    out_strength: wp.array2d(dtype=float),  # R', the weight of E in the image
 ):
     band_row, px = wp.tid()
     py = row0 + band_row
@@ -87,13 +135,17 @@ def deferred_forward(
     if a <= 0.0:
         out[py, px] = C
         out_refl_color[py, px] = wp.vec3(0.0)
+        out_strength[py, px] = 0.0
         return
     N = wp.vec3(extra[py, px, normal_ch], extra[py, px, normal_ch + 1], extra[py, px, normal_ch + 2])
     R = extra[py, px, refl_ch]
     d = pixel_ray(px, py, cam_to_world, intr)
-    E = cube_lookup(tex, table, reflect(d, safe_normalize(N)), L, act)
-    out[py, px] = (1.0 - R) * C + R * E
+    n = safe_normalize(N)
+    E = cube_lookup(tex, table, reflect(d, n), L, act)
+    Rp = fresnel_strength(R, d, n, kappa)
+    out[py, px] = (1.0 - Rp) * C + Rp * E
     out_refl_color[py, px] = E
+    out_strength[py, px] = Rp
 
 
 @wp.kernel(enable_backward=False)
@@ -109,6 +161,7 @@ def deferred_backward(
     table: wp.array3d(dtype=wp.vec3i),
     L: int,
     act: int,
+    kappa: float,
     v_out: wp.array2d(dtype=wp.vec3),
     want_tex_grad: int,
     row0: int,  # as in deferred_forward
@@ -134,10 +187,12 @@ def deferred_backward(
     n = safe_normalize(N)
     r = reflect(d, n)
     E = cube_lookup(tex, table, r, L, act)
-    v_color[py, px] = (1.0 - R) * g
-    v_extra[py, px, refl_ch] = wp.dot(E - C, g)
-    v_r = cube_lookup_adjoint(tex, table, r, L, act, R * g, v_tex, want_tex_grad)
-    v_N = safe_normalize_adjoint(N, reflect_adjoint_n(d, n, v_r))
+    Rp = fresnel_strength(R, d, n, kappa)
+    v_color[py, px] = (1.0 - Rp) * g
+    vf = fresnel_strength_adjoint(R, d, n, kappa, wp.dot(E - C, g))
+    v_extra[py, px, refl_ch] = vf[0]
+    v_r = cube_lookup_adjoint(tex, table, r, L, act, Rp * g, v_tex, want_tex_grad)
+    v_N = safe_normalize_adjoint(N, reflect_adjoint_n(d, n, v_r) + wp.vec3(vf[1], vf[2], vf[3]))
     for c in range(3):
         v_extra[py, px, normal_ch + c] = v_N[c]
 

@@ -36,7 +36,7 @@ def test_version_and_help():
 
 @pytest.mark.parametrize("case", ["missing_data", "bad_config_json", "unknown_config_key", "bad_config_choice",
                                   "bad_config_type", "bad_config_range", "bad_config_group", "out_is_file",
-                                  "bad_iterations", "not_a_dataset"])
+                                  "bad_iterations", "bad_fresnel", "not_a_dataset"])
 def test_bad_input_is_one_line_exit_2(tmp_path, case):
     out = str(tmp_path / "run")
     if case == "missing_data":
@@ -66,6 +66,9 @@ def test_bad_input_is_one_line_exit_2(tmp_path, case):
     elif case == "out_is_file":
         (tmp_path / "file").write_text("x")
         p, what = run("train", str(tmp_path), "--out", str(tmp_path / "file")), "not a directory"
+    elif case == "bad_fresnel":
+        data = generate_tiny(tmp_path / "data")
+        p, what = run("train", data, "--out", out, "--fresnel", "1.5", "--device", "cpu"), "--fresnel 1.5: must be in [0, 1]"
     elif case == "bad_iterations":
         p, what = run("train", str(tmp_path), "--out", out, "--iterations", "0"), "--iterations must be positive"
     else:
@@ -81,9 +84,12 @@ def test_train_builtin_scene_end_to_end(tmp_path):
     cfg = tmp_path / "c.json"
     cfg.write_text(json.dumps({"init": {"random_points": 500}, "reflection": {"envmap_resolution": 8}}))
     p = run("train", "--out", str(out), "--builtin-size", "24", "--iterations", "60", "--no-progress",
-            "--device", "cpu", "--config", str(cfg))  # fmt: skip
+            "--device", "cpu", "--config", str(cfg), "--fresnel", "0.02")  # fmt: skip
     assert p.returncode == 0, p.stderr
     assert "training on cpu" in p.stderr
+    from warpgs.scene_io import load_run
+
+    assert load_run(str(out), device="cpu").fresnel == 0.02
     summary = json.loads((out / "summary.json").read_text())
     assert summary["iterations"] == 60 and summary["test"]["psnr"] > 5
     assert (out / "scene" / "transforms_train.json").exists()

@@ -62,7 +62,9 @@ def test_export_ply(trained, tmp_path):
     assert p.returncode == 0, p.stderr
     assert ply.read_bytes().startswith(b"ply\n")
     # the dilation the scene was trained with travels in the header (viewers default to their own, e.g. 0.3)
-    assert float(read_header(str(ply)).warpgs["eps2d"]) == load_run(str(trained), device="cpu").eps2d
+    own = load_run(str(trained), device="cpu")
+    assert float(read_header(str(ply)).warpgs["eps2d"]) == own.eps2d
+    assert float(read_header(str(ply)).warpgs["fresnel"]) == own.fresnel
 
 
 @pytest.mark.parametrize("case", ["missing_ckpt", "corrupt_ckpt", "dataset_mismatch", "bad_outputs", "bad_envmap",

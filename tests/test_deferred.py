@@ -155,7 +155,7 @@ def make_image_inputs(seed, layout):
                 viewmat=f32(viewmat), K=f32(K), E=E, normal_ch=normal_ch, refl_ch=refl_ch, masks=masks)  # fmt: skip
 
 
-def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0=None):
+def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0=None, fresnel=0.0):
     L = raw.shape[1]
     dev = device
     color = wp.array(inp["color"], dtype=wp.vec3, device=dev)
@@ -168,11 +168,13 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
     tex = wp.array(raw, dtype=wp.vec3, device=dev)
     table = wp.array(kenv.build_edge_table(L), dtype=wp.vec3i, device=dev)
     aid = kenv.ACTIVATIONS[act]
-    common = [color, extra, alpha, inp["normal_ch"], inp["refl_ch"], c2w, intr, tex, table, L, aid]
+    common = [color, extra, alpha, inp["normal_ch"], inp["refl_ch"], c2w, intr, tex, table, L, aid, float(fresnel)]
     out = wp.zeros((H, W), dtype=wp.vec3, device=dev)
     out_e = wp.zeros((H, W), dtype=wp.vec3, device=dev)
-    wp.launch(kdef.deferred_forward, dim=(H, W), inputs=common + [0], outputs=[out, out_e], device=dev)
-    res = dict(out=out.numpy().astype(np.float64), refl_color=out_e.numpy().astype(np.float64))
+    out_w = wp.zeros((H, W), dtype=float, device=dev)
+    wp.launch(kdef.deferred_forward, dim=(H, W), inputs=common + [0], outputs=[out, out_e, out_w], device=dev)
+    res = dict(out=out.numpy().astype(np.float64), refl_color=out_e.numpy().astype(np.float64),
+               weight=out_w.numpy().astype(np.float64))
     if v_out is None:
         return res
     v_color = wp.zeros((H, W), dtype=wp.vec3, device=dev)
@@ -187,7 +189,7 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
     return res
 
 
-def run_deferred_ref(inp, raw, act, v_out):
+def run_deferred_ref(inp, raw, act, v_out, fresnel=0.0):
     nc, rc = inp["normal_ch"], inp["refl_ch"]
     color = t64(inp["color"], True)
     normal = t64(inp["extra"][..., nc : nc + 3], True)
@@ -195,10 +197,11 @@ def run_deferred_ref(inp, raw, act, v_out):
     alpha = t64(inp["alpha"], True)
     tex = t64(raw, True)
     out, aux = ref.deferred_ref(color, normal, refl, alpha, t64(inp["viewmat"]), t64(inp["K"]), tex, act,
-                                return_aux=True)  # fmt: skip
+                                return_aux=True, fresnel=fresnel)  # fmt: skip
     (out * t64(v_out)).sum().backward()
     v_alpha = alpha.grad.numpy() if alpha.grad is not None else np.zeros((H, W))
-    return dict(out=out.detach().numpy(), refl_color=aux["refl_color"].detach().numpy(), v_color=color.grad.numpy(),
+    return dict(out=out.detach().numpy(), refl_color=aux["refl_color"].detach().numpy(),
+                weight=aux["weight"].detach().numpy(), v_color=color.grad.numpy(),
                 v_normal=normal.grad.numpy(), v_refl=refl.grad.numpy(), v_tex=tex.grad.numpy(), v_alpha=v_alpha,
                 ambiguous=aux["ambiguous"].numpy(), E=aux["refl_color"].detach().numpy())  # fmt: skip
 
@@ -223,6 +226,7 @@ def test_deferred_matches_reference(layout, L, act, device):
 
     assert_close("out", k["out"], r["out"], atol=OUT_ATOL, rtol=OUT_RTOL)
     assert_close("refl_color", k["refl_color"], r["refl_color"], atol=OUT_ATOL, rtol=OUT_RTOL)
+    np.testing.assert_array_equal(k["weight"], np.where(cov, inp["extra"][..., rc], 0.0))  # k = 0: R' = R
     assert_close("dL/dC", k["v_color"], r["v_color"], atol=VC_ATOL, rtol=VC_RTOL)
     assert_close("dL/dR", k["v_extra"][..., rc], r["v_refl"], atol=vr_atol(v_out, r["E"]))
     vN = k["v_extra"][..., nc : nc + 3]
@@ -447,3 +451,26 @@ def test_deferred_pass_has_no_alpha_gradient():
     (out["image"] * torch.tensor(g)).sum().backward()
     assert leaves["alpha"].grad is None
     assert leaves["strength"].grad.abs().max() > 0
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("kappa", [0.02, 0.6])
+def test_deferred_fresnel_matches_reference(kappa, device):
+    """The Fresnel strength R' (k > 0) and its adjoint, on the same hard pixels (R = 0 exactly, where the gate's
+    right-hand slope 1/k is what lets R grow; zero and tiny normals; grazing rays)."""
+    inp = make_image_inputs(seed=5, layout=list(LAYOUTS)[0])
+    raw = random_raw(8, seed=5)
+    v_out = f32(np.random.default_rng(7).normal(size=(H, W, 3)))
+    k = run_deferred(inp, raw, "sigmoid", device, v_out, fresnel=kappa)
+    r = run_deferred_ref(inp, raw, "sigmoid", v_out, fresnel=kappa)
+    nc, rc = inp["normal_ch"], inp["refl_ch"]
+    cov = inp["alpha"] > 0
+    amb = r["ambiguous"]
+    assert_close("out", k["out"], r["out"], atol=OUT_ATOL, rtol=OUT_RTOL)
+    assert_close("weight R'", k["weight"], r["weight"], atol=1e-6)
+    assert_close("dL/dC", k["v_color"], r["v_color"], atol=VC_ATOL, rtol=VC_RTOL)
+    assert_close("dL/dR", k["v_extra"][..., rc], r["v_refl"], atol=vr_atol(v_out, r["E"]) * (1 + 1 / kappa))
+    vN = k["v_extra"][..., nc : nc + 3]
+    assert_close("dL/dN", vN, r["v_normal"], atol=vec_atol(r["v_normal"], rows=cov), rtol=VN_RTOL, mask=~amb)
+    base = run_deferred(inp, raw, "sigmoid", device, None)
+    assert np.abs(k["out"] - base["out"]).max() > 1e-3  # the grazing term changes the image

@@ -283,6 +283,14 @@ def test_header_comment_parsing(tmp_path):
     old = str(tmp_path / "old.ply")
     hand_ply(old, cols, comments=["warpgs deferred_blend reference", "warpgs eps2d 0.1"])
     assert load_scene(old).eps2d == 0.1
+    assert load_scene(old).fresnel == 0.0  # a PLY from before the option: the paper's constant strength
+    fresnel = str(tmp_path / "fresnel.ply")
+    hand_ply(fresnel, cols, comments=["warpgs fresnel 0.02"])
+    assert load_scene(fresnel).fresnel == 0.02
+    for bad, msg in (("x", "not a number"), ("1.5", "not in")):
+        hand_ply(fresnel, cols, comments=[f"warpgs fresnel {bad}"])
+        with pytest.raises(PlyError, match=msg):
+            load_scene(fresnel)
     coverage = str(tmp_path / "coverage.ply")
     hand_ply(coverage, cols, comments=["warpgs deferred_blend coverage"])
     with pytest.raises(PlyError, match="deferred blend 'coverage'") as e:

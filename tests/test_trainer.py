@@ -412,22 +412,24 @@ def test_every_config_field_is_type_and_range_checked():
     assert TrainConfig.from_dict(d).lr.envmap_final is None
 
 
-def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
-    """``raster.eps2d`` reaches the training renders, the checkpoint and what ``eval``/``render`` draw later."""
+def test_the_run_renders_with_its_dilation_and_fresnel_gate_everywhere(tmp_path, mirror_data):
+    """``raster.eps2d`` and ``reflection.fresnel`` reach the training renders, the checkpoint and what
+    ``eval``/``render`` draw later."""
     from warpgs.evaluate import render_scene
     from warpgs.scene_io import load_run
 
     cfg = _tiny_config(mode="on")
     cfg.raster.eps2d = 0.05
+    cfg.reflection.fresnel = 0.002
     summary = run_training(mirror_data, cfg, str(tmp_path / "run"), "cpu", progress=False)
     scene = load_run(summary["checkpoint"])
-    assert scene.eps2d == 0.05 and scene.config.raster.eps2d == 0.05
+    assert scene.eps2d == 0.05 and scene.config.raster.eps2d == 0.05 and scene.fresnel == 0.002
     cam = mirror_data.test[0].camera
     kw = dict(mode=scene.render_mode, sh_degree=scene.sh_degree, background=scene.background)
     env = scene.envmap if scene.render_mode != "color" else None
-    want = warpgs.render(scene.gaussians, cam, env, eps2d=0.05, **kw).image.numpy()
-    default = warpgs.render(scene.gaussians, cam, env, **kw).image.numpy()
-    assert np.abs(want - default).max() > 1e-3, "the dilation must change the image, or this test shows nothing"
+    want = warpgs.render(scene.gaussians, cam, env, eps2d=0.05, fresnel=0.002, **kw).image.numpy()
+    for other in (dict(fresnel=0.002), dict(eps2d=0.05)):  # each setting must change the image, or this shows nothing
+        assert np.abs(want - warpgs.render(scene.gaussians, cam, env, **other, **kw).image.numpy()).max() > 1e-3
     np.testing.assert_array_equal(render_scene(scene, mirror_data.test[0]).image.numpy(), want)
     tr = Trainer(mirror_data, cfg, "cpu")
     tr.load_state(*ckpt.load(summary["checkpoint"]))
@@ -435,7 +437,9 @@ def test_the_run_renders_with_its_dilation_everywhere(tmp_path, mirror_data):
     # checkpoints written before the option render with 3DGS's 0.3
     old = dict(scene.meta)
     old.pop("eps2d")
+    old.pop("fresnel")
     assert type(scene)(scene.gaussians, scene.envmap, old, scene.path).eps2d == 0.3
+    assert type(scene)(scene.gaussians, scene.envmap, old, scene.path).fresnel == 0.0
 
 
 def test_densify_statistic_channels(mirror_data):

@@ -144,6 +144,7 @@ class Reflection:
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
     envmap_activation: str = "sigmoid"  # [ref] LDR
     render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
+    fresnel: float = 0.0  # [ours] Schlick grazing term gated by min(1, R / fresnel); 0: none (the paper)
 
 
 @dataclass
@@ -270,7 +271,7 @@ RANGES = {
     ("reflection", "sabotage_noise"): _GE0, ("reflection", "paper_sabotage_max_refl"): _UNIT,
     ("reflection", "paper_sabotage_fraction"): _GE0, ("reflection", "reflective_threshold"): _OPEN_UNIT,
     ("reflection", "keep_margin_db"): (-1e300, 1e300, "a finite number of dB"), ("reflection", "decision_views"): _GE1,
-    ("reflection", "decision_holdout"): _GE0,
+    ("reflection", "decision_holdout"): _GE0, ("reflection", "fresnel"): _UNIT,
     ("reflection", "envmap_resolution"): _GE1, ("reflection", "envmap_refine_resolution"): _GE1,
     ("raster", "eps2d"): _GE0,
     ("scope", "radius"): _GE0, ("scope", "refl_penalty"): _GE0,

@@ -21,9 +21,9 @@ from .config import TrainConfig, validate
 
 
 def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, eps2d: float,
-                        render_mode: str | None = None) -> TrainConfig:
+                        render_mode: str | None = None, fresnel: float = 0.0) -> TrainConfig:
     """``cfg`` (a preset, possibly with ``--config`` and ``--iterations``) turned into a continuation of a model of
-    SH degree ``sh_degree`` trained with dilation ``eps2d``; ``reflection``: the model has an env map to go on
+    SH degree ``sh_degree`` trained with dilation ``eps2d`` and Fresnel gate ``fresnel``; ``reflection``: the model has an env map to go on
     with. The schedule's total, periodic evaluation and checkpoints stay ``cfg``'s."""
     c = copy.deepcopy(cfg)
     c.schedule = dataclasses.replace(c.schedule, bootstrap_until=0, propagation_until=0, densify_until=0,
@@ -36,6 +36,7 @@ def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, e
         lr.envmap, lr.envmap_final = lr.envmap_final, None
     c.sh_degree = int(sh_degree)
     c.raster.eps2d = float(eps2d)
+    c.reflection.fresnel = float(fresnel)
     c.reflection.mode = "on" if reflection else "off"
     c.reflection.envmap_refine_resolution = None
     if render_mode is not None:

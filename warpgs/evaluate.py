@@ -32,7 +32,8 @@ def render_scene(scene: TrainedScene, view, envmap=None):
     env = envmap if envmap is not None else scene.envmap
     mode = scene.render_mode if env is not None else "color"
     return render(scene.gaussians, view.camera, env if mode != "color" else None, mode=mode,
-                  sh_degree=scene.sh_degree, background=scene.background, eps2d=scene.eps2d)  # fmt: skip
+                  sh_degree=scene.sh_degree, background=scene.background, eps2d=scene.eps2d,
+                  fresnel=scene.fresnel)  # fmt: skip
 
 
 def measure_fps(scene: TrainedScene, views) -> float:

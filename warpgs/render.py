@@ -65,7 +65,9 @@ class Render:
         self.scales, self.opacities, self.refl = act
         self.image = raster.color
         self.refl_color = None
+        self.refl_weight = None
         self._want_envmap_grad = True
+        self.fresnel = 0.0
 
     @property
     def base_color(self):
@@ -84,7 +86,8 @@ class Render:
         return self.raster.radii
 
     def maps(self) -> dict:
-        """numpy copies of every map: final, base, normal, strength, reflection, alpha, depth."""
+        """numpy copies of every map: final, base, normal, strength, reflection, alpha, depth; in the deferred
+        mode also ``weight``, the reflection's weight R' in the image (the strength after Fresnel)."""
         out = dict(final=self.image.numpy(), base=self.raster.color.numpy(), alpha=self.raster.alpha.numpy(),
                    depth=self.raster.depth.numpy())  # fmt: skip
         if self.mode != "color":
@@ -93,6 +96,8 @@ class Render:
             out["strength"] = extra[..., REFL_CH]
         if self.refl_color is not None:
             out["reflection"] = self.refl_color.numpy()
+        if self.refl_weight is not None:
+            out["weight"] = self.refl_weight.numpy()
         return out
 
     def backward(self, v_image: wp.array, envmap_grad: bool = True, statistic: bool = True) -> RenderGradients:
@@ -117,7 +122,7 @@ class Render:
         v_refl = buffer("v_refl", n, float, dev, zero=True) if self.mode != "color" else None
         if self.mode == "deferred":
             v_color, v_extra = deferred_shade_backward(r.color, r.extra, r.alpha, cam, env, v_image, dummy_tex,
-                                                       want_tex)  # fmt: skip
+                                                       want_tex, fresnel=self.fresnel)  # fmt: skip
         else:
             v_color = v_image
         if self.mode == "forward":
@@ -186,6 +191,7 @@ def render(
     tile_size: int | None = None,
     eps2d: float = EPS2D_3DGS,
     options: KernelOptions | None = None,
+    fresnel: float = 0.0,
 ) -> Render:
     """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
     the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU;
@@ -237,36 +243,41 @@ def render(
         antialiased=antialiased, shade=shade, tile_size=tile_size, eps2d=eps2d, options=options,
     )  # fmt: skip
     out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl))
+    out.fresnel = float(fresnel)
     if mode == "deferred":
-        out.image, out.refl_color = deferred_shade(raster.color, raster.extra, raster.alpha, camera, envmap)
+        out.image, out.refl_color, out.refl_weight = deferred_shade(raster.color, raster.extra, raster.alpha, camera,
+                                                                    envmap, fresnel=out.fresnel)  # fmt: skip
     return out
 
 
-def _shade_inputs(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int, refl_ch: int) -> list:
+def _shade_inputs(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int, refl_ch: int,
+                  fresnel: float) -> list:
     return [color, extra, alpha, normal_ch, refl_ch, camera.cam_to_world_rotation, camera.intrinsics, envmap.raw,
-            envmap.table, envmap.resolution, envmap.activation_id]
+            envmap.table, envmap.resolution, envmap.activation_id, float(fresnel)]
 
 
 def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int = NORMAL_CH,
-                   refl_ch: int = REFL_CH):  # fmt: skip
+                   refl_ch: int = REFL_CH, fresnel: float = 0.0):  # fmt: skip
     """The deferred pass on splatted maps: color [H,W] vec3 (background included), extra [H,W,E] (normal at
     ``normal_ch``..+2, strength at ``refl_ch``), alpha [H,W] (only where it is 0 does it matter: the pixel
-    passes through). Returns (final image, reflected env colour)."""
+    passes through); ``fresnel`` the gate k of ``kernels/deferred.py`` (0: R' = R). Returns (final image,
+    reflected env colour E, its weight R' in the image)."""
     H, W = camera.height, camera.width
     dev = color.device
     image = buffer("deferred_image", (H, W), wp.vec3, dev)
     refl_color = buffer("deferred_refl_color", (H, W), wp.vec3, dev)
-    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch)
+    weight = buffer("deferred_weight", (H, W), float, dev)
+    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch, fresnel)
     tok = profiling.begin(dev)
     run_bands(lambda t, row0, rows: launch(_deferred.deferred_forward, dim=(rows, W), inputs=[*inputs, row0],
-                                           outputs=[image, refl_color], device=dev),
+                                           outputs=[image, refl_color, weight], device=dev),
               row_bands(H, W, dev))  # fmt: skip
     profiling.end(tok, "deferred_forward")
-    return image, refl_color
+    return image, refl_color, weight
 
 
 def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap, v_image, v_tex, want_tex: bool,
-                            normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH):  # fmt: skip
+                            normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH, fresnel: float = 0.0):  # fmt: skip
     """Adjoint of :func:`deferred_shade`: returns (dL/dcolor, dL/dextra) and adds dL/dtexels into ``v_tex`` when
     ``want_tex`` (the pass has no alpha gradient). Channels of ``extra`` other than the normal and strength get
     zero. On CPU each band of rows adds its texel gradient into a buffer of its own (the first band straight
@@ -275,7 +286,7 @@ def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap,
     dev = color.device
     v_color = buffer("deferred_v_color", (H, W), wp.vec3, dev)
     v_extra = buffer("deferred_v_extra", extra.shape, float, dev, zero=True)
-    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch)
+    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch, fresnel)
     bands = row_bands(H, W, dev)
     band_tex = [v_tex] + [buffer(("deferred_band_v_tex", t), v_tex.shape, v_tex.dtype, dev, zero=True) if want_tex
                           else v_tex for t in range(1, len(bands))]  # fmt: skip

@@ -35,6 +35,10 @@ class TrainedScene:
         return float(self.meta.get("eps2d", EPS2D_3DGS))  # checkpoints from before the option
 
     @property
+    def fresnel(self) -> float:
+        return float(self.meta.get("fresnel", 0.0))  # runs from before the option: the paper's R' = R
+
+    @property
     def sh_degree(self) -> int:
         return int(self.meta["sh_degree"])
 

@@ -249,10 +249,10 @@ class Strategy:
         return ViewIndependentFit(num / np.where(covered, den, 1.0), covered, _NormalIndexed(maps))
 
     def reflection_evidence(self, trainer, views=None, fit=None) -> ReflectionEvidence:
-        """PSNRs on ``views`` of the deferred render ``final = ... + R E(reflect(d, N))``, of the same render with
-        the reflected term replaced by a view-independent explanation (the deferred formula is linear
-        in ``R E``): the blend of the Gaussians' means ``final - R E + sum_i w_i r_i E_i``, or ``final - R E
-        + R G(N)``, and of the plain render with R = 0. ``fit``: :meth:`fit_view_independent` (default: on the
+        """PSNRs on ``views`` of the deferred render ``final = ... + R' E(reflect(d, N))`` (R' the strength after
+        Fresnel), of the same render with the reflected term replaced by a view-independent explanation (the
+        deferred formula is linear in ``R' E``): the blend of the Gaussians' means ``final - R' E + sum_i w_i r_i
+        E_i``, or ``final - R' E + R G(N)``, and of the plain render with R = 0. ``fit``: :meth:`fit_view_independent` (default: on the
         decision's sample of training views); default views: the held-out ones (:meth:`evidence_views`)."""
         if views is None or fit is None:
             fit_views, judge = self.evidence_views(trainer)
@@ -268,12 +268,12 @@ class Strategy:
             r = trainer.render_view(v.camera, "deferred")
             final = r.image.numpy()
             m = r.maps()
-            strength = m["strength"][..., None]
+            reflected = m["weight"][..., None] * m["reflection"]  # R' E, the term the image owes the env map
             blended = render(means, v.camera, None, mode="color", sh_degree=0, background=(0.0, 0.0, 0.0),
                              eps2d=self.cfg.raster.eps2d).image.numpy()  # fmt: skip
             mse["deferred"].append(_mse(final, v.image))
-            mse["folded"].append(_mse(final - strength * m["reflection"] + blended, v.image))
-            mse["normal_indexed"].append(_mse(final - strength * (m["reflection"] - fit.by_normal(m["normal"])),
+            mse["folded"].append(_mse(final - reflected + blended, v.image))
+            mse["normal_indexed"].append(_mse(final - reflected + m["strength"][..., None] * fit.by_normal(m["normal"]),
                                               v.image))  # fmt: skip
             mse["no_env"].append(_mse(trainer.render_view(v.camera, "color").image, v.image))
         return ReflectionEvidence(**{f"psnr_{k}": _aggregate_psnr(v) for k, v in mse.items()}, views=len(views),

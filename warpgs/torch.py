@@ -243,13 +243,14 @@ def rasterize(
 
 class _DeferredShade(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, color, extra, alpha, envmap_raw, camera, activation):
+    def forward(ctx, color, extra, alpha, envmap_raw, camera, activation, fresnel):
         init_warp()
         env = EnvMap(_wp(envmap_raw, wp.vec3), activation)
         args = (_wp(color, wp.vec3), _wp(extra), _wp(alpha), camera, env)
         with _stream_scope(color.device):
-            image, refl_color = deferred_shade(*args)
+            image, refl_color, _weight = deferred_shade(*args, fresnel=fresnel)
         ctx.args = args
+        ctx.fresnel = fresnel
         ctx.keep = (color, extra, alpha, envmap_raw)
         ctx.want_tex = envmap_raw.requires_grad
         return _torch(image), _torch(refl_color)
@@ -260,25 +261,30 @@ class _DeferredShade(torch.autograd.Function):
         v_tex = torch.zeros_like(env_raw, dtype=torch.float32)
         with _stream_scope(color.device):
             v_color, v_extra = deferred_shade_backward(*ctx.args, _wp(v_image.contiguous(), wp.vec3),
-                                                       wp.from_torch(v_tex, dtype=wp.vec3), ctx.want_tex)
-        return _torch(v_color), _torch(v_extra), None, (v_tex if ctx.want_tex else None), None, None
+                                                       wp.from_torch(v_tex, dtype=wp.vec3), ctx.want_tex,
+                                                       fresnel=ctx.fresnel)  # fmt: skip
+        return _torch(v_color), _torch(v_extra), None, (v_tex if ctx.want_tex else None), None, None, None
 
 
-def deferred_shading(color, normal, strength, alpha, envmap_raw, viewmat, K, *, activation: str = "sigmoid") -> dict:
+def deferred_shading(color, normal, strength, alpha, envmap_raw, viewmat, K, *, activation: str = "sigmoid",
+                     fresnel: float = 0.0) -> dict:
     """The paper's deferred pass on splatted maps, differentiable w.r.t. color [H,W,3] (the splatted colour, the
     background composited in), normal [H,W,3], strength [H,W] and the raw cube-map texels ``envmap_raw``
     [6,L,L,3] (see ``warpgs.kernels.envmap``). ``alpha`` [H,W] only marks the pixels no Gaussian covers
-    (alpha == 0), which pass ``color`` through: no gradient flows to it. Returns ``image`` and ``reflection``
+    (alpha == 0), which pass ``color`` through: no gradient flows to it. ``fresnel``: the Fresnel gate k
+    (``warpgs.kernels.deferred``; 0: the paper's constant strength). Returns ``image`` and ``reflection``
     [H,W,3]."""
     H, W = color.shape[0], color.shape[1]
     camera = Camera(_host(viewmat), _host(K), W, H)
     extra = torch.cat([normal, strength[..., None]], dim=-1)
-    image, refl_color = _DeferredShade.apply(color, extra, alpha.detach(), envmap_raw, camera, activation)
+    image, refl_color = _DeferredShade.apply(color, extra, alpha.detach(), envmap_raw, camera, activation,
+                                             float(fresnel))  # fmt: skip
     return dict(image=image, reflection=refl_color)
 
 
 def render_deferred(means, quats, scales, opacities, sh, refl, envmap_raw, viewmat, K, width, height, *,
-                    sh_degree=None, background=None, activation: str = "sigmoid", **raster_kwargs) -> dict:
+                    sh_degree=None, background=None, activation: str = "sigmoid", fresnel: float = 0.0,
+                    **raster_kwargs) -> dict:
     """Full deferred-reflection render with autograd: splat colour, shortest-axis normal and reflection
     strength ``refl`` [N] (activated), then :func:`deferred_shading`. Returns the rasterizer's dict plus
     ``image`` (final), ``reflection`` and ``strength``."""
@@ -286,5 +292,5 @@ def render_deferred(means, quats, scales, opacities, sh, refl, envmap_raw, viewm
                     extra=refl[:, None], background=background, normals="shortest_axis", **raster_kwargs)  # fmt: skip
     out["strength"] = out.pop("extra")[..., 0]
     out.update(deferred_shading(out["color"], out["normal"], out["strength"], out["alpha"], envmap_raw, viewmat, K,
-                                activation=activation))
+                                activation=activation, fresnel=fresnel))
     return out

@@ -172,7 +172,8 @@ class Trainer:
     def render_view(self, camera, mode: str):
         """Render the current model from ``camera`` in ``mode`` with the run's render settings."""
         return render(self.gaussians, camera, self.envmap if mode != "color" else None, mode=mode,
-                      sh_degree=self.sh_degree, background=self.data.background, eps2d=self.cfg.raster.eps2d)
+                      sh_degree=self.sh_degree, background=self.data.background, eps2d=self.cfg.raster.eps2d,
+                      fresnel=self.cfg.reflection.fresnel)
 
     def _advance_phase(self, it: int):
         """Phase transitions at the start of iteration ``it`` (1-based)."""
@@ -450,7 +451,7 @@ class Trainer:
                                                             groups=groups),
             extent=self.extent, num_gaussians=self.gaussians.count, background=self.data.background.tolist(),
             render_mode=self.render_mode(), lr_scale=self.lr_scale,
-            eps2d=self.cfg.raster.eps2d, decay_end=self.decay_end,
+            eps2d=self.cfg.raster.eps2d, fresnel=self.cfg.reflection.fresnel, decay_end=self.decay_end,
             envmap_activation=None if self.envmap is None else self.envmap.activation,
             discovery_start_meta=None if start is None else start[0],
         )  # fmt: skip
