@@ -290,7 +290,8 @@ def cmd_export(args) -> int:
     _check_parent_writable(ply)
     scene = _scene(args)
     write_ply(ply, scene.gaussians.to_numpy(), envmap=scene.envmap, eps2d=scene.eps2d, render_mode=scene.render_mode,
-              fresnel=scene.fresnel, background=scene.background, preset=scene.meta.get("config", {}).get("preset"))  # fmt: skip
+              fresnel=scene.fresnel, background=scene.background,
+              preset=scene.meta.get("config", {}).get("preset"))  # fmt: skip
     print(f"warpgs: wrote {scene.gaussians.count} Gaussians to {ply}")
     return 0
 

@@ -22,10 +22,10 @@ Header comments (``comment warpgs KEY VALUE``, one per line, before the element)
 ``eps2d`` (the low-pass dilation, px^2, added to every projected 2D covariance when the scene was trained; a
 viewer should use it instead of its own, usually 3DGS's 0.3), ``render_mode`` (``deferred`` / ``forward`` /
 ``color``), ``fresnel`` (the gate of the deferred pass's Fresnel strength, :mod:`warpgs.kernels.deferred`; 0 or
-absent: the paper's constant strength), ``background`` (three floats: what the images were composited onto), ``preset`` (the training preset,
-whose final learning rates a continuation uses), and with an env map ``envmap`` (the sidecar's file name),
-``envmap_resolution`` (L) and ``envmap_activation`` (``sigmoid``, ``exp``, ``softplus`` or ``identity``; see
-:mod:`warpgs.envmap`).
+absent: the paper's constant strength), ``background`` (three floats: what the images were composited onto),
+``preset`` (the training preset, whose final learning rates a continuation uses), and with an env map
+``envmap`` (the sidecar's file name), ``envmap_resolution`` (L) and ``envmap_activation`` (``sigmoid``, ``exp``,
+``softplus`` or ``identity``; see :mod:`warpgs.envmap`).
 
 With an env map, two sidecars beside the PLY (``<path without .ply>`` = ``BASE``):
 
@@ -141,8 +141,8 @@ def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | 
     ``Gaussians``) as a 3DGS PLY (layout: module docstring) and, with ``envmap`` (a :class:`warpgs.EnvMap`),
     its raw-texel sidecar ``<base>.envmap.exr`` and, unless ``latlong_height`` is None, a viewable lat-long
     ``<base>.envmap_latlong.exr``/``.png``. ``eps2d`` (the 2D dilation the scene was trained with),
-    ``render_mode``, ``fresnel``, ``background`` (RGB) and ``preset`` (the training preset) are recorded as header comments
-    when given, so that rendering or continuing the PLY later matches the run. Returns the paths written
+    ``render_mode``, ``fresnel``, ``background`` (RGB) and ``preset`` (the training preset) are recorded as
+    header comments when given, so that rendering or continuing the PLY later matches the run. Returns the paths written
     (``ply``, ``envmap``, ``latlong``, ``latlong_png``)."""
     from warpgs import __version__
 
@@ -439,8 +439,9 @@ def _read_envmap_sidecar(path: str, header: PlyHeader):
 
 def ply_settings(header: PlyHeader) -> dict:
     """The settings a PLY records in its ``warpgs`` comments: ``eps2d`` (3DGS's 0.3 when absent, as for another
-    tool's PLY), ``render_mode``, ``fresnel`` (0 when absent), ``background`` and ``preset`` (None when absent). A ``deferred_blend`` comment
-    (older files) is accepted when it names the paper's blend, ``reference``, and refused otherwise."""
+    tool's PLY), ``render_mode``, ``fresnel`` (0 when absent), ``background`` and ``preset`` (None when absent).
+    A ``deferred_blend`` comment (older files) is accepted when it names the paper's blend, ``reference``, and
+    refused otherwise."""
     from warpgs.kernels.projection import EPS2D_3DGS
 
     tags = header.warpgs

@@ -222,7 +222,8 @@ def deferred_ref(color, normal, refl, alpha, viewmat, K, tex, activation="sigmoi
 
     color [H, W, 3], normal [H, W, 3], refl [H, W], alpha [H, W], viewmat [4, 4] (world-to-camera), K [3, 3],
     tex [6, L, L, 3] raw texels; ``fresnel`` the gate k of the Fresnel strength R' (0: R' = R). Returns out
-    [H, W, 3]; with return_aux also a dict with ``refl_color`` (E where alpha > 0, else 0), ``weight`` (R' there), ``rays`` d, ``refl_dirs`` r and ``ambiguous`` (covered pixels whose r is so close to a
+    [H, W, 3]; with return_aux also a dict with ``refl_color`` (E where alpha > 0, else 0), ``weight`` (R' there),
+    ``rays`` d, ``refl_dirs`` r and ``ambiguous`` (covered pixels whose r is so close to a
     texel line or face edge that a float32 evaluation may take the other side of a discontinuity of the
     direction gradient)."""
     H, W = color.shape[:2]

@@ -68,7 +68,8 @@ def test_bad_input_is_one_line_exit_2(tmp_path, case):
         p, what = run("train", str(tmp_path), "--out", str(tmp_path / "file")), "not a directory"
     elif case == "bad_fresnel":
         data = generate_tiny(tmp_path / "data")
-        p, what = run("train", data, "--out", out, "--fresnel", "1.5", "--device", "cpu"), "--fresnel 1.5: must be in [0, 1]"
+        p = run("train", data, "--out", out, "--fresnel", "1.5", "--device", "cpu")
+        what = "--fresnel 1.5: must be in [0, 1]"
     elif case == "bad_iterations":
         p, what = run("train", str(tmp_path), "--out", out, "--iterations", "0"), "--iterations must be positive"
     else:

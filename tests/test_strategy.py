@@ -65,6 +65,20 @@ def test_evidence_tells_a_mirror_from_a_borrowed_texture():
     assert ev.psnr_deferred - ev.psnr_no_env > 3.0, "R = 0 is no counterfactual: the colours were fitted with R E"
 
 
+def test_evidence_removes_the_reflected_term_the_image_holds():
+    """With the Fresnel strength the image weighs E by R', not by the splatted R: ``maps()["weight"]`` is that
+    weight (final = (1 - R') base + R' E where covered), and the evidence subtracts R' E."""
+    mirror, _ = _trained(constant_env=False, refl=0.3)
+    mirror.cfg.reflection.fresnel = 0.02
+    m = mirror.render_view(mirror.data.train[0].camera, "deferred").maps()
+    cov = m["alpha"] > 0
+    w = m["weight"][..., None]
+    np.testing.assert_allclose((m["final"] - w * m["reflection"])[cov], ((1 - w) * m["base"])[cov], atol=2e-6)
+    assert np.abs(m["weight"] - m["strength"])[cov].max() > 0.05, "no grazing pixels: this test shows nothing"
+    np.testing.assert_array_equal(m["weight"][~cov], 0.0)
+    assert mirror.strategy.reflection_evidence(mirror).gain_db > 5.0
+
+
 def test_a_dropped_reflection_trains_exactly_as_reflection_off(tmp_path):
     """auto that drops reflection goes back to where discovery began and trains on as --reflection off: the
     final model is the off run's bit for bit, also when the run was interrupted and resumed in discovery (the

@@ -144,7 +144,9 @@ class Reflection:
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
     envmap_activation: str = "sigmoid"  # [ref] LDR
     render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
-    fresnel: float = 0.0  # [ours] Schlick grazing term gated by min(1, R / fresnel); 0: none (the paper)
+    # [ours] the deferred pass's Fresnel strength (Schlick's curve, in full where R >= fresnel; kernels/deferred.py);
+    # 0: the paper's constant strength. An option for glossy dielectrics: it loses on metals (docs/performance.md)
+    fresnel: float = 0.0
 
 
 @dataclass

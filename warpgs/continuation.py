@@ -23,8 +23,8 @@ from .config import TrainConfig, validate
 def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, eps2d: float,
                         render_mode: str | None = None, fresnel: float = 0.0) -> TrainConfig:
     """``cfg`` (a preset, possibly with ``--config`` and ``--iterations``) turned into a continuation of a model of
-    SH degree ``sh_degree`` trained with dilation ``eps2d`` and Fresnel gate ``fresnel``; ``reflection``: the model has an env map to go on
-    with. The schedule's total, periodic evaluation and checkpoints stay ``cfg``'s."""
+    SH degree ``sh_degree`` trained with dilation ``eps2d`` and Fresnel gate ``fresnel``; ``reflection``: the
+    model has an env map to go on with. The schedule's total, periodic evaluation and checkpoints stay ``cfg``'s."""
     c = copy.deepcopy(cfg)
     c.schedule = dataclasses.replace(c.schedule, bootstrap_until=0, propagation_until=0, densify_until=0,
                                      opacity_reset_white_bg_at=0)  # fmt: skip

@@ -197,7 +197,8 @@ def render(
     the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU;
     ``eps2d`` the dilation (px^2) added to each projected covariance (render with the value the scene was
     trained with: ``TrainConfig.raster.eps2d``); ``options`` the kernels' :class:`KernelOptions` (None: the
-    defaults).
+    defaults); ``fresnel`` the deferred pass's Fresnel gate (``TrainConfig.reflection.fresnel``, the scene's
+    ``TrainedScene.fresnel``; 0: the paper's constant strength; the forward mode ignores it).
     Returns a :class:`Render` (``.image`` is the final image; ``.backward(v_image)`` the adjoint)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")

@@ -252,8 +252,9 @@ class Strategy:
         """PSNRs on ``views`` of the deferred render ``final = ... + R' E(reflect(d, N))`` (R' the strength after
         Fresnel), of the same render with the reflected term replaced by a view-independent explanation (the
         deferred formula is linear in ``R' E``): the blend of the Gaussians' means ``final - R' E + sum_i w_i r_i
-        E_i``, or ``final - R' E + R G(N)``, and of the plain render with R = 0. ``fit``: :meth:`fit_view_independent` (default: on the
-        decision's sample of training views); default views: the held-out ones (:meth:`evidence_views`)."""
+        E_i``, or ``final - R' E + R G(N)``, and of the plain render with R = 0. ``fit``:
+        :meth:`fit_view_independent` (default: on the decision's sample of training views); default views: the
+        held-out ones (:meth:`evidence_views`)."""
         if views is None or fit is None:
             fit_views, judge = self.evidence_views(trainer)
             views = judge if views is None else views
