@@ -121,7 +121,7 @@ def _merge(base: dict, override: dict, file: str, prefix: str = "") -> dict:
 
 
 def _config(args):
-    from warpgs.config import TrainConfig, preset
+    from warpgs.config import RANGES, TrainConfig, preset, validate
 
     try:
         cfg = preset(args.preset, args.iterations)
@@ -146,9 +146,11 @@ def _config(args):
     if args.seed is not None:
         cfg.seed = args.seed
     if args.fresnel is not None:
-        if not 0.0 <= args.fresnel <= 1.0:
-            raise UserError(f"--fresnel {args.fresnel}: must be in [0, 1]")
         cfg.reflection.fresnel = args.fresnel
+        try:
+            validate(cfg)
+        except ValueError:
+            raise UserError(f"--fresnel {args.fresnel}: must be {RANGES['reflection', 'fresnel'][2]}") from None
     return cfg
 
 

@@ -442,6 +442,7 @@ def ply_settings(header: PlyHeader) -> dict:
     tool's PLY), ``render_mode``, ``fresnel`` (0 when absent), ``background`` and ``preset`` (None when absent).
     A ``deferred_blend`` comment (older files) is accepted when it names the paper's blend, ``reference``, and
     refused otherwise."""
+    from warpgs.config import RANGES
     from warpgs.kernels.projection import EPS2D_3DGS
 
     tags = header.warpgs
@@ -456,8 +457,9 @@ def ply_settings(header: PlyHeader) -> dict:
     if tags.get("deferred_blend", "reference") != "reference":
         raise PlyError(f"the header records the deferred blend {tags['deferred_blend']!r}; warpgs renders the "
                        f"paper's blend ('reference') only")  # fmt: skip
-    if not 0.0 <= fresnel <= 1.0:
-        raise PlyError(f"the warpgs fresnel comment is {fresnel}, not in [0, 1]")
+    lo, hi, desc = RANGES["reflection", "fresnel"]
+    if not lo <= fresnel <= hi:
+        raise PlyError(f"the warpgs fresnel comment is {fresnel}, not {desc}")
     return dict(eps2d=eps2d, render_mode=tags.get("render_mode"), fresnel=fresnel, background=background,
                 preset=tags.get("preset"))  # fmt: skip
 

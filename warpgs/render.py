@@ -56,7 +56,8 @@ class RenderGradients:
 class Render:
     """One rendered view. Images are Warp arrays [H, W] (vec3 or float); :meth:`maps` gives numpy copies."""
 
-    def __init__(self, gaussians: Gaussians, camera: Camera, envmap: EnvMap | None, mode: str, raster, act):
+    def __init__(self, gaussians: Gaussians, camera: Camera, envmap: EnvMap | None, mode: str, raster, act,
+                 fresnel: float = 0.0):  # fmt: skip
         self.gaussians = gaussians
         self.camera = camera
         self.envmap = envmap
@@ -67,7 +68,7 @@ class Render:
         self.refl_color = None
         self.refl_weight = None
         self._want_envmap_grad = True
-        self.fresnel = 0.0
+        self.fresnel = float(fresnel)
 
     @property
     def base_color(self):
@@ -243,8 +244,7 @@ def render(
         background=bg_arr, normals=mode != "color", near_plane=near_plane, far_plane=far_plane,
         antialiased=antialiased, shade=shade, tile_size=tile_size, eps2d=eps2d, options=options,
     )  # fmt: skip
-    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl))
-    out.fresnel = float(fresnel)
+    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl), fresnel)
     if mode == "deferred":
         out.image, out.refl_color, out.refl_weight = deferred_shade(raster.color, raster.extra, raster.alpha, camera,
                                                                     envmap, fresnel=out.fresnel)  # fmt: skip
