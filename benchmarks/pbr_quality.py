@@ -5,7 +5,13 @@ runs, then test PSNR, SSIM and normal MAE (object pixels) and the training time.
         --work /work/runs/pbr_quality
 
 A run whose folder already holds a finished run is evaluated, not retrained (so the table accumulates). Prints a
-table and appends one row per (scene, mode, seed) to ``benchmarks/results/pbr_quality.jsonl``.
+table and appends one row per (scene, mode, seed) to ``benchmarks/results/pbr_quality.jsonl``, then the mean
+over seeds per scene, mode and variant with each variant's paired difference from the same runs without it
+(``--seed 0,1,2``). ``--summarize FILE`` prints that summary from the rows of an earlier run's file.
+
+    python benchmarks/pbr_quality.py --data DATA... --modes on --seed 0,1,2 --split val \
+        --variant 'fresnel={"reflection": {"fresnel": 0.02}}' --work /work/runs/val
+    python benchmarks/pbr_quality.py --summarize benchmarks/results/pbr_quality.jsonl --split val
 """
 
 from __future__ import annotations
@@ -65,11 +71,60 @@ def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, d
                 decision=summary.get("reflection_decision"), run=out)  # fmt: skip
 
 
+def seed_summary(rows: list[dict]) -> list[dict]:
+    """Per (dataset, mode, variant): PSNR mean, lowest and highest over its seeds, and for a variant the mean of
+    (variant - no variant) over the seeds both have (paired: one seed's runs share their initial state). Rows
+    carry ``data`` (the dataset's path: two sizes of one scene are two datasets) and the metrics of a run."""
+    by = {}
+    for r in rows:
+        by.setdefault((os.path.normpath(r["data"]), r["mode"], r["variant"]), {})[r["seed"]] = r["psnr"]
+    names = {}
+    for data, _, _ in by:
+        names.setdefault(os.path.basename(data), set()).add(data)
+    out = []
+    for (data, mode, variant), seeds in sorted(by.items(), key=lambda kv: tuple(map(str, kv[0]))):
+        v = list(seeds.values())
+        base = by.get((data, mode, None), {}) if variant is not None else {}
+        common = sorted(set(seeds) & set(base))
+        name = os.path.basename(data)
+        if len(names[name]) > 1:  # the same scene at another size or from another folder
+            name = os.path.join(os.path.basename(os.path.dirname(data)), name)
+        out.append(dict(scene=name, mode=mode, variant=variant, seeds=sorted(seeds), mean=sum(v) / len(v),
+                        low=min(v), high=max(v), paired_seeds=common,
+                        delta=sum(seeds[k] - base[k] for k in common) / len(common) if common else None))
+    return out
+
+
+def print_seed_summary(rows: list[dict]) -> None:
+    print(f"{'scene':24s} {'mode':5s} {'variant':12s} {'seeds':>7s} {'mean':>7s} {'low':>7s} {'high':>7s} "
+          f"{'paired diff':>12s}")
+    for s in seed_summary(rows):
+        d = "-" if s["delta"] is None else f"{s['delta']:+.2f} ({len(s['paired_seeds'])})"
+        print(f"{s['scene'][-24:]:24s} {s['mode']:5s} {s['variant'] or '-':12s} {','.join(map(str, s['seeds'])):>7s} "
+              f"{s['mean']:7.2f} {s['low']:7.2f} {s['high']:7.2f} {d:>12s}")
+
+
+def rows_of(path: str, split: str, preset: str, iterations: int | None) -> list[dict]:
+    """The latest row per (dataset, mode, variant, seed) of a results file, for one split, preset and length."""
+    latest = {}
+    with open(path) as f:
+        for n, line in enumerate(f, 1):
+            try:
+                r = json.loads(line)
+                o, m = r["options"], r["metrics"]
+                key = (os.path.normpath(o["data"]), m["mode"], m.get("variant"), m["seed"])
+            except (ValueError, KeyError, TypeError) as e:
+                raise SystemExit(f"warpgs: error: {path}:{n}: not a pbr_quality row ({e})")
+            if o.get("split", "test") == split and o.get("preset") == preset and o.get("iterations") == iterations:
+                latest[key] = dict(m, data=o["data"])
+    return list(latest.values())
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", nargs="+", required=True)
+    ap.add_argument("--data", nargs="+")
     ap.add_argument("--modes", default="auto,on,off")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", default="0", help="a seed or a comma-separated list (each run of each seed)")
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--device", default=None)
@@ -81,8 +136,21 @@ def main(argv=None):
                          '{"grad_channels": "color"}} (repeatable)')
     ap.add_argument("--results", default=None, help="JSON-lines file for the rows (default "
                     "benchmarks/results/pbr_quality.jsonl)")
-    ap.add_argument("--work", required=True, help="folder of the runs (kept: a finished run is not retrained)")
+    ap.add_argument("--work", help="folder of the runs (kept: a finished run is not retrained)")
+    ap.add_argument("--summarize", metavar="FILE", help="only print the summary over seeds of FILE's rows "
+                    "(those of --split, --preset and --iterations)")
     args = ap.parse_args(argv)
+    if args.summarize:
+        if not os.path.isfile(args.summarize):
+            ap.error(f"{args.summarize}: no such file")
+        print_seed_summary(rows_of(args.summarize, args.split, args.preset, args.iterations))
+        return
+    if not args.data or not args.work:
+        ap.error("--data and --work are required (or --summarize FILE)")
+    try:
+        seeds = [int(x) for x in args.seed.split(",")]
+    except ValueError:
+        ap.error(f"--seed: expected integers separated by commas, got {args.seed!r}")
 
     from warpgs._warp import resolve_device
 
@@ -90,12 +158,12 @@ def main(argv=None):
     os.makedirs(args.work, exist_ok=True)
     variants = [None] + [(v.split("=", 1)[0], json.loads(v.split("=", 1)[1])) for v in args.variant]
     rows = []
-    for data in args.data:
+    for data, seed in [(d, s) for d in args.data for s in seeds]:
         for mode, variant in [(m, v) for v in variants for m in args.modes.split(",")]:
-            row = run_one(data, mode, args.seed, args, device, variant)
-            rows.append(row)
+            row = run_one(data, mode, seed, args, device, variant)
+            rows.append(dict(row, data=data))
             append_row("pbr_quality", path=args.results, device=device,
-                       options=dict(data=data, mode=mode, seed=args.seed, preset=args.preset, iterations=args.iterations,
+                       options=dict(data=data, mode=mode, seed=seed, preset=args.preset, iterations=args.iterations,
                                     variant=variant, split=args.split),
                        metrics={k: v for k, v in row.items() if k not in ("run",)})  # fmt: skip
             nm = row["normal_mae_deg"]
@@ -103,11 +171,13 @@ def main(argv=None):
                   f"{'-' if nm is None else f'{nm:5.1f}'}  {row['train_seconds']:6.0f} s  "
                   f"refl {'on' if row['reflection_active'] else 'off'}", flush=True)
     print()
-    print(f"{'scene':24s} {'label':9s} {'mode':5s} {'variant':12s} {'PSNR':>7s} {'SSIM':>7s} {'normal':>7s} {'time s':>7s}")
+    print(f"{'scene':24s} {'label':9s} {'mode':5s} {'variant':12s} {'seed':>4s} {'PSNR':>7s} {'SSIM':>7s} {'normal':>7s} {'time s':>7s}")
     for r in rows:
         nm = r["normal_mae_deg"]
-        print(f"{r['scene']:24s} {r['label'] or '-':9s} {r['mode']:5s} {r['variant'] or '-':12s} {r['psnr']:7.2f} {r['ssim']:7.4f} "
+        print(f"{r['scene']:24s} {r['label'] or '-':9s} {r['mode']:5s} {r['variant'] or '-':12s} {r['seed']:4d} {r['psnr']:7.2f} {r['ssim']:7.4f} "
               f"{'-' if nm is None else f'{nm:.1f}':>7s} {r['train_seconds']:7.0f}")
+    print()
+    print_seed_summary(rows)
 
 
 if __name__ == "__main__":

@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Fresnel strength, for glossy dielectric objects (paint, plastic, ceramics, clear coats): "
                         "the reflection grows toward grazing angles as Schlick's curve, in full where the strength "
                         "is at least K (0.02 suits a clear coat). Default 0: the paper's constant strength, "
-                        "better on metals and mirrors (docs/performance.md)")  # fmt: skip
+                        "better on rough metal (docs/performance.md)")  # fmt: skip
     t.add_argument("--config", metavar="FILE", help="JSON file overriding config fields, e.g. {\"schedule\": {\"eval_every\": 500}}")
     t.add_argument("--resume", metavar="RUN", help="continue from a checkpoint file or a run directory (its newest checkpoint), "
                                     "on the dataset the run recorded unless DATA is given")  # fmt: skip

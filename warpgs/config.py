@@ -145,7 +145,7 @@ class Reflection:
     envmap_activation: str = "sigmoid"  # [ref] LDR
     render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
     # [ours] the deferred pass's Fresnel strength (Schlick's curve, in full where R >= fresnel; kernels/deferred.py);
-    # 0: the paper's constant strength. An option for glossy dielectrics: it loses on metals (docs/performance.md)
+    # 0: the paper's constant strength. An option for glossy dielectrics: it loses on rough metal (docs/performance.md)
     fresnel: float = 0.0
 
 
