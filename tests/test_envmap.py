@@ -263,6 +263,18 @@ def test_lookup_envmap_random_init():
     check_lookup(env.raw.numpy(), dirs, env.activation, "cpu", seed=5)
 
 
+@pytest.mark.parametrize("act", ["exp", "softplus", "identity"])
+def test_random_init_is_the_same_radiance_for_every_activation(act):
+    """An HDR map starts from the LDR map's radiance (in (0, 1)), not from the same raw values."""
+    ref = EnvMap.random(8, seed=3, device="cpu")
+    env = EnvMap.random(8, seed=3, device="cpu", activation=act)
+    want = 1.0 / (1.0 + np.exp(-ref.raw.numpy().astype(np.float64)))
+    got = {"exp": np.exp, "softplus": lambda x: np.log1p(np.exp(x)), "identity": lambda x: x}[act](
+        env.raw.numpy().astype(np.float64))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert 0.0 < got.min() and got.max() < 1.0
+
+
 @pytest.mark.parametrize("L", RESOLUTIONS)
 def test_footprint_sets_cover_every_side_and_corner(L):
     """The generated footprint sets do what they claim (according to the reference)."""

@@ -62,9 +62,13 @@ class EnvMap:
 
     @staticmethod
     def random(resolution: int = DEFAULT_RESOLUTION, seed: int = 0, device=None, activation: str = "sigmoid"):
+        """The reference's initial map: radiance sigmoid(U(-5, 5)) in (0, 1) for every activation (the same raw
+        values through exp would start texels at up to e^5 = 148)."""
         rng = np.random.default_rng(seed)
-        raw = rng.uniform(*INIT_RAW_RANGE, size=(6, resolution, resolution, 3)).astype(np.float32)
-        return EnvMap(wp.array(raw, dtype=wp.vec3, device=device), activation)
+        raw = rng.uniform(*INIT_RAW_RANGE, size=(6, resolution, resolution, 3))
+        if activation != "sigmoid":
+            raw = _inverse_activation(1.0 / (1.0 + np.exp(-raw)), activation)
+        return EnvMap(wp.array(raw.astype(np.float32), dtype=wp.vec3, device=device), activation)
 
     @staticmethod
     def from_values(values: np.ndarray, device=None, activation: str = "sigmoid"):
