@@ -367,9 +367,11 @@ def main(argv=None) -> int:
         return 0
     out = getattr(args, "out", None)
     created = _new_dirs(out) if out else []
+    from warpgs.data_tools.exr import OpenEXRMissing
+
     try:
         return COMMANDS[args.command](args)
-    except UserError as e:
+    except (UserError, OpenEXRMissing) as e:
         for d in created:  # an early error leaves no empty output folder behind
             try:
                 os.rmdir(d)

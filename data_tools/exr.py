@@ -17,9 +17,22 @@ class ImageReadError(ValueError):
     """A file that cannot be read as an image (missing, truncated, wrong format)."""
 
 
+class OpenEXRMissing(ImportError):
+    """The OpenEXR package (a dependency of warpgs) does not import."""
+
+
+def openexr():
+    """The OpenEXR module, or OpenEXRMissing with the install line (a broken install, not a traceback)."""
+    try:
+        import OpenEXR
+    except ImportError:
+        raise OpenEXRMissing("the OpenEXR package does not import: install it with `pip install OpenEXR`") from None
+    return OpenEXR
+
+
 def read_exr(path: str) -> np.ndarray:
     """float32 [H, W, 3] (RGB; a single-channel file is repeated to RGB)."""
-    import OpenEXR
+    OpenEXR = openexr()
 
     if not os.path.isfile(path):
         raise ImageReadError(f"{path}: no such file")
@@ -42,7 +55,7 @@ def read_exr(path: str) -> np.ndarray:
 
 def write_exr(path: str, image: np.ndarray) -> None:
     """Write float32 [H, W, 3] (or [H, W]) as a ZIP-compressed EXR, atomically (temp file + rename)."""
-    import OpenEXR
+    OpenEXR = openexr()
 
     img = np.ascontiguousarray(image, dtype=np.float32)
     if img.ndim == 2:

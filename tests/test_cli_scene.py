@@ -220,3 +220,15 @@ def test_render_a_nerfstudio_camera_path(trained, tmp_path):
     bad.write_text(json.dumps(dict(doc, camera_type="fisheye")))
     _one_line_error(run("render", "--ckpt", str(trained), "--out", str(tmp_path / "b"), "--path", str(bad)),
                     "perspective only")  # fmt: skip
+
+
+def test_render_without_openexr_is_one_line_and_writes_nothing(trained, tmp_path):
+    # a broken install: OpenEXR shadowed by a module that fails to import, as on a machine that lacks it
+    shadow = tmp_path / "shadow"
+    shadow.mkdir()
+    (shadow / "OpenEXR.py").write_text("raise ImportError('No module named OpenEXR')\n")
+    out = tmp_path / "r"
+    p = run("render", "--ckpt", str(trained), "--out", str(out), "--outputs", "final,normal", "--device", "cpu",
+            env={"PYTHONPATH": os.pathsep.join([str(shadow), os.environ.get("PYTHONPATH", "")])})  # fmt: skip
+    _one_line_error(p, "pip install OpenEXR")
+    assert not out.exists() or not os.listdir(out)

@@ -4,8 +4,9 @@
 # so they outlive the call that started them; `wait` follows them, `finish` renders, scores and packs.
 #
 #   bash benchmarks/gpu/peers.sh stage              copy what this call carries (.whl/warp.partNN, mi.partNN,
-#                                                   plyfile-*.whl, 3dgs-dr.tar.gz, dr_site.tgz, lego.tar, envmaps/)
-#                                                   into /root/wp and unpack the authors' code and lego
+#                                                   plyfile-*.whl, openexr-*.whl, 3dgs-dr.tar.gz, dr_site.tgz,
+#                                                   lego.tar, envmaps/) into /root/wp and unpack the authors'
+#                                                   code and lego
 #   bash benchmarks/gpu/peers.sh setup              warp + warpgs (setup.sh); needs the four warp pieces
 #   bash benchmarks/gpu/peers.sh scenes             the 512 px set on the GPU (pbr.sh render): /root/wp/pbr512;
 #                                                   exit 3 while a scene is unfinished (run it again: it resumes)
@@ -56,7 +57,7 @@ job() {  # NAME COMMAND: COMMAND detached (setsid); its log, pid and exit status
 
 cmd_stage() {
     local f
-    for f in .whl/warp.part?? .whl/mi.part?? .whl/plyfile-*.whl .whl/3dgs-dr.tar.gz .whl/dr_site.tgz .whl/lego.tar; do
+    for f in .whl/warp.part?? .whl/mi.part?? .whl/plyfile-*.whl .whl/openexr-*.whl .whl/3dgs-dr.tar.gz .whl/dr_site.tgz .whl/lego.tar; do
         [ -f "$f" ] && cp -f "$f" "$WP/.$(basename "$f")" && mv -f "$WP/.$(basename "$f")" "$WP/$(basename "$f")" \
             && say "staged $(basename "$f")"
     done
@@ -182,13 +183,13 @@ cmd_finish() {
     (cd "$P" && tar czf "$final/.peers.tgz" rows jobs runs/*/timing.json runs/*/train.log runs/*/summary.json \
         runs/*/metrics.jsonl runs/*/test/*/views.json dr_build.txt setup.txt 2>/dev/null; \
         mv -f "$final/.peers.tgz" "$final/peers.tgz")
-    if [ -d "$SRC/.dr_site" ] && [ ! -f "$WP/dr_site.tgz" ]; then
-        tar czf "$final/dr_site.tgz" -C "$SRC" --exclude='build_*.log' .dr_site
+    if [ -d "$SRC/.dr_site" ] && [ ! -f "$WP/dr_site.tgz" ] && [ ! -f "$P/.dr_site_sent" ]; then  # once a machine
+        tar czf "$final/dr_site.tgz" -C "$SRC" --exclude='build_*.log' .dr_site && touch "$P/.dr_site_sent"
     fi
     ls -l "$final"
 }
 
-[ $# -ge 1 ] || { { echo "usage:"; sed -n '5,23p' "$0" | sed 's/^#//'; } >&2; exit 2; }
+[ $# -ge 1 ] || { { echo "usage:"; sed -n '5,24p' "$0" | sed 's/^#//'; } >&2; exit 2; }
 step=$1; shift
 case $step in
     stage) cmd_stage;;

@@ -7,11 +7,13 @@
 # Inputs (staged beforehand, see stage_part.sh):
 #   /root/wp/warp.part00 .. warp.part02     pieces of the warp-lang wheel (or .whl/warp.part* in the tree)
 #   .whl/gsplat-*.whl or /root/wp/gsplat-*.whl
+#   .whl/openexr-*.whl or /root/wp/openexr-*.whl  (the image has no OpenEXR; warpgs writes EXR normal maps)
 # What it does:
 #   1. joins the pieces into /root/wp/warp_lang-1.19.0-py3-none-manylinux_2_28_x86_64.whl, checks sha256
 #   2. pip install --no-deps --no-index that wheel (falls back to --target /root/wp/site + PYTHONPATH
 #      when the interpreter's site-packages cannot be written)
-#   3. pip install --no-deps --no-index the gsplat wheel (same fallback)
+#   3. pip install --no-deps --no-index the gsplat wheel and, when OpenEXR does not import, the OpenEXR wheel
+#      (same fallback)
 #   4. pip install --no-deps --no-build-isolation --no-index -e .  for warpgs; if that fails, builds a
 #      symlink tree /root/wp/pkg/warpgs/{...,kernels->kernels/,cli->cli/,...} following pyproject's
 #      [tool.setuptools.package-dir] and puts it on PYTHONPATH (with PYTHONSAFEPATH=1 so the unmapped
@@ -94,20 +96,28 @@ fi
 warp_ok && WARP_RC=0 || { WARP_RC=1; say "ERROR: warp $WARP_VERSION does not import"; }
 
 # ---------------------------------------------------------------- 3. gsplat
+install_wheel() {  # PATTERN WHY: the first wheel of .whl/ or $WP matching PATTERN (the --target fallback as above)
+    local w
+    w=$(ls "$REPO"/.whl/$1 "$WP"/$1 2>/dev/null | head -1)
+    if [ -z "$w" ]; then
+        say "WARNING: no $1 in .whl/ or $WP ($2)"
+    elif $PIP "$w"; then
+        say "installed $(basename "$w")"
+    else
+        mkdir -p "$WP/site" && $PIP --upgrade --target "$WP/site" "$w" && say "installed $(basename "$w") into $WP/site"
+        write_env; . "$ENV_FILE"
+    fi
+}
 gsplat_ok() { $PY -c "import gsplat, sys; sys.exit(gsplat.__version__ != '$GSPLAT_VERSION')" >/dev/null 2>&1; }
 if gsplat_ok; then
     say "gsplat $GSPLAT_VERSION already importable"
 else
-    gw=$(ls "$REPO"/.whl/gsplat-"$GSPLAT_VERSION"-*.whl "$WP"/gsplat-"$GSPLAT_VERSION"-*.whl 2>/dev/null | head -1)
-    if [ -z "$gw" ]; then
-        say "WARNING: no gsplat-$GSPLAT_VERSION wheel in .whl/ or $WP (carry .whl/gsplat-1.5.3-py3-none-any.whl)"
-    elif $PIP "$gw"; then
-        say "installed $(basename "$gw")"
-    else
-        mkdir -p "$WP/site" && $PIP --upgrade --target "$WP/site" "$gw" && say "installed $(basename "$gw") into $WP/site"
-        write_env; . "$ENV_FILE"
-    fi
+    install_wheel "gsplat-$GSPLAT_VERSION-*.whl" "carry .whl/gsplat-1.5.3-py3-none-any.whl"
     gsplat_ok || say "WARNING: gsplat $GSPLAT_VERSION does not import (benchmarks will run without it)"
+fi
+# ---------------------------------------------------------------- 3b. OpenEXR (a warpgs dependency the image lacks)
+if ! $PY -c "import OpenEXR" >/dev/null 2>&1; then
+    install_wheel "openexr-*.whl" "OpenEXR does not import: warpgs render of normal maps fails"
 fi
 $PY - <<'PYEOF' || true
 import importlib.util
