@@ -21,11 +21,6 @@ implementation does. The adjoint spreads a corner tap's gradient equally over th
 Adjoint: texel gradients ``w_tap * act'(raw) * dL/dvalue`` (atomics), and the direction gradient through the
 bilinear weights and the face projection ``(sc/ma, tc/ma)``; it is what trains the normals, so it is exact
 at seams too (the face choice itself is discrete).
-
-HDR prior (for the unbounded activations): per texel ``P = sum_c max(act(x_c) - 1, 0)``, its adjoint
-``dP/dx_c = act'(x_c) [act(x_c) > 1]``. Radiance above 1 costs, so an HDR map keeps it to the few texels the
-images need (small bright lights) instead of trading any reflection strength R for a brighter map (R E is all
-the images see).
 """
 
 import numpy as np
@@ -396,22 +391,3 @@ def lookup_backward(
 ):
     i = wp.tid()
     v_dirs[i] = cube_lookup_adjoint(tex, table, dirs[i], L, act, v_out[i], v_tex, 1)
-
-
-@wp.kernel(enable_backward=False)
-def hdr_excess_forward(tex: wp.array3d(dtype=wp.vec3), act: int, out: wp.array3d(dtype=float)):
-    """Per texel: ``sum_c max(act(x_c) - 1, 0)`` (the HDR prior, module docstring)."""
-    f, i, j = wp.tid()
-    E = activate(tex[f, i, j], act)
-    out[f, i, j] = wp.max(E[0] - 1.0, 0.0) + wp.max(E[1] - 1.0, 0.0) + wp.max(E[2] - 1.0, 0.0)
-
-
-@wp.kernel(enable_backward=False)
-def hdr_excess_backward(tex: wp.array3d(dtype=wp.vec3), act: int, weight: float, v_tex: wp.array3d(dtype=wp.vec3)):
-    """``v_tex += weight * act'(x_c) [act(x_c) > 1]``: one thread per texel, so no atomics."""
-    f, i, j = wp.tid()
-    x = tex[f, i, j]
-    E = activate(x, act)
-    g = activate_grad(x, act)
-    v = wp.vec3(wp.where(E[0] > 1.0, g[0], 0.0), wp.where(E[1] > 1.0, g[1], 0.0), wp.where(E[2] > 1.0, g[2], 0.0))
-    v_tex[f, i, j] = v_tex[f, i, j] + weight * v

@@ -591,28 +591,3 @@ def test_reference_gradcheck(act):
     tex = torch.tensor(random_raw(L, seed=1).astype(np.float64), requires_grad=True)
     dirs = torch.tensor(d, requires_grad=True)
     assert torch.autograd.gradcheck(lambda t, x: ref.cube_lookup_ref(t, x, act), (tex, dirs), eps=1e-6, atol=1e-6)
-
-
-@pytest.mark.parametrize("act", ["exp", "softplus", "sigmoid"])
-def test_hdr_prior_matches_reference(act, device):
-    """The HDR prior's value and adjoint against float64 numpy, with raw values straddling act(x) = 1."""
-    rng = np.random.default_rng(7)
-    x1 = {"exp": 0.0, "softplus": np.log(np.e - 1.0), "sigmoid": 0.0}[act]  # act(x1) = 1 (sigmoid: never)
-    raw = x1 + rng.choice([-1.0, 1.0], size=(6, 5, 5, 3)) * rng.choice([1e-3, 0.1, 2.0], size=(6, 5, 5, 3))
-    x = raw.astype(np.float32).astype(np.float64)
-    f = {"exp": np.exp, "softplus": lambda v: np.log1p(np.exp(v)), "sigmoid": lambda v: 1 / (1 + np.exp(-v))}[act]
-    df = {"exp": np.exp, "softplus": lambda v: 1 / (1 + np.exp(-v)), "sigmoid": lambda v: f(v) * (1 - f(v))}[act]
-    want = np.maximum(f(x) - 1.0, 0.0).sum(-1)
-    want_grad = 0.3 * df(x) * (f(x) > 1.0) + 0.5  # added into what is there
-    tex = wp.array(f32(raw), dtype=wp.vec3, device=device)
-    out = wp.zeros((6, 5, 5), dtype=float, device=device)
-    v_tex = wp.array(np.full((6, 5, 5, 3), 0.5, np.float32), dtype=wp.vec3, device=device)
-    aid = kenv.ACTIVATIONS[act]
-    wp.launch(kenv.hdr_excess_forward, dim=(6, 5, 5), inputs=[tex, aid], outputs=[out], device=device)
-    wp.launch(kenv.hdr_excess_backward, dim=(6, 5, 5), inputs=[tex, aid, 0.3], outputs=[v_tex], device=device)
-    np.testing.assert_allclose(out.numpy(), want, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(v_tex.numpy(), want_grad, rtol=1e-5, atol=1e-6)
-    if act == "sigmoid":
-        assert not want.any()
-    else:
-        assert 0.3 < (f(x) > 1.0).mean() < 0.7  # both sides of the kink, per channel

@@ -143,9 +143,6 @@ class Reflection:
     envmap_resolution: int = 128  # [ref] face size during discovery
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
     envmap_activation: str = "sigmoid"  # [ref] LDR
-    # [ours] weight of the HDR prior: the mean over texels of sum_c max(E_c - 1, 0) joins the loss
-    # (kernels/envmap.py); 0: none. Only an unbounded activation (exp, softplus) reaches E > 1.
-    hdr_prior: float = 0.0
     render_mode: str = "deferred"  # [paper] deferred | forward (the ablation)
     # [ours] the deferred pass's Fresnel strength (Schlick's curve, in full where R >= fresnel; kernels/deferred.py);
     # 0: the paper's constant strength. An option for glossy dielectrics: it loses on rough metal (docs/performance.md)
@@ -276,7 +273,7 @@ RANGES = {
     ("reflection", "sabotage_noise"): _GE0, ("reflection", "paper_sabotage_max_refl"): _UNIT,
     ("reflection", "paper_sabotage_fraction"): _GE0, ("reflection", "reflective_threshold"): _OPEN_UNIT,
     ("reflection", "keep_margin_db"): (-1e300, 1e300, "a finite number of dB"), ("reflection", "decision_views"): _GE1,
-    ("reflection", "decision_holdout"): _GE0, ("reflection", "fresnel"): _UNIT, ("reflection", "hdr_prior"): _GE0,
+    ("reflection", "decision_holdout"): _GE0, ("reflection", "fresnel"): _UNIT,
     ("reflection", "envmap_resolution"): _GE1, ("reflection", "envmap_refine_resolution"): _GE1,
     ("raster", "eps2d"): _GE0,
     ("scope", "radius"): _GE0, ("scope", "refl_penalty"): _GE0,

@@ -41,7 +41,6 @@ from .strategy import Strategy
 from .render import render
 from .kernels import order as _order
 from .kernels import nonfinite as _nonfinite
-from .kernels import envmap as _envmap
 from .kernels import sphere_domain as _sphere_domain
 from .kernels.reuse import launch
 from .kernels.sh import num_sh_coeffs
@@ -342,8 +341,6 @@ class Trainer:
             step_grads["refl_logits"] = None  # bootstrap / diffuse: refl frozen, costs nothing
         else:
             step_grads["envmap"] = grads.envmap
-            if self.cfg.reflection.hdr_prior > 0:
-                self._hdr_prior(grads.envmap)
             if self.cfg.scope.center is not None:
                 self._scope_penalty(grads.refl_logits)
         # SH bands above the degree in use have no gradient yet: Adam skips them (bit-identical, see optim)
@@ -378,13 +375,6 @@ class Trainer:
         self.snapshot()  # the NaN-safety state must not be one from discovery
         self.log(dict(event="rewind", iteration=at, to=self.iteration, reason="reflection dropped: plain 3DGS from "
                       "the end of the bootstrap, as --reflection off"))  # fmt: skip
-
-    def _hdr_prior(self, v_tex):
-        """[ours] hdr_prior * mean over texels of sum_c max(E_c - 1, 0) (kernels/envmap.py)."""
-        env = self.envmap
-        launch(_envmap.hdr_excess_backward, dim=tuple(env.raw.shape),
-               inputs=[env.raw, env.activation_id, self.cfg.reflection.hdr_prior / env.raw.size], outputs=[v_tex],
-               device=self.device)  # fmt: skip
 
     def _scope_penalty(self, v_refl_logits):
         """[ref] 0.4 * mean(sigmoid(refl)) over Gaussians outside the sphere domain (kernels/sphere_domain.py)."""
