@@ -39,6 +39,14 @@ def test_table_targets(tmp_path, capsys):
     assert "worst b -0.50 deg (a +1.00, b -0.50) | NO |" in out  # MAE: 3.5 - 4.0 on b
     assert "worst a +1.50 dB (a +1.50, b +2.00) | yes |" in out
     assert "| 5.50x (220 vs 40 s to iteration 10000, H100) | yes |" in out
+    assert "(xN)" not in out
+    rows[0]["metrics"].update(train_seconds=546.0, it_per_s=111.7)
+    rows[0]["options"]["shared_card"] = 8
+    rows[3]["metrics"].update(train_seconds=300.0)  # alone: shared_card absent
+    assert peer_table.main(["table", "--results", write(tmp_path / "r.jsonl", rows), "--speed-results", speed]) == 0
+    out = capsys.readouterr().out
+    assert "| 546 (x8) | 111.7 (x8) |" in out and "| 300 | - |" in out
+    assert "(xN): trained while N trainings shared the card" in out
     rows[0]["options"]["gt_hash"], rows[1]["options"]["gt_hash"] = "aaaa", "bbbb"
     assert peer_table.main(["table", "--results", write(tmp_path / "r.jsonl", rows), "--speed-results", speed]) == 0
     assert "| a | WARNING | the rows were scored against 2 different ground truths (gt_hash aaaa, bbbb)" in capsys.readouterr().out

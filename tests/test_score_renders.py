@@ -173,10 +173,11 @@ def test_no_normals_and_timing(data, views, tmp_path):
     model = authors_renders(str(tmp_path / "dr"), 5, data, views, normals=False)
     timing = tmp_path / "timing.json"
     timing.write_text(json.dumps({"train_seconds": 50.0, "iterations": 1000, "wall_seconds": 60.0}))
-    rc, rows = score(data, model, tmp_path, "--timing", str(timing))
+    rc, rows = score(data, model, tmp_path, "--timing", str(timing), "--shared-card", "6")
     assert rc == 0
     m = rows[0]["metrics"]
     assert m["normal_mae_deg"] is None and m["notes"] and m["it_per_s"] == 20.0 and m["wall_seconds"] == 60.0
+    assert rows[0]["options"]["shared_card"] == 6
 
 
 def _error(capsys, rc, *needles):
@@ -196,6 +197,8 @@ def test_bad_inputs_exit_2(data, views, tmp_path, capsys):
     _error(capsys, rc, "no renders found")
     rc, _ = score(str(empty), str(empty), tmp_path)
     _error(capsys, rc, "unknown dataset format")
+    rc, _ = score(data, str(empty), tmp_path, "--shared-card", "0")
+    _error(capsys, rc, "--shared-card must be at least 1")
 
     wg = warpgs_renders(str(tmp_path / "wg"), data, views)
     os.remove(os.path.join(wg, "r_1_final.png"))

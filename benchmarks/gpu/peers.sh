@@ -146,10 +146,24 @@ cmd_wait() {
     [ $failed = 0 ] || { say "a job failed: see its log ($JOBS/NAME/log)"; exit 1; }
 }
 
-score() {  # RUN DATA TOOL SETTINGS TIMING [ARGS...]
-    local run=$1 data=$2 tool=$3 settings=$4 timing=$5; shift 5
+shared_of() {  # JOB: the most training jobs that ran at once while JOB ran (start: its cmd file, end: its rc file)
+    python - "$JOBS" "$1" <<'PY'
+import os, sys, time
+jobs, me = sys.argv[1:3]
+def span(n):
+    rc = os.path.join(jobs, n, "rc")
+    return os.path.getmtime(os.path.join(jobs, n, "cmd")), os.path.getmtime(rc) if os.path.exists(rc) else time.time()
+spans = [span(n) for n in os.listdir(jobs) if n != "dr_build" and os.path.isfile(os.path.join(jobs, n, "cmd"))]
+s0, e0 = span(me)
+print(max(sum(s <= t < e for s, e in spans) for t in [s0] + [s for s, _ in spans if s0 <= s < e0]))
+PY
+}
+
+score() {  # RUN DATA TOOL SETTINGS TIMING JOB [ARGS...]
+    local run=$1 data=$2 tool=$3 settings=$4 timing=$5 shared=(); shift 5
+    [ -f "$JOBS/$1/cmd" ] && shared=(--shared-card "$(shared_of "$1")"); shift
     python benchmarks/peers/score_renders.py --data "$data" --renders "$run" --tool "$tool" --settings "$settings" \
-        --timing "$timing" --results "$ROWS/peer_scores.jsonl" $COMMIT_ARG "$@" && touch "$run/.scored"
+        --timing "$timing" --results "$ROWS/peer_scores.jsonl" "${shared[@]}" $COMMIT_ARG "$@" && touch "$run/.scored"
 }
 
 cmd_finish() {
@@ -163,7 +177,7 @@ cmd_finish() {
         [ "$s" = lego ] && { it=all; itargs=(--iteration all); }  # (lego: every point of the curve, a row each)
         settings="3DGS-DR $(head -c 7 "$SRC/.commit" 2>/dev/null): $(python -c "import json,sys; print(json.load(open(sys.argv[1]))['settings'])" "$r/timing.json")"
         bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration "$it" \
-            && score "$r" "$(data_of "$s")" 3dgs-dr "$settings" "$r/timing.json" "${itargs[@]}"
+            && score "$r" "$(data_of "$s")" 3dgs-dr "$settings" "$r/timing.json" "$n" "${itargs[@]}"
     done
     for r in "$RUNS"/wg_*/; do
         r=${r%/}; n=$(basename "$r"); mode=${n#wg_}; mode=${mode%%_*}; s=${n#wg_"${mode}"_}
@@ -171,7 +185,7 @@ cmd_finish() {
         case $mode in auto) tool=warpgs;; on) tool=warpgs-on;; off) tool=3dgs;; esac
         warpgs render --ckpt "$r" --split test --outputs final,normal --out "$r/test_renders" --device "$DEVICE" \
             && score "$r/test_renders" "$(data_of "$s")" "$tool" "warpgs synthetic preset, --reflection $mode" \
-                "$r/summary.json" && touch "$r/.scored"
+                "$r/summary.json" "$n" && touch "$r/.scored"
     done
     if [ -f "$RUNS/dr_lego_10k/timing.json" ] && [ -f "$RUNS/wg_auto_lego/metrics.jsonl" ] && [ ! -f "$P/.speed" ]; then
         python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_lego_10k" --warpgs "$RUNS/wg_auto_lego" \

@@ -62,15 +62,22 @@ def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: st
     scenes = sorted({s for _, s in fin}, key=lambda s: (fin_label(fin, s) != "specular", s))
     out = ["| scene | label | tool | settings | PSNR | SSIM | normal MAE (deg) | train s | it/s | Gaussians |",
            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    any_shared = False
     for s in scenes:
         for t in tools:
             r = fin.get((t, s))
             if r is None:
                 continue
             m, o = r["metrics"], r["options"]
+            n = o.get("shared_card") or 1
+            shared = f" (x{n})" if n > 1 and m.get("train_seconds") else ""
+            any_shared = any_shared or bool(shared)
             out.append(f"| {s} | {o.get('label') or '-'} | {t} | {o['settings'] or '-'} | {_f(m['psnr'])} | "
-                       f"{_f(m['ssim'], '{:.4f}')} | {_f(m['normal_mae_deg'])} | {_f(m.get('train_seconds'), '{:.0f}')} | "
-                       f"{_f(m.get('it_per_s'), '{:.1f}')} | {m.get('gaussians', '-')} |")  # fmt: skip
+                       f"{_f(m['ssim'], '{:.4f}')} | {_f(m['normal_mae_deg'])} | "
+                       f"{_f(m.get('train_seconds'), '{:.0f}')}{shared} | {_f(m.get('it_per_s'), '{:.1f}')}{shared} | "
+                       f"{m.get('gaussians', '-')} |")  # fmt: skip
+    if any_shared:
+        out.append("\n(xN): trained while N trainings shared the card: a time, not a speed (the speed row is).")
     for s in scenes:  # every tool must have been scored against the same ground truth
         hashes = {r["options"].get("gt_hash") for (_, sc), r in fin.items() if sc == s} - {None}
         if len(hashes) > 1:

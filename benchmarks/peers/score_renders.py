@@ -321,6 +321,9 @@ def main(argv=None) -> int:
                     help="background the ground truth is composited onto (both tools must have trained on it)")
     ap.add_argument("--timing", metavar="FILE", help="training time to record: dr_authors.sh's timing.json or a "
                     "warpgs run's summary.json (with one render folder)")  # fmt: skip
+    ap.add_argument("--shared-card", type=int, metavar="N",
+                    help="the most trainings that ran on the card at once during this one (itself included): "
+                         "recorded so that a time measured beside others is not read as a speed")
     ap.add_argument("--device", help="Warp device for SSIM (default: CUDA when available)")
     ap.add_argument("--results", metavar="FILE", help=f"JSON-lines file for the rows (default "
                     f"benchmarks/results/{BENCHMARK}.jsonl; '-': none)")  # fmt: skip
@@ -331,6 +334,8 @@ def main(argv=None) -> int:
             raise ScoreError(f"--iteration must be a number or 'all', got {args.iteration!r}")
         if args.timing and len(args.renders) > 1:
             raise ScoreError("--timing goes with one render folder")
+        if args.shared_card is not None and args.shared_card < 1:
+            raise ScoreError(f"--shared-card must be at least 1, got {args.shared_card}")
         timing = load_timing(args.timing) if args.timing else {}
         views = load_test_views(args.data, args.background)
         names = [v.name for v in views]
@@ -348,7 +353,7 @@ def main(argv=None) -> int:
             opts = dict(tool=args.tool, scene=scene, label=scene_label(args.data), settings=args.settings,
                         data=os.path.abspath(args.data), renders=os.path.abspath(rs.folder), layout=rs.layout,
                         iteration=rs.iteration, background=args.background, timing=args.timing,
-                        gt_hash=gt_hash)  # fmt: skip
+                        shared_card=args.shared_card, gt_hash=gt_hash)  # fmt: skip
             rows.append(append_row(BENCHMARK, device=device, options=opts, metrics=m, path=args.results,
                                    commit=args.commit))  # fmt: skip
     except ScoreError as e:
