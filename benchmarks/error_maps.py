@@ -83,6 +83,8 @@ def analyse(scene, views, images: int, out: str | None) -> dict:
         err = ((final - v.image) ** 2).sum(-1) / 3.0
         cls = classify(v.image, v.alpha)
         ne = normal_angles_deg(m["normal"], v.normal) if v.normal is not None and "normal" in m else None
+        if ne is not None:
+            ne = np.where(cls["background"], 0.0, ne)  # no ground-truth normal there
         for c, mask in cls.items():
             se[c] += float(err[mask].sum())
             px[c] += int(mask.sum())
