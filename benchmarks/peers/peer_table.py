@@ -76,13 +76,13 @@ def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: st
                        f"{_f(m['ssim'], '{:.4f}')} | {_f(m['normal_mae_deg'])} | "
                        f"{_f(m.get('train_seconds'), '{:.0f}')}{shared} | {_f(m.get('it_per_s'), '{:.1f}')}{shared} | "
                        f"{m.get('gaussians', '-')} |")  # fmt: skip
-    if any_shared:
-        out.append("\n(xN): trained while N trainings shared the card: a time, not a speed (the speed row is).")
     for s in scenes:  # every tool must have been scored against the same ground truth
         hashes = {r["options"].get("gt_hash") for (_, sc), r in fin.items() if sc == s} - {None}
         if len(hashes) > 1:
             out.append(f"| {s} | WARNING | the rows were scored against {len(hashes)} different ground truths "
                        f"(gt_hash {', '.join(sorted(hashes))}) |||||||")  # fmt: skip
+    if any_shared:
+        out.append("\n(xN): trained while N trainings shared the card: a time, not a speed (the speed row has that).")
     spec = [s for s in scenes if fin_label(fin, s) == "specular"]
 
     def per_scene(tool, key):
