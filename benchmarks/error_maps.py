@@ -18,7 +18,6 @@ base colour, strength, reflected colour / squared error, normal error (0-60 deg)
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 
@@ -27,9 +26,9 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
+from pbr_quality import val_split  # noqa: E402
 from results_log import append_row  # noqa: E402
 
-VAL_EVERY = 8
 HIGHLIGHT = 0.85
 CLASSES = ("highlight", "rim", "object", "background")
 
@@ -68,6 +67,21 @@ def envmap_against_gt(scene, data: str) -> dict | None:
     return metrics.envmap_error(scene.envmap.to_latlong(gt.shape[0])[:, : gt.shape[1]], gt)
 
 
+def pooled(parts: list, fn) -> float | None:
+    """``fn`` of the concatenated pixel values, or None when there are none."""
+    a = np.concatenate(parts) if parts else np.empty(0)
+    return float(fn(a)) if a.size else None
+
+
+def error_grid(view, maps: dict, final: np.ndarray, err: np.ndarray, ne: np.ndarray | None) -> np.ndarray:
+    """Ground truth, render, base colour, strength / reflected colour, error, normal error, as one image."""
+    blank = np.zeros_like(final)
+    strength = np.repeat(np.clip(maps["strength"], 0.0, 1.0)[..., None], 3, -1) if "strength" in maps else blank
+    first = [view.image, final, maps["base"], strength]
+    second = [maps.get("reflection", blank), heat(err, 0.05), heat(ne, 60.0) if ne is not None else blank, blank]
+    return np.concatenate([np.concatenate(first, 1), np.concatenate(second, 1)], 0)
+
+
 def analyse(scene, views, images: int, out: str | None) -> dict:
     from warpgs.data_tools.writers import write_png
     from warpgs.evaluate import render_scene
@@ -82,9 +96,9 @@ def analyse(scene, views, images: int, out: str | None) -> dict:
         final = np.clip(m["final"], 0.0, 1.0)
         err = ((final - v.image) ** 2).sum(-1) / 3.0
         cls = classify(v.image, v.alpha)
-        ne = normal_angles_deg(m["normal"], v.normal) if v.normal is not None and "normal" in m else None
-        if ne is not None:
-            ne = np.where(cls["background"], 0.0, ne)  # no ground-truth normal there
+        ne = None
+        if v.normal is not None and "normal" in m:
+            ne = np.where(cls["background"], 0.0, normal_angles_deg(m["normal"], v.normal))  # no GT normal there
         for c, mask in cls.items():
             se[c] += float(err[mask].sum())
             px[c] += int(mask.sum())
@@ -93,22 +107,15 @@ def analyse(scene, views, images: int, out: str | None) -> dict:
         if "strength" in m:
             strength.append(m["strength"][cls["object"] | cls["highlight"]])
         if out is not None and i < images:
-            gray = lambda a: np.repeat(np.clip(a, 0.0, 1.0)[..., None], 3, -1)  # noqa: E731
-            second = [m.get("reflection", final), heat(err, 0.05),
-                      heat(ne, 60.0) if ne is not None else np.zeros_like(final)]  # fmt: skip
-            first = [v.image, final, m["base"], gray(m["strength"]) if "strength" in m else np.zeros_like(final)]
-            grid = np.concatenate([np.concatenate(first, 1), np.concatenate(second + [np.zeros_like(final)], 1)], 0)
-            write_png(os.path.join(out, f"{v.name}_errors.png"), grid)
+            write_png(os.path.join(out, f"{v.name}_errors.png"), error_grid(v, m, final, err, ne))
     total_se, total_px = sum(se.values()), sum(px.values())
-    res = dict(
+    return dict(
         views=len(views), psnr_pooled=psnr_of(total_se, total_px),
         psnr_without_highlights=psnr_of(total_se - se["highlight"], total_px),
-        median_strength=float(np.median(np.concatenate(strength))) if strength and sum(map(len, strength)) else None,
+        median_strength=pooled(strength, np.median),
         classes={c: dict(pixel_share=px[c] / total_px, error_share=se[c] / total_se if total_se > 0 else 0.0,
-                         normal_mae_deg=float(np.concatenate(nerr[c]).mean()) if nerr[c] and sum(map(len, nerr[c]))
-                         else None) for c in CLASSES},
+                         normal_mae_deg=pooled(nerr[c], np.mean)) for c in CLASSES},
     )  # fmt: skip
-    return res
 
 
 def main(argv=None) -> int:
@@ -136,7 +143,7 @@ def main(argv=None) -> int:
         print(f"warpgs: error: {e}", file=sys.stderr)
         return 2
     if args.split == "val":
-        ds = dataclasses.replace(ds, test=ds.train[::VAL_EVERY])
+        ds = val_split(ds)
     if args.out:
         os.makedirs(args.out, exist_ok=True)
     res = analyse(scene, ds.test, args.images, args.out)

@@ -32,6 +32,12 @@ from results_log import append_row  # noqa: E402
 VAL_EVERY = 8
 
 
+def val_split(ds):
+    """Every 8th training view becomes the evaluation set, trained on the others; the test views stay unseen."""
+    return dataclasses.replace(ds, train=[v for i, v in enumerate(ds.train) if i % VAL_EVERY],
+                               test=ds.train[::VAL_EVERY])  # fmt: skip
+
+
 def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, dict] | None = None) -> dict:
     from warpgs.config import preset
     from warpgs.data_tools.loaders import load_dataset
@@ -45,9 +51,8 @@ def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, d
     out = os.path.join(args.work, f"{name}_{mode}_s{seed}" + (f"_{variant[0]}" if variant else "")
                        + ("_val" if args.split == "val" else ""))
     ds = load_dataset(data)
-    if args.split == "val":  # every 8th training view becomes the evaluation set; the test views stay unseen
-        ds = dataclasses.replace(ds, train=[v for i, v in enumerate(ds.train) if i % VAL_EVERY],
-                                 test=ds.train[::VAL_EVERY])
+    if args.split == "val":
+        ds = val_split(ds)
     cfg = preset(args.preset, args.iterations)
     cfg.reflection.mode = mode
     cfg.seed = seed

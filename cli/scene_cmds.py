@@ -204,7 +204,7 @@ def relight_envmap(scene, path: str, exposure: float = 1.0):
 
 def cmd_render(args) -> int:
     from warpgs.data_tools.envmaps import save_envmap
-    from warpgs.data_tools.exr import ImageReadError, OpenEXRMissing, openexr, write_exr
+    from warpgs.data_tools.exr import ImageReadError, openexr, write_exr
     from warpgs.data_tools.writers import write_mp4, write_png
     from warpgs.evaluate import render_scene, views_of
 
@@ -222,10 +222,7 @@ def cmd_render(args) -> int:
     ds = _dataset(args, scene)
     path = _camera_path(args, ds) if args.path else None
     if scene.envmap is not None or {"normal", "depth"} & set(outputs):
-        try:  # before the first file: EXR maps are written with every view
-            openexr()
-        except OpenEXRMissing as e:
-            raise UserError(str(e)) from None
+        openexr()  # before the first file (EXR maps go with every view); main reports it as one line
     env = None
     if args.envmap:
         try:

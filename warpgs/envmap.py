@@ -64,10 +64,9 @@ class EnvMap:
     def random(resolution: int = DEFAULT_RESOLUTION, seed: int = 0, device=None, activation: str = "sigmoid"):
         """The reference's initial map: radiance sigmoid(U(-5, 5)) in (0, 1) for every activation (the same raw
         values through exp would start texels at up to e^5 = 148)."""
-        rng = np.random.default_rng(seed)
-        raw = rng.uniform(*INIT_RAW_RANGE, size=(6, resolution, resolution, 3))
+        raw = np.random.default_rng(seed).uniform(*INIT_RAW_RANGE, size=(6, resolution, resolution, 3))
         if activation != "sigmoid":
-            raw = _inverse_activation(1.0 / (1.0 + np.exp(-raw)), activation)
+            return EnvMap.from_values(1.0 / (1.0 + np.exp(-raw)), device=device, activation=activation)
         return EnvMap(wp.array(raw.astype(np.float32), dtype=wp.vec3, device=device), activation)
 
     @staticmethod
