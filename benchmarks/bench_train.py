@@ -4,6 +4,7 @@ device memory, final test metrics, time to reach PSNR levels.
     python benchmarks/bench_train.py --device cuda --size 800 --views 100       # the full synthetic schedule
     python benchmarks/bench_train.py --device cuda --size 800 --views 30 --iterations 6100
     python benchmarks/bench_train.py --data path/to/scene --device cuda --preset synthetic
+    python benchmarks/bench_train.py --data path/to/lego --device cuda --stop-after 10000 --stages  # where the time goes
 
 Trains with ``warpgs.runner.run_training`` (the run's own timer: ``train_seconds`` excludes evaluation and checkpoints),
 then reads the run's ``metrics.jsonl``: iterations per second per phase from its training records, the test PSNR
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import json
 import os
 import sys
@@ -36,11 +38,16 @@ def main(argv=None):
     ap.add_argument("--preset", default="synthetic")
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--reflection", default="auto")
+    ap.add_argument("--stop-after", type=int, default=None,
+                    help="end after this many iterations of the (unscaled) schedule, as an interrupted run")
     ap.add_argument("--deterministic", action="store_true")
     ap.add_argument("--psnr-levels", default="20,25,30")
     ap.add_argument("--results", default=None,
                         help="JSON-lines file for the row (default results/bench_train.jsonl; '-': none)")
     ap.add_argument("--checkpoint-every", type=int, default=None, help="default: the preset's")
+    ap.add_argument("--stages", action="store_true",
+                    help="time every stage of the step and every periodic event (the device synchronised around "
+                         "each: a slower run, for finding where the time goes)")
     ap.add_argument("--work", default=None, help="folder for the run (checkpoints kept; default: a new temp folder)")
     args = ap.parse_args(argv)
 
@@ -49,6 +56,7 @@ def main(argv=None):
     from warpgs._warp import resolve_device, set_deterministic
     from warpgs.config import preset
     from warpgs.data_tools.loaders import load_dataset
+    from warpgs import profiling
     from warpgs.runner import run_training
 
     if args.deterministic:
@@ -75,8 +83,13 @@ def main(argv=None):
         wp.synchronize_device(device)
     t0 = time.time()
     interrupted = False
+    stages, calls = {}, {}
     try:
-        summary = run_training(ds, cfg, out, device, progress=False)
+        with profiling.collect(calls) if args.stages else contextlib.nullcontext() as collected:
+            try:
+                summary = run_training(ds, cfg, out, device, progress=False, stop_after=args.stop_after)
+            finally:
+                stages = dict(collected or {})
     except KeyboardInterrupt:  # e.g. `timeout -s INT`: the runner saved a checkpoint and its summary
         interrupted = True
         with open(os.path.join(out, "summary.json")) as f:
@@ -106,6 +119,9 @@ def main(argv=None):
                reflection_active=summary["reflection_active"], phase_history=summary["phase_history"],
                psnr_reached=reach, deterministic=args.deterministic, preset=args.preset,
                schedule_total=cfg.schedule.total, interrupted=interrupted, evals=evals)  # fmt: skip
+    if args.stages:
+        res["stages"] = {k: dict(seconds=v, calls=calls.get(k, 0), ms_per_call=1e3 * v / max(calls.get(k, 0), 1))
+                         for k, v in sorted(stages.items(), key=lambda kv: -kv[1])}  # fmt: skip
     print(("INTERRUPTED  " if interrupted else "")
           + f"device {res['device_name']}  iterations {res['iterations']}  train {res['train_seconds']:.1f} s  "
           f"{res['it_per_s']:.1f} it/s  Gaussians {res['gaussians']}  reflection {res['reflection_active']}")
@@ -115,6 +131,13 @@ def main(argv=None):
         print(f"  test PSNR {res['test']['psnr']:.2f}  SSIM {res['test']['ssim']:.4f}")
     for lv, r in reach.items():
         print(f"  PSNR >= {lv}: " + (f"iteration {r['iteration']}, {r['seconds']:.1f} s" if r else "not reached"))
+    if args.stages:
+        print(f"  {'stage':<20} {'calls':>7} {'seconds':>9} {'ms/call':>9} {'of wall':>8}")
+        for k, v in res["stages"].items():
+            print(f"  {k:<20} {v['calls']:>7} {v['seconds']:>9.2f} {v['ms_per_call']:>9.3f} "
+                  f"{100 * v['seconds'] / max(wall, 1e-9):>7.1f}%")
+        rest = wall - sum(v["seconds"] for v in res["stages"].values())
+        print(f"  {'(outside the stages)':<20} {'':>7} {rest:>9.2f} {'':>9} {100 * rest / max(wall, 1e-9):>7.1f}%")
     if args.results != "-":
         options = {k: v for k, v in vars(args).items() if k not in ("results", "work")}
         metrics = {k: v for k, v in res.items() if k not in ("device", "device_name", "dataset", "deterministic",

@@ -85,6 +85,21 @@ def test_profiler_collects_the_stages():
     assert profiling._active is None
 
 
+def test_profiling_gives_nested_time_to_the_outer_stage_and_counts_calls():
+    calls = {}
+    with profiling.collect(calls) as stages:
+        with profiling.stage("densify", "cpu"):
+            with profiling.stage("adam", "cpu"):  # (inside another stage: the outer one's time)
+                pass
+        with profiling.suspended():
+            with profiling.stage("blend_forward", "cpu"):
+                pass
+        tok = profiling.begin("cpu")
+        profiling.end(tok, "densify")
+    assert set(stages) == {"densify"} and calls == {"densify": 2}
+    assert profiling._depth == 0 and profiling._active is None
+
+
 from warpgs.kernels.warp_lanes import lane_any, lane_leader, lane_max, lane_sum  # noqa: E402
 
 

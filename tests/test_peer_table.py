@@ -70,3 +70,25 @@ def test_curve_and_speed(tmp_path, capsys):
     assert r["metrics"]["ratio"] == 230 / 40 and r["device"] == "H100" and r["options"]["at"] == 10000
     assert peer_table.main(["speed", "--authors", str(dr), "--warpgs", str(run), "--at", "20000", "--results", res]) == 2
     assert capsys.readouterr().err.startswith("warpgs: error: ")
+
+
+def test_speed_and_curve_of_a_run_that_rewound(tmp_path, capsys):
+    """`auto` dropped reflection at 60 and went back to 30: the time at 100 is that of the kept path, trial
+    included; the trial's own iterations are compared with the authors' over the same count."""
+    run = tmp_path / "wg"
+    run.mkdir()
+    recs = [{"event": "train", "iteration": i, "elapsed": i / 10} for i in range(10, 60, 10)]  # 1 s / 10 it
+    recs += [{"event": "rewind", "iteration": 60, "to": 30}, {"event": "eval", "iteration": 60, "psnr": 20.0}]
+    recs += [{"event": "train", "iteration": i, "elapsed": 8.0 + (i - 30) / 20} for i in range(40, 110, 10)]
+    write(run / "metrics.jsonl", [{"event": "eval", "iteration": 30, "psnr": 18.0}] + recs)
+    dr = tmp_path / "dr"
+    dr.mkdir()
+    (dr / "timing.json").write_text(json.dumps({"elapsed_at": {"40": 20, "100": 50}, "gpu": "H200"}))
+    m, _, _ = peer_table.speed(str(dr), str(run), 100)
+    assert m["warpgs_seconds"] == 8.0 + 70 / 20 and m["ratio"] == 50 / 11.5
+    t = m["trial"]
+    assert (t["rewound_from"], t["rewound_to"], t["reflective_at"]) == (60, 30, 40)
+    assert t["reflective_seconds"] == 4.0 and t["reflective_ratio"] == 5.0
+    assert abs(t["seconds"] - (8.5 - 3.0 - 0.5)) < 1e-9  # up to the first kept record, less its 10 iterations
+    assert peer_table.warpgs_trial_evals(str(run)) == {60: 20.0}
+    assert "discovery trial" in peer_table.trial_text(t)

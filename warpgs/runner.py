@@ -13,6 +13,7 @@ import time
 from tqdm import tqdm
 
 from . import checkpoint as ckpt
+from . import profiling
 from .atomic import atomic_open
 from .config import TrainConfig
 from .dataset import Dataset
@@ -159,7 +160,8 @@ def run_training(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, re
         nonlocal last_eval
         if s.eval_every and it % s.eval_every == 0 and dataset.test:
             t = time.perf_counter()
-            ev = trainer.evaluate(dataset.test[: cfg.eval_views])
+            with profiling.suspended():  # (not training time: the runner takes it out of the step's)
+                ev = trainer.evaluate(dataset.test[: cfg.eval_views])
             trainer.last_psnr = ev["psnr"]
             last_eval = (it, ev["psnr"])
             evals.append((dict(event="eval", iteration=it, **ev), time.perf_counter() - t))
@@ -182,15 +184,18 @@ def run_training(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, re
             if trainer.phase == Phase.DONE:
                 break
             if it % rb.check_every == 0 or it % rb.snapshot_every == 0:
-                bad = trainer.nonfinite()
+                with profiling.stage("nonfinite_check", trainer.device):
+                    bad = trainer.nonfinite()
                 if bad:
                     trainer.rollback(bad)  # raises TrainingDiverged when it keeps failing
                     bar.n = trainer.iteration
                     continue
                 if it % rb.snapshot_every == 0:
-                    trainer.snapshot()
+                    with profiling.stage("snapshot", trainer.device):
+                        trainer.snapshot()
                     trainer.passed_snapshot()
             if it % LOG_EVERY == 0 or it == end:
+                tok = profiling.begin(trainer.device)
                 vals = trainer._last_values.numpy()  # the one host sync of a logged iteration
                 rec = dict(event="train", iteration=it, phase=trainer.phase.value, loss=float(vals[0]),
                            l1=float(vals[1]), ssim=float(vals[2]), gaussians=trainer.gaussians.count,
@@ -201,18 +206,21 @@ def run_training(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, re
                 log(rec)
                 bar.set_postfix_str(_bar_text(trainer, rec, last_eval), refresh=False)
                 bar.update(LOG_EVERY if it % LOG_EVERY == 0 else it % LOG_EVERY)
+                profiling.end(tok, "log")
             trainer.train_seconds += step_seconds
             for rec, _ in evals:
                 log(dict(rec, elapsed=trainer.train_seconds))
             if s.checkpoint_every and it % s.checkpoint_every == 0:
-                _save_or_warn(trainer, ckpt_dir, log)
+                with profiling.stage("checkpoint", trainer.device):
+                    _save_or_warn(trainer, ckpt_dir, log)
                 if curves:
                     _curves(out_dir, noted)
     finally:
         stop.restore()
         bar.close()
     interrupted = stop.requested
-    path = _save_or_warn(trainer, ckpt_dir, log)
+    with profiling.stage("checkpoint", trainer.device):
+        path = _save_or_warn(trainer, ckpt_dir, log)
     if path is None:
         raise CheckpointWriteError(f"could not write the final checkpoint to {ckpt_dir} (disk full or not "
                                    f"writable); the last complete checkpoint there is kept")  # fmt: skip
@@ -220,7 +228,8 @@ def run_training(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, re
     summary.update(checkpoint=path, interrupted=interrupted, device=str(trainer.device), preset=cfg.preset,
                    dataset=dataset.source)  # fmt: skip
     if not interrupted and trainer.iteration >= s.total and dataset.test:
-        summary["test"] = trainer.evaluate(dataset.test)
+        with profiling.suspended():
+            summary["test"] = trainer.evaluate(dataset.test)
         log(dict(event="final_eval", iteration=trainer.iteration, elapsed=trainer.train_seconds, **summary["test"]))
     write_json_atomic(os.path.join(out_dir, SUMMARY_FILE), summary)
     log.close()

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from . import profiling
 from .config import TrainConfig
 from .losses import mse as _mse
 from .model import SH_C0, logit, quat_to_rotmat, rgb_to_sh_dc
@@ -181,20 +182,27 @@ class Strategy:
         propagation of that iteration), the opacity reset, the normal propagation and the reflective count."""
         s = self.schedule
         discovering = trainer.discovering
+        dev = trainer.device
         if it < s.densify_until and it > s.densify_from and it % self.densify_interval(discovering) == 0:
-            self.densify_and_prune(trainer, it, use_screen_size=self.cfg.densify.screen_size_prune
-                                   and it > s.bootstrap_until)  # fmt: skip
+            with profiling.stage("densify", dev):
+                self.densify_and_prune(trainer, it, use_screen_size=self.cfg.densify.screen_size_prune
+                                       and it > s.bootstrap_until)  # fmt: skip
         if discovering and self.deciding() and (it == self.decision_iteration(trainer.discovery_start())
                                                 or self.last_settled_point(it)):  # fmt: skip
-            if not self.decide_reflection(trainer, it):
+            with profiling.stage("reflection_decision", dev):
+                keep = self.decide_reflection(trainer, it)
+            if not keep:
                 return  # the trainer rewinds to where discovery began: this iteration's events are moot
         if self.is_opacity_reset(it):  # (none from densify_until on)
-            self.opacity_reset(trainer, it)
+            with profiling.stage("opacity_reset", dev):
+                self.opacity_reset(trainer, it)
         if discovering:
             if self.is_propagation(it):
-                self.normal_propagation(trainer, it)
+                with profiling.stage("propagation", dev):
+                    self.normal_propagation(trainer, it)
             if it % s.termination_check_every == 0:
-                count = self.count_reflective(trainer)
+                with profiling.stage("reflective_count", dev):
+                    count = self.count_reflective(trainer)
                 if count > self.best_reflective:
                     if self.best_reflective == 0:
                         trainer.log(dict(event="first_reflective", iteration=it, count=count))

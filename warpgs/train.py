@@ -29,6 +29,7 @@ import numpy as np
 import warp as wp
 
 from . import checkpoint as ckpt
+from . import profiling
 from .config import TrainConfig
 from .dataset import Dataset
 from .envmap import EnvMap
@@ -329,10 +330,12 @@ class Trainer:
             self._rewind_if_pending()
             return
         self._update_lrs(it)
-        view = self._next_view()
+        with profiling.stage("view", self.device):
+            view = self._next_view()
+            target = view.image_on(self.device)
         mode = self.render_mode()
         r = self.render_view(view.camera, mode)
-        values, v_image = image_loss(r.image, view.image_on(self.device), lam=self.cfg.loss.ssim_weight, sync=False)
+        values, v_image = image_loss(r.image, target, lam=self.cfg.loss.ssim_weight, sync=False)
         densifying = it < self.schedule.densify_until  # (the statistic is read only while densifying)
         grads = r.backward(v_image, envmap_grad=mode != "color",
                            statistic=densifying and self.cfg.densify.grad_channels != "all")  # fmt: skip
@@ -348,8 +351,9 @@ class Trainer:
         self.opt.step(step_grads)
         if densifying:
             stat = grads.means2d if self.cfg.densify.grad_channels == "all" else grads.means2d_color
-            accumulate_densify_stats(stat, r.raster, self.grad2d_sum, self.visible_count,
-                                     self.max_radius)  # fmt: skip
+            with profiling.stage("densify_stats", self.device):
+                accumulate_densify_stats(stat, r.raster, self.grad2d_sum, self.visible_count,
+                                         self.max_radius)  # fmt: skip
         if self.before_events is not None:
             self.before_events(it)
         self.strategy.after_step(self, it)
@@ -363,6 +367,10 @@ class Trainer:
         spent are kept)."""
         if not self.strategy.rewind_pending:
             return
+        with profiling.stage("rewind", self.device):
+            self._rewind()
+
+    def _rewind(self):
         meta, arrays = self.strategy.take_start()
         groups = {k: v for k, v in meta["optimizer"]["groups"].items() if k != "envmap"}
         meta = dict(meta, reflection_active=False, optimizer=dict(meta["optimizer"], groups=groups))

@@ -5,7 +5,8 @@
 #
 #   STEPS="render decide quality" bash benchmarks/gpu/pbr.sh
 #
-#   render   the four 512 px scenes (make_pbr.py --scenes gpu --variant cuda_ad_rgb) and the built-in scenes at 512
+#   render   the four 512 px scenes (make_pbr.py --scenes gpu --variant cuda_ad_rgb; PBR_SCENES=a,b: those)
+#            and the built-in scenes at 512
 #   decide   the reflection decision, `synthetic` preset, 1 seed, one run per scene at once, each stopped once
 #            it has decided (reflection_decision.py confusion)
 #   quality  complete `quick` runs of the 256 px scenes, auto / on / off, seed 0 (pbr_quality.py), JOBS at once
@@ -41,7 +42,7 @@ nvidia-smi -L | tee "$WORK/gpu.txt"
 
 if has render; then
     say "render the 512 px set (cuda_ad_rgb)"
-    timeout "$(left)" python benchmarks/scenes/make_pbr.py --size 512 --scenes gpu --variant cuda_ad_rgb \
+    timeout "$(left)" python benchmarks/scenes/make_pbr.py --size 512 --scenes "${PBR_SCENES:-gpu}" --variant cuda_ad_rgb \
         --out $WP/pbr512 --envmap-cache .whl/envmaps --quiet > "$WORK/render512.txt" 2>&1
     tail -8 "$WORK/render512.txt"
     cp benchmarks/results/pbr_scenes.jsonl "$ROWS/" 2>/dev/null

@@ -8,14 +8,17 @@
 #                                                   lego.tar, envmaps/) into /root/wp and unpack the authors'
 #                                                   code and lego
 #   bash benchmarks/gpu/peers.sh setup              warp + warpgs (setup.sh); needs the four warp pieces
-#   bash benchmarks/gpu/peers.sh scenes             the 512 px set on the GPU (pbr.sh render): /root/wp/pbr512;
-#                                                   exit 3 while a scene is unfinished (run it again: it resumes)
+#   bash benchmarks/gpu/peers.sh scenes [SCENE...]  the 512 px set (or the scenes named) on the GPU (pbr.sh
+#                                                   render): /root/wp/pbr512; exit 3 while a scene is unfinished
+#                                                   (run it again: it resumes)
 #   bash benchmarks/gpu/peers.sh dr-build           the authors' code (dr_authors.sh build), detached
 #   bash benchmarks/gpu/peers.sh dr-train SCENE...  its trainings, detached: lego with --nerf-synthetic and saves at
 #                                                   every 3000th iteration (the curve), lego_10k its first 10k
 #                                                   iterations (speed), any other scene of pbr512 with --shiny
 #   bash benchmarks/gpu/peers.sh wg-warm            compile warpgs's CUDA kernels (a short lego run) before timing
 #   bash benchmarks/gpu/peers.sh wg-train MODE SCENE...   warpgs trainings (MODE auto, on or off), detached
+#   bash benchmarks/gpu/peers.sh wg-stages SCENE...  warpgs's first 10k iterations with every stage timed
+#                                                   (bench_train.py --stages; alone on the card, in the call)
 #   bash benchmarks/gpu/peers.sh wait [SECONDS]     until every detached job has finished (default 560 s;
 #                                                   exit 3 while some still run)
 #   bash benchmarks/gpu/peers.sh finish             render and score every finished run not scored yet (and the
@@ -78,9 +81,9 @@ cmd_setup() {
 
 cmd_scenes() {
     [ -d .whl/envmaps ] || { mkdir -p .whl && cp -r "$WP/envmaps" .whl/; } || die "no env maps staged (.whl/envmaps)"
-    DEADLINE=${DEADLINE:-450} STEPS=render bash benchmarks/gpu/pbr.sh || exit 1
-    local s missing=""
-    for s in $SCENES512; do [ -f "$WP/pbr512/$s/transforms_test.json" ] || missing="$missing $s"; done
+    local s missing="" want=${*:-$SCENES512}
+    DEADLINE=${DEADLINE:-450} STEPS=render PBR_SCENES=$(echo $want | tr ' ' ,) bash benchmarks/gpu/pbr.sh || exit 1
+    for s in $want; do [ -f "$WP/pbr512/$s/transforms_test.json" ] || missing="$missing $s"; done
     [ -z "$missing" ] || { say "not rendered yet:$missing (run scenes again: make_pbr.py resumes)"; exit 3; }
 }
 
@@ -119,6 +122,16 @@ cmd_wg_train() {
         cfg=""; [ "$s" = lego ] && cfg="--config '$P/lego_curve.json'"
         job "wg_${mode}_$s" "$ENVS; warpgs train '$(data_of "$s")' --out '$RUNS/wg_${mode}_$s' --device $DEVICE \
             --reflection $mode $cfg $WG_ARGS"
+    done
+}
+
+cmd_wg_stages() {
+    local s
+    envs
+    for s in "$@"; do
+        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 --stages \
+            --results "$ROWS/bench_train.jsonl" --work "$RUNS/stages_$s" $WG_ARGS 2>&1 | tail -32
     done
 }
 
@@ -203,17 +216,18 @@ cmd_finish() {
     ls -l "$final"
 }
 
-[ $# -ge 1 ] || { { echo "usage:"; sed -n '5,24p' "$0" | sed 's/^#//'; } >&2; exit 2; }
+[ $# -ge 1 ] || { { echo "usage:"; sed -n '5,26p' "$0" | sed 's/^#//'; } >&2; exit 2; }
 step=$1; shift
 case $step in
     stage) cmd_stage;;
     setup) cmd_setup;;
-    scenes) cmd_scenes;;
+    scenes) cmd_scenes "$@";;
     dr-build) cmd_dr_build;;
     dr-train) [ $# -ge 1 ] || die "dr-train: name the scenes"; cmd_dr_train "$@";;
     wg-warm) cmd_wg_warm;;
     wg-train) [ $# -ge 2 ] || die "wg-train: MODE SCENE..."; cmd_wg_train "$@";;
+    wg-stages) [ $# -ge 1 ] || die "wg-stages: name the scenes"; cmd_wg_stages "$@";;
     wait) cmd_wait "$@";;
     finish) cmd_finish;;
-    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wait, finish)";;
+    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-stages, wait, finish)";;
 esac

@@ -124,6 +124,8 @@ def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: st
         out.append(f"| {ours} trains at least 5x faster than {authors} | {m['ratio']:.2f}x ({m['authors_seconds']:.0f} "
                    f"vs {m['warpgs_seconds']:.0f} s to iteration {speed['options']['at']}, {speed['device']}) | "
                    f"{'yes' if m['ratio'] >= SPEED_TARGET else 'NO'} |")  # fmt: skip
+        if "trial" in m:
+            out.append(f"\n{trial_text(m['trial'])}")
     else:
         out.append(f"| {ours} trains at least 5x faster than {authors} | no peer_speed row | - |")
     return "\n".join(out)
@@ -139,7 +141,18 @@ def warpgs_evals(run: str) -> dict[int, float]:
         raise TableError(f"{path}: no such file (a warpgs run directory?)")
     with open(path) as f:
         recs = [json.loads(x) for x in f if x.strip()]
-    return {r["iteration"]: r["psnr"] for r in recs if r.get("event") == "eval"}
+    return {r["iteration"]: r["psnr"] for r in recs if r.get("event") == "eval"}  # (after a rewind: the kept path)
+
+
+def warpgs_trial_evals(run: str) -> dict[int, float]:
+    """The periodic evaluations of a discovery trial that ``--reflection auto`` rewound (empty without one)."""
+    with open(os.path.join(run, "metrics.jsonl")) as f:
+        recs = [json.loads(x) for x in f if x.strip()]
+    rewind = next((r for r in recs if r.get("event") == "rewind"), None)
+    if rewind is None:
+        return {}
+    return {r["iteration"]: r["psnr"] for r in recs[: recs.index(rewind) + 2]
+            if r.get("event") == "eval" and r["iteration"] > rewind["to"]}  # fmt: skip
 
 
 def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
@@ -150,6 +163,9 @@ def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
             pts.setdefault(o["tool"], {})[o["iteration"]] = r["metrics"]["psnr"]
     if warpgs_run:
         pts["warpgs (periodic eval)"] = warpgs_evals(warpgs_run)
+        trial = warpgs_trial_evals(warpgs_run)
+        if trial:
+            pts["warpgs discovery trial (rewound)"] = trial
     if not pts:
         raise TableError(f"no rows with an iteration for scene {scene!r} (score_renders.py --iteration all)")
     tools = sorted(pts)
@@ -157,6 +173,16 @@ def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
     out = ["| iteration | " + " | ".join(tools) + " |", "|---" * (len(tools) + 1) + "|"]
     out += [f"| {i} | " + " | ".join(_f(pts[t].get(i)) for t in tools) + " |" for i in its]
     return "\n".join(out)
+
+
+def trial_text(t: dict) -> str:
+    """The speed row's note on a run whose ``--reflection auto`` dropped reflection (its trial is in its time)."""
+    txt = f"warpgs's time includes its discovery trial (iterations {t['rewound_to'] + 1}-{t['rewound_from']}, then the rewind"
+    txt += f": {t['seconds']:.1f} s)" if "seconds" in t else ")"
+    if "reflective_at" in t:
+        txt += (f"; over its first {t['reflective_at']} iterations, reflection on as in the authors' method: "
+                f"{t['authors_seconds_at']:.0f} vs {t['reflective_seconds']:.1f} s, {t['reflective_ratio']:.2f}x")
+    return txt + "."
 
 
 def speed(authors_run: str, warpgs_run: str, at: int) -> tuple[dict, dict, str | None]:
@@ -177,11 +203,29 @@ def speed(authors_run: str, warpgs_run: str, at: int) -> tuple[dict, dict, str |
     if not os.path.isfile(path):
         raise TableError(f"{path}: no such file (a warpgs run directory?)")
     with open(path) as f:
-        w = next((r["elapsed"] for r in map(json.loads, filter(str.strip, f))
-                  if r.get("event") == "train" and r.get("iteration") == at), None)  # fmt: skip
-    if w is None:
+        records = [json.loads(x) for x in f if x.strip()]
+    rewind = next((r for r in records if r.get("event") == "rewind"), None)
+    cut = records.index(rewind) if rewind else len(records)
+    before = {r["iteration"]: r["elapsed"] for r in records[:cut] if r.get("event") == "train"}
+    after = {r["iteration"]: r["elapsed"] for r in records[cut:] if r.get("event") == "train"}
+    to = rewind["to"] if rewind else None
+    kept = {**{i: e for i, e in before.items() if to is None or i <= to}, **after}  # the path the run kept
+    if at not in kept:
         raise TableError(f"{path}: no train record at iteration {at} (not reached, or not a multiple of 10)")
+    w = kept[at]
     metrics = dict(authors_seconds=a, warpgs_seconds=w, ratio=a / w, authors_it_per_s=at / a, warpgs_it_per_s=at / w)
+    if rewind:  # --reflection auto dropped reflection: its discovery trial is in warpgs's time
+        frm = rewind["iteration"]
+        trial = dict(rewound_from=frm, rewound_to=to)
+        post = sorted(after)
+        if to in before and len(post) >= 2:  # its seconds: from `to` to the rewind, the decision included
+            first = post[0] - to  # (the kept iterations up to the first record after the rewind taken out)
+            trial["seconds"] = after[post[0]] - before[to] - (after[post[1]] - after[post[0]]) * first / (post[1] - post[0])
+        k = max((i for i in ea if i <= frm and i in before), default=None)
+        if k:  # the same iterations with reflection on, before the decision: the authors' method on both sides
+            trial.update(reflective_at=k, reflective_seconds=before[k], authors_seconds_at=float(ea[k]),
+                         reflective_ratio=float(ea[k]) / before[k])  # fmt: skip
+        metrics["trial"] = trial
     options = dict(at=at, authors_run=os.path.abspath(authors_run), warpgs_run=os.path.abspath(warpgs_run),
                    authors_settings=t.get("settings"))  # fmt: skip
     return metrics, options, t.get("gpu")
@@ -223,6 +267,8 @@ def main(argv=None) -> int:
             print(f"to iteration {args.at}: 3dgs-dr {metrics['authors_seconds']:.1f} s ({metrics['authors_it_per_s']:.1f} "
                   f"it/s), warpgs {metrics['warpgs_seconds']:.1f} s ({metrics['warpgs_it_per_s']:.1f} it/s): "
                   f"{metrics['ratio']:.2f}x")  # fmt: skip
+            if "trial" in metrics:
+                print(trial_text(metrics["trial"]))
     except TableError as e:
         print(f"warpgs: error: {e}", file=sys.stderr)
         return 2
