@@ -5,8 +5,8 @@
 #
 #   STEPS="render decide quality" bash benchmarks/gpu/pbr.sh
 #
-#   render   the four 512 px scenes (make_pbr.py --scenes gpu --variant cuda_ad_rgb; PBR_SCENES=a,b: those)
-#            and the built-in scenes at 512
+#   render   the four 512 px scenes (make_pbr.py --scenes gpu --variant cuda_ad_rgb; PBR_SCENES=a,b: those
+#            alone) and the built-in scenes at 512
 #   decide   the reflection decision, `synthetic` preset, 1 seed, one run per scene at once, each stopped once
 #            it has decided (reflection_decision.py confusion)
 #   quality  complete `quick` runs of the 256 px scenes, auto / on / off, seed 0 (pbr_quality.py), JOBS at once
@@ -46,7 +46,7 @@ if has render; then
         --out $WP/pbr512 --envmap-cache .whl/envmaps --quiet > "$WORK/render512.txt" 2>&1
     tail -8 "$WORK/render512.txt"
     cp benchmarks/results/pbr_scenes.jsonl "$ROWS/" 2>/dev/null
-    python - <<'PY' > "$WORK/builtin512.txt" 2>&1
+    [ -n "${PBR_SCENES:-}" ] || python - <<'PY' > "$WORK/builtin512.txt" 2>&1
 from warpgs.data_tools.synthetic import generate
 for scene in ("reflective", "diffuse"):
     generate(f"/root/wp/builtin512/{scene}_512", scene=scene, width=512, height=512, n_train=100, n_test=25, seed=0)

@@ -15,14 +15,17 @@
 #   bash benchmarks/gpu/peers.sh dr-train SCENE...  its trainings, detached: lego with --nerf-synthetic and saves at
 #                                                   every 3000th iteration (the curve), lego_10k its first 10k
 #                                                   iterations (speed), any other scene of pbr512 with --shiny
-#   bash benchmarks/gpu/peers.sh wg-warm            compile warpgs's CUDA kernels (a short lego run) before timing
+#   bash benchmarks/gpu/peers.sh wg-warm [SCENE]    compile warpgs's CUDA kernels (a short run, lego by default)
 #   bash benchmarks/gpu/peers.sh wg-train MODE SCENE...   warpgs trainings (MODE auto, on or off), detached
 #   bash benchmarks/gpu/peers.sh wg-stages SCENE...  warpgs's first 10k iterations with every stage timed
 #                                                   (bench_train.py --stages; alone on the card, in the call)
+#   bash benchmarks/gpu/peers.sh wg-speed SCENE...   warpgs default's first 10k iterations alone, in the call:
+#                                                   with the authors' run of SCENE, finish's speed row for it
 #   bash benchmarks/gpu/peers.sh wait [SECONDS]     until every detached job has finished (default 560 s;
 #                                                   exit 3 while some still run)
-#   bash benchmarks/gpu/peers.sh finish             render and score every finished run not scored yet (and the
-#                                                   speed ratio once lego_10k and warpgs's lego auto run exist);
+#   bash benchmarks/gpu/peers.sh finish             render and score every finished run not scored yet, and the
+#                                                   speed rows (lego_10k against warpgs's lego auto run; each
+#                                                   wg-speed run against the authors' run of its scene);
 #                                                   rows and logs into $OUT/peers.tgz, the authors' build into
 #                                                   $OUT/dr_site.tgz (carry it as .whl/dr_site.tgz next time)
 #
@@ -109,7 +112,8 @@ cmd_dr_train() {
 cmd_wg_warm() {
     envs
     rm -rf /tmp/wg_warm
-    timeout 400 warpgs train "$WP/lego" --out /tmp/wg_warm --iterations 300 --device "$DEVICE" --no-progress 2>&1 | tail -2
+    timeout 400 warpgs train "$(data_of "${1:-lego}")" --out /tmp/wg_warm --iterations 300 --device "$DEVICE" \
+        --no-progress 2>&1 | tail -2
 }
 
 cmd_wg_train() {
@@ -132,6 +136,16 @@ cmd_wg_stages() {
         [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
         python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 --stages \
             --results "$ROWS/bench_train.jsonl" --work "$RUNS/stages_$s" $WG_ARGS 2>&1 | tail -32
+    done
+}
+
+cmd_wg_speed() {
+    local s
+    envs
+    for s in "$@"; do
+        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 \
+            --results "$ROWS/bench_train.jsonl" --work "$RUNS/speed_$s" $WG_ARGS 2>&1 | tail -6
     done
 }
 
@@ -204,11 +218,17 @@ cmd_finish() {
         python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_lego_10k" --warpgs "$RUNS/wg_auto_lego" \
             --results "$ROWS/peer_speed.jsonl" $COMMIT_ARG && touch "$P/.speed"
     fi
+    for r in "$RUNS"/speed_*/; do  # wg-speed runs: against the authors' run of the same scene
+        r=${r%/}; s=${r##*/speed_}
+        [ -f "$r/run/metrics.jsonl" ] && [ -f "$RUNS/dr_$s/timing.json" ] && [ ! -f "$r/.speed" ] || continue
+        python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_$s" --warpgs "$r/run" \
+            --results "$ROWS/peer_speed.jsonl" $COMMIT_ARG && touch "$r/.speed"
+    done
     [ -f "$ROWS/peer_scores.jsonl" ] && python benchmarks/peers/peer_table.py table --results "$ROWS/peer_scores.jsonl" \
         --speed-results "$ROWS/peer_speed.jsonl"
     local final=${OUT:-/tmp/out}; mkdir -p "$final"
     (cd "$P" && tar czf "$final/.peers.tgz" rows jobs runs/*/timing.json runs/*/train.log runs/*/summary.json \
-        runs/*/metrics.jsonl runs/*/test/*/views.json dr_build.txt setup.txt 2>/dev/null; \
+        runs/*/metrics.jsonl runs/speed_*/run/metrics.jsonl runs/*/test/*/views.json dr_build.txt setup.txt 2>/dev/null; \
         mv -f "$final/.peers.tgz" "$final/peers.tgz")
     if [ -d "$SRC/.dr_site" ] && [ ! -f "$WP/dr_site.tgz" ] && [ ! -f "$P/.dr_site_sent" ]; then  # once a machine
         tar czf "$final/dr_site.tgz" -C "$SRC" --exclude='build_*.log' .dr_site && touch "$P/.dr_site_sent"
@@ -216,7 +236,7 @@ cmd_finish() {
     ls -l "$final"
 }
 
-[ $# -ge 1 ] || { { echo "usage:"; sed -n '5,26p' "$0" | sed 's/^#//'; } >&2; exit 2; }
+[ $# -ge 1 ] || { { echo "usage:"; sed -n '5,/^#$/p' "$0" | sed 's/^#//'; } >&2; exit 2; }
 step=$1; shift
 case $step in
     stage) cmd_stage;;
@@ -224,10 +244,11 @@ case $step in
     scenes) cmd_scenes "$@";;
     dr-build) cmd_dr_build;;
     dr-train) [ $# -ge 1 ] || die "dr-train: name the scenes"; cmd_dr_train "$@";;
-    wg-warm) cmd_wg_warm;;
+    wg-warm) cmd_wg_warm "$@";;
     wg-train) [ $# -ge 2 ] || die "wg-train: MODE SCENE..."; cmd_wg_train "$@";;
     wg-stages) [ $# -ge 1 ] || die "wg-stages: name the scenes"; cmd_wg_stages "$@";;
+    wg-speed) [ $# -ge 1 ] || die "wg-speed: name the scenes"; cmd_wg_speed "$@";;
     wait) cmd_wait "$@";;
     finish) cmd_finish;;
-    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-stages, wait, finish)";;
+    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-stages, wg-speed, wait, finish)";;
 esac
