@@ -330,12 +330,10 @@ class Trainer:
             self._rewind_if_pending()
             return
         self._update_lrs(it)
-        with profiling.stage("view", self.device):
-            view = self._next_view()
-            target = view.image_on(self.device)
+        view = self._next_view()
         mode = self.render_mode()
         r = self.render_view(view.camera, mode)
-        values, v_image = image_loss(r.image, target, lam=self.cfg.loss.ssim_weight, sync=False)
+        values, v_image = image_loss(r.image, view.image_on(self.device), lam=self.cfg.loss.ssim_weight, sync=False)
         densifying = it < self.schedule.densify_until  # (the statistic is read only while densifying)
         grads = r.backward(v_image, envmap_grad=mode != "color",
                            statistic=densifying and self.cfg.densify.grad_channels != "all")  # fmt: skip
