@@ -69,8 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--fresnel", metavar="K", type=float, default=None,
                    help="Fresnel strength, for glossy dielectric objects (paint, plastic, ceramics, clear coats): "
                         "the reflection grows toward grazing angles as Schlick's curve, in full where the strength "
-                        "is at least K (0.1: +0.4 to +0.55 dB on clear coats and plastic, +0.2 to +0.3 on gold and a "
-                        "mirror, -0.3 on rough copper). Default 0: the paper's constant strength (docs/performance.md)")  # fmt: skip
+                        "is at least K (0.1: +0.2 to +0.6 dB on clear coats and plastic, about even on gold and "
+                        "mirrors, -0.3 on rough copper). Default 0: the paper's constant strength "
+                        "(docs/performance.md)")  # fmt: skip
     t.add_argument("--config", metavar="FILE", help="JSON file overriding config fields, e.g. {\"schedule\": {\"eval_every\": 500}}")
     t.add_argument("--resume", metavar="RUN", help="continue from a checkpoint file or a run directory (its newest checkpoint), "
                                     "on the dataset the run recorded unless DATA is given")  # fmt: skip
