@@ -83,13 +83,10 @@ def main(argv=None):
         wp.synchronize_device(device)
     t0 = time.time()
     interrupted = False
-    stages, calls = {}, {}
+    calls = {}
     try:
-        with profiling.collect(calls) if args.stages else contextlib.nullcontext() as collected:
-            try:
-                summary = run_training(ds, cfg, out, device, progress=False, stop_after=args.stop_after)
-            finally:
-                stages = dict(collected or {})
+        with profiling.collect(calls) if args.stages else contextlib.nullcontext({}) as stages:  # (kept after it)
+            summary = run_training(ds, cfg, out, device, progress=False, stop_after=args.stop_after)
     except KeyboardInterrupt:  # e.g. `timeout -s INT`: the runner saved a checkpoint and its summary
         interrupted = True
         with open(os.path.join(out, "summary.json")) as f:

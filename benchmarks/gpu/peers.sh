@@ -129,23 +129,15 @@ cmd_wg_train() {
     done
 }
 
-cmd_wg_stages() {
-    local s
+wg_first_10k() {  # WORK_PREFIX TAIL_LINES [--stages] -- SCENE...: warpgs's first 10k iterations, in the call
+    local prefix=$1 lines=$2 extra=() s; shift 2
+    [ "$1" = --stages ] && { extra=(--stages); shift; }
+    shift  # --
     envs
     for s in "$@"; do
         [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
-        python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 --stages \
-            --results "$ROWS/bench_train.jsonl" --work "$RUNS/stages_$s" $WG_ARGS 2>&1 | tail -32
-    done
-}
-
-cmd_wg_speed() {
-    local s
-    envs
-    for s in "$@"; do
-        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
-        python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 \
-            --results "$ROWS/bench_train.jsonl" --work "$RUNS/speed_$s" $WG_ARGS 2>&1 | tail -6
+        python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 "${extra[@]}" \
+            --results "$ROWS/bench_train.jsonl" --work "$RUNS/${prefix}_$s" $WG_ARGS 2>&1 | tail -"$lines"
     done
 }
 
@@ -246,8 +238,8 @@ case $step in
     dr-train) [ $# -ge 1 ] || die "dr-train: name the scenes"; cmd_dr_train "$@";;
     wg-warm) cmd_wg_warm "$@";;
     wg-train) [ $# -ge 2 ] || die "wg-train: MODE SCENE..."; cmd_wg_train "$@";;
-    wg-stages) [ $# -ge 1 ] || die "wg-stages: name the scenes"; cmd_wg_stages "$@";;
-    wg-speed) [ $# -ge 1 ] || die "wg-speed: name the scenes"; cmd_wg_speed "$@";;
+    wg-stages) [ $# -ge 1 ] || die "wg-stages: name the scenes"; wg_first_10k stages 32 --stages -- "$@";;
+    wg-speed) [ $# -ge 1 ] || die "wg-speed: name the scenes"; wg_first_10k speed 6 -- "$@";;
     wait) cmd_wait "$@";;
     finish) cmd_finish;;
     *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-stages, wg-speed, wait, finish)";;

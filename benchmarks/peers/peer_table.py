@@ -135,24 +135,39 @@ def fin_label(fin, scene):
     return next((r["options"].get("label") for (_, s), r in fin.items() if s == scene), None)
 
 
-def warpgs_evals(run: str) -> dict[int, float]:
+def warpgs_records(run: str) -> tuple[dict | None, list[dict], list[dict]]:
+    """A warpgs run's ``metrics.jsonl`` as (rewind, trial, kept): without a rewind (None, [], every record); after
+    ``--reflection auto`` dropped reflection, the records up to its rewind (the evaluation of the rewound
+    iteration, logged just after it, included) and the ones after."""
     path = os.path.join(run, "metrics.jsonl")
     if not os.path.isfile(path):
         raise TableError(f"{path}: no such file (a warpgs run directory?)")
     with open(path) as f:
         recs = [json.loads(x) for x in f if x.strip()]
-    return {r["iteration"]: r["psnr"] for r in recs if r.get("event") == "eval"}  # (after a rewind: the kept path)
+    rewind = next((r for r in recs if r.get("event") == "rewind"), None)
+    if rewind is None:
+        return None, [], recs
+    cut = recs.index(rewind) + 1
+    while cut < len(recs) and recs[cut].get("event") == "eval" and recs[cut]["iteration"] == rewind["iteration"]:
+        cut += 1
+    return rewind, recs[:cut], recs[cut:]
+
+
+def _evals(recs: list[dict]) -> dict[int, float]:
+    return {r["iteration"]: r["psnr"] for r in recs if r.get("event") == "eval"}
+
+
+def _kept_and_trial_evals(rewind: dict | None, trial: list[dict], kept: list[dict]) -> tuple[dict, dict]:
+    if rewind is None:
+        return _evals(kept), {}
+    tr = _evals(trial)
+    return ({**{i: p for i, p in tr.items() if i <= rewind["to"]}, **_evals(kept)},
+            {i: p for i, p in tr.items() if i > rewind["to"]})  # fmt: skip
 
 
 def warpgs_trial_evals(run: str) -> dict[int, float]:
     """The periodic evaluations of a discovery trial that ``--reflection auto`` rewound (empty without one)."""
-    with open(os.path.join(run, "metrics.jsonl")) as f:
-        recs = [json.loads(x) for x in f if x.strip()]
-    rewind = next((r for r in recs if r.get("event") == "rewind"), None)
-    if rewind is None:
-        return {}
-    return {r["iteration"]: r["psnr"] for r in recs[: recs.index(rewind) + 2]
-            if r.get("event") == "eval" and r["iteration"] > rewind["to"]}  # fmt: skip
+    return _kept_and_trial_evals(*warpgs_records(run))[1]
 
 
 def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
@@ -162,8 +177,7 @@ def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
         if o["scene"] == scene and o.get("iteration") is not None:
             pts.setdefault(o["tool"], {})[o["iteration"]] = r["metrics"]["psnr"]
     if warpgs_run:
-        pts["warpgs (periodic eval)"] = warpgs_evals(warpgs_run)
-        trial = warpgs_trial_evals(warpgs_run)
+        pts["warpgs (periodic eval)"], trial = _kept_and_trial_evals(*warpgs_records(warpgs_run))
         if trial:
             pts["warpgs discovery trial (rewound)"] = trial
     if not pts:
@@ -199,19 +213,14 @@ def speed(authors_run: str, warpgs_run: str, at: int) -> tuple[dict, dict, str |
         a = float(t["train_seconds"])
     else:
         raise TableError(f"{tpath}: its training did not reach iteration {at}")
-    path = os.path.join(warpgs_run, "metrics.jsonl")
-    if not os.path.isfile(path):
-        raise TableError(f"{path}: no such file (a warpgs run directory?)")
-    with open(path) as f:
-        records = [json.loads(x) for x in f if x.strip()]
-    rewind = next((r for r in records if r.get("event") == "rewind"), None)
-    cut = records.index(rewind) if rewind else len(records)
-    before = {r["iteration"]: r["elapsed"] for r in records[:cut] if r.get("event") == "train"}
-    after = {r["iteration"]: r["elapsed"] for r in records[cut:] if r.get("event") == "train"}
+    rewind, trial_recs, kept_recs = warpgs_records(warpgs_run)
+    before = {r["iteration"]: r["elapsed"] for r in trial_recs if r.get("event") == "train"}
+    after = {r["iteration"]: r["elapsed"] for r in kept_recs if r.get("event") == "train"}
     to = rewind["to"] if rewind else None
     kept = {**{i: e for i, e in before.items() if to is None or i <= to}, **after}  # the path the run kept
     if at not in kept:
-        raise TableError(f"{path}: no train record at iteration {at} (not reached, or not a multiple of 10)")
+        raise TableError(f"{os.path.join(warpgs_run, 'metrics.jsonl')}: no train record at iteration {at} (not reached, "
+                         "or not a multiple of 10)")
     w = kept[at]
     metrics = dict(authors_seconds=a, warpgs_seconds=w, ratio=a / w, authors_it_per_s=at / a, warpgs_it_per_s=at / w)
     if rewind:  # --reflection auto dropped reflection: its discovery trial is in warpgs's time
