@@ -542,3 +542,61 @@ def test_an_extended_run_refines_on_at_the_final_rates(tmp_path, mirror_data):
     assert t._base_lrs(95)["envmap"] == pytest.approx(cfg.lr.envmap_final)
     last = run_training(mirror_data, cfg, out, "cpu", progress=False, resume=out, curves=False)
     assert last["iterations"] == 100 and last["phase"] == "refinement"
+
+
+def test_a_learned_fresnel_amount_trains_saves_and_renders(tmp_path, mirror_data):
+    """``reflection.fresnel_learned``: the amount's logit is an optimiser group that moves with its gradient
+    (dL/dtheta from the deferred pass, checked here against a finite difference of the loss), the checkpoint and
+    the saved scene record the amount, and ``eval``/``render`` draw the scene with it; a run that drops its
+    reflection drops the group with the env map."""
+    from warpgs.evaluate import render_scene
+    from warpgs.losses import image_loss
+    from warpgs.scene_io import load_run
+
+    cfg = _tiny_config(mode="on")
+    cfg.reflection.fresnel = 0.1
+    cfg.reflection.fresnel_learned = True
+    cfg.reflection.fresnel_amount = 0.5
+    cfg.lr.fresnel = 0.05
+    tr = Trainer(mirror_data, cfg, "cpu")
+    assert "fresnel_logit" in tr.opt.groups and tr.fresnel_amount() == pytest.approx(0.5)
+    for _ in range(cfg.schedule.bootstrap_until + 1):
+        tr.step()
+    assert tr.render_mode() == "deferred"
+    # dL/dtheta against a central difference of the loss of one view
+    view = mirror_data.train[0]
+
+    def loss_at(theta):
+        tr.fresnel_logit.assign(np.array([theta], np.float32))
+        r = tr.render_view(view.camera, "deferred")
+        values, v_image = image_loss(r.image, view.image_on(tr.device), lam=cfg.loss.ssim_weight, sync=True)
+        return r, values, v_image
+
+    r, values, v_image = loss_at(0.3)
+    g = float(r.backward(v_image).fresnel_logit.numpy()[0])
+    h = 0.05
+    fd = (float(loss_at(0.3 + h)[1]["loss"]) - float(loss_at(0.3 - h)[1]["loss"])) / (2 * h)
+    assert abs(g) > 1e-6 and abs(g - fd) <= 0.05 * abs(fd) + 1e-7, (g, fd)
+    loss_at(0.0)
+    summary = run_training(mirror_data, cfg, str(tmp_path / "run"), "cpu", progress=False)
+    scene = load_run(summary["checkpoint"])
+    a = scene.fresnel_amount
+    assert 0.0 < a < 1.0 and abs(a - 0.5) > 1e-4  # it moved
+    cam = mirror_data.test[0].camera
+    kw = dict(mode=scene.render_mode, sh_degree=scene.sh_degree, background=scene.background, fresnel=0.1)
+    want = warpgs.render(scene.gaussians, cam, scene.envmap, fresnel_amount=a, **kw).image.numpy()
+    assert np.abs(want - warpgs.render(scene.gaussians, cam, scene.envmap, **kw).image.numpy()).max() > 1e-4
+    np.testing.assert_allclose(render_scene(scene, mirror_data.test[0]).image.numpy(), want, atol=1e-6)
+    tr2 = Trainer(mirror_data, cfg, "cpu")
+    tr2.load_state(*ckpt.load(summary["checkpoint"]))
+    assert tr2.fresnel_amount() == pytest.approx(a, rel=1e-6)
+    # without reflection the group goes with the env map
+    meta, arrays = ckpt.load(summary["checkpoint"])
+    tr2.load_state(dict(meta, reflection_active=False,
+                        optimizer=dict(meta["optimizer"], groups={k: v for k, v in meta["optimizer"]["groups"].items()
+                                                                  if k not in ("envmap", "fresnel_logit")})), arrays)
+    assert tr2.fresnel_logit is None and "fresnel_logit" not in tr2.opt.groups
+    bad = _tiny_config(mode="on")
+    bad.reflection.fresnel_learned = True
+    with pytest.raises(ValueError, match="fresnel_learned needs"):
+        TrainConfig.from_dict(bad.to_dict())
