@@ -28,7 +28,7 @@ def test_table_targets(tmp_path, capsys):
             row("warpgs", "b", 31.0, 4.0), row("3dgs-dr", "b", 31.5, 3.5), row("3dgs", "b", 29.0),
             row("warpgs", "d", 40.0, label="diffuse"), row("3dgs-dr", "d", 45.0, label="diffuse"),
             row("3dgs-dr", "a", 20.0, iteration=3000), row("3dgs-dr", "a", 10.0, date="2026-12-01T00:00:00+00:00")]  # fmt: skip
-    speed = write(tmp_path / "speed.jsonl", [dict(date="d", device="H100", options=dict(at=10000),
+    speed = write(tmp_path / "speed.jsonl", [dict(date="d", device="H100", options=dict(at=10000, authors_run="/r/dr_a"),
                                                   metrics=dict(ratio=5.5, authors_seconds=220.0, warpgs_seconds=40.0))])  # fmt: skip
     assert peer_table.main(["table", "--results", write(tmp_path / "r.jsonl", rows), "--speed-results", speed]) == 0
     out = capsys.readouterr().out
@@ -38,8 +38,17 @@ def test_table_targets(tmp_path, capsys):
     assert "worst b -0.50 dB (a +1.00, b -0.50) | NO |" in out
     assert "worst b -0.50 deg (a +1.00, b -0.50) | NO |" in out  # MAE: 3.5 - 4.0 on b
     assert "worst a +1.50 dB (a +1.50, b +2.00) | yes |" in out
-    assert "| 5.50x (220 vs 40 s to iteration 10000, H100) | yes |" in out
+    assert "| worst a 5.50x (a 5.50x (220 vs 40 s to iteration 10000, H100)) | yes |" in out
     assert "(xN)" not in out
+    # one row per scene, the latest of each (a row from before the scene option names it by its authors' run)
+    more = [dict(date="e", device="H200", options=dict(at=10000, authors_run="/r/dr_lego_10k"),
+                 metrics=dict(ratio=3.1, authors_seconds=169.0, warpgs_seconds=54.3)),
+            dict(date="a", device="H200", options=dict(at=10000, scene="a"),
+                 metrics=dict(ratio=9.0, authors_seconds=90.0, warpgs_seconds=10.0))]  # fmt: skip
+    speed2 = write(tmp_path / "speed2.jsonl", json.loads("[" + open(speed).read().strip() + "]") + more)
+    assert peer_table.main(["table", "--results", write(tmp_path / "r.jsonl", rows), "--speed-results", speed2]) == 0
+    assert ("| worst lego 3.10x (a 5.50x (220 vs 40 s to iteration 10000, H100), lego 3.10x (169 vs 54 s to "
+            "iteration 10000, H200)) | NO |") in capsys.readouterr().out
     rows[0]["metrics"].update(train_seconds=546.0, it_per_s=111.7)
     rows[0]["options"]["shared_card"] = 8
     rows[3]["metrics"].update(train_seconds=300.0)  # alone: shared_card absent
@@ -68,6 +77,7 @@ def test_curve_and_speed(tmp_path, capsys):
     assert peer_table.main(["speed", "--authors", str(dr), "--warpgs", str(run), "--results", res]) == 0
     r = json.loads(open(res).read())
     assert r["metrics"]["ratio"] == 230 / 40 and r["device"] == "H100" and r["options"]["at"] == 10000
+    assert r["options"]["scene"] == "dr"  # (the folder is not named dr_SCENE: its whole name)
     assert peer_table.main(["speed", "--authors", str(dr), "--warpgs", str(run), "--at", "20000", "--results", res]) == 2
     assert capsys.readouterr().err.startswith("warpgs: error: ")
 

@@ -2,11 +2,11 @@
 
     python benchmarks/peers/peer_table.py table [--results FILE] [--tools warpgs,warpgs-on,3dgs,3dgs-dr]
     python benchmarks/peers/peer_table.py curve lego [--warpgs-run RUN]
-    python benchmarks/peers/peer_table.py speed --authors DR_RUN --warpgs RUN [--at 10000]
+    python benchmarks/peers/peer_table.py speed --authors DR_RUN --warpgs RUN [--at 10000] [--scene SCENE]
 
 ``table``: per scene and tool the latest row of its final iteration (PSNR, SSIM, normal MAE, training time), the
 means over the specular scenes, and the targets (``--ours``, ``--authors``, ``--plain`` name the tools; the speed
-target reads the latest ``peer_speed`` row). ``curve``: PSNR against iteration on one scene, from the rows of
+target reads the latest ``peer_speed`` row of each scene and is met when the slowest ratio is). ``curve``: PSNR against iteration on one scene, from the rows of
 ``score_renders.py --iteration all`` and, with ``--warpgs-run``, warpgs's periodic evaluations (its
 ``metrics.jsonl``, taken before each iteration's events: the settled points). ``speed``: seconds to reach
 iteration ``--at`` in each tool's training loop, timed alone on the same card: the authors' from ``timing.json``
@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -57,7 +58,27 @@ def _f(x, spec="{:.2f}") -> str:
     return "-" if x is None else spec.format(x)
 
 
-def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: str, speed: dict | None) -> str:
+def speed_scene(row: dict) -> str:
+    """The scene of a ``peer_speed`` row: its ``scene`` option, else its authors' run's folder (``dr_SCENE``, a
+    ``_10k`` kind of suffix dropped)."""
+    o = row["options"]
+    if o.get("scene"):
+        return o["scene"]
+    name = os.path.basename(os.path.normpath(o.get("authors_run", "")))
+    return re.sub(r"_\d+k$", "", name[3:] if name.startswith("dr_") else name)
+
+
+def latest_speed(rows: list[dict]) -> dict:
+    """scene -> the latest ``peer_speed`` row of that scene."""
+    out = {}
+    for r in rows:
+        s = speed_scene(r)
+        if s not in out or r["date"] >= out[s]["date"]:
+            out[s] = r
+    return out
+
+
+def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: str, speed: list[dict]) -> str:
     fin = final_rows(rows)
     scenes = sorted({s for _, s in fin}, key=lambda s: (fin_label(fin, s) != "specular", s))
     out = ["| scene | label | tool | settings | PSNR | SSIM | normal MAE (deg) | train s | it/s | Gaussians |",
@@ -119,13 +140,18 @@ def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: st
          lambda d: d >= 0.0, unit="deg")  # fmt: skip
     line(f"{ours} beats {plain} by at least 1 dB (specular)", {s: ours_p[s] - plain_p[s] for s in ours_p if s in plain_p},
          lambda d: d >= TARGETS_DB["plain_gain"])  # fmt: skip
-    if speed:
-        m = speed["metrics"]
-        out.append(f"| {ours} trains at least 5x faster than {authors} | {m['ratio']:.2f}x ({m['authors_seconds']:.0f} "
-                   f"vs {m['warpgs_seconds']:.0f} s to iteration {speed['options']['at']}, {speed['device']}) | "
-                   f"{'yes' if m['ratio'] >= SPEED_TARGET else 'NO'} |")  # fmt: skip
-        if "trial" in m:
-            out.append(f"\n{trial_text(m['trial'])}")
+    by_scene = latest_speed(speed)
+    if by_scene:
+        worst = min(by_scene, key=lambda s: by_scene[s]["metrics"]["ratio"])
+        each = ", ".join(f"{s} {r['metrics']['ratio']:.2f}x ({r['metrics']['authors_seconds']:.0f} vs "
+                         f"{r['metrics']['warpgs_seconds']:.0f} s to iteration {r['options']['at']}, {r['device']})"
+                         for s, r in sorted(by_scene.items()))  # fmt: skip
+        ok = by_scene[worst]["metrics"]["ratio"] >= SPEED_TARGET
+        out.append(f"| {ours} trains at least 5x faster than {authors} | worst {worst} "
+                   f"{by_scene[worst]['metrics']['ratio']:.2f}x ({each}) | {'yes' if ok else 'NO'} |")  # fmt: skip
+        for s, r in sorted(by_scene.items()):
+            if "trial" in r["metrics"]:
+                out.append(f"\n{s}: {trial_text(r['metrics']['trial'])}")
     else:
         out.append(f"| {ours} trains at least 5x faster than {authors} | no peer_speed row | - |")
     return "\n".join(out)
@@ -199,7 +225,7 @@ def trial_text(t: dict) -> str:
     return txt + "."
 
 
-def speed(authors_run: str, warpgs_run: str, at: int) -> tuple[dict, dict, str | None]:
+def speed(authors_run: str, warpgs_run: str, at: int, scene: str | None = None) -> tuple[dict, dict, str | None]:
     tpath = os.path.join(authors_run, "timing.json")
     try:
         with open(tpath) as f:
@@ -237,6 +263,7 @@ def speed(authors_run: str, warpgs_run: str, at: int) -> tuple[dict, dict, str |
         metrics["trial"] = trial
     options = dict(at=at, authors_run=os.path.abspath(authors_run), warpgs_run=os.path.abspath(warpgs_run),
                    authors_settings=t.get("settings"))  # fmt: skip
+    options["scene"] = scene or speed_scene(dict(options=options))
     return metrics, options, t.get("gpu")
 
 
@@ -259,18 +286,19 @@ def main(argv=None) -> int:
     s.add_argument("--authors", required=True, metavar="DR_RUN", help="dr_authors.sh train's OUT")
     s.add_argument("--warpgs", required=True, metavar="RUN", help="warpgs run directory")
     s.add_argument("--at", type=int, default=10_000)
+    s.add_argument("--scene", help="the scene (default: from the authors' run folder, dr_SCENE)")
     s.add_argument("--results", help="JSON-lines file (default benchmarks/results/peer_speed.jsonl; '-': none)")
     s.add_argument("--commit", help="the commit measured, where this copy of the tree has no git")
     args = ap.parse_args(argv)
     try:
         if args.cmd == "table":
-            sp = read_rows(args.speed_results)[-1] if os.path.isfile(args.speed_results) else None
+            sp = read_rows(args.speed_results) if os.path.isfile(args.speed_results) else []
             tools = [x for x in args.tools.split(",") if x]
             print(table(read_rows(args.results), tools, args.ours, args.authors, args.plain, sp))
         elif args.cmd == "curve":
             print(curve(read_rows(args.results), args.scene, args.warpgs_run))
         else:
-            metrics, options, gpu = speed(args.authors, args.warpgs, args.at)
+            metrics, options, gpu = speed(args.authors, args.warpgs, args.at, args.scene)
             append_row("peer_speed", device=gpu or "unknown", options=options, metrics=metrics, path=args.results,
                        commit=args.commit)  # fmt: skip
             print(f"to iteration {args.at}: 3dgs-dr {metrics['authors_seconds']:.1f} s ({metrics['authors_it_per_s']:.1f} "
