@@ -247,7 +247,7 @@ def _init_ply(path: str, cfg, device):
     try:
         cfg = continuation_config(cfg, sh_degree=degree, reflection=reflection, eps2d=st["eps2d"],
                                   render_mode=st["render_mode"] if reflection else None,
-                                  fresnel=st["fresnel"], fresnel_amount=st["fresnel_amount"])  # fmt: skip
+                                  fresnel=st["fresnel"])  # fmt: skip
     except ValueError as e:
         raise UserError(f"{path}: cannot continue this PLY ({e})") from None
     kind = "with its env map" if reflection else "as plain 3DGS (no env map)" if env is None else "without reflection"

@@ -292,7 +292,7 @@ def cmd_export(args) -> int:
     _check_parent_writable(ply)
     scene = _scene(args)
     write_ply(ply, scene.gaussians.to_numpy(), envmap=scene.envmap, eps2d=scene.eps2d, render_mode=scene.render_mode,
-              fresnel=scene.fresnel, fresnel_amount=scene.fresnel_amount, background=scene.background,
+              fresnel=scene.fresnel, background=scene.background,
               preset=scene.meta.get("config", {}).get("preset"))  # fmt: skip
     print(f"warpgs: wrote {scene.gaussians.count} Gaussians to {ply}")
     return 0

@@ -22,8 +22,7 @@ Header comments (``comment warpgs KEY VALUE``, one per line, before the element)
 ``eps2d`` (the low-pass dilation, px^2, added to every projected 2D covariance when the scene was trained; a
 viewer should use it instead of its own, usually 3DGS's 0.3), ``render_mode`` (``deferred`` / ``forward`` /
 ``color``), ``fresnel`` (the gate of the deferred pass's Fresnel strength, :mod:`warpgs.kernels.deferred`; 0 or
-absent: the paper's constant strength), ``fresnel_amount`` (the amount of its grazing term; absent: 1),
-``background`` (three floats: what the images were composited onto),
+absent: the paper's constant strength), ``background`` (three floats: what the images were composited onto),
 ``preset`` (the training preset, whose final learning rates a continuation uses), and with an env map
 ``envmap`` (the sidecar's file name), ``envmap_resolution`` (L) and ``envmap_activation`` (``sigmoid``, ``exp``,
 ``softplus`` or ``identity``; see :mod:`warpgs.envmap`).
@@ -137,12 +136,12 @@ def _as_numpy_params(gaussians) -> dict:
 
 def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | None = 256,
               eps2d: float | None = None, render_mode: str | None = None, fresnel: float | None = None,
-              fresnel_amount: float | None = None, background=None, preset: str | None = None) -> dict:  # fmt: skip
+              background=None, preset: str | None = None) -> dict:  # fmt: skip
     """Write Gaussians (a dict of numpy arrays with the :class:`warpgs.Gaussians` field names, or a
     ``Gaussians``) as a 3DGS PLY (layout: module docstring) and, with ``envmap`` (a :class:`warpgs.EnvMap`),
     its raw-texel sidecar ``<base>.envmap.exr`` and, unless ``latlong_height`` is None, a viewable lat-long
     ``<base>.envmap_latlong.exr``/``.png``. ``eps2d`` (the 2D dilation the scene was trained with),
-    ``render_mode``, ``fresnel``, ``fresnel_amount``, ``background`` (RGB) and ``preset`` (the training preset) are recorded as
+    ``render_mode``, ``fresnel``, ``background`` (RGB) and ``preset`` (the training preset) are recorded as
     header comments when given, so that rendering or continuing the PLY later matches the run. Returns the paths written
     (``ply``, ``envmap``, ``latlong``, ``latlong_png``)."""
     from warpgs import __version__
@@ -167,8 +166,6 @@ def write_ply(path: str, gaussians_numpy, envmap=None, *, latlong_height: int | 
         comments.append(f"warpgs render_mode {render_mode}")
     if fresnel is not None:
         comments.append(f"warpgs fresnel {float(fresnel)!r}")
-    if fresnel_amount is not None:
-        comments.append(f"warpgs fresnel_amount {float(fresnel_amount)!r}")
     if background is not None:
         comments.append("warpgs background " + " ".join(repr(float(c)) for c in np.asarray(background).reshape(3)))
     if preset is not None:
@@ -442,8 +439,7 @@ def _read_envmap_sidecar(path: str, header: PlyHeader):
 
 def ply_settings(header: PlyHeader) -> dict:
     """The settings a PLY records in its ``warpgs`` comments: ``eps2d`` (3DGS's 0.3 when absent, as for another
-    tool's PLY), ``render_mode``, ``fresnel`` (0 when absent), ``fresnel_amount`` (1 when absent), ``background``
-    and ``preset`` (None when absent).
+    tool's PLY), ``render_mode``, ``fresnel`` (0 when absent), ``background`` and ``preset`` (None when absent).
     A ``deferred_blend`` comment (older files) is accepted when it names the paper's blend, ``reference``, and
     refused otherwise."""
     from warpgs.config import RANGES
@@ -453,21 +449,18 @@ def ply_settings(header: PlyHeader) -> dict:
     try:
         eps2d = float(tags.get("eps2d", EPS2D_3DGS))
         fresnel = float(tags.get("fresnel", 0.0))
-        amount = float(tags.get("fresnel_amount", 1.0))
         background = [float(x) for x in tags["background"].split()] if "background" in tags else None
     except ValueError:
-        raise PlyError("a warpgs header comment (eps2d, fresnel, fresnel_amount or background) is not a number") from None
+        raise PlyError("a warpgs header comment (eps2d, fresnel or background) is not a number") from None
     if background is not None and len(background) != 3:
         raise PlyError(f"the warpgs background comment has {len(background)} values, not 3")
     if tags.get("deferred_blend", "reference") != "reference":
         raise PlyError(f"the header records the deferred blend {tags['deferred_blend']!r}; warpgs renders the "
                        f"paper's blend ('reference') only")  # fmt: skip
-    for name, value in (("fresnel", fresnel), ("fresnel_amount", amount)):
-        lo, hi, desc = RANGES["reflection", name]
-        if not lo <= value <= hi:
-            raise PlyError(f"the warpgs {name} comment is {value}, not {desc}")
-    return dict(eps2d=eps2d, render_mode=tags.get("render_mode"), fresnel=fresnel, fresnel_amount=amount,
-                background=background,
+    lo, hi, desc = RANGES["reflection", "fresnel"]
+    if not lo <= fresnel <= hi:
+        raise PlyError(f"the warpgs fresnel comment is {fresnel}, not {desc}")
+    return dict(eps2d=eps2d, render_mode=tags.get("render_mode"), fresnel=fresnel, background=background,
                 preset=tags.get("preset"))  # fmt: skip
 
 
@@ -485,7 +478,6 @@ def load_scene(path: str, device=None):
         raise PlyError(f"{path}: {e}") from None
     g, env = load_ply(path, device)
     meta = dict(sh_degree=int(round(g.sh.shape[1] ** 0.5)) - 1, eps2d=st["eps2d"], fresnel=st["fresnel"],
-                fresnel_amount=st["fresnel_amount"],
                 render_mode=st["render_mode"] or ("deferred" if env is not None else "color"), train_seconds=0.0,
                 source_format="ply")  # fmt: skip
     if st["background"] is not None:

@@ -5,15 +5,13 @@ Per pixel (row i, col j), with the splatted base colour C, normal N and reflecti
     d  = normalize(Rv^T ((j + 0.5 - cx) / fx, (i + 0.5 - cy) / fy, 1))     view ray, world space
     n  = N / sqrt(|N|^2 + eps^2)                                            (eps = 1e-6: smooth at N = 0)
     r  = d - 2 (d . n) n                                                    reflected ray
-    R' = R + a (1 - R) (1 - c)^5 clamp(R / k, 0, 1),   c = min(|d . n|, 1)   Fresnel (k > 0; k = 0: R' = R)
+    R' = R + (1 - R) (1 - c)^5 clamp(R / k, 0, 1),   c = min(|d . n|, 1)     Fresnel (k > 0; k = 0: R' = R)
     C' = (1 - R') C + R' E(r)                                               E: the cube map (envmap.py)
 
 R' is Schlick's approximation with the splatted strength as the reflectance at normal incidence: a dielectric
 coat reflects a few per cent head-on and most of the light at grazing angles, which one strength per Gaussian
 cannot show. The gate ``clamp(R / k)`` keeps surfaces without a reflection (R = 0) free of the grazing term;
-k = ``ReflectionConfig.fresnel`` (docs/performance.md has its measurement). a = sigmoid(theta) is the amount of
-the grazing term, one per scene: theta is read from a one-element array (+inf: a = 1, Schlick's curve in full), so
-that training can learn it (``ReflectionConfig.fresnel_learned``) without a host round trip.
+k = ``ReflectionConfig.fresnel`` (docs/performance.md has its measurement).
 
 Pixels no Gaussian covers (alpha == 0) are skipped exactly: C' = C (the background) and no gradient flows to
 R, N or the env map there. Pixels with small R are *not* skipped: dC'/dR = E - C is what lets R grow.
@@ -25,9 +23,8 @@ with the rest.
 Adjoint (alpha only decides the skip: no gradient flows to it)::
 
     dL/dC = (1 - R') g,   dL/dR' = (E - C) . g,   dL/dE = R' g  (-> texels and dL/dr)
-    dL/dR = dL/dR' (1 + a (-f h + (1 - R) f h')),   f = (1 - c)^5, h = clamp(R / k, 0, 1), h' = 1/k on 0 <= R <= k
-    dL/dn = -2 ((d . n) dL/dr + (dL/dr . n) d) - 5 a dL/dR' (1 - R) h (1 - c)^4 sign(d . n) d   (0 where c >= 1)
-    dL/dtheta = sum over pixels of dL/dR' (1 - R) f h a (1 - a)   (per pixel into a map; summed by the caller)
+    dL/dR = dL/dR' (1 - f h + (1 - R) f h'),   f = (1 - c)^5, h = clamp(R / k, 0, 1), h' = 1/k on 0 <= R <= k
+    dL/dn = -2 ((d . n) dL/dr + (dL/dr . n) d) - 5 dL/dR' (1 - R) h (1 - c)^4 sign(d . n) d   (0 where c >= 1)
     dL/dN = dL/dn / s - N (N . dL/dn) / s^3,  s = sqrt(|N|^2 + eps^2)
 
 Launch layout: one thread per pixel, ``dim = (rows, W)`` from row ``row0``; on CPU the rows are cut into one band
@@ -75,13 +72,7 @@ def reflect_adjoint_n(d: wp.vec3, n: wp.vec3, v_r: wp.vec3):
 
 
 @wp.func
-def fresnel_amount(theta: wp.array(dtype=float)):
-    """a = sigmoid(theta[0]) (theta = +inf: 1; -inf: 0)."""
-    return 1.0 / (1.0 + wp.exp(-theta[0]))
-
-
-@wp.func
-def fresnel_strength(R: float, d: wp.vec3, n: wp.vec3, kappa: float, a: float):
+def fresnel_strength(R: float, d: wp.vec3, n: wp.vec3, kappa: float):
     """R' of the module docstring (kappa = k)."""
     if kappa <= 0.0:
         return R
@@ -89,14 +80,14 @@ def fresnel_strength(R: float, d: wp.vec3, n: wp.vec3, kappa: float, a: float):
     m = 1.0 - c
     f = m * m * m * m * m
     s = wp.clamp(R / kappa, 0.0, 1.0)
-    return R + a * ((1.0 - R) * f * s)
+    return R + (1.0 - R) * f * s
 
 
 @wp.func
-def fresnel_strength_adjoint(R: float, d: wp.vec3, n: wp.vec3, kappa: float, a: float, v_Rp: float):
-    """(dL/dR, dL/dn, dL/da) of fresnel_strength for dL/dR' = v_Rp, packed as (dL/dR, dL/dn.x, .y, .z, dL/da)."""
+def fresnel_strength_adjoint(R: float, d: wp.vec3, n: wp.vec3, kappa: float, v_Rp: float):
+    """(dL/dR, dL/dn) of fresnel_strength for dL/dR' = v_Rp, packed as (dL/dR, dL/dn.x, .y, .z)."""
     if kappa <= 0.0:
-        return wp.vector(v_Rp, 0.0, 0.0, 0.0, 0.0)
+        return wp.vec4(v_Rp, 0.0, 0.0, 0.0)
     dn = wp.dot(d, n)
     c = wp.min(wp.abs(dn), 1.0)
     m = 1.0 - c
@@ -107,15 +98,15 @@ def fresnel_strength_adjoint(R: float, d: wp.vec3, n: wp.vec3, kappa: float, a: 
     ds = 0.0
     if q >= 0.0 and q <= 1.0:  # the right-hand slope at R = 0: the grazing term helps R grow
         ds = 1.0 / kappa
-    v_R = v_Rp * (1.0 + a * (-f * s + (1.0 - R) * f * ds))
-    v_c = v_Rp * (-5.0 * a * m4 * (1.0 - R) * s)
+    v_R = v_Rp * (1.0 - f * s + (1.0 - R) * f * ds)
+    v_c = v_Rp * (-5.0 * m4 * (1.0 - R) * s)
     sg = wp.sign(dn)
     if dn == 0.0:
         sg = 0.0
     if wp.abs(dn) >= 1.0:
         v_c = 0.0
     v_n = (v_c * sg) * d
-    return wp.vector(v_R, v_n[0], v_n[1], v_n[2], v_Rp * ((1.0 - R) * f * s))
+    return wp.vec4(v_R, v_n[0], v_n[1], v_n[2])
 
 
 @wp.kernel(enable_backward=False)
@@ -132,7 +123,6 @@ def deferred_forward(
     L: int,
     act: int,
     kappa: float,
-    theta: wp.array(dtype=float),  # [1]: the Fresnel amount's logit
     row0: int,  # the launch covers rows row0 .. row0 + its rows (a CPU thread's band; 0 for the whole image)
     out: wp.array2d(dtype=wp.vec3),
     out_refl_color: wp.array2d(dtype=wp.vec3),
@@ -152,7 +142,7 @@ def deferred_forward(
     d = pixel_ray(px, py, cam_to_world, intr)
     n = safe_normalize(N)
     E = cube_lookup(tex, table, reflect(d, n), L, act)
-    Rp = fresnel_strength(R, d, n, kappa, fresnel_amount(theta))
+    Rp = fresnel_strength(R, d, n, kappa)
     out[py, px] = (1.0 - Rp) * C + Rp * E
     out_refl_color[py, px] = E
     out_strength[py, px] = Rp
@@ -172,17 +162,13 @@ def deferred_backward(
     L: int,
     act: int,
     kappa: float,
-    theta: wp.array(dtype=float),
     v_out: wp.array2d(dtype=wp.vec3),
     want_tex_grad: int,
-    want_theta_grad: int,
     row0: int,  # as in deferred_forward
-    # outputs: v_color overwritten; the normal/refl channels of v_extra overwritten; v_tex accumulated;
-    # v_theta_px (when want_theta_grad) overwritten with each pixel's share of dL/dtheta
+    # outputs: v_color overwritten; the normal/refl channels of v_extra overwritten; v_tex accumulated
     v_color: wp.array2d(dtype=wp.vec3),
     v_extra: wp.array3d(dtype=float),
     v_tex: wp.array3d(dtype=wp.vec3),
-    v_theta_px: wp.array2d(dtype=float),
 ):
     band_row, px = wp.tid()
     py = row0 + band_row
@@ -193,8 +179,6 @@ def deferred_backward(
         v_extra[py, px, refl_ch] = 0.0
         for c in range(3):
             v_extra[py, px, normal_ch + c] = 0.0
-        if want_theta_grad != 0:
-            v_theta_px[py, px] = 0.0
         return
     C = color[py, px]
     N = wp.vec3(extra[py, px, normal_ch], extra[py, px, normal_ch + 1], extra[py, px, normal_ch + 2])
@@ -203,13 +187,10 @@ def deferred_backward(
     n = safe_normalize(N)
     r = reflect(d, n)
     E = cube_lookup(tex, table, r, L, act)
-    a = fresnel_amount(theta)
-    Rp = fresnel_strength(R, d, n, kappa, a)
+    Rp = fresnel_strength(R, d, n, kappa)
     v_color[py, px] = (1.0 - Rp) * g
-    vf = fresnel_strength_adjoint(R, d, n, kappa, a, wp.dot(E - C, g))
+    vf = fresnel_strength_adjoint(R, d, n, kappa, wp.dot(E - C, g))
     v_extra[py, px, refl_ch] = vf[0]
-    if want_theta_grad != 0:
-        v_theta_px[py, px] = vf[4] * (a * (1.0 - a))
     v_r = cube_lookup_adjoint(tex, table, r, L, act, Rp * g, v_tex, want_tex_grad)
     v_N = safe_normalize_adjoint(N, reflect_adjoint_n(d, n, v_r) + wp.vec3(vf[1], vf[2], vf[3]))
     for c in range(3):

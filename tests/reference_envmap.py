@@ -209,23 +209,19 @@ def _ambiguous(r: torch.Tensor, L: int) -> torch.Tensor:
     return (fp["near_line"] | fp["near_edge"]).reshape(r.shape[:-1])
 
 
-def fresnel_ref(R, d, n, kappa, theta=None):
-    """Schlick's curve with R as F0, its grazing term (1 - |d.n|)^5 gated by clamp(R / kappa, 0, 1) and scaled
-    by the amount sigmoid(theta) (theta None: 1)."""
+def fresnel_ref(R, d, n, kappa):
+    """Schlick's curve with R as F0, its grazing term (1 - |d.n|)^5 gated by clamp(R / kappa, 0, 1)."""
     if kappa <= 0:
         return R
     c = (d * n).sum(-1, keepdim=True).abs().clamp(max=1.0)
-    a = 1.0 if theta is None else torch.sigmoid(theta)
-    return R + a * ((1.0 - R) * (1.0 - c) ** 5 * (R / kappa).clamp(0.0, 1.0))
+    return R + (1.0 - R) * (1.0 - c) ** 5 * (R / kappa).clamp(0.0, 1.0)
 
 
-def deferred_ref(color, normal, refl, alpha, viewmat, K, tex, activation="sigmoid", return_aux=False, fresnel=0.0,
-                 fresnel_logit=None):  # fmt: skip
+def deferred_ref(color, normal, refl, alpha, viewmat, K, tex, activation="sigmoid", return_aux=False, fresnel=0.0):
     """Deferred reflection pass: out = (1 - R) C + R E(reflect(d, N/sqrt(|N|^2 + 1e-12))) where alpha > 0, else C.
 
     color [H, W, 3], normal [H, W, 3], refl [H, W], alpha [H, W], viewmat [4, 4] (world-to-camera), K [3, 3],
-    tex [6, L, L, 3] raw texels; ``fresnel`` the gate k of the Fresnel strength R' (0: R' = R), ``fresnel_logit``
-    the logit of its amount (a 0-d tensor; None: amount 1). Returns out
+    tex [6, L, L, 3] raw texels; ``fresnel`` the gate k of the Fresnel strength R' (0: R' = R). Returns out
     [H, W, 3]; with return_aux also a dict with ``refl_color`` (E where alpha > 0, else 0), ``weight`` (R' there),
     ``rays`` d, ``refl_dirs`` r and ``ambiguous`` (covered pixels whose r is so close to a
     texel line or face edge that a float32 evaluation may take the other side of a discontinuity of the
@@ -235,7 +231,7 @@ def deferred_ref(color, normal, refl, alpha, viewmat, K, tex, activation="sigmoi
     n = safe_normalize(normal)
     r = reflect(d, n)
     E = cube_lookup_ref(tex, r.reshape(-1, 3), activation).reshape(H, W, 3)
-    R = fresnel_ref(refl[..., None], d, n, fresnel, fresnel_logit)
+    R = fresnel_ref(refl[..., None], d, n, fresnel)
     shaded = (1.0 - R) * color + R * E
     cov = (alpha > 0)[..., None]
     out = torch.where(cov, shaded, color)

@@ -155,8 +155,7 @@ def make_image_inputs(seed, layout):
                 viewmat=f32(viewmat), K=f32(K), E=E, normal_ch=normal_ch, refl_ch=refl_ch, masks=masks)  # fmt: skip
 
 
-def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0=None, fresnel=0.0,
-                 fresnel_logit=np.inf):  # fmt: skip
+def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0=None, fresnel=0.0):
     L = raw.shape[1]
     dev = device
     color = wp.array(inp["color"], dtype=wp.vec3, device=dev)
@@ -169,9 +168,7 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
     tex = wp.array(raw, dtype=wp.vec3, device=dev)
     table = wp.array(kenv.build_edge_table(L), dtype=wp.vec3i, device=dev)
     aid = kenv.ACTIVATIONS[act]
-    theta = wp.array(np.array([fresnel_logit], np.float32), dtype=float, device=dev)
-    common = [color, extra, alpha, inp["normal_ch"], inp["refl_ch"], c2w, intr, tex, table, L, aid, float(fresnel),
-              theta]  # fmt: skip
+    common = [color, extra, alpha, inp["normal_ch"], inp["refl_ch"], c2w, intr, tex, table, L, aid, float(fresnel)]
     out = wp.zeros((H, W), dtype=wp.vec3, device=dev)
     out_e = wp.zeros((H, W), dtype=wp.vec3, device=dev)
     out_w = wp.zeros((H, W), dtype=float, device=dev)
@@ -185,32 +182,28 @@ def run_deferred(inp, raw, act, device, v_out, want_tex=1, v_tex0=None, v_extra0
                        device=dev)  # fmt: skip
     v_tex = wp.array(np.zeros((6, L, L, 3), np.float32) if v_tex0 is None else v_tex0, dtype=wp.vec3, device=dev)
     g = wp.array(v_out, dtype=wp.vec3, device=dev)
-    v_theta_px = wp.array(np.full((H, W), np.nan, np.float32), dtype=float, device=dev)  # every pixel written
-    wp.launch(kdef.deferred_backward, dim=(H, W), inputs=common + [g, want_tex, 1, 0],
-              outputs=[v_color, v_extra, v_tex, v_theta_px], device=dev)  # fmt: skip
+    wp.launch(kdef.deferred_backward, dim=(H, W), inputs=common + [g, want_tex, 0], outputs=[v_color, v_extra, v_tex],
+              device=dev)  # fmt: skip
     res.update(v_color=v_color.numpy().astype(np.float64), v_extra=v_extra.numpy().astype(np.float64),
-               v_tex=v_tex.numpy().astype(np.float64), v_theta_px=v_theta_px.numpy().astype(np.float64))  # fmt: skip
+               v_tex=v_tex.numpy().astype(np.float64))  # fmt: skip
     return res
 
 
-def run_deferred_ref(inp, raw, act, v_out, fresnel=0.0, fresnel_logit=None):
+def run_deferred_ref(inp, raw, act, v_out, fresnel=0.0):
     nc, rc = inp["normal_ch"], inp["refl_ch"]
     color = t64(inp["color"], True)
     normal = t64(inp["extra"][..., nc : nc + 3], True)
     refl = t64(inp["extra"][..., rc], True)
     alpha = t64(inp["alpha"], True)
     tex = t64(raw, True)
-    theta = None if fresnel_logit is None else torch.tensor(float(np.float32(fresnel_logit)), dtype=torch.float64,
-                                                            requires_grad=True)  # fmt: skip
     out, aux = ref.deferred_ref(color, normal, refl, alpha, t64(inp["viewmat"]), t64(inp["K"]), tex, act,
-                                return_aux=True, fresnel=fresnel, fresnel_logit=theta)  # fmt: skip
+                                return_aux=True, fresnel=fresnel)  # fmt: skip
     (out * t64(v_out)).sum().backward()
     v_alpha = alpha.grad.numpy() if alpha.grad is not None else np.zeros((H, W))
     return dict(out=out.detach().numpy(), refl_color=aux["refl_color"].detach().numpy(),
                 weight=aux["weight"].detach().numpy(), v_color=color.grad.numpy(),
                 v_normal=normal.grad.numpy(), v_refl=refl.grad.numpy(), v_tex=tex.grad.numpy(), v_alpha=v_alpha,
-                ambiguous=aux["ambiguous"].numpy(), E=aux["refl_color"].detach().numpy(),
-                v_theta=None if theta is None or theta.grad is None else float(theta.grad))  # fmt: skip
+                ambiguous=aux["ambiguous"].numpy(), E=aux["refl_color"].detach().numpy())  # fmt: skip
 
 
 # --------------------------------------------------------------------------- deferred pass
@@ -481,42 +474,3 @@ def test_deferred_fresnel_matches_reference(kappa, device):
     assert_close("dL/dN", vN, r["v_normal"], atol=vec_atol(r["v_normal"], rows=cov), rtol=VN_RTOL, mask=~amb)
     base = run_deferred(inp, raw, "sigmoid", device, None)
     assert np.abs(k["out"] - base["out"]).max() > 1e-3  # the grazing term changes the image
-
-
-@pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("theta", [-2.5, 0.0, 1.7, -np.inf])
-def test_deferred_fresnel_amount_matches_reference(theta, device):
-    """R' = R + a G with the amount a = sigmoid(theta) read from a [1] array: the image and every adjoint match the
-    float64 reference, the per-pixel shares of dL/dtheta sum to its dL/dtheta (uncovered pixels write 0). theta = -inf (a = 0) must give the image without the grazing term exactly, and no theta gradient."""
-    kappa = 0.1
-    inp = make_image_inputs(seed=11, layout=list(LAYOUTS)[1])
-    raw = random_raw(8, seed=11)
-    v_out = f32(np.random.default_rng(3).normal(size=(H, W, 3)))
-    k = run_deferred(inp, raw, "sigmoid", device, v_out, fresnel=kappa, fresnel_logit=theta)
-    r = run_deferred_ref(inp, raw, "sigmoid", v_out, fresnel=kappa, fresnel_logit=theta)
-    nc, rc = inp["normal_ch"], inp["refl_ch"]
-    cov = inp["alpha"] > 0
-    assert_close("out", k["out"], r["out"], atol=OUT_ATOL, rtol=OUT_RTOL)
-    assert_close("weight R'", k["weight"], r["weight"], atol=1e-6)
-    assert_close("dL/dC", k["v_color"], r["v_color"], atol=VC_ATOL, rtol=VC_RTOL)
-    assert_close("dL/dR", k["v_extra"][..., rc], r["v_refl"], atol=vr_atol(v_out, r["E"]) * (1 + 1 / kappa))
-    vN = k["v_extra"][..., nc : nc + 3]
-    assert_close("dL/dN", vN, r["v_normal"], atol=vec_atol(r["v_normal"], rows=cov), rtol=VN_RTOL,
-                 mask=~r["ambiguous"])  # fmt: skip
-    np.testing.assert_array_equal(k["v_theta_px"][~cov], 0.0)
-    total = k["v_theta_px"].sum()
-    if np.isinf(theta):
-        np.testing.assert_array_equal(k["v_theta_px"], 0.0)
-        np.testing.assert_array_equal(k["out"], run_deferred(inp, raw, "sigmoid", device, None)["out"])
-        return
-    # the shares' sum (float32 terms of relative error ~1e-7, ~850 of them) against the float64 dL/dtheta
-    assert abs(total - r["v_theta"]) <= 1e-5 * abs(r["v_theta"]) + 1e-6, (total, r["v_theta"])
-    assert abs(r["v_theta"]) > 1e-3  # the amount does move the loss here, or this shows nothing
-    full = run_deferred(inp, raw, "sigmoid", device, None, fresnel=kappa)["out"]
-    none = run_deferred(inp, raw, "sigmoid", device, None)["out"]
-    mid = k["out"]
-    # a in (0, 1): the image lies strictly between no grazing term and the full one where they differ
-    differ = np.abs(full - none).max(-1) > 1e-3
-    assert differ.sum() > 20
-    lo, hi = np.minimum(full, none), np.maximum(full, none)
-    assert np.all((mid[differ] >= lo[differ] - 1e-6) & (mid[differ] <= hi[differ] + 1e-6))

@@ -36,7 +36,6 @@ class LearningRates:
     envmap: float = 0.05  # [ref] cube-map texels
     envmap_final: float | None = None  # [ours] log-linear decay to this over the refinement phase (None: constant, [ref])
     rotation_final: float | None = None  # [ours] the same decay for the rotation (None: constant, [ref])
-    fresnel: float = 0.005  # [ours] the logit of the learned Fresnel amount (reflection.fresnel_learned)
 
 
 DISCOVERY_WINDOWS = ("termination_window", "decision_window")
@@ -148,10 +147,6 @@ class Reflection:
     # [ours] the deferred pass's Fresnel strength (Schlick's curve, in full where R >= fresnel; kernels/deferred.py);
     # 0: the paper's constant strength. An option for glossy dielectrics: it loses on rough metal (docs/performance.md)
     fresnel: float = 0.0
-    # [ours] the amount a of that grazing term (1: Schlick's curve in full); with fresnel_learned its start, then
-    # one scalar per scene trained with the rest (docs/performance.md)
-    fresnel_amount: float = 1.0
-    fresnel_learned: bool = False
 
 
 @dataclass
@@ -279,7 +274,6 @@ RANGES = {
     ("reflection", "paper_sabotage_fraction"): _GE0, ("reflection", "reflective_threshold"): _OPEN_UNIT,
     ("reflection", "keep_margin_db"): (-1e300, 1e300, "a finite number of dB"), ("reflection", "decision_views"): _GE1,
     ("reflection", "decision_holdout"): _GE0, ("reflection", "fresnel"): _UNIT,
-    ("reflection", "fresnel_amount"): _UNIT,
     ("reflection", "envmap_resolution"): _GE1, ("reflection", "envmap_refine_resolution"): _GE1,
     ("raster", "eps2d"): _GE0,
     ("scope", "radius"): _GE0, ("scope", "refl_penalty"): _GE0,
@@ -331,10 +325,6 @@ def validate(cfg: "TrainConfig") -> None:
     if center is not None and (len(center) != 3 or not all(
             isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in center)):  # fmt: skip
         raise ValueError(f"scope.center must be null or three numbers [x, y, z], got {center!r}")
-    r = cfg.reflection
-    if r.fresnel_learned and not (r.fresnel > 0 and 0 < r.fresnel_amount < 1):
-        raise ValueError("reflection.fresnel_learned needs reflection.fresnel > 0 and reflection.fresnel_amount in "
-                         f"(0, 1), got {r.fresnel!r} and {r.fresnel_amount!r}")  # fmt: skip
     for start, final in (("rotation", "rotation_final"), ("envmap", "envmap_final")):
         if getattr(cfg.lr, final) is not None and not getattr(cfg.lr, start) > 0:
             raise ValueError(f"lr.{start} must be > 0 when lr.{final} decays it, got {getattr(cfg.lr, start)!r}")

@@ -21,11 +21,9 @@ from .config import TrainConfig, validate
 
 
 def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, eps2d: float,
-                        render_mode: str | None = None, fresnel: float = 0.0,
-                        fresnel_amount: float = 1.0) -> TrainConfig:
+                        render_mode: str | None = None, fresnel: float = 0.0) -> TrainConfig:
     """``cfg`` (a preset, possibly with ``--config`` and ``--iterations``) turned into a continuation of a model of
-    SH degree ``sh_degree`` trained with dilation ``eps2d`` and Fresnel gate ``fresnel`` at amount ``fresnel_amount``
-    (kept fixed: a learned amount is not learned again); ``reflection``: the
+    SH degree ``sh_degree`` trained with dilation ``eps2d`` and Fresnel gate ``fresnel``; ``reflection``: the
     model has an env map to go on with. The schedule's total, periodic evaluation and checkpoints stay ``cfg``'s."""
     c = copy.deepcopy(cfg)
     c.schedule = dataclasses.replace(c.schedule, bootstrap_until=0, propagation_until=0, densify_until=0,
@@ -39,8 +37,6 @@ def continuation_config(cfg: TrainConfig, *, sh_degree: int, reflection: bool, e
     c.sh_degree = int(sh_degree)
     c.raster.eps2d = float(eps2d)
     c.reflection.fresnel = float(fresnel)
-    c.reflection.fresnel_amount = float(fresnel_amount)
-    c.reflection.fresnel_learned = False
     c.reflection.mode = "on" if reflection else "off"
     c.reflection.envmap_refine_resolution = None
     if render_mode is not None:

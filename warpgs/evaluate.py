@@ -33,7 +33,7 @@ def render_scene(scene: TrainedScene, view, envmap=None):
     mode = scene.render_mode if env is not None else "color"
     return render(scene.gaussians, view.camera, env if mode != "color" else None, mode=mode,
                   sh_degree=scene.sh_degree, background=scene.background, eps2d=scene.eps2d,
-                  fresnel=scene.fresnel, fresnel_amount=scene.fresnel_amount)  # fmt: skip
+                  fresnel=scene.fresnel)  # fmt: skip
 
 
 def measure_fps(scene: TrainedScene, views) -> float:

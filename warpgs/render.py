@@ -48,18 +48,16 @@ class RenderGradients:
     means2d_color: wp.array | None  # 2D-mean gradient of the base colour, pixels
     # (the statistic; None when backward(statistic=False) had extra channels)
     means2d: wp.array  # the same over every splatted channel (the other densification statistic)
-    fresnel_logit: wp.array | None = None  # [1] dL/dtheta of a learned Fresnel amount (render(fresnel_amount=array))
 
     def as_dict(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k not in ("means2d_color", "means2d")
-                and not (k == "fresnel_logit" and v is None)}
+        return {k: v for k, v in self.__dict__.items() if k not in ("means2d_color", "means2d")}
 
 
 class Render:
     """One rendered view. Images are Warp arrays [H, W] (vec3 or float); :meth:`maps` gives numpy copies."""
 
     def __init__(self, gaussians: Gaussians, camera: Camera, envmap: EnvMap | None, mode: str, raster, act,
-                 fresnel: float = 0.0, fresnel_amount=1.0):  # fmt: skip
+                 fresnel: float = 0.0):  # fmt: skip
         self.gaussians = gaussians
         self.camera = camera
         self.envmap = envmap
@@ -71,7 +69,6 @@ class Render:
         self.refl_weight = None
         self._want_envmap_grad = True
         self.fresnel = float(fresnel)
-        self.fresnel_amount = fresnel_amount
 
     @property
     def base_color(self):
@@ -117,7 +114,6 @@ class Render:
         cam = self.camera
         env = self.envmap
         v_tex = None
-        v_theta = None
         want_tex = env is not None and envmap_grad and self.mode != "color"
         if want_tex:
             v_tex = buffer("v_envmap", env.raw.shape, env.raw.dtype, dev, zero=True)
@@ -126,11 +122,8 @@ class Render:
         shade_adjoint = None
         v_refl = buffer("v_refl", n, float, dev, zero=True) if self.mode != "color" else None
         if self.mode == "deferred":
-            if isinstance(self.fresnel_amount, wp.array) and self.fresnel > 0.0:
-                v_theta = buffer("v_fresnel_logit", 1, float, dev)
             v_color, v_extra = deferred_shade_backward(r.color, r.extra, r.alpha, cam, env, v_image, dummy_tex,
-                                                       want_tex, fresnel=self.fresnel,
-                                                       fresnel_amount=self.fresnel_amount, v_theta=v_theta)  # fmt: skip
+                                                       want_tex, fresnel=self.fresnel)  # fmt: skip
         else:
             v_color = v_image
         if self.mode == "forward":
@@ -169,7 +162,7 @@ class Render:
         return RenderGradients(
             means=grads.means, quats=grads.quats, log_scales=v_log_scales, opacity_logits=v_opacity_logits,
             sh=grads.colors_or_sh, refl_logits=v_refl_logits, envmap=v_tex, means2d_color=grads.means2d_color,
-            means2d=grads.means2d, fresnel_logit=v_theta,
+            means2d=grads.means2d,
         )  # fmt: skip
 
 
@@ -200,7 +193,6 @@ def render(
     eps2d: float = EPS2D_3DGS,
     options: KernelOptions | None = None,
     fresnel: float = 0.0,
-    fresnel_amount=1.0,
 ) -> Render:
     """Render ``gaussians`` from ``camera``. ``background`` is an RGB triple or an [H, W, 3] array; ``sh_degree``
     the active SH degree (default: all the model has); ``tile_size`` None: 16 on CUDA, 8 on CPU;
@@ -252,49 +244,31 @@ def render(
         background=bg_arr, normals=mode != "color", near_plane=near_plane, far_plane=far_plane,
         antialiased=antialiased, shade=shade, tile_size=tile_size, eps2d=eps2d, options=options,
     )  # fmt: skip
-    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl), fresnel, fresnel_amount)
+    out = Render(gaussians, camera, envmap, mode, raster, (scales, opacities, refl), fresnel)
     if mode == "deferred":
         out.image, out.refl_color, out.refl_weight = deferred_shade(raster.color, raster.extra, raster.alpha, camera,
-                                                                    envmap, fresnel=out.fresnel,
-                                                                    fresnel_amount=fresnel_amount)  # fmt: skip
+                                                                    envmap, fresnel=out.fresnel)  # fmt: skip
     return out
 
 
-def fresnel_logit_array(amount, device) -> wp.array:
-    """The [1] logit array the deferred kernels read the Fresnel amount from: ``amount`` itself when it is an
-    array (a learned logit), else the logit of the float a in [0, 1] (a = 1: +inf), uploaded once per value."""
-    if isinstance(amount, wp.array):
-        return amount
-    a = float(amount)
-    if not 0.0 <= a <= 1.0:
-        raise ValueError(f"fresnel_amount {a}: must be in [0, 1]")
-    key = ("fresnel_logit", str(device), a)
-    if key not in _BACKGROUNDS:
-        theta = np.inf if a == 1.0 else (-np.inf if a == 0.0 else np.log(a / (1.0 - a)))
-        _BACKGROUNDS[key] = wp.array(np.array([theta], np.float32), dtype=float, device=device)
-    return _BACKGROUNDS[key]
-
-
 def _shade_inputs(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int, refl_ch: int,
-                  fresnel: float, fresnel_amount) -> list:
+                  fresnel: float) -> list:
     return [color, extra, alpha, normal_ch, refl_ch, camera.cam_to_world_rotation, camera.intrinsics, envmap.raw,
-            envmap.table, envmap.resolution, envmap.activation_id, float(fresnel),
-            fresnel_logit_array(fresnel_amount, color.device)]
+            envmap.table, envmap.resolution, envmap.activation_id, float(fresnel)]
 
 
 def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_ch: int = NORMAL_CH,
-                   refl_ch: int = REFL_CH, fresnel: float = 0.0, fresnel_amount=1.0):  # fmt: skip
+                   refl_ch: int = REFL_CH, fresnel: float = 0.0):  # fmt: skip
     """The deferred pass on splatted maps: color [H,W] vec3 (background included), extra [H,W,E] (normal at
     ``normal_ch``..+2, strength at ``refl_ch``), alpha [H,W] (only where it is 0 does it matter: the pixel
-    passes through); ``fresnel`` the gate k of ``kernels/deferred.py`` (0: R' = R), ``fresnel_amount`` its
-    amount a (a float in [0, 1], or a [1] array of its logit). Returns (final image, reflected env colour E,
-    its weight R' in the image)."""
+    passes through); ``fresnel`` the gate k of ``kernels/deferred.py`` (0: R' = R). Returns (final image,
+    reflected env colour E, its weight R' in the image)."""
     H, W = camera.height, camera.width
     dev = color.device
     image = buffer("deferred_image", (H, W), wp.vec3, dev)
     refl_color = buffer("deferred_refl_color", (H, W), wp.vec3, dev)
     weight = buffer("deferred_weight", (H, W), float, dev)
-    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch, fresnel, fresnel_amount)
+    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch, fresnel)
     tok = profiling.begin(dev)
     run_bands(lambda t, row0, rows: launch(_deferred.deferred_forward, dim=(rows, W), inputs=[*inputs, row0],
                                            outputs=[image, refl_color, weight], device=dev),
@@ -304,31 +278,24 @@ def deferred_shade(color, extra, alpha, camera: Camera, envmap: EnvMap, normal_c
 
 
 def deferred_shade_backward(color, extra, alpha, camera: Camera, envmap: EnvMap, v_image, v_tex, want_tex: bool,
-                            normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH, fresnel: float = 0.0,
-                            fresnel_amount=1.0, v_theta: wp.array | None = None):  # fmt: skip
+                            normal_ch: int = NORMAL_CH, refl_ch: int = REFL_CH, fresnel: float = 0.0):  # fmt: skip
     """Adjoint of :func:`deferred_shade`: returns (dL/dcolor, dL/dextra) and adds dL/dtexels into ``v_tex`` when
-    ``want_tex`` (the pass has no alpha gradient); ``v_theta`` (a [1] array): overwritten with dL/dtheta of the
-    Fresnel amount's logit. Channels of ``extra`` other than the normal and strength get
+    ``want_tex`` (the pass has no alpha gradient). Channels of ``extra`` other than the normal and strength get
     zero. On CPU each band of rows adds its texel gradient into a buffer of its own (the first band straight
     into ``v_tex``), summed into ``v_tex`` in band order: deterministic for a thread count."""
     H, W = camera.height, camera.width
     dev = color.device
     v_color = buffer("deferred_v_color", (H, W), wp.vec3, dev)
     v_extra = buffer("deferred_v_extra", extra.shape, float, dev, zero=True)
-    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch, fresnel, fresnel_amount)
+    inputs = _shade_inputs(color, extra, alpha, camera, envmap, normal_ch, refl_ch, fresnel)
     bands = row_bands(H, W, dev)
-    want_theta = v_theta is not None
-    v_theta_px = (buffer("deferred_v_theta_px", (H, W), float, dev) if want_theta
-                  else placeholder("no_v_theta_px", (1, 1), float, dev))  # fmt: skip
     band_tex = [v_tex] + [buffer(("deferred_band_v_tex", t), v_tex.shape, v_tex.dtype, dev, zero=True) if want_tex
                           else v_tex for t in range(1, len(bands))]  # fmt: skip
     tok = profiling.begin(dev)
     run_bands(lambda t, row0, rows: launch(_deferred.deferred_backward, dim=(rows, W),
-                                           inputs=[*inputs, v_image, int(want_tex), int(want_theta), row0],
-                                           outputs=[v_color, v_extra, band_tex[t], v_theta_px], device=dev),
+                                           inputs=[*inputs, v_image, int(want_tex), row0],
+                                           outputs=[v_color, v_extra, band_tex[t]], device=dev),
               bands)  # fmt: skip
-    if want_theta:
-        wp.utils.array_sum(v_theta_px, out=v_theta)
     if want_tex:
         for t in range(1, len(bands)):
             add_into(v_tex, band_tex[t])

@@ -203,8 +203,6 @@ def run_training(dataset: Dataset, cfg: TrainConfig, out_dir: str, device, *, re
                 if it % REFLECTIVE_EVERY == 0 or it == end or not counted_reflective:
                     rec["reflective"] = trainer.count_reflective()
                     counted_reflective = True
-                if trainer.fresnel_logit is not None:
-                    rec["fresnel_amount"] = trainer.fresnel_amount()
                 log(rec)
                 bar.set_postfix_str(_bar_text(trainer, rec, last_eval), refresh=False)
                 bar.update(LOG_EVERY if it % LOG_EVERY == 0 else it % LOG_EVERY)

@@ -39,10 +39,6 @@ class TrainedScene:
         return float(self.meta.get("fresnel", 0.0))  # runs from before the option: the paper's R' = R
 
     @property
-    def fresnel_amount(self) -> float:
-        return float(self.meta.get("fresnel_amount", 1.0))  # runs from before the option: the whole grazing term
-
-    @property
     def sh_degree(self) -> int:
         return int(self.meta["sh_degree"])
 

@@ -23,7 +23,6 @@ Densification (clone/split/prune, 3DGS) and the opacity reset run in every phase
 from __future__ import annotations
 
 import enum
-import math
 import os
 
 import numpy as np
@@ -57,9 +56,6 @@ class Phase(str, enum.Enum):
     DISCOVERY = "discovery"
     REFINEMENT = "refinement"
     DONE = "done"
-
-
-REFLECTION_GROUPS = ("envmap", "fresnel_logit")  # the optimiser groups only a run with reflection has
 
 
 class Trainer:
@@ -108,11 +104,6 @@ class Trainer:
         elif self.reflection_active:
             self.envmap = EnvMap.random(cfg.reflection.envmap_resolution, seed=cfg.seed, device=self.device,
                                         activation=cfg.reflection.envmap_activation)  # fmt: skip
-        self.fresnel_logit = None  # [1] the learned Fresnel amount's logit (reflection.fresnel_learned)
-        rc = cfg.reflection
-        if self.reflection_active and rc.fresnel_learned:
-            theta = math.log(rc.fresnel_amount / (1.0 - rc.fresnel_amount))
-            self.fresnel_logit = wp.array(np.array([theta], np.float32), dtype=float, device=self.device)
         self._build_optimizer()
         self.store_in_spatial_order(self.gaussians.means.numpy())
         self.reset_stats()
@@ -134,14 +125,6 @@ class Trainer:
         self.opt.add_group("refl_logits", g.refl_logits, lr.refl)
         if self.envmap is not None:
             self.opt.add_group("envmap", self.envmap.raw, lr.envmap, per_gaussian=False)
-        if self.fresnel_logit is not None:
-            self.opt.add_group("fresnel_logit", self.fresnel_logit, lr.fresnel, per_gaussian=False)
-
-    def fresnel_amount(self) -> float:
-        """The Fresnel amount a the run renders with now (a host read when it is learned)."""
-        if self.fresnel_logit is None:
-            return float(self.cfg.reflection.fresnel_amount)
-        return float(1.0 / (1.0 + np.exp(-np.float64(self.fresnel_logit.numpy()[0]))))
 
     def _rebind(self, params: dict):
         for name, arr in params.items():
@@ -191,9 +174,7 @@ class Trainer:
         """Render the current model from ``camera`` in ``mode`` with the run's render settings."""
         return render(self.gaussians, camera, self.envmap if mode != "color" else None, mode=mode,
                       sh_degree=self.sh_degree, background=self.data.background, eps2d=self.cfg.raster.eps2d,
-                      fresnel=self.cfg.reflection.fresnel,
-                      fresnel_amount=self.cfg.reflection.fresnel_amount if self.fresnel_logit is None
-                      else self.fresnel_logit)  # fmt: skip
+                      fresnel=self.cfg.reflection.fresnel)
 
     def _advance_phase(self, it: int):
         """Phase transitions at the start of iteration ``it`` (1-based)."""
@@ -281,7 +262,7 @@ class Trainer:
         return dict(
             means=expon_lr(it, lr.position_init * self.extent, lr.position_final * self.extent, lr.position_max_steps),
             quats=self._refinement_lr(it, lr.rotation, lr.rotation_final), log_scales=lr.scaling, sh=lr.sh_dc,
-            refl_logits=lr.refl, envmap=self._refinement_lr(it, lr.envmap, lr.envmap_final), fresnel_logit=lr.fresnel,
+            refl_logits=lr.refl, envmap=self._refinement_lr(it, lr.envmap, lr.envmap_final),
             opacity_logits=0.0 if self.strategy.opacity_frozen(it) else lr.opacity,
         )  # fmt: skip
 
@@ -361,8 +342,6 @@ class Trainer:
             step_grads["refl_logits"] = None  # bootstrap / diffuse: refl frozen, costs nothing
         else:
             step_grads["envmap"] = grads.envmap
-            if self.fresnel_logit is not None:
-                step_grads["fresnel_logit"] = grads.fresnel_logit
             if self.cfg.scope.center is not None:
                 self._scope_penalty(grads.refl_logits)
         # SH bands above the degree in use have no gradient yet: Adam skips them (bit-identical, see optim)
@@ -391,9 +370,9 @@ class Trainer:
 
     def _rewind(self):
         meta, arrays = self.strategy.take_start()
-        groups = {k: v for k, v in meta["optimizer"]["groups"].items() if k not in REFLECTION_GROUPS}
+        groups = {k: v for k, v in meta["optimizer"]["groups"].items() if k != "envmap"}
         meta = dict(meta, reflection_active=False, optimizer=dict(meta["optimizer"], groups=groups))
-        arrays = {k: v for k, v in arrays.items() if not any(k.startswith(f"opt/{g}/") for g in REFLECTION_GROUPS)}
+        arrays = {k: v for k, v in arrays.items() if not k.startswith("opt/envmap/")}
         decision, spent, at = self.strategy.reflection_decision, self.train_seconds, self.iteration
         self.load_state(meta, arrays, source="the state where discovery began")
         self.strategy.reflection_decision = decision
@@ -478,8 +457,7 @@ class Trainer:
                                                             groups=groups),
             extent=self.extent, num_gaussians=self.gaussians.count, background=self.data.background.tolist(),
             render_mode=self.render_mode(), lr_scale=self.lr_scale,
-            eps2d=self.cfg.raster.eps2d, fresnel=self.cfg.reflection.fresnel, fresnel_amount=self.fresnel_amount(),
-            decay_end=self.decay_end,
+            eps2d=self.cfg.raster.eps2d, fresnel=self.cfg.reflection.fresnel, decay_end=self.decay_end,
             envmap_activation=None if self.envmap is None else self.envmap.activation,
             discovery_start_meta=None if start is None else start[0],
         )  # fmt: skip
@@ -497,17 +475,14 @@ class Trainer:
             groups[name] = dict(g, param=arrays[f"opt/{name}/param"], exp_avg=arrays[f"opt/{name}/exp_avg"],
                                 exp_avg_sq=arrays[f"opt/{name}/exp_avg_sq"])  # fmt: skip
         self.reflection_active = bool(meta["reflection_active"])
-        if not self.reflection_active:
-            for name in REFLECTION_GROUPS:
-                self.opt.groups.pop(name, None)
-            self.envmap = self.fresnel_logit = None
+        if not self.reflection_active and self.envmap is not None:
+            self.envmap = None
+            del self.opt.groups["envmap"]
         params = self.opt.load_state_dict(dict(betas=meta["optimizer"]["betas"], eps=meta["optimizer"]["eps"],
                                                groups=groups))  # fmt: skip
         self._rebind(params)
         if self.envmap is not None:
             self.envmap = EnvMap(params["envmap"], meta["envmap_activation"])
-        if self.fresnel_logit is not None:
-            self.fresnel_logit = params["fresnel_logit"]
         self.grad2d_sum = wp.array(arrays["stats/grad2d_sum"], dtype=float, device=self.device)
         self.visible_count = wp.array(arrays["stats/visible_count"], dtype=wp.int32, device=self.device)
         self.max_radius = wp.array(arrays["stats/max_radius"], dtype=float, device=self.device)
