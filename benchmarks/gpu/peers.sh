@@ -208,12 +208,12 @@ cmd_finish() {
     done
     if [ -f "$RUNS/dr_lego_10k/timing.json" ] && [ -f "$RUNS/wg_auto_lego/metrics.jsonl" ] && [ ! -f "$P/.speed" ]; then
         python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_lego_10k" --warpgs "$RUNS/wg_auto_lego" \
-            --results "$ROWS/peer_speed.jsonl" $COMMIT_ARG && touch "$P/.speed"
+            --scene lego --results "$ROWS/peer_speed.jsonl" $COMMIT_ARG && touch "$P/.speed"
     fi
     for r in "$RUNS"/speed_*/; do  # wg-speed runs: against the authors' run of the same scene
         r=${r%/}; s=${r##*/speed_}
         [ -f "$r/run/metrics.jsonl" ] && [ -f "$RUNS/dr_$s/timing.json" ] && [ ! -f "$r/.speed" ] || continue
-        python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_$s" --warpgs "$r/run" \
+        python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_$s" --warpgs "$r/run" --scene "$s" \
             --results "$ROWS/peer_speed.jsonl" $COMMIT_ARG && touch "$r/.speed"
     done
     [ -f "$ROWS/peer_scores.jsonl" ] && python benchmarks/peers/peer_table.py table --results "$ROWS/peer_scores.jsonl" \

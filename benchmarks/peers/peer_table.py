@@ -6,12 +6,12 @@
 
 ``table``: per scene and tool the latest row of its final iteration (PSNR, SSIM, normal MAE, training time), the
 means over the specular scenes, and the targets (``--ours``, ``--authors``, ``--plain`` name the tools; the speed
-target reads the latest ``peer_speed`` row of each scene and is met when the slowest ratio is). ``curve``: PSNR against iteration on one scene, from the rows of
-``score_renders.py --iteration all`` and, with ``--warpgs-run``, warpgs's periodic evaluations (its
-``metrics.jsonl``, taken before each iteration's events: the settled points). ``speed``: seconds to reach
-iteration ``--at`` in each tool's training loop, timed alone on the same card: the authors' from ``timing.json``
-(its progress bar; ``elapsed_at``), warpgs's from ``metrics.jsonl`` (its ``train`` record, evaluations and
-checkpoints excluded); appends a row to ``benchmarks/results/peer_speed.jsonl``.
+target reads the latest ``peer_speed`` row of each scene and is met when the slowest ratio is). ``curve``: PSNR
+against iteration on one scene, from the rows of ``score_renders.py --iteration all`` and, with ``--warpgs-run``,
+warpgs's periodic evaluations (its ``metrics.jsonl``, taken before each iteration's events: the settled points).
+``speed``: seconds to reach iteration ``--at`` in each tool's training loop, timed alone on the same card: the
+authors' from ``timing.json`` (its progress bar; ``elapsed_at``), warpgs's from ``metrics.jsonl`` (its ``train``
+record, evaluations and checkpoints excluded); appends a row to ``benchmarks/results/peer_speed.jsonl``.
 """
 
 from __future__ import annotations
