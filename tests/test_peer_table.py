@@ -100,5 +100,7 @@ def test_speed_and_curve_of_a_run_that_rewound(tmp_path, capsys):
     assert (t["rewound_from"], t["rewound_to"], t["reflective_at"]) == (60, 30, 40)
     assert t["reflective_seconds"] == 4.0 and t["reflective_ratio"] == 5.0
     assert abs(t["seconds"] - (8.5 - 3.0 - 0.5)) < 1e-9  # up to the first kept record, less its 10 iterations
-    assert peer_table.warpgs_trial_evals(str(run)) == {60: 20.0}
+    rewind, trial, kept = peer_table.warpgs_records(str(run))
+    evals = [peer_table.by_iteration(r, "eval", "psnr") for r in (trial, kept)]
+    assert peer_table.kept_path(rewind, *evals)[1] == {60: 20.0}
     assert "discovery trial" in peer_table.trial_text(t)

@@ -129,10 +129,8 @@ cmd_wg_train() {
     done
 }
 
-wg_first_10k() {  # WORK_PREFIX TAIL_LINES [--stages] -- SCENE...: warpgs's first 10k iterations, in the call
-    local prefix=$1 lines=$2 extra=() s; shift 2
-    [ "$1" = --stages ] && { extra=(--stages); shift; }
-    shift  # --
+wg_first_10k() {  # WORK_PREFIX TAIL_LINES BENCH_OPTIONS SCENE...: warpgs's first 10k iterations, in the call
+    local prefix=$1 lines=$2 extra=($3) s; shift 3
     envs
     for s in "$@"; do
         [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
@@ -238,8 +236,8 @@ case $step in
     dr-train) [ $# -ge 1 ] || die "dr-train: name the scenes"; cmd_dr_train "$@";;
     wg-warm) cmd_wg_warm "$@";;
     wg-train) [ $# -ge 2 ] || die "wg-train: MODE SCENE..."; cmd_wg_train "$@";;
-    wg-stages) [ $# -ge 1 ] || die "wg-stages: name the scenes"; wg_first_10k stages 32 --stages -- "$@";;
-    wg-speed) [ $# -ge 1 ] || die "wg-speed: name the scenes"; wg_first_10k speed 6 -- "$@";;
+    wg-stages) [ $# -ge 1 ] || die "wg-stages: name the scenes"; wg_first_10k stages 32 --stages "$@";;
+    wg-speed) [ $# -ge 1 ] || die "wg-speed: name the scenes"; wg_first_10k speed 6 "" "$@";;
     wait) cmd_wait "$@";;
     finish) cmd_finish;;
     *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-stages, wg-speed, wait, finish)";;

@@ -179,21 +179,17 @@ def warpgs_records(run: str) -> tuple[dict | None, list[dict], list[dict]]:
     return rewind, recs[:cut], recs[cut:]
 
 
-def _evals(recs: list[dict]) -> dict[int, float]:
-    return {r["iteration"]: r["psnr"] for r in recs if r.get("event") == "eval"}
+def by_iteration(recs: list[dict], event: str, field: str) -> dict[int, float]:
+    return {r["iteration"]: r[field] for r in recs if r.get("event") == event}
 
 
-def _kept_and_trial_evals(rewind: dict | None, trial: list[dict], kept: list[dict]) -> tuple[dict, dict]:
+def kept_path(rewind: dict | None, before: dict, after: dict) -> tuple[dict, dict]:
+    """(the values along the path a run kept, the discovery trial's own) of one quantity by iteration, from its
+    values before and after the rewind (:func:`warpgs_records`; without a rewind everything is ``after``)."""
     if rewind is None:
-        return _evals(kept), {}
-    tr = _evals(trial)
-    return ({**{i: p for i, p in tr.items() if i <= rewind["to"]}, **_evals(kept)},
-            {i: p for i, p in tr.items() if i > rewind["to"]})  # fmt: skip
-
-
-def warpgs_trial_evals(run: str) -> dict[int, float]:
-    """The periodic evaluations of a discovery trial that ``--reflection auto`` rewound (empty without one)."""
-    return _kept_and_trial_evals(*warpgs_records(run))[1]
+        return after, {}
+    to = rewind["to"]
+    return {**{i: v for i, v in before.items() if i <= to}, **after}, {i: v for i, v in before.items() if i > to}
 
 
 def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
@@ -203,7 +199,9 @@ def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
         if o["scene"] == scene and o.get("iteration") is not None:
             pts.setdefault(o["tool"], {})[o["iteration"]] = r["metrics"]["psnr"]
     if warpgs_run:
-        pts["warpgs (periodic eval)"], trial = _kept_and_trial_evals(*warpgs_records(warpgs_run))
+        rewind, trial_recs, kept_recs = warpgs_records(warpgs_run)
+        pts["warpgs (periodic eval)"], trial = kept_path(rewind, by_iteration(trial_recs, "eval", "psnr"),
+                                                         by_iteration(kept_recs, "eval", "psnr"))  # fmt: skip
         if trial:
             pts["warpgs discovery trial (rewound)"] = trial
     if not pts:
@@ -240,17 +238,15 @@ def speed(authors_run: str, warpgs_run: str, at: int, scene: str | None = None) 
     else:
         raise TableError(f"{tpath}: its training did not reach iteration {at}")
     rewind, trial_recs, kept_recs = warpgs_records(warpgs_run)
-    before = {r["iteration"]: r["elapsed"] for r in trial_recs if r.get("event") == "train"}
-    after = {r["iteration"]: r["elapsed"] for r in kept_recs if r.get("event") == "train"}
-    to = rewind["to"] if rewind else None
-    kept = {**{i: e for i, e in before.items() if to is None or i <= to}, **after}  # the path the run kept
+    before, after = by_iteration(trial_recs, "train", "elapsed"), by_iteration(kept_recs, "train", "elapsed")
+    kept = kept_path(rewind, before, after)[0]
     if at not in kept:
         raise TableError(f"{os.path.join(warpgs_run, 'metrics.jsonl')}: no train record at iteration {at} (not reached, "
                          "or not a multiple of 10)")
     w = kept[at]
     metrics = dict(authors_seconds=a, warpgs_seconds=w, ratio=a / w, authors_it_per_s=at / a, warpgs_it_per_s=at / w)
     if rewind:  # --reflection auto dropped reflection: its discovery trial is in warpgs's time
-        frm = rewind["iteration"]
+        frm, to = rewind["iteration"], rewind["to"]
         trial = dict(rewound_from=frm, rewound_to=to)
         post = sorted(after)
         if to in before and len(post) >= 2:  # its seconds: from `to` to the rewind, the decision included
