@@ -38,14 +38,29 @@ def val_split(ds):
                                test=ds.train[::VAL_EVERY])  # fmt: skip
 
 
+def with_variant(cfg, name: str, overrides: dict):
+    """``cfg`` with a ``--variant``'s overrides: a group's fields (``{"reflection": {"fresnel": 0.1}}``) or a
+    top-level field (``{"sh_degree": 1}``); an unknown key ends the script with a one-line error."""
+    from warpgs.config import TrainConfig
+
+    d = cfg.to_dict()
+    for key, value in overrides.items():
+        if key not in d or isinstance(d[key], dict) != isinstance(value, dict):
+            raise SystemExit(f"pbr_quality.py: error: --variant {name}: {key!r} is not a config "
+                             f"{'group' if isinstance(value, dict) else 'field'}")
+        unknown = set(value) - set(d[key]) if isinstance(value, dict) else set()
+        if unknown:
+            raise SystemExit(f"pbr_quality.py: error: --variant {name}: {key} has no field {sorted(unknown)[0]!r}")
+        d[key] = {**d[key], **value} if isinstance(value, dict) else value
+    return TrainConfig.from_dict(d)
+
+
 def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, dict] | None = None) -> dict:
     from warpgs.config import preset
     from warpgs.data_tools.loaders import load_dataset
     from warpgs.evaluate import evaluate
     from warpgs.runner import SUMMARY_FILE, run_training
     from warpgs.scene_io import load_run
-
-    from warpgs.config import TrainConfig
 
     name = os.path.basename(os.path.normpath(data))
     out = os.path.join(args.work, f"{name}_{mode}_s{seed}" + (f"_{variant[0]}" if variant else "")
@@ -57,10 +72,7 @@ def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, d
     cfg.reflection.mode = mode
     cfg.seed = seed
     if variant:
-        d = cfg.to_dict()
-        for group, fields in variant[1].items():
-            d[group].update(fields)
-        cfg = TrainConfig.from_dict(d)
+        cfg = with_variant(cfg, *variant)
     summary_path = os.path.join(out, SUMMARY_FILE)
     summary = json.load(open(summary_path)) if os.path.isfile(summary_path) else None
     if summary is None or summary.get("interrupted") or summary["iterations"] < cfg.schedule.total:

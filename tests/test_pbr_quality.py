@@ -1,0 +1,28 @@
+"""benchmarks/pbr_quality.py: a ``--variant``'s overrides applied to the preset's config."""
+
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+
+import pbr_quality  # noqa: E402
+from warpgs.config import preset  # noqa: E402
+
+
+def test_variant_sets_group_fields_and_top_level_fields():
+    cfg = pbr_quality.with_variant(preset("quick"), "v", {"reflection": {"fresnel": 0.1}, "sh_degree": 1})
+    assert cfg.reflection.fresnel == 0.1 and cfg.sh_degree == 1
+    assert cfg.reflection.mode == preset("quick").reflection.mode  # the group's other fields stay
+    assert cfg.schedule == preset("quick").schedule
+
+
+@pytest.mark.parametrize("overrides, says", [({"shdegree": 1}, "'shdegree' is not a config field"),
+                                             ({"sh_degree": {"x": 1}}, "'sh_degree' is not a config group"),
+                                             ({"reflection": 0.1}, "'reflection' is not a config field"),
+                                             ({"reflection": {"fresnell": 0.1}}, "reflection has no field 'fresnell'")])
+def test_variant_rejects_unknown_keys(overrides, says):
+    with pytest.raises(SystemExit, match=says):
+        pbr_quality.with_variant(preset("quick"), "v", overrides)
