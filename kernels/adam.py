@@ -24,8 +24,8 @@ Adam with ``lr = 0`` (the host also advances ``t``).
 **Rows.** A per-Gaussian parameter of ``n`` rows is handled as a flat array of ``n * row`` floats, row ``r``
 at ``[r * row, (r + 1) * row)``. :func:`mask_to_flags` turns any bool/uint8/int8/int32 mask into int32 0/1 flags;
 with their exclusive scan ``offsets``, :func:`scatter_kept_rows` writes the kept row indices in order, and
-:func:`gather_rows3` copies those rows of (param, m, v). :func:`zero_rows` / :func:`zero_rows_flagged` clear the
-moments of a row subset.
+:func:`gather_rows3` copies those rows of (param, m, v), :func:`gather_rows` those of one array (the parameter
+rows that densification copies). :func:`zero_rows` / :func:`zero_rows_flagged` clear the moments of a row subset.
 """
 
 from typing import Any
@@ -212,6 +212,14 @@ def scatter_kept_rows(flags: wp.array(dtype=wp.int32), offsets: wp.array(dtype=w
     i = wp.tid()
     if flags[i] != 0:
         kept[offsets[i]] = i
+
+
+@wp.kernel(enable_backward=False)
+def gather_rows(rows: wp.array(dtype=wp.int32), row: int, src: wp.array(dtype=float), dst: wp.array(dtype=float)):
+    """dst row r = src row rows[r] (``row`` floats each; launch ``len(rows) * row`` threads)."""
+    o = wp.tid()
+    r = o // row
+    dst[o] = src[rows[r] * row + (o - r * row)]
 
 
 @wp.kernel(enable_backward=False)

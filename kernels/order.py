@@ -34,11 +34,13 @@ def _cell(x: float, lo: float, scale: float):
 
 
 @wp.kernel(enable_backward=False)
-def morton_codes(means: wp.array(dtype=wp.vec3), lo: wp.vec3, scale: wp.vec3, codes: wp.array(dtype=wp.int32),
-                 rows: wp.array(dtype=wp.int32)):  # fmt: skip
-    """codes[i] = the Morton code of means[i]; rows[i] = i (the values a key sort carries along)."""
+def morton_codes(means: wp.array(dtype=wp.vec3), src: wp.array(dtype=wp.int32), lo: wp.vec3, scale: wp.vec3,
+                 codes: wp.array(dtype=wp.int32), rows: wp.array(dtype=wp.int32)):  # fmt: skip
+    """codes[i] = the Morton code of means[src[i]]; rows[i] = src[i] (the values a key sort carries along, so the
+    sorted ``rows`` are the source rows in Morton order: a subset, e.g. the rows a prune keeps, or all of them)."""
     i = wp.tid()
-    p = means[i]
+    s = src[i]
+    p = means[s]
     codes[i] = (_spread_bits(_cell(p[0], lo[0], scale[0])) | (_spread_bits(_cell(p[1], lo[1], scale[1])) << 1)
                 | (_spread_bits(_cell(p[2], lo[2], scale[2])) << 2))  # fmt: skip
-    rows[i] = i
+    rows[i] = s

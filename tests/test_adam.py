@@ -326,6 +326,30 @@ def test_reorder_moves_params_and_moments_together(device):
 
 
 @pytest.mark.parametrize("device", DEVICES)
+def test_take_keeps_named_rows_in_order_and_param_rows_copies(device):
+    """take: a prune and a reorder in one copy (params and moments together); param_rows: the rows' parameters
+    only, moments untouched (what densification copies)."""
+    opt, arrays, rng, names, env, state = _stepped_opt_with_env(device, seed=6)
+    rows = rng.permutation(N)[: N // 2 + 1].astype(np.int32)
+    copies = {k: opt.param_rows(k, wp.array(np.r_[rows, rows[:3]].astype(np.int32), dtype=wp.int32, device=device))
+              for k in names}  # fmt: skip
+    for k in names:  # repeats allowed, nothing moved
+        np.testing.assert_array_equal(copies[k].numpy(), state[k][0][np.r_[rows, rows[:3]]])
+        np.testing.assert_array_equal(opt.param(k).numpy(), state[k][0])
+    assert opt.param_rows(names[0], wp.zeros(0, dtype=wp.int32, device=device)).shape[0] == 0
+    new = opt.take(wp.array(rows, dtype=wp.int32, device=device))
+    assert set(new) == set(names) and opt.param("env") is env
+    for k in names:
+        row = SPECS[k][2]
+        p_old, m_old, v_old = state[k]
+        np.testing.assert_array_equal(new[k].numpy(), p_old[rows])
+        np.testing.assert_array_equal(opt.moments(k)[0].numpy(), m_old.reshape(N, row)[rows].reshape(-1))
+        np.testing.assert_array_equal(opt.moments(k)[1].numpy(), v_old.reshape(N, row)[rows].reshape(-1))
+    with pytest.raises(ValueError, match="int32"):
+        opt.take(wp.zeros(len(rows) + 1, dtype=wp.int32, device=device))  # more rows than there are
+
+
+@pytest.mark.parametrize("device", DEVICES)
 def test_state_dict_round_trip(device):
     opt, arrays, rng = _new_opt(device, seed=5, names=["means", "sh"])
     opt.add_group("env", wp.array(rng.standard_normal(10).astype(np.float32), dtype=float, device=device), 0.01,

@@ -19,6 +19,10 @@ def _reference_codes(means, lo, scale):
     return code
 
 
+def _iota(n, device):
+    return wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=device)
+
+
 @pytest.mark.parametrize("device", DEVICES)
 def test_morton_codes_and_sorted_rows(device):
     rng = np.random.default_rng(0)
@@ -34,8 +38,8 @@ def test_morton_codes_and_sorted_rows(device):
     scale = np.full(3, 1.0 / 5.0)
     codes = wp.empty(2 * n, dtype=wp.int32, device=device)
     rows = wp.empty(2 * n, dtype=wp.int32, device=device)
-    wp.launch(order.morton_codes, dim=n, inputs=[wp.array(means, dtype=wp.vec3, device=device), wp.vec3(*lo),
-                                                  wp.vec3(*scale)], outputs=[codes, rows], device=device)  # fmt: skip
+    wp.launch(order.morton_codes, dim=n, inputs=[wp.array(means, dtype=wp.vec3, device=device), _iota(n, device),
+                                                  wp.vec3(*lo), wp.vec3(*scale)], outputs=[codes, rows], device=device)  # fmt: skip
     got = codes.numpy()[:n]
     ref = _reference_codes(means, lo, scale)
     np.testing.assert_array_equal(got, ref)
@@ -44,6 +48,17 @@ def test_morton_codes_and_sorted_rows(device):
     wp.utils.radix_sort_pairs(codes, rows, n)
     perm = rows.numpy()[:n]
     np.testing.assert_array_equal(perm, np.argsort(ref, kind="stable"))
+    # a subset of the rows (as a prune keeps them, in increasing order): the codes of those rows, and the sorted
+    # rows are that subset in Morton order, ties in the subset's order
+    src = np.nonzero(rng.random(n) < 0.6)[0].astype(np.int32)
+    k = len(src)
+    wp.launch(order.morton_codes, dim=k, inputs=[wp.array(means, dtype=wp.vec3, device=device),
+                                                  wp.array(src, dtype=wp.int32, device=device), wp.vec3(*lo),
+                                                  wp.vec3(*scale)], outputs=[codes, rows], device=device)  # fmt: skip
+    np.testing.assert_array_equal(codes.numpy()[:k], ref[src])
+    np.testing.assert_array_equal(rows.numpy()[:k], src)
+    wp.utils.radix_sort_pairs(codes, rows, k)
+    np.testing.assert_array_equal(rows.numpy()[:k], src[np.argsort(ref[src], kind="stable")])
 
 
 def test_morton_order_keeps_neighbours_near():
@@ -54,8 +69,8 @@ def test_morton_order_keeps_neighbours_near():
     means = rng.random((n, 3)).astype(np.float32)
     codes = wp.empty(2 * n, dtype=wp.int32, device="cpu")
     rows = wp.empty(2 * n, dtype=wp.int32, device="cpu")
-    wp.launch(order.morton_codes, dim=n, inputs=[wp.array(means, dtype=wp.vec3, device="cpu"), wp.vec3(0.0),
-                                                  wp.vec3(1.0)], outputs=[codes, rows], device="cpu")  # fmt: skip
+    wp.launch(order.morton_codes, dim=n, inputs=[wp.array(means, dtype=wp.vec3, device="cpu"), _iota(n, "cpu"),
+                                                  wp.vec3(0.0), wp.vec3(1.0)], outputs=[codes, rows], device="cpu")  # fmt: skip
     wp.utils.radix_sort_pairs(codes, rows, n)
     sorted_means = means[rows.numpy()[:n]]
     step_sorted = np.linalg.norm(np.diff(sorted_means, axis=0), axis=1).mean()

@@ -355,6 +355,28 @@ class Adam:
             raise ValueError(f"reorder needs a permutation of the {n} rows")
         return self._gather_rows(gs, wp.array(order.astype(np.int32), dtype=wp.int32, device=gs[0].device))
 
+    def take(self, rows: wp.array) -> dict[str, wp.array]:
+        """Keep exactly the rows ``rows`` (a device int32 array of distinct row indices, trusted: e.g. the kept
+        rows in storage order, a sort's output) of every per-Gaussian group, params and moments, in that order:
+        a prune and a reorder in one copy. Returns the new parameter arrays (name -> array)."""
+        gs = self._gaussian_groups()
+        if not gs:
+            return {}
+        if rows.dtype != wp.int32 or rows.ndim != 1 or rows.shape[0] > gs[0].rows:
+            raise ValueError(f"take needs at most {gs[0].rows} int32 rows, got {rows.dtype.__name__} {tuple(rows.shape)}")
+        return self._gather_rows(gs, rows)
+
+    def param_rows(self, name: str, rows: wp.array) -> wp.array:
+        """A new array holding the rows ``rows`` (device int32, trusted) of parameter ``name`` (moments untouched):
+        the rows that densification copies, without a trip through the host."""
+        g = self.groups[name]
+        k = rows.shape[0]
+        p = empty((k,) + tuple(g.param.shape[1:]), g.param.dtype, g.device)
+        pf = flat_f32(p)
+        if pf.shape[0] > 0:
+            launch(_adam.gather_rows, dim=pf.shape[0], inputs=[rows, g.row, g.flat], outputs=[pf], device=g.device)
+        return p
+
     @staticmethod
     def _gather_rows(gs: list[_Group], kept: wp.array) -> dict[str, wp.array]:
         """The rows ``kept`` (device int32 row indices) of the groups ``gs``, params and moments, rebound."""

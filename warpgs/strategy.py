@@ -323,7 +323,7 @@ class Strategy:
 
     def opacity_reset(self, trainer, it: int):
         """[3dgs]/[ref] opacity <= 0.01 for all (moments zeroed), refl floored at 1e-3."""
-        p = trainer.params_np()
+        p = {k: getattr(trainer.gaussians, k).numpy() for k in ("means", "opacity_logits", "refl_logits")}
         trainer.assign("opacity_logits", np.minimum(p["opacity_logits"], logit(0.01)))
         trainer.opt.reset_moments("opacity_logits")
         inside = self._inside_scope(p["means"])
@@ -371,9 +371,12 @@ class Strategy:
         n = g.count
         count = trainer.visible_count.numpy()
         grads = np.where(count > 0, trainer.grad2d_sum.numpy() / np.maximum(count, 1), 0.0)
-        p = trainer.params_np()
-        scales = np.exp(p["log_scales"].astype(np.float64))
-        max_scale = scales.max(1)
+        # only what the decisions read comes to the host; the copied rows' other parameters are gathered on the
+        # device
+        p = {k: getattr(g, k).numpy() for k in ("means", "quats", "log_scales", "opacity_logits")}
+        ls = p["log_scales"]
+        # per column: numpy's reductions across the rows of an [n, 3] array are 10-20x slower
+        max_scale = np.exp(np.maximum(np.maximum(ls[:, 0], ls[:, 1]), ls[:, 2]).astype(np.float64))
         big = grads >= d.grad_threshold
         dense_limit = d.percent_dense * trainer.extent
         clone = big & (max_scale <= dense_limit)
@@ -396,29 +399,28 @@ class Strategy:
             clone, split = keep_c, keep_s
         ci = np.nonzero(clone)[0]
         si = np.nonzero(split)[0]
-        new = {k: [v[ci]] for k, v in p.items()}
-        if len(si):
-            R = quat_to_rotmat(p["quats"][si])
-            for _ in range(d.split_count):
-                offs = np.einsum("nij,nj->ni", R, scales[si] * trainer.rng.standard_normal((len(si), 3)))
-                for k, v in p.items():
-                    new[k].append(v[si])
-                new["means"][-1] = (p["means"][si] + offs).astype(np.float32)
-                new["log_scales"][-1] = np.log(scales[si] / d.split_scale_divisor).astype(np.float32)
-        new = {k: np.concatenate(v) for k, v in new.items()}
-        n_new = len(new["means"])
+        src = np.concatenate([ci] + [si] * d.split_count)  # the new rows: clones, then each split copy
+        n_new = len(src)
         if n_new:
+            new = trainer.param_rows(src)
+            means, log_scales = p["means"][src], p["log_scales"][src]
+            if len(si):
+                R = quat_to_rotmat(p["quats"][si])
+                scales = np.exp(ls[si].astype(np.float64))
+                for j in range(d.split_count):
+                    offs = np.einsum("nij,nj->ni", R, scales * trainer.rng.standard_normal((len(si), 3)))
+                    rows = slice(len(ci) + j * len(si), len(ci) + (j + 1) * len(si))
+                    means[rows] = (p["means"][si] + offs).astype(np.float32)
+                    log_scales[rows] = np.log(scales / d.split_scale_divisor).astype(np.float32)
+            new.update(means=means, log_scales=log_scales)
             trainer.append_gaussians(new)
         opac = 1.0 / (1.0 + np.exp(-p["opacity_logits"].astype(np.float64)))
         transparent = opac < d.min_opacity
         too_big_world = max_scale > d.max_world_scale * trainer.extent
         too_big_screen = (trainer.max_radius.numpy() > d.max_screen_radius) if use_screen_size else np.zeros(n, bool)
         prune_old = split | transparent | too_big_world | too_big_screen
-        new_opac = 1.0 / (1.0 + np.exp(-new["opacity_logits"].astype(np.float64))) if n_new else np.zeros(0)
-        keep = np.concatenate([~prune_old, new_opac >= d.min_opacity])
-        if not keep.all():
-            trainer.keep_gaussians(keep)
-        trainer.store_in_spatial_order(p["means"])
+        keep = np.concatenate([~prune_old, opac[src] >= d.min_opacity])
+        trainer.keep_gaussians(keep, box=p["means"])
         trainer.reset_stats()
         trainer.log(dict(event="densify", iteration=it, cloned=int(len(ci)), split=int(len(si)),
                          pruned=int((~keep).sum()), count=trainer.gaussians.count,

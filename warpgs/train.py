@@ -136,19 +136,31 @@ class Trainer:
         (``cfg.densify.spatial_order``, kernels/order.py): a storage change only, nothing renders differently.
         ``means``: a host copy giving the bounding box (rows added since clamp to its faces)."""
         n = self.gaussians.count
-        if not self.cfg.densify.spatial_order or n < 2:
-            return
-        finite = means[np.isfinite(means).all(axis=1)]
+        rows = self._spatial_rows(means, np.arange(n, dtype=np.int32)) if n >= 2 else None
+        if rows is not None:
+            self._rebind(self.opt.take(rows))
+
+    def _spatial_rows(self, box: np.ndarray, src: np.ndarray) -> wp.array | None:
+        """The rows ``src`` (host int32, increasing) sorted by the Morton code of their means in the bounding box
+        of the finite rows of ``box`` (device int32), or None when the order is off or ``box`` has none."""
+        if not self.cfg.densify.spatial_order:
+            return None
+        finite = box if np.isfinite(box).all() else box[np.isfinite(box).all(axis=1)]
         if len(finite) == 0:
-            return
-        lo = finite.min(axis=0).astype(np.float64)
-        scale = 1.0 / np.maximum(finite.max(axis=0) - lo, 1e-12)
-        codes = wp.empty(2 * n, dtype=wp.int32, device=self.device)  # radix sort: second half is scratch
-        rows = wp.empty(2 * n, dtype=wp.int32, device=self.device)
-        launch(_order.morton_codes, dim=n, inputs=[self.gaussians.means, wp.vec3(*lo), wp.vec3(*scale)],
-               outputs=[codes, rows], device=self.device)  # fmt: skip
-        wp.utils.radix_sort_pairs(codes, rows, n)
-        self._rebind(self.opt.reorder(rows[:n]))
+            return None
+        # per column: numpy's reductions across the rows of an [n, 3] array are 10-20x slower
+        lo = np.array([finite[:, j].min() for j in range(3)], np.float64)
+        hi = np.array([finite[:, j].max() for j in range(3)], np.float64)
+        scale = 1.0 / np.maximum(hi - lo, 1e-12)
+        k = len(src)
+        codes = wp.empty(2 * k, dtype=wp.int32, device=self.device)  # radix sort: second half is scratch
+        rows = wp.empty(2 * k, dtype=wp.int32, device=self.device)
+        if k:
+            launch(_order.morton_codes, dim=k, inputs=[self.gaussians.means, wp.array(src, dtype=wp.int32, device=self.device),
+                                                       wp.vec3(*lo), wp.vec3(*scale)], outputs=[codes, rows],
+                   device=self.device)  # fmt: skip
+            wp.utils.radix_sort_pairs(codes, rows, k)
+        return rows[:k]
 
     def reset_stats(self):
         n = self.gaussians.count
@@ -404,15 +416,32 @@ class Trainer:
         arr = getattr(self.gaussians, name)
         arr.assign(wp.array(np.ascontiguousarray(value, np.float32), dtype=arr.dtype, device=self.device))
 
-    def append_gaussians(self, new: dict):
-        """Add rows (numpy arrays per parameter; Adam moments start at zero)."""
-        params = self.opt.extend_all({k: wp.array(np.ascontiguousarray(v), dtype=getattr(self.gaussians, k).dtype,
-                                                  device=self.device) for k, v in new.items()})  # fmt: skip
-        self._rebind(params)
+    def param_rows(self, rows: np.ndarray) -> dict:
+        """Device copies of the rows ``rows`` (host ints) of every parameter (name -> array)."""
+        idx = wp.array(np.asarray(rows, np.int32), dtype=wp.int32, device=self.device)
+        return {k: self.opt.param_rows(k, idx) for k in PARAM_NAMES}
 
-    def keep_gaussians(self, keep: np.ndarray):
-        """Keep the rows where ``keep`` is True (parameters and moments)."""
-        self._rebind(self.opt.compact(keep))
+    def append_gaussians(self, new: dict):
+        """Add rows (per parameter: numpy rows, or device arrays such as :meth:`param_rows`; Adam moments start
+        at zero)."""
+        def on_device(k, v):
+            if isinstance(v, wp.array):
+                return v
+            return wp.array(np.ascontiguousarray(v), dtype=getattr(self.gaussians, k).dtype, device=self.device)
+
+        self._rebind(self.opt.extend_all({k: on_device(k, v) for k, v in new.items()}))
+
+    def keep_gaussians(self, keep: np.ndarray, box: np.ndarray | None = None):
+        """Keep the rows where ``keep`` (host bool) is True, parameters and moments, in one copy: in Morton order
+        of the means within ``box``'s bounding box when given (:meth:`store_in_spatial_order`), else in the order
+        they are stored."""
+        kept = np.nonzero(keep)[0].astype(np.int32)
+        rows = self._spatial_rows(box, kept) if box is not None else None
+        if rows is None:
+            if len(kept) == self.gaussians.count:
+                return
+            rows = wp.array(kept, dtype=wp.int32, device=self.device)
+        self._rebind(self.opt.take(rows))
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, views=None) -> dict:

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # GPU measurements in one device call after stage_part.sh 0/1/2 (see stage_part.sh): the CUDA tests, the
-# rasterizer against gsplat with the per-stage table, the deterministic mode's cost, auto-vs-off quality at GPU
-# scale, the CUDA run-time-vs-error sweep, training throughput at 800x800 and render-only speed of the trained
-# scene. Each step is capped by what is left of DEADLINE seconds (default 420), so a slow step cannot eat the
-# whole call.
+# rasterizer against gsplat with the per-stage table, one densification at 300k Gaussians, the deterministic
+# mode's cost, auto-vs-off quality at GPU scale, the CUDA run-time-vs-error sweep, training throughput at
+# 800x800 and render-only speed of the trained scene. Each step is capped by what is left of DEADLINE seconds
+# (default 420), so a slow step cannot eat the whole call.
 #
-#   STEPS="tests raster det quality rte train render" COMMIT=$(git rev-parse --short=12 HEAD) \
+#   STEPS="tests raster densify det quality rte train render" COMMIT=$(git rev-parse --short=12 HEAD) \
 #       bash benchmarks/gpu/measure.sh
 #
 # Every benchmark appends its row to $OUT/rows/<benchmark>.jsonl (the rows of benchmarks/results/, with COMMIT
@@ -110,6 +110,13 @@ if has raster; then  # bench_raster.py at 800x800 with the per-stage pipeline, a
         --gaussians ${RASTER_N:-300000} --channels 0,4 $GS --pipeline --warmup 10 --iters 50 --time-budget 5 \
         ${RASTER_ARGS:-} --results "$ROWS/bench_raster.jsonl" > "$OUT/raster.txt" 2>&1
     quiet < "$OUT/raster.txt" | tail -30
+fi
+pack
+if has densify; then
+    say "densification, 300k Gaussians"
+    timeout "$(cap 120)" python benchmarks/bench_densify.py --device cuda --results "$ROWS/bench_densify.jsonl" \
+        > "$OUT/densify.txt" 2>&1
+    quiet < "$OUT/densify.txt" | tail -3
 fi
 pack
 if has rte; then
