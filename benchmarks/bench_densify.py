@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_log import append_row  # noqa: E402
 
 
-def _random_params(n: int, rng, sh_coeffs: int) -> dict:
+def random_params(n: int, rng, sh_coeffs: int) -> dict:
     import numpy as np
 
     q = rng.normal(size=(n, 4))
@@ -69,7 +69,7 @@ def main(argv=None):
         thr = cfg.densify.grad_threshold
         times, counts = [], []
         for r in range(args.rounds + 1):  # round 0 compiles and warms
-            t = Trainer(data, cfg, device, init_params=_random_params(args.gaussians, rng, num_sh_coeffs(cfg.sh_degree)))
+            t = Trainer(data, cfg, device, init_params=random_params(args.gaussians, rng, num_sh_coeffs(cfg.sh_degree)))
             n = t.gaussians.count
             grads = np.where(rng.random(n) < args.grow, thr * (1.0 + rng.random(n)), thr * 0.5 * rng.random(n))
             t.visible_count.assign(np.ones(n, np.int32))

@@ -7,6 +7,7 @@
 - :mod:`.envmap` -- the cube environment map: seamless bilinear lookup, lat-long conversions
 - :mod:`.deferred` -- the per-pixel deferred reflection pass (and per-Gaussian forward shading)
 - :mod:`.loss` -- fused L1 + SSIM loss and its gradient
+- :mod:`.evidence` -- the ``--reflection auto`` decision's evidence: per-texel and per-row sums (forward only)
 - :mod:`.adam` -- Adam and the row bookkeeping of densification
 - :mod:`.order` -- Morton codes of the means: the Gaussians' storage order
 - :mod:`.activations` -- exp / sigmoid parameter activations

@@ -39,10 +39,10 @@ import warp as wp
 
 from . import profiling
 from .config import TrainConfig
-from .losses import mse as _mse
 from .model import SH_C0, logit, quat_to_rotmat, rgb_to_sh_dc
-from .kernels import envmap as _envmap_kernels
-from .render import render
+from .kernels import evidence as _evidence
+from .kernels.reuse import launch
+from .render import NORMAL_CH, REFL_CH, render
 
 
 @dataclass
@@ -242,49 +242,62 @@ class Strategy:
         each Gaussian's reflected colour ``E_i`` averaged over the pixels it contributes to, weighted by its blend
         weights there (the colour adjoint of the plain render returns them: dL/dDC = C0 sum_px w E for
         dL/dimage = E; a Gaussian that covers no pixel, or whose colour is clamped at 0, is not covered), and a
-        coarse cube map indexed by the normal (:class:`_NormalIndexed`)."""
+        coarse cube map indexed by the normal (:class:`_NormalIndexed`). The maps stay on the device
+        (kernels/evidence.py)."""
+        dev = trainer.device
         n = trainer.gaussians.count
-        num = np.zeros((n, 3), np.float64)
-        den = np.zeros((n, 3), np.float64)
-        maps = []
+        L = _NormalIndexed.RESOLUTION
+        num, den = (wp.zeros(n, dtype=wp.vec3d, device=dev) for _ in range(2))
+        t_num, t_den = wp.zeros(6 * L * L, dtype=wp.vec3d, device=dev), wp.zeros(6 * L * L, dtype=wp.float64, device=dev)
+        ones = None
         for v in views:
-            maps.append(trainer.render_view(v.camera, "deferred").maps())
+            r = trainer.render_view(v.camera, "deferred")
+            H, W = r.image.shape
+            launch(_evidence.normal_fit, dim=(H, W), inputs=[r.refl_color, r.raster.extra, NORMAL_CH, REFL_CH, L],
+                   outputs=[t_num, t_den], device=dev)  # fmt: skip
+            reflection = wp.clone(r.refl_color)  # the render's buffers are pooled: the next render reuses them
+            if ones is None or ones.shape != (H, W):
+                ones = wp.full((H, W), wp.vec3(1.0, 1.0, 1.0), dtype=wp.vec3, device=dev)
             plain = trainer.render_view(v.camera, "color")
-            for acc, target in ((num, maps[-1]["reflection"]), (den, np.ones_like(maps[-1]["reflection"]))):
-                v_img = wp.array(np.ascontiguousarray(target, np.float32), dtype=wp.vec3, device=trainer.device)
-                acc += plain.backward(v_img, envmap_grad=False, statistic=False).sh.numpy()[:, 0].astype(np.float64)
+            for acc, v_img in ((num, reflection), (den, ones)):
+                sh = plain.backward(v_img, envmap_grad=False, statistic=False).sh
+                launch(_evidence.add_dc, dim=n, inputs=[sh], outputs=[acc], device=dev)
+        num, den = num.numpy(), den.numpy()
         covered = den > 1e-8 * SH_C0
-        return ViewIndependentFit(num / np.where(covered, den, 1.0), covered, _NormalIndexed(maps))
+        return ViewIndependentFit(num / np.where(covered, den, 1.0), covered, _NormalIndexed(t_num.numpy(), t_den.numpy()))
 
     def reflection_evidence(self, trainer, views=None, fit=None) -> ReflectionEvidence:
         """PSNRs on ``views`` of the deferred render ``final = ... + R' E(reflect(d, N))`` (R' the strength after
         Fresnel), of the same render with the reflected term replaced by a view-independent explanation (the
         deferred formula is linear in ``R' E``): the blend of the Gaussians' means ``final - R' E + sum_i w_i r_i
-        E_i``, or ``final - R' E + R G(N)``, and of the plain render with R = 0. ``fit``:
-        :meth:`fit_view_independent` (default: on the decision's sample of training views); default views: the
-        held-out ones (:meth:`evidence_views`)."""
+        E_i``, or ``final - R' E + R G(N)``, and of the plain render with R = 0 (the squared errors summed on the
+        device, kernels/evidence.py). ``fit``: :meth:`fit_view_independent` (default: on the decision's sample of
+        training views); default views: the held-out ones (:meth:`evidence_views`)."""
         if views is None or fit is None:
             fit_views, judge = self.evidence_views(trainer)
             views = judge if views is None else views
             fit = self.fit_view_independent(trainer, fit_views) if fit is None else fit
+        dev = trainer.device
         g = trainer.gaussians
         refl = 1.0 / (1.0 + np.exp(-g.refl_logits.numpy().astype(np.float64)))[:, None]
         sh = np.zeros((g.count, 1, 3), np.float32)  # colours r_i E_i, rendered on black
         sh[:, 0] = rgb_to_sh_dc(np.where(fit.covered, refl * fit.mean, 0.0))
-        means = dataclasses.replace(g, sh=wp.array(sh, dtype=wp.vec3, device=trainer.device))
+        means = dataclasses.replace(g, sh=wp.array(sh, dtype=wp.vec3, device=dev))
+        by_normal = wp.array(fit.by_normal.values, dtype=wp.vec3d, device=dev)
         mse = dict(deferred=[], folded=[], normal_indexed=[], no_env=[])
         for v in views:
             r = trainer.render_view(v.camera, "deferred")
-            final = r.image.numpy()
-            m = r.maps()
-            reflected = m["weight"][..., None] * m["reflection"]  # R' E, the term the image owes the env map
-            blended = render(means, v.camera, None, mode="color", sh_degree=0, background=(0.0, 0.0, 0.0),
-                             eps2d=self.cfg.raster.eps2d).image.numpy()  # fmt: skip
-            mse["deferred"].append(_mse(final, v.image))
-            mse["folded"].append(_mse(final - reflected + blended, v.image))
-            mse["normal_indexed"].append(_mse(final - reflected + m["strength"][..., None] * fit.by_normal(m["normal"]),
-                                              v.image))  # fmt: skip
-            mse["no_env"].append(_mse(trainer.render_view(v.camera, "color").image, v.image))
+            H, W = r.image.shape
+            deferred = [wp.clone(a) for a in (r.image, r.refl_color, r.refl_weight, r.raster.extra)]  # pooled buffers
+            blended = wp.clone(render(means, v.camera, None, mode="color", sh_degree=0, background=(0.0, 0.0, 0.0),
+                                      eps2d=self.cfg.raster.eps2d).image)  # fmt: skip
+            plain = trainer.render_view(v.camera, "color").image
+            rows = wp.empty((H, 4), dtype=wp.float64, device=dev)
+            launch(_evidence.residual_rows, dim=H, inputs=[*deferred, NORMAL_CH, REFL_CH, blended, plain,
+                                                           v.image_on(dev), by_normal, _NormalIndexed.RESOLUTION],
+                   outputs=[rows], device=dev)  # fmt: skip
+            for k, total in zip(mse, rows.numpy().sum(axis=0)):
+                mse[k].append(float(total) / (H * W * 3))
         return ReflectionEvidence(**{f"psnr_{k}": _aggregate_psnr(v) for k, v in mse.items()}, views=len(views),
                                   reflective_gaussians=self.count_reflective(trainer))  # fmt: skip
 
@@ -432,34 +445,11 @@ class _NormalIndexed:
     """The reflected term explained by the surface normal alone: a coarse cube map ``G`` indexed by the
     rendered normal, fitted to the deferred renders' ``E`` by least squares weighted by ``R^2`` (``R G(N)``
     against ``R E``). Diffuse shading under a small light is such a function of the normal, and a
-    reflection-strength map can carry it through ``E``; a reflection moves with the view and cannot."""
+    reflection-strength map can carry it through ``E``; a reflection moves with the view and cannot. Built from
+    the texel sums of ``kernels/evidence.py``'s ``normal_fit``; a texel no pixel reached takes the mean."""
 
     RESOLUTION = 8  # texels per face: smooth like diffuse shading, far coarser than a reflection
 
-    def __init__(self, fit_maps: list[dict]):
-        L = self.RESOLUTION
-        num = np.zeros((6 * L * L, 3), np.float64)
-        den = np.zeros(6 * L * L, np.float64)
-        for m in fit_maps:
-            w = m["strength"].astype(np.float64) ** 2
-            keep = w > 1e-10
-            idx = self._texels(m["normal"][keep])
-            np.add.at(num, idx, w[keep][:, None] * m["reflection"][keep])
-            np.add.at(den, idx, w[keep])
+    def __init__(self, num: np.ndarray, den: np.ndarray):
         mean = num.sum(0) / max(den.sum(), 1e-12)
         self.values = np.where(den[:, None] > 0, num / np.maximum(den, 1e-12)[:, None], mean)
-
-    def _texels(self, normals: np.ndarray) -> np.ndarray:
-        L = self.RESOLUTION
-        face, u, v = _envmap_kernels.face_uv_numpy(normals)
-        col = np.clip((u * L).astype(np.int64), 0, L - 1)
-        row = np.clip((v * L).astype(np.int64), 0, L - 1)
-        return (face * L + row) * L + col
-
-    def __call__(self, normal_map: np.ndarray) -> np.ndarray:
-        flat = normal_map.reshape(-1, 3)
-        out = np.zeros((len(flat), 3), np.float64)
-        ok = np.linalg.norm(flat, axis=1) > 1e-12
-        out[ok] = self.values[self._texels(flat[ok])]
-        return out.reshape(normal_map.shape)
-
