@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # GPU measurements in one device call after stage_part.sh 0/1/2 (see stage_part.sh): the CUDA tests, the
-# rasterizer against gsplat with the per-stage table, one densification at 300k Gaussians, the deterministic
-# mode's cost, auto-vs-off quality at GPU scale, the CUDA run-time-vs-error sweep, training throughput at
-# 800x800 and render-only speed of the trained scene. Each step is capped by what is left of DEADLINE seconds
-# (default 420), so a slow step cannot eat the whole call.
+# rasterizer against gsplat with the per-stage table, one densification and the reflection decision's
+# evaluation at 300k Gaussians, the deterministic mode's cost, auto-vs-off quality at GPU scale, the CUDA
+# run-time-vs-error sweep, training throughput at 800x800 and render-only speed of the trained scene. Each
+# step is capped by what is left of DEADLINE seconds (default 420), so a slow step cannot eat the whole call.
 #
-#   STEPS="tests raster densify det quality rte train render" COMMIT=$(git rev-parse --short=12 HEAD) \
+#   STEPS="tests raster densify decision det quality rte train render" COMMIT=$(git rev-parse --short=12 HEAD) \
 #       bash benchmarks/gpu/measure.sh
 #
 # Every benchmark appends its row to $OUT/rows/<benchmark>.jsonl (the rows of benchmarks/results/, with COMMIT
@@ -77,7 +77,7 @@ pack
 CUDA_TESTS="tests/test_rasterize.py tests/test_fixed_order_adjoint.py tests/test_reuse.py tests/test_adam.py
     tests/test_sh_adjoint.py tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py
     tests/test_projection.py tests/test_coarse_to_fine.py tests/test_binning.py tests/test_loss.py tests/test_order.py
-    tests/test_envmap.py tests/test_end_to_end.py"
+    tests/test_envmap.py tests/test_end_to_end.py tests/test_evidence.py"
 if has tests; then  # the CUDA variants of every test file with one (TEST_FILES: others, e.g. tests/stress)
     say "pytest cuda"
     timeout "$(cap ${TESTS_CAP:-200})" python -m pytest -q -p no:cacheprovider -k cuda ${TEST_FILES:-$CUDA_TESTS} \
@@ -117,6 +117,13 @@ if has densify; then
     timeout "$(cap 120)" python benchmarks/bench_densify.py --device cuda --results "$ROWS/bench_densify.jsonl" \
         > "$OUT/densify.txt" 2>&1
     quiet < "$OUT/densify.txt" | tail -3
+fi
+pack
+if has decision; then
+    say "the reflection decision's evaluation, 300k Gaussians at 800x800"
+    timeout "$(cap 150)" python benchmarks/bench_decision.py --device cuda --results "$ROWS/bench_decision.jsonl" \
+        > "$OUT/decision.txt" 2>&1
+    quiet < "$OUT/decision.txt" | tail -3
 fi
 pack
 if has rte; then
