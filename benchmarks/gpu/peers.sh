@@ -25,7 +25,8 @@
 #                                                   exit 3 while some still run)
 #   bash benchmarks/gpu/peers.sh finish             render and score every finished run not scored yet, and the
 #                                                   speed rows (lego_10k against warpgs's lego auto run; each
-#                                                   wg-speed run against the authors' run of its scene);
+#                                                   wg-speed run against the authors' run of its scene, or
+#                                                   of its first 10k);
 #                                                   rows and logs into $OUT/peers.tgz, the authors' build into
 #                                                   $OUT/dr_site.tgz (carry it as .whl/dr_site.tgz next time)
 #
@@ -208,10 +209,11 @@ cmd_finish() {
         python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_lego_10k" --warpgs "$RUNS/wg_auto_lego" \
             --scene lego --results "$ROWS/peer_speed.jsonl" $COMMIT_ARG && touch "$P/.speed"
     fi
-    for r in "$RUNS"/speed_*/; do  # wg-speed runs: against the authors' run of the same scene
-        r=${r%/}; s=${r##*/speed_}
-        [ -f "$r/run/metrics.jsonl" ] && [ -f "$RUNS/dr_$s/timing.json" ] && [ ! -f "$r/.speed" ] || continue
-        python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_$s" --warpgs "$r/run" --scene "$s" \
+    for r in "$RUNS"/speed_*/; do  # wg-speed runs: against the authors' run of the same scene (or its first 10k)
+        r=${r%/}; s=${r##*/speed_}; a=$RUNS/dr_$s
+        [ -f "$a/timing.json" ] || a=$RUNS/dr_${s}_10k
+        [ -f "$r/run/metrics.jsonl" ] && [ -f "$a/timing.json" ] && [ ! -f "$r/.speed" ] || continue
+        python benchmarks/peers/peer_table.py speed --authors "$a" --warpgs "$r/run" --scene "$s" \
             --results "$ROWS/peer_speed.jsonl" $COMMIT_ARG && touch "$r/.speed"
     done
     [ -f "$ROWS/peer_scores.jsonl" ] && python benchmarks/peers/peer_table.py table --results "$ROWS/peer_scores.jsonl" \
