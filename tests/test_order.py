@@ -39,7 +39,8 @@ def test_morton_codes_and_sorted_rows(device):
     codes = wp.empty(2 * n, dtype=wp.int32, device=device)
     rows = wp.empty(2 * n, dtype=wp.int32, device=device)
     wp.launch(order.morton_codes, dim=n, inputs=[wp.array(means, dtype=wp.vec3, device=device), _iota(n, device),
-                                                  wp.vec3(*lo), wp.vec3(*scale)], outputs=[codes, rows], device=device)  # fmt: skip
+                                                  wp.vec3(*lo), wp.vec3(*scale)],
+              outputs=[codes, rows], device=device)  # fmt: skip
     got = codes.numpy()[:n]
     ref = _reference_codes(means, lo, scale)
     np.testing.assert_array_equal(got, ref)
@@ -70,7 +71,8 @@ def test_morton_order_keeps_neighbours_near():
     codes = wp.empty(2 * n, dtype=wp.int32, device="cpu")
     rows = wp.empty(2 * n, dtype=wp.int32, device="cpu")
     wp.launch(order.morton_codes, dim=n, inputs=[wp.array(means, dtype=wp.vec3, device="cpu"), _iota(n, "cpu"),
-                                                  wp.vec3(0.0), wp.vec3(1.0)], outputs=[codes, rows], device="cpu")  # fmt: skip
+                                                  wp.vec3(0.0), wp.vec3(1.0)],
+              outputs=[codes, rows], device="cpu")  # fmt: skip
     wp.utils.radix_sort_pairs(codes, rows, n)
     sorted_means = means[rows.numpy()[:n]]
     step_sorted = np.linalg.norm(np.diff(sorted_means, axis=0), axis=1).mean()

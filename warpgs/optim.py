@@ -363,7 +363,8 @@ class Adam:
         if not gs:
             return {}
         if rows.dtype != wp.int32 or rows.ndim != 1 or rows.shape[0] > gs[0].rows:
-            raise ValueError(f"take needs at most {gs[0].rows} int32 rows, got {rows.dtype.__name__} {tuple(rows.shape)}")
+            raise ValueError(f"take needs at most {gs[0].rows} int32 rows, got {rows.dtype.__name__} "
+                             f"{tuple(rows.shape)}")  # fmt: skip
         return self._gather_rows(gs, rows)
 
     def param_rows(self, name: str, rows: wp.array) -> wp.array:

@@ -248,7 +248,8 @@ class Strategy:
         n = trainer.gaussians.count
         L = _NormalIndexed.RESOLUTION
         num, den = (wp.zeros(n, dtype=wp.vec3d, device=dev) for _ in range(2))
-        t_num, t_den = wp.zeros(6 * L * L, dtype=wp.vec3d, device=dev), wp.zeros(6 * L * L, dtype=wp.float64, device=dev)
+        t_num = wp.zeros(6 * L * L, dtype=wp.vec3d, device=dev)  # the normal-indexed map's texel sums
+        t_den = wp.zeros(6 * L * L, dtype=wp.float64, device=dev)
         ones = None
         for v in views:
             r = trainer.render_view(v.camera, "deferred")
@@ -264,7 +265,8 @@ class Strategy:
                 launch(_evidence.add_dc, dim=n, inputs=[sh], outputs=[acc], device=dev)
         num, den = num.numpy(), den.numpy()
         covered = den > 1e-8 * SH_C0
-        return ViewIndependentFit(num / np.where(covered, den, 1.0), covered, _NormalIndexed(t_num.numpy(), t_den.numpy()))
+        by_normal = _NormalIndexed(t_num.numpy(), t_den.numpy())
+        return ViewIndependentFit(num / np.where(covered, den, 1.0), covered, by_normal)
 
     def reflection_evidence(self, trainer, views=None, fit=None) -> ReflectionEvidence:
         """PSNRs on ``views`` of the deferred render ``final = ... + R' E(reflect(d, N))`` (R' the strength after

@@ -142,7 +142,8 @@ class Trainer:
 
     def _spatial_rows(self, box: np.ndarray, src: np.ndarray) -> wp.array | None:
         """The rows ``src`` (host int32, increasing) sorted by the Morton code of their means in the bounding box
-        of the finite rows of ``box`` (device int32), or None when the order is off or ``box`` has none."""
+        of the finite rows of ``box``, as a device int32 array; None when the order is off or ``box`` has no
+        finite row."""
         if not self.cfg.densify.spatial_order:
             return None
         finite = box if np.isfinite(box).all() else box[np.isfinite(box).all(axis=1)]
@@ -156,9 +157,9 @@ class Trainer:
         codes = wp.empty(2 * k, dtype=wp.int32, device=self.device)  # radix sort: second half is scratch
         rows = wp.empty(2 * k, dtype=wp.int32, device=self.device)
         if k:
-            launch(_order.morton_codes, dim=k, inputs=[self.gaussians.means, wp.array(src, dtype=wp.int32, device=self.device),
-                                                       wp.vec3(*lo), wp.vec3(*scale)], outputs=[codes, rows],
-                   device=self.device)  # fmt: skip
+            src_dev = wp.array(src, dtype=wp.int32, device=self.device)
+            launch(_order.morton_codes, dim=k, inputs=[self.gaussians.means, src_dev, wp.vec3(*lo), wp.vec3(*scale)],
+                   outputs=[codes, rows], device=self.device)  # fmt: skip
             wp.utils.radix_sort_pairs(codes, rows, k)
         return rows[:k]
 
