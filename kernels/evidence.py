@@ -38,11 +38,17 @@ def add_dc(g: wp.array2d(dtype=wp.vec3), acc: wp.array(dtype=wp.vec3d)):
 
 
 @wp.func
+def _d(v: wp.vec3):
+    return wp.vec3d(wp.float64(v[0]), wp.float64(v[1]), wp.float64(v[2]))
+
+
+@wp.func
 def _texel(n: wp.vec3, L: int):
     """The texel index of direction ``n`` in a cube map of ``L`` texels a face (float64 face coordinates)."""
-    x = wp.float64(n[0])
-    y = wp.float64(n[1])
-    z = wp.float64(n[2])
+    d = _d(n)
+    x = d[0]
+    y = d[1]
+    z = d[2]
     ax = wp.abs(x)
     ay = wp.abs(y)
     az = wp.abs(z)
@@ -89,10 +95,7 @@ def _texel(n: wp.vec3, L: int):
 
 @wp.func
 def _has_normal(n: wp.vec3):
-    x = wp.float64(n[0])
-    y = wp.float64(n[1])
-    z = wp.float64(n[2])
-    return x * x + y * y + z * z > _TINY_NORMAL_SQ
+    return wp.length_sq(_d(n)) > _TINY_NORMAL_SQ
 
 
 @wp.kernel(enable_backward=False)
@@ -115,16 +118,6 @@ def normal_fit(
     e = reflection[y, x]
     wp.atomic_add(num, t, wp.vec3d(w * wp.float64(e[0]), w * wp.float64(e[1]), w * wp.float64(e[2])))
     wp.atomic_add(den, t, w)
-
-
-@wp.func
-def _sq(a: wp.vec3d):
-    return a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
-
-
-@wp.func
-def _d(v: wp.vec3):
-    return wp.vec3d(wp.float64(v[0]), wp.float64(v[1]), wp.float64(v[2]))
 
 
 @wp.kernel(enable_backward=False)
@@ -155,10 +148,10 @@ def residual_rows(
         g = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
         if _has_normal(n):
             g = by_normal[_texel(n, L)]
-        s0 += _sq(f - t)
-        s1 += _sq(f - reflected + _d(blended[y, x]) - t)
-        s2 += _sq(f - reflected + wp.float64(extra[y, x, refl_ch]) * g - t)
-        s3 += _sq(_d(plain[y, x]) - t)
+        s0 += wp.length_sq(f - t)
+        s1 += wp.length_sq(f - reflected + _d(blended[y, x]) - t)
+        s2 += wp.length_sq(f - reflected + wp.float64(extra[y, x, refl_ch]) * g - t)
+        s3 += wp.length_sq(_d(plain[y, x]) - t)
     out[y, 0] = s0
     out[y, 1] = s1
     out[y, 2] = s2

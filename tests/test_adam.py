@@ -302,19 +302,24 @@ def test_compact_and_extend(device):
     assert all(a.shape[0] == 3 for a in new.values())
 
 
+def _assert_rows_moved(opt, new, state, names, rows):
+    """Every group's params and both moments are the rows ``rows`` of ``state`` (step counts kept)."""
+    for k in names:
+        row = SPECS[k][2]
+        p_old, m_old, v_old = state[k]
+        np.testing.assert_array_equal(new[k].numpy(), p_old[rows])
+        np.testing.assert_array_equal(opt.moments(k)[0].numpy(), m_old.reshape(N, row)[rows].reshape(-1))
+        np.testing.assert_array_equal(opt.moments(k)[1].numpy(), v_old.reshape(N, row)[rows].reshape(-1))
+        assert opt.step_count(k) == 2
+
+
 @pytest.mark.parametrize("device", DEVICES)
 def test_reorder_moves_params_and_moments_together(device):
     opt, arrays, rng, names, env, state = _stepped_opt_with_env(device, seed=5)
     order = rng.permutation(N)
     new = opt.reorder(order)
     assert set(new) == set(names) and opt.param("env") is env
-    for k in names:
-        row = SPECS[k][2]
-        p_old, m_old, v_old = state[k]
-        np.testing.assert_array_equal(new[k].numpy(), p_old[order])
-        np.testing.assert_array_equal(opt.moments(k)[0].numpy(), m_old.reshape(N, row)[order].reshape(-1))
-        np.testing.assert_array_equal(opt.moments(k)[1].numpy(), v_old.reshape(N, row)[order].reshape(-1))
-        assert opt.step_count(k) == 2
+    _assert_rows_moved(opt, new, state, names, order)
     back = np.argsort(order)  # a device permutation (a sort's output) restores the first order exactly
     new = opt.reorder(wp.array(back.astype(np.int32), dtype=wp.int32, device=device))
     for k in names:
@@ -339,12 +344,7 @@ def test_take_keeps_named_rows_in_order_and_param_rows_copies(device):
     assert opt.param_rows(names[0], wp.zeros(0, dtype=wp.int32, device=device)).shape[0] == 0
     new = opt.take(wp.array(rows, dtype=wp.int32, device=device))
     assert set(new) == set(names) and opt.param("env") is env
-    for k in names:
-        row = SPECS[k][2]
-        p_old, m_old, v_old = state[k]
-        np.testing.assert_array_equal(new[k].numpy(), p_old[rows])
-        np.testing.assert_array_equal(opt.moments(k)[0].numpy(), m_old.reshape(N, row)[rows].reshape(-1))
-        np.testing.assert_array_equal(opt.moments(k)[1].numpy(), v_old.reshape(N, row)[rows].reshape(-1))
+    _assert_rows_moved(opt, new, state, names, rows)
     with pytest.raises(ValueError, match="int32"):
         opt.take(wp.zeros(len(rows) + 1, dtype=wp.int32, device=device))  # more rows than there are
 

@@ -39,7 +39,7 @@ import warp as wp
 
 from . import profiling
 from .config import TrainConfig
-from .model import SH_C0, logit, quat_to_rotmat, rgb_to_sh_dc
+from .model import PARAM_NAMES, SH_C0, logit, quat_to_rotmat, rgb_to_sh_dc
 from .kernels import evidence as _evidence
 from .kernels.reuse import launch
 from .render import NORMAL_CH, REFL_CH, render
@@ -417,7 +417,8 @@ class Strategy:
         src = np.concatenate([ci] + [si] * d.split_count)  # the new rows: clones, then each split copy
         n_new = len(src)
         if n_new:
-            new = trainer.param_rows(src)
+            # means and log-scales are written on the host (the split copies move and shrink)
+            new = trainer.param_rows(src, [k for k in PARAM_NAMES if k not in ("means", "log_scales")])
             means, log_scales = p["means"][src], p["log_scales"][src]
             if len(si):
                 R = quat_to_rotmat(p["quats"][si])

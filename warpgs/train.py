@@ -417,10 +417,10 @@ class Trainer:
         arr = getattr(self.gaussians, name)
         arr.assign(wp.array(np.ascontiguousarray(value, np.float32), dtype=arr.dtype, device=self.device))
 
-    def param_rows(self, rows: np.ndarray) -> dict:
-        """Device copies of the rows ``rows`` (host ints) of every parameter (name -> array)."""
+    def param_rows(self, rows: np.ndarray, names=PARAM_NAMES) -> dict:
+        """Device copies of the rows ``rows`` (host ints) of the parameters ``names`` (name -> array)."""
         idx = wp.array(np.asarray(rows, np.int32), dtype=wp.int32, device=self.device)
-        return {k: self.opt.param_rows(k, idx) for k in PARAM_NAMES}
+        return {k: self.opt.param_rows(k, idx) for k in names}
 
     def append_gaussians(self, new: dict):
         """Add rows (per parameter: numpy rows, or device arrays such as :meth:`param_rows`; Adam moments start

@@ -112,20 +112,15 @@ if has raster; then  # bench_raster.py at 800x800 with the per-stage pipeline, a
     quiet < "$OUT/raster.txt" | tail -30
 fi
 pack
-if has densify; then
-    say "densification, 300k Gaussians"
-    timeout "$(cap 120)" python benchmarks/bench_densify.py --device cuda --results "$ROWS/bench_densify.jsonl" \
-        > "$OUT/densify.txt" 2>&1
-    quiet < "$OUT/densify.txt" | tail -3
-fi
-pack
-if has decision; then
-    say "the reflection decision's evaluation, 300k Gaussians at 800x800"
-    timeout "$(cap 150)" python benchmarks/bench_decision.py --device cuda --results "$ROWS/bench_decision.jsonl" \
-        > "$OUT/decision.txt" 2>&1
-    quiet < "$OUT/decision.txt" | tail -3
-fi
-pack
+event_bench() {  # STEP CAP TITLE: benchmarks/bench_STEP.py on CUDA with its defaults (300k Gaussians)
+    has "$1" || return 0
+    say "$3"
+    timeout "$(cap "$2")" python "benchmarks/bench_$1.py" --device cuda --results "$ROWS/bench_$1.jsonl" \
+        > "$OUT/$1.txt" 2>&1
+    quiet < "$OUT/$1.txt" | tail -3
+}
+event_bench densify 120 "densification, 300k Gaussians"; pack
+event_bench decision 150 "the reflection decision's evaluation, 300k Gaussians at 800x800"; pack
 if has rte; then
     say "run time vs error"
     timeout "$(cap ${RTE_CAP:-150})" python benchmarks/run_time_vs_error.py --device cuda ${RTE_ARGS:---sizes 200 --iterations 1000,3000} \
