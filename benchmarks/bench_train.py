@@ -96,6 +96,8 @@ def main(argv=None):
     train_recs = [r for r in records if r["event"] == "train"]
     per_phase = collections.defaultdict(lambda: [0, 0.0])
     for a, b in zip(train_recs[:-1], train_recs[1:]):
+        if b["iteration"] <= a["iteration"]:  # a rewind (a dropped reflection) between the two records
+            continue
         per_phase[b["phase"]][0] += b["iteration"] - a["iteration"]
         per_phase[b["phase"]][1] += b["elapsed"] - a["elapsed"]
     evals = [r for r in records if r["event"] in ("eval", "final_eval")]

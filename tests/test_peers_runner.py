@@ -18,4 +18,9 @@ def test_gpu_runner_arguments(tmp_path):
                          (("dr-train", "lego"), "not built"), (("dr-build",), "not staged")):  # fmt: skip
         p = run(*args)
         assert p.returncode == 2 and p.stderr.startswith("warpgs: error: ") and needle in p.stderr, (args, p.stderr)
+    for tag, args, needle in (("Bad", "--fresnel 0.1", "lower-case letters"), ("fr", "", "give its options")):
+        env.update(WG_TAG=tag, WG_ARGS=args)
+        p = run("wg-train", "on", "lego")
+        assert p.returncode == 2 and p.stderr.startswith("warpgs: error: ") and needle in p.stderr, (tag, p.stderr)
+    env.update(WG_TAG="", WG_ARGS="")
     assert run("wait", "1").returncode == 0  # no jobs

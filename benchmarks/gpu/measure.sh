@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU measurements in one device call after stage_part.sh 0/1/2 (see stage_part.sh): the CUDA tests, the
+# GPU measurements in one device call after stage_part.sh 0 .. 3 (see stage_part.sh): the CUDA tests, the
 # rasterizer against gsplat with the per-stage table, one densification and the reflection decision's
 # evaluation at 300k Gaussians, the deterministic mode's cost, auto-vs-off quality at GPU scale, the CUDA
 # run-time-vs-error sweep, training throughput at 800x800 and render-only speed of the trained scene. Each

@@ -16,7 +16,9 @@
 #                                                   every 3000th iteration (the curve), lego_10k its first 10k
 #                                                   iterations (speed), any other scene of pbr512 with --shiny
 #   bash benchmarks/gpu/peers.sh wg-warm [SCENE]    compile warpgs's CUDA kernels (a short run, lego by default)
-#   bash benchmarks/gpu/peers.sh wg-train MODE SCENE...   warpgs trainings (MODE auto, on or off), detached
+#   bash benchmarks/gpu/peers.sh wg-train MODE SCENE...   warpgs trainings (MODE auto, on or off), detached; with
+#                                                   WG_TAG=NAME WG_ARGS="--fresnel 0.1" a variant (runs wg_MODE-NAME_SCENE,
+#                                                   scored as tool warpgs+NAME, warpgs-on+NAME or 3dgs+NAME)
 #   bash benchmarks/gpu/peers.sh wg-stages SCENE...  warpgs's first 10k iterations with every stage timed
 #                                                   (bench_train.py --stages; alone on the card, in the call)
 #   bash benchmarks/gpu/peers.sh wg-speed SCENE...   warpgs default's first 10k iterations alone, in the call:
@@ -46,6 +48,7 @@ COMMIT_ARG=${COMMIT:+--commit $COMMIT}  # the commit measured (the device's copy
 DEVICE=${DEVICE:-cuda}  # (cpu only to try the steps out on a machine without a GPU)
 DR_ARGS=${DR_ARGS:-}    # more dr_authors.sh train options, e.g. "--iterations 500" for a smoke test
 WG_ARGS=${WG_ARGS:-}    # more warpgs train options, e.g. "--iterations 500"
+WG_TAG=${WG_TAG:-}      # names a wg-train variant (with its WG_ARGS), e.g. WG_TAG=fresnel01 WG_ARGS="--fresnel 0.1"
 SCENES512="shiny_ball metal_rough010 mirror_scene diffuse_textured"
 CURVE_SAVES="3000 6000 9000 12000 15000 18000 21000 24000 27000 30000 33000 36000 39000 42000 45000 48000 51000 54000 57000 60000"
 mkdir -p "$WP" "$P" "$RUNS" "$JOBS" "$ROWS"
@@ -118,15 +121,19 @@ cmd_wg_warm() {
 }
 
 cmd_wg_train() {
-    local mode=$1 s cfg=""
+    local mode=$1 s cfg="" name
     case $mode in auto|on|off) ;; *) die "wg-train: MODE is auto, on or off, got '$mode'";; esac
+    [[ $WG_TAG =~ ^[a-z0-9]*$ ]] || die "WG_TAG: lower-case letters and digits only, got '$WG_TAG'"
+    [ -z "$WG_TAG" ] || [ -n "$WG_ARGS" ] || die "WG_TAG=$WG_TAG names a variant: give its options in WG_ARGS"
     shift
     printf '{"eval_views": 13, "schedule": {"eval_every": 3000}}\n' > "$P/lego_curve.json"
     for s in "$@"; do
         [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
         cfg=""; [ "$s" = lego ] && cfg="--config '$P/lego_curve.json'"
-        job "wg_${mode}_$s" "$ENVS; warpgs train '$(data_of "$s")' --out '$RUNS/wg_${mode}_$s' --device $DEVICE \
+        name=wg_${mode}${WG_TAG:+-$WG_TAG}_$s
+        job "$name" "$ENVS; warpgs train '$(data_of "$s")' --out '$RUNS/$name' --device $DEVICE \
             --reflection $mode $cfg $WG_ARGS"
+        [ -z "$WG_TAG" ] || printf '%s\n' "$WG_ARGS" > "$JOBS/$name/args"
     done
 }
 
@@ -185,7 +192,7 @@ score() {  # RUN DATA TOOL SETTINGS TIMING JOB [ARGS...]
 }
 
 cmd_finish() {
-    local r n s mode tool settings it itargs
+    local r n s mode tag tool settings it itargs
     envs
     for r in "$RUNS"/dr_*/; do
         r=${r%/}; n=$(basename "$r"); s=${n#dr_}
@@ -200,10 +207,12 @@ cmd_finish() {
     for r in "$RUNS"/wg_*/; do
         r=${r%/}; n=$(basename "$r"); mode=${n#wg_}; mode=${mode%%_*}; s=${n#wg_"${mode}"_}
         [ -f "$r/summary.json" ] && [ ! -f "$r/.scored" ] || continue
+        tag=${mode#*-}; [ "$tag" = "$mode" ] && tag=""; mode=${mode%%-*}  # wg_MODE-TAG_SCENE: a variant
         case $mode in auto) tool=warpgs;; on) tool=warpgs-on;; off) tool=3dgs;; esac
+        settings="warpgs synthetic preset, --reflection $mode"
+        [ -z "$tag" ] || { tool=$tool+$tag; settings="$settings $(cat "$JOBS/$n/args" 2>/dev/null)"; }
         warpgs render --ckpt "$r" --split test --outputs final,normal --out "$r/test_renders" --device "$DEVICE" \
-            && score "$r/test_renders" "$(data_of "$s")" "$tool" "warpgs synthetic preset, --reflection $mode" \
-                "$r/summary.json" "$n" && touch "$r/.scored"
+            && score "$r/test_renders" "$(data_of "$s")" "$tool" "$settings" "$r/summary.json" "$n" && touch "$r/.scored"
     done
     if [ -f "$RUNS/dr_lego_10k/timing.json" ] && [ -f "$RUNS/wg_auto_lego/metrics.jsonl" ] && [ ! -f "$P/.speed" ]; then
         python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_lego_10k" --warpgs "$RUNS/wg_auto_lego" \

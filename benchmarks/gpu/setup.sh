@@ -5,7 +5,7 @@
 #   source /root/wp/env.sh                  # afterwards, in the same shell as python
 #
 # Inputs (staged beforehand, see stage_part.sh):
-#   /root/wp/warp.part00 .. warp.part02     pieces of the warp-lang wheel (or .whl/warp.part* in the tree)
+#   /root/wp/warp.part00 .. warp.part03     pieces of the warp-lang wheel (or .whl/warp.part* in the tree)
 #   .whl/gsplat-*.whl or /root/wp/gsplat-*.whl
 #   .whl/openexr-*.whl or /root/wp/openexr-*.whl  (the image has no OpenEXR; warpgs writes EXR normal maps)
 # What it does:
@@ -74,7 +74,7 @@ else
         parts=$(ls "$WP"/warp.part?? 2>/dev/null | sort)
         [ -n "$parts" ] || parts=$(ls "$REPO"/.whl/warp.part?? 2>/dev/null | sort)
         if [ -z "$parts" ]; then
-            say "ERROR: no warp.part?? in $WP or .whl/ (run stage_part.sh 0/1/2 first)"
+            say "ERROR: no warp.part?? in $WP or .whl/ (stage the four pieces first: stage_part.sh)"
         else
             say "joining: $(echo $parts | tr '\n' ' ')"
             # shellcheck disable=SC2086

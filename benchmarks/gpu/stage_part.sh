@@ -2,13 +2,14 @@
 # Stage one (or more) pieces of the split Warp wheel on the GPU machine.
 #
 # The device tool carries at most 64 MiB per call, so the 149 MB warp-lang wheel
-# travels as three 50 MB pieces (.whl/warp.part00, 01, 02; git-ignored via
+# travels as four 37.3 MB pieces (.whl/warp.part00 .. 03, built by make_stage.sh; git-ignored via
 # .git/info/exclude), one per call, each named in that call's `carry`:
 #
 #   run(command="bash benchmarks/gpu/stage_part.sh 0", carry=[".whl/warp.part00"])
 #   run(command="bash benchmarks/gpu/stage_part.sh 1", carry=[".whl/warp.part01"])
-#   run(command="bash benchmarks/gpu/stage_part.sh 2 && bash benchmarks/gpu/measure.sh",
-#       carry=[".whl/warp.part02", ".whl/gsplat-1.5.3-py3-none-any.whl"])
+#   run(command="bash benchmarks/gpu/stage_part.sh 2", carry=[".whl/warp.part02"])
+#   run(command="bash benchmarks/gpu/stage_part.sh 3 && bash benchmarks/gpu/measure.sh",
+#       carry=[".whl/warp.part03", ".whl/gsplat-1.5.3-py3-none-any.whl"])
 #
 # The pieces land in /root/wp/, which survives only while the machine stays warm
 # (about 30 s after a call), so make the calls back to back.
@@ -17,7 +18,7 @@ set -u
 cd "$(dirname "$0")/../.."
 DEST=${WP_DIR:-/root/wp}
 mkdir -p "$DEST"
-[ $# -ge 1 ] || { echo "usage: $0 N [N...]   (N = 0, 1, 2 or 00, 01, 02; 'scene' stages only .whl/scene_* dirs)"; exit 2; }
+[ $# -ge 1 ] || { echo "usage: $0 N [N...]   (N = 0 .. 3 or 00 .. 03; 'scene' stages only .whl/scene_* dirs)"; exit 2; }
 rc=0
 for n in "$@"; do
     [ "$n" = scene ] && continue

@@ -80,6 +80,7 @@ def latest_speed(rows: list[dict]) -> dict:
 
 def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: str, speed: list[dict]) -> str:
     fin = final_rows(rows)
+    tools = list(tools) + sorted({t for t, _ in fin} - set(tools))  # variants (e.g. warpgs+fresnel01) after the named
     scenes = sorted({s for _, s in fin}, key=lambda s: (fin_label(fin, s) != "specular", s))
     out = ["| scene | label | tool | settings | PSNR | SSIM | normal MAE (deg) | train s | it/s | Gaussians |",
            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -270,7 +271,7 @@ def main(argv=None) -> int:
     t = sub.add_parser("table")
     t.add_argument("--results", default=default)
     t.add_argument("--speed-results", default=os.path.join(RESULTS_DIR, "peer_speed.jsonl"))
-    t.add_argument("--tools", default="warpgs,warpgs-on,3dgs,3dgs-dr", help="column order (tool names in the rows)")
+    t.add_argument("--tools", default="warpgs,warpgs-on,3dgs,3dgs-dr", help="column order (tool names in the rows; the others follow)")
     t.add_argument("--ours", default="warpgs")
     t.add_argument("--authors", default="3dgs-dr")
     t.add_argument("--plain", default="3dgs")
