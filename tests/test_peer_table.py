@@ -67,9 +67,12 @@ def test_curve_and_speed(tmp_path, capsys):
     run.mkdir()
     write(run / "metrics.jsonl", [{"event": "eval", "iteration": 3000, "psnr": 26.0},
                                   {"event": "train", "iteration": 10000, "elapsed": 40.0}])  # fmt: skip
-    assert peer_table.main(["curve", "lego", "--results", write(tmp_path / "r.jsonl", rows), "--warpgs-run", str(run)]) == 0
+    png = tmp_path / "curve.png"
+    assert peer_table.main(["curve", "lego", "--results", write(tmp_path / "r.jsonl", rows), "--warpgs-run", str(run),
+                            "--plot", str(png)]) == 0  # fmt: skip
     out = capsys.readouterr().out
     assert "| 3000 | 25.00 | 26.00 |" in out and "| 6000 | 28.00 | - |" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"curve: {png}" in out
     dr = tmp_path / "dr"
     dr.mkdir()
     (dr / "timing.json").write_text(json.dumps({"elapsed_at": {"10000": 230}, "iterations": 61000, "gpu": "H100"}))

@@ -1,7 +1,7 @@
 """The side-by-side tables of issue #31 from the rows score_renders.py wrote, and the speed ratio of two runs.
 
     python benchmarks/peers/peer_table.py table [--results FILE] [--tools warpgs,warpgs-on,3dgs,3dgs-dr]
-    python benchmarks/peers/peer_table.py curve lego [--warpgs-run RUN]
+    python benchmarks/peers/peer_table.py curve lego [--warpgs-run RUN] [--plot PNG]
     python benchmarks/peers/peer_table.py speed --authors DR_RUN --warpgs RUN [--at 10000] [--scene SCENE]
 
 ``table``: per scene and tool the latest row of its final iteration (PSNR, SSIM, normal MAE, training time), the
@@ -193,7 +193,9 @@ def kept_path(rewind: dict | None, before: dict, after: dict) -> tuple[dict, dic
     return {**{i: v for i, v in before.items() if i <= to}, **after}, {i: v for i, v in before.items() if i > to}
 
 
-def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
+def curve_points(rows: list[dict], scene: str, warpgs_run: str | None) -> dict[str, dict[int, float]]:
+    """Test PSNR by iteration for each tool's rows of ``scene`` and, from a warpgs run, its periodic evaluations
+    (the kept path, and a rewound discovery trial's as its own series)."""
     pts: dict[str, dict[int, float]] = {}
     for r in rows:
         o = r["options"]
@@ -207,11 +209,41 @@ def curve(rows: list[dict], scene: str, warpgs_run: str | None) -> str:
             pts["warpgs discovery trial (rewound)"] = trial
     if not pts:
         raise TableError(f"no rows with an iteration for scene {scene!r} (score_renders.py --iteration all)")
+    return pts
+
+
+def curve(pts: dict[str, dict[int, float]]) -> str:
     tools = sorted(pts)
     its = sorted({i for p in pts.values() for i in p})
     out = ["| iteration | " + " | ".join(tools) + " |", "|---" * (len(tools) + 1) + "|"]
     out += [f"| {i} | " + " | ".join(_f(pts[t].get(i)) for t in tools) + " |" for i in its]
     return "\n".join(out)
+
+
+def plot_curve(pts: dict[str, dict[int, float]], scene: str, path: str) -> str:
+    """The curve as a PNG at ``path`` (written atomically); needs the ``plot`` extra (matplotlib)."""
+    from warpgs.atomic import atomic_path
+    from warpgs.plots import RUN_COLOURS, PlotUnavailable, pyplot
+
+    try:
+        plt = pyplot()
+    except PlotUnavailable as e:
+        raise TableError(str(e)) from None
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for k, name in enumerate(sorted(pts)):
+        its = sorted(pts[name])
+        ax.plot(its, [pts[name][i] for i in its], "o--" if "trial" in name else "o-", ms=3.5, lw=1.4,
+                color=RUN_COLOURS[k % len(RUN_COLOURS)], label=name)  # fmt: skip
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("test PSNR (dB)")
+    ax.set_title(f"{scene}: test PSNR against iteration")
+    ax.grid(True, alpha=0.3, lw=0.5)
+    ax.legend(loc="lower right", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+    return path
 
 
 def trial_text(t: dict) -> str:
@@ -279,6 +311,7 @@ def main(argv=None) -> int:
     c.add_argument("scene")
     c.add_argument("--results", default=default)
     c.add_argument("--warpgs-run", metavar="RUN")
+    c.add_argument("--plot", metavar="PNG", help="also draw the curve into this PNG (needs matplotlib)")
     s = sub.add_parser("speed")
     s.add_argument("--authors", required=True, metavar="DR_RUN", help="dr_authors.sh train's OUT")
     s.add_argument("--warpgs", required=True, metavar="RUN", help="warpgs run directory")
@@ -293,7 +326,10 @@ def main(argv=None) -> int:
             tools = [x for x in args.tools.split(",") if x]
             print(table(read_rows(args.results), tools, args.ours, args.authors, args.plain, sp))
         elif args.cmd == "curve":
-            print(curve(read_rows(args.results), args.scene, args.warpgs_run))
+            pts = curve_points(read_rows(args.results), args.scene, args.warpgs_run)
+            print(curve(pts))
+            if args.plot:
+                print(f"curve: {plot_curve(pts, args.scene, args.plot)}")
         else:
             metrics, options, gpu = speed(args.authors, args.warpgs, args.at, args.scene)
             append_row("peer_speed", device=gpu or "unknown", options=options, metrics=metrics, path=args.results,
