@@ -104,36 +104,6 @@ def test_a_dropped_reflection_trains_exactly_as_reflection_off(tmp_path):
     assert auto["iterations"] == off["iterations"] == 80 and auto["train_seconds"] > 0
 
 
-def test_a_dropped_reflection_can_train_on_from_the_decision(tmp_path):
-    """on_drop = "continue": no rewind; refinement from the iteration after the decision with colour-only
-    renders and no env map, no propagation after it, the same iteration count as the off run, and a resume from
-    a checkpoint after the drop ends where the uninterrupted run does."""
-    data = _dataset(refl=0.0, n_train=16, n_test=1)
-    runs = {}
-    for name, stop in (("cont", None), ("resumed", 45)):
-        cfg = _tiny_config(mode="auto", keep_margin_db=1e9, decision_views=4)
-        cfg.reflection.on_drop = "continue"
-        cfg.schedule = dataclasses.replace(cfg.schedule, decision_window=10, eval_every=0, checkpoint_every=0)
-        out = str(tmp_path / name)
-        if stop:
-            run_training(data, cfg, out, "cpu", progress=False, stop_after=stop)
-        runs[name] = run_training(data, cfg, out, "cpu", progress=False, resume=out if stop else None)
-        runs[name]["params"] = warpgs.load_run(out, "cpu").gaussians.to_numpy()
-        runs[name]["records"] = [json.loads(x) for x in open(os.path.join(out, "metrics.jsonl"))]
-    cont = runs["cont"]
-    events = [r["event"] for r in cont["records"]]
-    d = cont["reflection_decision"]
-    assert d["keep"] is False and d["iteration"] == 30 and "from here" in d["reason"]
-    assert "rewind" not in events and not cont["reflection_active"] and cont["iterations"] == 80
-    assert [(p["phase"], p["start"]) for p in cont["phase_history"]] == [("bootstrap", 1), ("discovery", 21),
-                                                                          ("refinement", 31)]  # fmt: skip
-    assert all(r["iteration"] <= 30 for r in cont["records"] if r["event"] == "propagation")
-    its = [r["iteration"] for r in cont["records"] if r["event"] == "train"]
-    assert its == sorted(its), "no iteration is trained twice"
-    for k in cont["params"]:
-        np.testing.assert_array_equal(runs["resumed"]["params"][k], cont["params"][k], err_msg=k)
-
-
 def test_a_mirror_keeps_reflection():
     t, _ = _trained(constant_env=False, refl=0.9)
     assert t.strategy.decide_reflection(t, 40)

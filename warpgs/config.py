@@ -139,9 +139,6 @@ class Reflection:
     # those views (the environment means are taken on decision_views of the others): a reflection that only
     # fits the training views is no evidence. The final model trains on every view. 0: judge on the fitted views.
     decision_holdout: int = 8
-    # [ours] auto, reflection dropped: "rewind" goes back to where discovery began, so the run is the `off` run
-    # (the discovery iterations are spent twice); "continue" trains on from the decision without reflection
-    on_drop: str = "rewind"
     termination: str = "adaptive"  # [paper] "adaptive" (stop when the count stalls) | "fixed" ([ref] at 24k)
     envmap_resolution: int = 128  # [ref] face size during discovery
     envmap_refine_resolution: int | None = None  # [ours] resample to this face size when refinement starts (None: keep)
@@ -247,7 +244,6 @@ class TrainConfig:
 CHOICES = {
     ("reflection", "mode"): ("auto", "on", "off"),
     ("reflection", "sabotage_mode"): ("reference", "paper"),
-    ("reflection", "on_drop"): ("rewind", "continue"),
     ("reflection", "termination"): ("adaptive", "fixed"),
     ("reflection", "envmap_activation"): tuple(_envmap_kernels.ACTIVATIONS),
     ("reflection", "render_mode"): ("deferred", "forward"),

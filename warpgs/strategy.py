@@ -99,7 +99,6 @@ class Strategy:
         self.reflection_decision: dict | None = None
         self.start_state: tuple[dict, dict] | None = None  # the trainer's (meta, arrays) where discovery began
         self.rewind_pending = False
-        self.drop_pending = False  # on_drop = "continue": the trainer drops reflection after this iteration
         self._decision_cache = None
 
     @property
@@ -192,9 +191,8 @@ class Strategy:
                                                 or self.last_settled_point(it)):  # fmt: skip
             with profiling.stage("reflection_decision", dev):
                 keep = self.decide_reflection(trainer, it)
-            if self.rewind_pending:
+            if not keep:
                 return  # the trainer rewinds to where discovery began: this iteration's events are moot
-            discovering = keep  # (dropped and going on: no propagation from here)
         if self.is_opacity_reset(it):  # (none from densify_until on)
             with profiling.stage("opacity_reset", dev):
                 self.opacity_reset(trainer, it)
@@ -321,13 +319,12 @@ class Strategy:
         else:
             reason = (f"reflection dropped: the environment term explains only {ev.gain_db:.2f} dB on {where} "
                       f"beyond view-independent colours (margin {rc.keep_margin_db:.2f} dB); the scene trains as plain "
-                      + ("3DGS from the end of the bootstrap" if rc.on_drop == "rewind" else "3DGS from here"))
+                      f"3DGS from the end of the bootstrap")
         self.reflection_decision = dict(iteration=it, keep=keep, margin_db=rc.keep_margin_db, reason=reason,
                                         **ev.as_dict())  # fmt: skip
         trainer.log(dict(event="reflection_decision", **self.reflection_decision))
-        self.rewind_pending = not keep and rc.on_drop == "rewind"
-        self.drop_pending = not keep and rc.on_drop == "continue"
-        if not self.rewind_pending:
+        self.rewind_pending = not keep
+        if keep:
             self.start_state = None
         return keep
 

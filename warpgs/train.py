@@ -339,7 +339,6 @@ class Trainer:
     def step(self):
         it = self.iteration + 1
         self._advance_phase(it)
-        self._drop_if_pending()  # (a decision taken as discovery ended, in _advance_phase)
         if self.phase == Phase.DONE or self.strategy.rewind_pending:
             self._rewind_if_pending()
             return
@@ -372,7 +371,6 @@ class Trainer:
         self.iteration = it
         self._last_values = values
         self._rewind_if_pending()
-        self._drop_if_pending()
 
     def _rewind_if_pending(self):
         """``--reflection auto`` dropped reflection: back to the state where discovery began, with reflection
@@ -396,19 +394,6 @@ class Trainer:
         self.snapshot()  # the NaN-safety state must not be one from discovery
         self.log(dict(event="rewind", iteration=at, to=self.iteration, reason="reflection dropped: plain 3DGS from "
                       "the end of the bootstrap, as --reflection off"))  # fmt: skip
-
-    def _drop_if_pending(self):
-        """``--reflection auto`` dropped reflection with ``on_drop = "continue"``: refinement from the next
-        iteration with colour-only renders (the strengths stay in the model; no render reads them)."""
-        if not self.strategy.drop_pending:
-            return
-        self.strategy.drop_pending = False
-        self.reflection_active = False
-        if self.envmap is not None:
-            self.envmap = None
-            del self.opt.groups["envmap"]
-        self._enter(Phase.REFINEMENT, self.iteration + 1, reason="reflection dropped")
-        self.snapshot()  # a rollback must not bring the reflection back
 
     def _scope_penalty(self, v_refl_logits):
         """[ref] 0.4 * mean(sigmoid(refl)) over Gaussians outside the sphere domain (kernels/sphere_domain.py)."""
