@@ -26,6 +26,8 @@ One thread a row, a fixed order: the sums are the same on every run.
 
 import warp as wp
 
+from . import envmap as _envmap
+
 _TINY_WEIGHT = wp.constant(wp.float64(1e-10))
 _TINY_NORMAL_SQ = wp.constant(wp.float64(1e-24))  # |N| <= 1e-12
 
@@ -44,50 +46,17 @@ def _d(v: wp.vec3):
 
 @wp.func
 def _texel(n: wp.vec3, L: int):
-    """The texel index of direction ``n`` in a cube map of ``L`` texels a face (float64 face coordinates)."""
+    """The texel index of direction ``n`` in a cube map of ``L`` texels a face (float64 face coordinates). The face
+    and its axes are :mod:`.envmap`'s: float32 to float64 is exact, so its comparisons choose the same face, and
+    the axes are 0 / +-1, so the dot products are the coordinates themselves."""
     d = _d(n)
-    x = d[0]
-    y = d[1]
-    z = d[2]
-    ax = wp.abs(x)
-    ay = wp.abs(y)
-    az = wp.abs(z)
-    face = int(0)
-    sc = wp.float64(0.0)
-    tc = wp.float64(0.0)
-    ma = wp.float64(1.0)
-    if ax >= ay and ax >= az:
-        ma = ax
-        if x >= wp.float64(0.0):
-            face = 0
-            sc = -z
-            tc = -y
-        else:
-            face = 1
-            sc = z
-            tc = -y
-    elif ay >= az:
-        ma = ay
-        sc = x
-        if y >= wp.float64(0.0):
-            face = 2
-            tc = z
-        else:
-            face = 3
-            tc = -z
-    else:
-        ma = az
-        tc = -y
-        if z >= wp.float64(0.0):
-            face = 4
-            sc = x
-        else:
-            face = 5
-            sc = -x
+    face = _envmap.face_coords(n)
+    # the major axis's coordinate (indexing d by face // 2 would put the kernels in local memory)
+    ma = wp.abs(wp.where(face < 2, d[0], wp.where(face < 4, d[1], d[2])))
     if not (ma > wp.float64(0.0)):  # a zero (or NaN) normal: the face's first texel
         return face * L * L
-    u = wp.float64(0.5) * (sc / ma + wp.float64(1.0))
-    v = wp.float64(0.5) * (tc / ma + wp.float64(1.0))
+    u = wp.float64(0.5) * (wp.dot(d, _d(_envmap.face_s(face))) / ma + wp.float64(1.0))
+    v = wp.float64(0.5) * (wp.dot(d, _d(_envmap.face_t(face))) / ma + wp.float64(1.0))
     col = wp.clamp(int(u * wp.float64(L)), 0, L - 1)
     row = wp.clamp(int(v * wp.float64(L)), 0, L - 1)
     return (face * L + row) * L + col
