@@ -258,4 +258,10 @@ def test_render_output_scores(tmp_path, data):
     assert len(json.loads(open(rows).read())["options"]["gt_hash"]) == 16
     p = sh("render", src, model, "--iteration", "7")
     assert p.returncode == 2 and "saved iterations are 100" in p.stderr
+    p = sh("render", src, model, "--views", "1")
+    assert p.returncode == 0, p.stdout + p.stderr
+    first = os.path.join(model, "test_first1", "ours_100")
+    assert os.listdir(os.path.join(first, "renders", "rgb")) == ["00000.png"]
+    assert json.load(open(os.path.join(first, "views.json")))["names"] == ["r_0"]
+    assert sh("render", src, model, "--views", "0").returncode == 2
 

@@ -72,6 +72,10 @@ def test_curve_and_speed(tmp_path, capsys):
                             "--plot", str(png)]) == 0  # fmt: skip
     out = capsys.readouterr().out
     assert "| 3000 | 25.00 | 26.00 |" in out and "| 6000 | 28.00 | - |" in out
+    sub = row("3dgs-dr", "lego", 30.0, label=None, iteration=9000)
+    sub["options"]["first_views"] = 13  # a curve's point on 13 views: its own series, never the final row
+    assert peer_table.final_rows(rows + [sub])[("3dgs-dr", "lego")]["options"]["iteration"] == 6000
+    assert peer_table.curve_points(rows + [sub], "lego", None)["3dgs-dr (first 13 test views)"] == {9000: 30.0}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"curve: {png}" in out
     dr = tmp_path / "dr"
     dr.mkdir()

@@ -169,6 +169,19 @@ def test_eight_bit_normals_and_iterations(data, views, tmp_path):
     assert rc == 0 and rows[0]["metrics"]["psnr"] == math.inf
 
 
+def test_first_views(data, views, tmp_path):
+    """--views N scores the first N test views of renders that hold only those (a curve's points)."""
+    model = str(tmp_path / "dr")
+    authors_renders(model, 3000, data, views[:2], image=lambda v: _offset(v.image, 0.1))
+    rc, rows = score(data, model, tmp_path, "--iteration", "all", "--views", "2")
+    assert rc == 0 and rows[0]["metrics"]["views"] == 2 and rows[0]["options"]["first_views"] == 2
+    assert abs(rows[0]["metrics"]["psnr"] - 20.0) < 0.01
+    rc, _ = score(data, model, tmp_path)  # the whole split: two renders for three views
+    assert rc == 2
+    rc, _ = score(data, model, tmp_path, "--views", "4")  # more than the split has
+    assert rc == 2
+
+
 def test_no_normals_and_timing(data, views, tmp_path):
     model = authors_renders(str(tmp_path / "dr"), 5, data, views, normals=False)
     timing = tmp_path / "timing.json"

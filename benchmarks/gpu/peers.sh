@@ -50,6 +50,7 @@ DR_ARGS=${DR_ARGS:-}    # more dr_authors.sh train options, e.g. "--iterations 5
 WG_ARGS=${WG_ARGS:-}    # more warpgs train options, e.g. "--iterations 500"
 WG_TAG=${WG_TAG:-}      # names a wg-train variant (with its WG_ARGS), e.g. WG_TAG=fresnel01 WG_ARGS="--fresnel 0.1"
 SCENES512="shiny_ball metal_rough010 mirror_scene diffuse_textured"
+CURVE_VIEWS=13  # the lego curve's test views: warpgs's periodic evaluation takes the first 13 (lego_curve.json)
 CURVE_SAVES="3000 6000 9000 12000 15000 18000 21000 24000 27000 30000 33000 36000 39000 42000 45000 48000 51000 54000 57000 60000"
 mkdir -p "$WP" "$P" "$RUNS" "$JOBS" "$ROWS"
 say() { echo "== [peers] $*"; }
@@ -126,7 +127,7 @@ cmd_wg_train() {
     [[ $WG_TAG =~ ^[a-z0-9]*$ ]] || die "WG_TAG: lower-case letters and digits only, got '$WG_TAG'"
     [ -z "$WG_TAG" ] || [ -n "$WG_ARGS" ] || die "WG_TAG=$WG_TAG names a variant: give its options in WG_ARGS"
     shift
-    printf '{"eval_views": 13, "schedule": {"eval_every": 3000}}\n' > "$P/lego_curve.json"
+    printf '{"eval_views": %d, "schedule": {"eval_every": 3000}}\n' $CURVE_VIEWS > "$P/lego_curve.json"
     for s in "$@"; do
         [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
         cfg=""; [ "$s" = lego ] && cfg="--config '$P/lego_curve.json'"
@@ -198,11 +199,15 @@ cmd_finish() {
         r=${r%/}; n=$(basename "$r"); s=${n#dr_}
         [ -f "$r/timing.json" ] && [ ! -f "$r/.scored" ] && [ "$s" != lego_10k ] || continue
         grep -q '"exit_status": 0' "$r/timing.json" || { say "$n failed: not scored"; continue; }
-        it=latest; itargs=()
-        [ "$s" = lego ] && { it=all; itargs=(--iteration all); }  # (lego: every point of the curve, a row each)
         settings="3DGS-DR $(head -c 7 "$SRC/.commit" 2>/dev/null): $(python -c "import json,sys; print(json.load(open(sys.argv[1]))['settings'])" "$r/timing.json")"
-        bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration "$it" \
-            && score "$r" "$(data_of "$s")" 3dgs-dr "$settings" "$r/timing.json" "$n" "${itargs[@]}"
+        if [ "$s" = lego ]; then  # the curve: every save on the views of warpgs's periodic evaluation, a row each
+            bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration all --views $CURVE_VIEWS \
+                && python benchmarks/peers/score_renders.py --data "$(data_of "$s")" --renders "$r/test_first$CURVE_VIEWS" \
+                    --iteration all --views $CURVE_VIEWS --tool 3dgs-dr --settings "$settings" \
+                    --results "$ROWS/peer_scores.jsonl" $COMMIT_ARG || continue
+        fi
+        bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration latest \
+            && score "$r" "$(data_of "$s")" 3dgs-dr "$settings" "$r/timing.json" "$n"
     done
     for r in "$RUNS"/wg_*/; do
         r=${r%/}; n=$(basename "$r"); mode=${n#wg_}; mode=${mode%%_*}; s=${n#wg_"${mode}"_}
@@ -229,7 +234,7 @@ cmd_finish() {
         --speed-results "$ROWS/peer_speed.jsonl"
     local final=${OUT:-/tmp/out}; mkdir -p "$final"
     (cd "$P" && tar czf "$final/.peers.tgz" rows jobs runs/*/timing.json runs/*/train.log runs/*/summary.json \
-        runs/*/metrics.jsonl runs/speed_*/run/metrics.jsonl runs/*/test/*/views.json dr_build.txt setup.txt 2>/dev/null; \
+        runs/*/metrics.jsonl runs/speed_*/run/metrics.jsonl runs/*/test/*/views.json runs/*/test_first*/*/views.json dr_build.txt setup.txt 2>/dev/null; \
         mv -f "$final/.peers.tgz" "$final/peers.tgz")
     if [ -d "$SRC/.dr_site" ] && [ ! -f "$WP/dr_site.tgz" ] && [ ! -f "$P/.dr_site_sent" ]; then  # once a machine
         tar czf "$final/dr_site.tgz" -C "$SRC" --exclude='build_*.log' .dr_site && touch "$P/.dr_site_sent"

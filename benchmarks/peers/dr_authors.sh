@@ -6,7 +6,7 @@
 #                                     four CUDA extensions (pip, built at once) into $DR_SITE; idempotent
 #   dr_authors.sh patch  SRC [--check]  the edits alone (--check: say what would change)
 #   dr_authors.sh train  SRC DATA OUT --shiny|--nerf-synthetic [--iterations N] [-- TRAIN_PY_ARGS...]
-#   dr_authors.sh render SRC OUT [--iteration N|all|latest] [--data DIR]
+#   dr_authors.sh render SRC OUT [--iteration N|all|latest] [--data DIR] [--views N]
 #
 # train runs its train.py with its own settings for each kind of data (its train.sh):
 #   --shiny           --eval --iterations 61000 --white_background    (its Shiny Blender line: the physically based set)
@@ -14,7 +14,9 @@
 # --iterations N replaces 61000 (its schedule does not scale: N iterations are the first N of the full run);
 # after `--`, arguments go to train.py as they are (e.g. --save_iterations 3000 6000 9000). It writes OUT/train.log
 # and OUT/timing.json (wall time, training-loop time, iterations, it/s, Gaussians, its own test PSNRs).
-# render writes OUT/test/ours_<it>/renders/{rgb,normal}/<index>.png, gt/ and views.json for score_renders.py.
+# render writes OUT/test/ours_<it>/renders/{rgb,normal}/<index>.png, gt/ and views.json for score_renders.py
+# (--views N: the first N test views, into OUT/test_first<N>/: a curve at many iterations on the views that
+# warpgs's periodic evaluation uses).
 #
 # Environment: PYTHON (python), WHEELS (the repository's .whl/, holding plyfile-*.whl), DR_SITE (SRC/.dr_site:
 # the builds, and env.sh), TORCH_CUDA_ARCH_LIST (9.0), MAX_JOBS (4, per extension). Exit status 2: bad arguments
@@ -153,7 +155,9 @@ cmd_render() {
             --iteration) [ $# -ge 2 ] && [[ $2 =~ ^([0-9]+|all|latest)$ ]] || die "--iteration needs N, all or latest"
                          args+=(--iteration "$2"); shift;;
             --data) [ $# -ge 2 ] && [ -d "$2" ] || die "--data needs a dataset folder"; args+=(--data "$2"); shift;;
-            *) die "render: unknown argument '$1' (--iteration N|all|latest, --data DIR)";;
+            --views) [ $# -ge 2 ] && [[ $2 =~ ^[1-9][0-9]*$ ]] || die "--views needs a count of at least 1"
+                     args+=(--views "$2"); shift;;
+            *) die "render: unknown argument '$1' (--iteration N|all|latest, --data DIR, --views N)";;
         esac
         shift
     done

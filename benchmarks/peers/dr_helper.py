@@ -131,9 +131,12 @@ def _png(path: str, chw, bits: int = 8) -> None:
     os.replace(tmp, path)
 
 
-def render(src: str, model: str, iteration: str | None, data: str | None) -> list[str]:
-    """Test renders and normal maps of every chosen saved iteration; returns the folders written."""
+def render(src: str, model: str, iteration: str | None, data: str | None, views: int | None = None) -> list[str]:
+    """Test renders and normal maps of every chosen saved iteration (of the first ``views`` test views, into
+    ``test_first<views>/`` instead of ``test/``, where given); returns the folders written."""
     src, model = check_src(src), os.path.abspath(model)
+    if views is not None and views < 1:
+        raise HelperError(f"--views must be at least 1, got {views}")
     if not os.path.isfile(os.path.join(model, "cfg_args")):
         raise HelperError(f"{model}: no cfg_args: not a model folder that the authors' train.py wrote")
     saved = saved_iterations(model)
@@ -165,20 +168,21 @@ def render(src: str, model: str, iteration: str | None, data: str | None) -> lis
     written = []
     with torch.no_grad():
         scene = Scene(dataset, GaussianModel(dataset.sh_degree), load_iteration=chosen[0], shuffle=False)
-        views = scene.getTestCameras()
-        if not views:
+        cameras = scene.getTestCameras()
+        if not cameras:
             raise HelperError(f"{dataset.source_path}: no test views (the model was trained without --eval?)")
+        cameras = cameras[:views] if views else cameras
         for it in chosen:
             if it == chosen[0]:
                 gaussians = scene.gaussians
             else:
                 gaussians = GaussianModel(dataset.sh_degree)
                 gaussians.load_ply(os.path.join(model, "point_cloud", f"iteration_{it}", "point_cloud.ply"))
-            out = os.path.join(model, "test", f"ours_{it}")
+            out = os.path.join(model, f"test_first{views}" if views else "test", f"ours_{it}")
             for sub in ("renders/rgb", "renders/normal", "gt"):
                 os.makedirs(os.path.join(out, sub), exist_ok=True)
             seconds = 0.0
-            for idx, view in enumerate(views):
+            for idx, view in enumerate(cameras):
                 view.refl_mask = None  # (as their eval.py: no reflection mask at test time)
                 sync()
                 t0 = time.perf_counter()
@@ -189,12 +193,12 @@ def render(src: str, model: str, iteration: str | None, data: str | None) -> lis
                 _png(os.path.join(out, "renders/rgb", name), res["render"])
                 _png(os.path.join(out, "renders/normal", name), res["normal_map"] * 0.5 + 0.5, bits=16)
                 _png(os.path.join(out, "gt", name), view.original_image[0:3])
-            meta = dict(names=[v.image_name for v in views], iteration=it, gaussians=int(gaussians.get_xyz.shape[0]),
-                        render_seconds=seconds, fps=len(views) / seconds if seconds else None)  # fmt: skip
+            meta = dict(names=[v.image_name for v in cameras], iteration=it, gaussians=int(gaussians.get_xyz.shape[0]),
+                        render_seconds=seconds, fps=len(cameras) / seconds if seconds else None)  # fmt: skip
             with open(os.path.join(out, "views.json"), "w") as f:
                 json.dump(meta, f, indent=1)
             fps = "-" if meta["fps"] is None else f"{meta['fps']:.0f}"
-            print(f"rendered {len(views)} test views of iteration {it} ({meta['gaussians']} Gaussians, {fps} fps) "
+            print(f"rendered {len(cameras)} test views of iteration {it} ({meta['gaussians']} Gaussians, {fps} fps) "
                   f"to {out}", flush=True)  # fmt: skip
             written.append(out)
     return written
@@ -299,6 +303,7 @@ def main(argv=None) -> int:
     r.add_argument("model")
     r.add_argument("--iteration", help="N, all, or latest (default)")
     r.add_argument("--data", help="dataset folder, if it moved since training")
+    r.add_argument("--views", type=int, help="only the first N test views (into MODEL/test_first<N>/)")
     t = sub.add_parser("timing")
     for name in ("--log", "--out", "--model", "--src", "--data", "--kind", "--settings"):
         t.add_argument(name, required=name not in ("--settings",), default="")
@@ -312,7 +317,7 @@ def main(argv=None) -> int:
             for rel, state in patch(args.src, args.check):
                 print(f"  {rel}: {state}")
         elif args.cmd == "render":
-            render(args.src, args.model, args.iteration, args.data)
+            render(args.src, args.model, args.iteration, args.data, args.views)
         else:
             row = timing(args.log, args.start, args.end, args.iterations, args.model, args.src, args.data, args.kind,
                          args.settings, args.rc)  # fmt: skip

@@ -47,6 +47,8 @@ def final_rows(rows: list[dict]) -> dict[tuple[str, str], dict]:
     best = {}
     for r in rows:
         o = r["options"]
+        if o.get("first_views"):  # a curve's point on a few test views, not a final score
+            continue
         key = (o["tool"], o["scene"])
         rank = (float("inf") if o.get("iteration") is None else o["iteration"], r["date"])
         if key not in best or rank >= best[key][0]:
@@ -200,13 +202,16 @@ def curve_points(rows: list[dict], scene: str, warpgs_run: str | None) -> dict[s
     for r in rows:
         o = r["options"]
         if o["scene"] == scene and o.get("iteration") is not None:
-            pts.setdefault(o["tool"], {})[o["iteration"]] = r["metrics"]["psnr"]
+            name = o["tool"] + (f" (first {o['first_views']} test views)" if o.get("first_views") else "")
+            pts.setdefault(name, {})[o["iteration"]] = r["metrics"]["psnr"]
     if warpgs_run:
         rewind, trial_recs, kept_recs = warpgs_records(warpgs_run)
-        pts["warpgs (periodic eval)"], trial = kept_path(rewind, by_iteration(trial_recs, "eval", "psnr"),
-                                                         by_iteration(kept_recs, "eval", "psnr"))  # fmt: skip
+        counts = {r["views"] for r in trial_recs + kept_recs if r.get("event") == "eval" and r.get("views")}
+        on = f", first {counts.pop()} test views" if len(counts) == 1 else ""
+        kept, trial = kept_path(rewind, by_iteration(trial_recs, "eval", "psnr"), by_iteration(kept_recs, "eval", "psnr"))
+        pts[f"warpgs (periodic eval{on})"] = kept
         if trial:
-            pts["warpgs discovery trial (rewound)"] = trial
+            pts[f"warpgs discovery trial (rewound{on})"] = trial
     if not pts:
         raise TableError(f"no rows with an iteration for scene {scene!r} (score_renders.py --iteration all)")
     return pts

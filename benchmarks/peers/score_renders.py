@@ -9,7 +9,8 @@ Ground truth: the dataset's test split as :func:`warpgs.data_tools.loaders.load_
 onto ``--background``, white by default as for Blender scenes), and its normals ``test/<view>_normal.png``.
 
 * PSNR and SSIM over the whole image, of the saved PNG (clipped to [0, 1] and quantised, for every tool alike)
-  against the composited ground truth, per view, then the mean over the views.
+  against the composited ground truth, per view, then the mean over the views (all test views, or the first
+  ``--views N``: a curve's points, not a final score).
 * Normal MAE: the angle in degrees between the rendered normal map (read as ``n * 0.5 + 0.5``, 8 or 16 bit,
   world space, renormalised) and the ground truth over object pixels (GT alpha > 0.5), and the alpha-weighted
   variant; null where the tool saved no normal maps or the dataset has no ground-truth normals.
@@ -317,6 +318,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", metavar="NAME", help="scene name in the row (default: the dataset folder's name)")
     ap.add_argument("--layout", choices=("auto",) + LAYOUTS, default="auto", help="naming scheme of the renders")
     ap.add_argument("--iteration", metavar="N|all", help="authors' layout: which ours_<N> (default: the highest)")
+    ap.add_argument("--views", type=int, metavar="N", help="score only the first N test views (a curve's points, "
+                    "as warpgs's periodic evaluation takes them); the row is not a final score")  # fmt: skip
     ap.add_argument("--background", choices=("white", "black"), default="white",
                     help="background the ground truth is composited onto (both tools must have trained on it)")
     ap.add_argument("--timing", metavar="FILE", help="training time to record: dr_authors.sh's timing.json or a "
@@ -336,8 +339,14 @@ def main(argv=None) -> int:
             raise ScoreError("--timing goes with one render folder")
         if args.shared_card is not None and args.shared_card < 1:
             raise ScoreError(f"--shared-card must be at least 1, got {args.shared_card}")
+        if args.views is not None and args.views < 1:
+            raise ScoreError(f"--views must be at least 1, got {args.views}")
         timing = load_timing(args.timing) if args.timing else {}
         views = load_test_views(args.data, args.background)
+        if args.views is not None:
+            if args.views > len(views):
+                raise ScoreError(f"--views {args.views}: the test split of {args.data} has {len(views)} views")
+            views = views[: args.views]
         names = [v.name for v in views]
         sets = [s for path in args.renders for s in find_renders(path, args.layout, names, args.iteration)]
         from warpgs._warp import resolve_device
@@ -353,7 +362,7 @@ def main(argv=None) -> int:
             opts = dict(tool=args.tool, scene=scene, label=scene_label(args.data), settings=args.settings,
                         data=os.path.abspath(args.data), renders=os.path.abspath(rs.folder), layout=rs.layout,
                         iteration=rs.iteration, background=args.background, timing=args.timing,
-                        shared_card=args.shared_card, gt_hash=gt_hash)  # fmt: skip
+                        shared_card=args.shared_card, gt_hash=gt_hash, first_views=args.views)  # fmt: skip
             rows.append(append_row(BENCHMARK, device=device, options=opts, metrics=m, path=args.results,
                                    commit=args.commit))  # fmt: skip
     except ScoreError as e:
