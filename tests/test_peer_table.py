@@ -49,6 +49,15 @@ def test_table_targets(tmp_path, capsys):
     assert peer_table.main(["table", "--results", write(tmp_path / "r.jsonl", rows), "--speed-results", speed2]) == 0
     assert ("| worst lego 3.10x (a 5.50x (220 vs 40 s to iteration 10000, H100), lego 3.10x (169 vs 54 s to "
             "iteration 10000, H200)) | NO |") in capsys.readouterr().out
+    # a longer span of a scene (its whole schedule) is what the target reads; every span is listed, notes too
+    full = dict(date="b", device="H100", options=dict(at=61000, scene="lego", note="two machines"),
+                metrics=dict(ratio=7.2, authors_seconds=1487.0, warpgs_seconds=207.4))
+    speed3 = write(tmp_path / "speed3.jsonl", peer_table.read_rows(speed2) + [full])
+    assert peer_table.main(["table", "--results", write(tmp_path / "r.jsonl", rows), "--speed-results", speed3]) == 0
+    out = capsys.readouterr().out
+    assert "| worst a 5.50x (a 5.50x (220 vs 40 s to iteration 10000, H100), lego 7.20x (1487 vs 207 s" in out
+    assert "lego to iteration 10000 3.10x (169 vs 54.3 s, H200); lego to iteration 61000 7.20x" in out
+    assert "lego to iteration 61000: two machines" in out
     rows[0]["metrics"].update(train_seconds=546.0, it_per_s=111.7)
     rows[0]["options"]["shared_card"] = 8
     rows[3]["metrics"].update(train_seconds=300.0)  # alone: shared_card absent
@@ -76,6 +85,9 @@ def test_curve_and_speed(tmp_path, capsys):
     sub["options"]["first_views"] = 13  # a curve's point on 13 views: its own series, never the final row
     assert peer_table.final_rows(rows + [sub])[("3dgs-dr", "lego")]["options"]["iteration"] == 6000
     assert peer_table.curve_points(rows + [sub], "lego", None)["3dgs-dr (first 13 test views)"] == {9000: 30.0}
+    whole = row("3dgs-dr", "lego", 30.0, label=None, iteration=9000)
+    whole["metrics"]["views"] = 13  # the final row on a split of 13 views: the curve's point already shows it
+    assert peer_table.curve_points(rows + [sub, whole], "lego", None)["3dgs-dr"] == {3000: 25.0, 6000: 28.0}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"curve: {png}" in out
     dr = tmp_path / "dr"
     dr.mkdir()

@@ -2,11 +2,12 @@
 
     python benchmarks/peers/peer_table.py table [--results FILE] [--tools warpgs,warpgs-on,3dgs,3dgs-dr]
     python benchmarks/peers/peer_table.py curve lego [--warpgs-run RUN] [--plot PNG]
-    python benchmarks/peers/peer_table.py speed --authors DR_RUN --warpgs RUN [--at 10000] [--scene SCENE]
+    python benchmarks/peers/peer_table.py speed --authors DR_RUN --warpgs RUN [--at 10000] [--scene SCENE] [--note TEXT]
 
 ``table``: per scene and tool the latest row of its final iteration (PSNR, SSIM, normal MAE, training time), the
 means over the specular scenes, and the targets (``--ours``, ``--authors``, ``--plain`` name the tools; the speed
-target reads the latest ``peer_speed`` row of each scene and is met when the slowest ratio is). ``curve``: PSNR
+target reads, for each scene, the latest ``peer_speed`` row of the longest span timed on it, and is met when the
+slowest ratio is; every span is listed below it). ``curve``: PSNR
 against iteration on one scene, from the rows of ``score_renders.py --iteration all`` and, with ``--warpgs-run``,
 warpgs's periodic evaluations (its ``metrics.jsonl``, taken before each iteration's events: the settled points).
 ``speed``: seconds to reach iteration ``--at`` in each tool's training loop, timed alone on the same card: the
@@ -70,13 +71,22 @@ def speed_scene(row: dict) -> str:
     return re.sub(r"_\d+k$", "", name[3:] if name.startswith("dr_") else name)
 
 
-def latest_speed(rows: list[dict]) -> dict:
-    """scene -> the latest ``peer_speed`` row of that scene."""
+def speed_spans(rows: list[dict]) -> dict[tuple[str, int], dict]:
+    """(scene, iterations timed) -> the latest ``peer_speed`` row of that scene and span."""
     out = {}
     for r in rows:
-        s = speed_scene(r)
-        if s not in out or r["date"] >= out[s]["date"]:
-            out[s] = r
+        k = (speed_scene(r), r["options"]["at"])
+        if k not in out or r["date"] >= out[k]["date"]:
+            out[k] = r
+    return out
+
+
+def latest_speed(rows: list[dict]) -> dict:
+    """scene -> the row the speed target reads: of the longest span timed on it (a whole schedule is the training
+    time a user waits for; its first 10k iterations are a part of it), the latest."""
+    out = {}
+    for (s, at), r in sorted(speed_spans(rows).items()):
+        out[s] = r  # (sorted: the longest span last)
     return out
 
 
@@ -152,9 +162,16 @@ def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: st
         ok = by_scene[worst]["metrics"]["ratio"] >= SPEED_TARGET
         out.append(f"| {ours} trains at least 5x faster than {authors} | worst {worst} "
                    f"{by_scene[worst]['metrics']['ratio']:.2f}x ({each}) | {'yes' if ok else 'NO'} |")  # fmt: skip
-        for s, r in sorted(by_scene.items()):
+        spans = speed_spans(speed)
+        if len(spans) > len(by_scene):
+            out.append("\nEvery span timed: " + "; ".join(
+                f"{s} to iteration {at} {r['metrics']['ratio']:.2f}x ({r['metrics']['authors_seconds']:.0f} vs "
+                f"{r['metrics']['warpgs_seconds']:.1f} s, {r['device']})" for (s, at), r in sorted(spans.items())) + ".")
+        for (s, at), r in sorted(spans.items()):
+            if r["options"].get("note"):
+                out.append(f"\n{s} to iteration {at}: {r['options']['note']}")
             if "trial" in r["metrics"]:
-                out.append(f"\n{s}: {trial_text(r['metrics']['trial'])}")
+                out.append(f"\n{s} to iteration {at}: {trial_text(r['metrics']['trial'])}")
     else:
         out.append(f"| {ours} trains at least 5x faster than {authors} | no peer_speed row | - |")
     return "\n".join(out)
@@ -199,11 +216,15 @@ def curve_points(rows: list[dict], scene: str, warpgs_run: str | None) -> dict[s
     """Test PSNR by iteration for each tool's rows of ``scene`` and, from a warpgs run, its periodic evaluations
     (the kept path, and a rewound discovery trial's as its own series)."""
     pts: dict[str, dict[int, float]] = {}
-    for r in rows:
+    mine = [r for r in rows if r["options"]["scene"] == scene and r["options"].get("iteration") is not None]
+    subset = {(r["options"]["tool"], r["options"]["iteration"]): r["options"]["first_views"]
+              for r in mine if r["options"].get("first_views")}  # fmt: skip
+    for r in mine:
         o = r["options"]
-        if o["scene"] == scene and o.get("iteration") is not None:
-            name = o["tool"] + (f" (first {o['first_views']} test views)" if o.get("first_views") else "")
-            pts.setdefault(name, {})[o["iteration"]] = r["metrics"]["psnr"]
+        if not o.get("first_views") and subset.get((o["tool"], o["iteration"]), 0) >= r["metrics"]["views"]:
+            continue  # (its curve's point there covers the same views)
+        name = o["tool"] + (f" (first {o['first_views']} test views)" if o.get("first_views") else "")
+        pts.setdefault(name, {})[o["iteration"]] = r["metrics"]["psnr"]
     if warpgs_run:
         rewind, trial_recs, kept_recs = warpgs_records(warpgs_run)
         counts = {r["views"] for r in trial_recs + kept_recs if r.get("event") == "eval" and r.get("views")}
@@ -261,7 +282,8 @@ def trial_text(t: dict) -> str:
     return txt + "."
 
 
-def speed(authors_run: str, warpgs_run: str, at: int, scene: str | None = None) -> tuple[dict, dict, str | None]:
+def speed(authors_run: str, warpgs_run: str, at: int, scene: str | None = None,
+          note: str | None = None) -> tuple[dict, dict, str | None]:
     tpath = os.path.join(authors_run, "timing.json")
     try:
         with open(tpath) as f:
@@ -296,7 +318,7 @@ def speed(authors_run: str, warpgs_run: str, at: int, scene: str | None = None) 
                          reflective_ratio=float(ea[k]) / before[k])  # fmt: skip
         metrics["trial"] = trial
     options = dict(at=at, authors_run=os.path.abspath(authors_run), warpgs_run=os.path.abspath(warpgs_run),
-                   authors_settings=t.get("settings"))  # fmt: skip
+                   authors_settings=t.get("settings"), note=note)  # fmt: skip
     options["scene"] = scene or speed_scene(dict(options=options))
     return metrics, options, t.get("gpu")
 
@@ -324,6 +346,8 @@ def main(argv=None) -> int:
     s.add_argument("--scene", help="the scene (default: from the authors' run folder, dr_SCENE)")
     s.add_argument("--results", help="JSON-lines file (default benchmarks/results/peer_speed.jsonl; '-': none)")
     s.add_argument("--commit", help="the commit measured, where this copy of the tree has no git")
+    s.add_argument("--note", help="how the pair was timed, where not back to back on one machine (in the row and "
+                   "the table)")  # fmt: skip
     args = ap.parse_args(argv)
     try:
         if args.cmd == "table":
@@ -336,7 +360,7 @@ def main(argv=None) -> int:
             if args.plot:
                 print(f"curve: {plot_curve(pts, args.scene, args.plot)}")
         else:
-            metrics, options, gpu = speed(args.authors, args.warpgs, args.at, args.scene)
+            metrics, options, gpu = speed(args.authors, args.warpgs, args.at, args.scene, args.note)
             append_row("peer_speed", device=gpu or "unknown", options=options, metrics=metrics, path=args.results,
                        commit=args.commit)  # fmt: skip
             print(f"to iteration {args.at}: 3dgs-dr {metrics['authors_seconds']:.1f} s ({metrics['authors_it_per_s']:.1f} "
