@@ -193,21 +193,21 @@ score() {  # RUN DATA TOOL SETTINGS TIMING JOB [ARGS...]
 }
 
 cmd_finish() {
-    local r n s mode tag tool settings it itargs
+    local r n s mode tag tool settings
     envs
     for r in "$RUNS"/dr_*/; do
         r=${r%/}; n=$(basename "$r"); s=${n#dr_}
         [ -f "$r/timing.json" ] && [ ! -f "$r/.scored" ] && [ "$s" != lego_10k ] || continue
         grep -q '"exit_status": 0' "$r/timing.json" || { say "$n failed: not scored"; continue; }
         settings="3DGS-DR $(head -c 7 "$SRC/.commit" 2>/dev/null): $(python -c "import json,sys; print(json.load(open(sys.argv[1]))['settings'])" "$r/timing.json")"
-        if [ "$s" = lego ]; then  # the curve: every save on the views of warpgs's periodic evaluation, a row each
+        bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration latest \
+            && score "$r" "$(data_of "$s")" 3dgs-dr "$settings" "$r/timing.json" "$n" || continue
+        if [ "$s" = lego ]; then  # then the curve: every save on the views of warpgs's periodic evaluation
             bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration all --views $CURVE_VIEWS \
                 && python benchmarks/peers/score_renders.py --data "$(data_of "$s")" --renders "$r/test_first$CURVE_VIEWS" \
                     --iteration all --views $CURVE_VIEWS --tool 3dgs-dr --settings "$settings" \
-                    --results "$ROWS/peer_scores.jsonl" $COMMIT_ARG || continue
+                    --results "$ROWS/peer_scores.jsonl" $COMMIT_ARG
         fi
-        bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration latest \
-            && score "$r" "$(data_of "$s")" 3dgs-dr "$settings" "$r/timing.json" "$n"
     done
     for r in "$RUNS"/wg_*/; do
         r=${r%/}; n=$(basename "$r"); mode=${n#wg_}; mode=${mode%%_*}; s=${n#wg_"${mode}"_}
