@@ -32,6 +32,8 @@
 #                                                   rows and logs into $OUT/peers.tgz, the authors' build into
 #                                                   $OUT/dr_site.tgz (carry it as .whl/dr_site.tgz next time)
 #
+# On a machine of several cards each detached training takes the least busy card (CUDA_VISIBLE_DEVICES, recorded
+# in jobs/NAME/card; CARDS=N overrides nvidia-smi's count) and the timings made in the call take a free one.
 # Several steps may follow each other in one call (`stage && setup && ...`). Rows: $OUT/peers.tgz holds
 # rows/peer_scores.jsonl and rows/peer_speed.jsonl; append them to benchmarks/results/ afterwards.
 set -u
@@ -50,6 +52,7 @@ DR_ARGS=${DR_ARGS:-}    # more dr_authors.sh train options, e.g. "--iterations 5
 WG_ARGS=${WG_ARGS:-}    # more warpgs train options, e.g. "--iterations 500"
 WG_TAG=${WG_TAG:-}      # names a wg-train variant (with its WG_ARGS), e.g. WG_TAG=fresnel01 WG_ARGS="--fresnel 0.1"
 SCENES512="shiny_ball metal_rough010 mirror_scene diffuse_textured"
+CARDS=${CARDS:-$(nvidia-smi -L 2>/dev/null | grep -c '^GPU')}  # cards to spread trainings over (each on the least busy)
 CURVE_VIEWS=13  # the lego curve's test views: warpgs's periodic evaluation takes the first 13 (lego_curve.json)
 CURVE_SAVES="3000 6000 9000 12000 15000 18000 21000 24000 27000 30000 33000 36000 39000 42000 45000 48000 51000 54000 57000 60000"
 mkdir -p "$WP" "$P" "$RUNS" "$JOBS" "$ROWS"
@@ -57,13 +60,35 @@ say() { echo "== [peers] $*"; }
 die() { echo "warpgs: error: $*" >&2; exit 2; }
 envs() { [ -f "$WP/env.sh" ] || die "warpgs is not set up here (setup)"; eval "$ENVS"; }
 data_of() { case $1 in lego|lego_10k) echo "$WP/lego";; *) echo "$WP/pbr512/$1";; esac; }
-job() {  # NAME COMMAND: COMMAND detached (setsid); its log, pid and exit status in $JOBS/NAME
-    local d=$JOBS/$1
+job() {  # NAME COMMAND [CARD]: COMMAND detached (setsid), on CARD where given; log, pid, card, exit status in $JOBS/NAME
+    local d=$JOBS/$1 pre=""
     [ ! -e "$d" ] || { say "job $1 exists: not started again"; return 0; }
     mkdir -p "$d"; printf '%s\n' "$2" > "$d/cmd"
-    setsid nohup bash -c "$2; echo \$? > '$d/rc'" > "$d/log" 2>&1 < /dev/null &
+    [ -z "${3:-}" ] || { pre="export CUDA_VISIBLE_DEVICES=$3; "; echo "$3" > "$d/card"; }
+    setsid nohup bash -c "$pre$2; echo \$? > '$d/rc'" > "$d/log" 2>&1 < /dev/null &
     echo $! > "$d/pid"
-    say "started $1 (pid $!)"
+    say "started $1 (pid $!${3:+, card $3})"
+}
+running_on() {  # CARD: how many detached trainings run on it
+    local d n=0
+    for d in "$JOBS"/*/; do
+        [ -f "$d/card" ] && [ ! -f "$d/rc" ] && [ "$(cat "$d/card")" = "$1" ] && kill -0 "$(cat "$d/pid")" 2>/dev/null \
+            && n=$((n + 1))
+    done
+    echo $n
+}
+least_busy() {  # the card with the fewest running trainings (the lowest of equals); nothing on a machine without one
+    local c n best="" fewest=0
+    for ((c = 0; c < CARDS; c++)); do
+        n=$(running_on $c)
+        if [ -z "$best" ] || [ "$n" -lt "$fewest" ]; then best=$c; fewest=$n; fi
+    done
+    echo "$best"
+}
+alone_card() {  # a card for a timing made in the call: a free one, else a warning (the time is then not a speed)
+    local c; c=$(least_busy)
+    [ -z "$c" ] || [ "$(running_on "$c")" = 0 ] || say "WARNING: every card runs a training: this timing is not alone"
+    [ -z "$c" ] || export CUDA_VISIBLE_DEVICES=$c
 }
 
 cmd_stage() {
@@ -110,12 +135,12 @@ cmd_dr_train() {
             lego_10k) args="--nerf-synthetic --iterations 10000 $DR_ARGS";;
             *) args="--shiny $DR_ARGS";;
         esac
-        job "dr_$s" "bash '$BIN/dr_authors.sh' train '$SRC' '$(data_of "$s")' '$RUNS/dr_$s' $args"
+        job "dr_$s" "bash '$BIN/dr_authors.sh' train '$SRC' '$(data_of "$s")' '$RUNS/dr_$s' $args" "$(least_busy)"
     done
 }
 
 cmd_wg_warm() {
-    envs
+    envs; alone_card
     rm -rf /tmp/wg_warm
     timeout 400 warpgs train "$(data_of "${1:-lego}")" --out /tmp/wg_warm --iterations 300 --device "$DEVICE" \
         --no-progress 2>&1 | tail -2
@@ -133,14 +158,14 @@ cmd_wg_train() {
         cfg=""; [ "$s" = lego ] && cfg="--config '$P/lego_curve.json'"
         name=wg_${mode}${WG_TAG:+-$WG_TAG}_$s
         job "$name" "$ENVS; warpgs train '$(data_of "$s")' --out '$RUNS/$name' --device $DEVICE \
-            --reflection $mode $cfg $WG_ARGS"
+            --reflection $mode $cfg $WG_ARGS" "$(least_busy)"
         [ -z "$WG_TAG" ] || printf '%s\n' "$WG_ARGS" > "$JOBS/$name/args"
     done
 }
 
 wg_first_10k() {  # WORK_PREFIX TAIL_LINES BENCH_OPTIONS SCENE...: warpgs's first 10k iterations, in the call
     local prefix=$1 lines=$2 extra=($3) s; shift 3
-    envs
+    envs; alone_card
     for s in "$@"; do
         [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
         python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 "${extra[@]}" \
@@ -172,14 +197,18 @@ cmd_wait() {
     [ $failed = 0 ] || { say "a job failed: see its log ($JOBS/NAME/log)"; exit 1; }
 }
 
-shared_of() {  # JOB: the most training jobs that ran at once while JOB ran (start: its cmd file, end: its rc file)
+shared_of() {  # JOB: the most training jobs that ran at once on its card while JOB ran (start: its cmd file, end: rc)
     python - "$JOBS" "$1" <<'PY'
 import os, sys, time
 jobs, me = sys.argv[1:3]
 def span(n):
     rc = os.path.join(jobs, n, "rc")
     return os.path.getmtime(os.path.join(jobs, n, "cmd")), os.path.getmtime(rc) if os.path.exists(rc) else time.time()
-spans = [span(n) for n in os.listdir(jobs) if n != "dr_build" and os.path.isfile(os.path.join(jobs, n, "cmd"))]
+def card(n):
+    f = os.path.join(jobs, n, "card")
+    return open(f).read().strip() if os.path.isfile(f) else None
+spans = [span(n) for n in os.listdir(jobs) if n != "dr_build" and os.path.isfile(os.path.join(jobs, n, "cmd"))
+         and card(n) == card(me)]
 s0, e0 = span(me)
 print(max(sum(s <= t < e for s, e in spans) for t in [s0] + [s for s, _ in spans if s0 <= s < e0]))
 PY
