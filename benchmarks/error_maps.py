@@ -127,6 +127,7 @@ def main(argv=None) -> int:
     ap.add_argument("--images", type=int, default=4, metavar="N", help="error images for the first N views")
     ap.add_argument("--device", default=None)
     ap.add_argument("--results", metavar="FILE", help="JSON-lines file (default benchmarks/results/error_maps.jsonl)")
+    ap.add_argument("--commit", help="the commit measured, where this copy of the tree has no git")
     args = ap.parse_args(argv)
     from warpgs._warp import resolve_device
     from warpgs.data_tools.loaders import load_dataset
@@ -158,7 +159,8 @@ def main(argv=None) -> int:
         mae = "-" if r["normal_mae_deg"] is None else f"{r['normal_mae_deg']:.1f} deg"
         print(f"{c:12s} {100 * r['pixel_share']:7.2f}% {100 * r['error_share']:7.1f}% {mae:>11s}")
     append_row("error_maps", device=device, options=dict(ckpt=os.path.abspath(args.ckpt), data=os.path.abspath(data),
-                                                         split=args.split), metrics=res, path=args.results)  # fmt: skip
+                                                         split=args.split), metrics=res, path=args.results,
+               commit=args.commit)  # fmt: skip
     return 0
 
 

@@ -1,7 +1,10 @@
-"""benchmarks/gpu/peers.sh on CPU: its argument errors and an empty wait (its steps need the GPU machine)."""
+"""benchmarks/gpu/peers.sh on CPU: its argument errors, an empty wait, the cards trainings take, and warpgs's side
+of a period end to end on a tiny scene (the authors' side needs the GPU machine)."""
 
+import json
 import os
 import subprocess
+import tarfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -48,3 +51,36 @@ def test_trainings_spread_over_the_cards(tmp_path):
     p = subprocess.run(["bash", runner, "wait", "30"], capture_output=True, text=True, env=env, timeout=60)
     assert p.returncode == 0, p.stdout + p.stderr
     assert (jobs / "wg_auto_b" / "log").read_text().strip() == "card 1"
+
+
+def test_finish_scores_a_warpgs_run_on_cpu(tmp_path):
+    """wg-train, wait and finish end to end on a tiny scene (DEVICE=cpu): the score row, the error-map row and
+    image, and the two archives that a GPU period brings back."""
+    from warpgs.data_tools.synthetic import generate
+
+    runner = os.path.join(ROOT, "benchmarks", "gpu", "peers.sh")
+    wp, out = tmp_path / "wp", tmp_path / "out"
+    generate(str(wp / "pbr512" / "tiny"), "reflective", width=32, height=32, n_train=4, n_test=3)
+    (wp / "env.sh").write_text("")
+    env = dict(os.environ, WP_DIR=str(wp), OUT=str(out), DEVICE="cpu", CARDS="0", COMMIT="abc1234",
+               WG_ARGS="--iterations 60 --preset quick")  # fmt: skip
+
+    def run(*args):
+        p = subprocess.run(["bash", runner, *args], capture_output=True, text=True, env=env, timeout=600)
+        assert p.returncode == 0, (args, p.stdout + p.stderr)
+        return p.stdout
+
+    run("wg-train", "on", "tiny")
+    run("wait", "300")
+    assert "| tiny | specular | warpgs-on |" in run("finish")
+    with tarfile.open(out / "peers.tgz") as t:
+        rows = {os.path.basename(n): t.extractfile(n).read().decode() for n in t.getnames() if n.startswith("rows/")}
+    score = json.loads(rows["peer_scores.jsonl"])
+    assert score["options"]["tool"] == "warpgs-on" and score["commit"] == "abc1234" and score["metrics"]["views"] == 3
+    errors = json.loads(rows["error_maps.jsonl"])
+    assert errors["metrics"]["views"] == 3 and errors["commit"] == "abc1234"
+    with tarfile.open(out / "errors.tgz") as t:
+        assert t.getnames() == ["runs/wg_on_tiny/errors/r_0_errors.png"]
+    run("finish")  # a second finish scores nothing again
+    with tarfile.open(out / "peers.tgz") as t:
+        assert len(t.extractfile("rows/peer_scores.jsonl").read().splitlines()) == 1

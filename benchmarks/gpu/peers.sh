@@ -25,7 +25,8 @@
 #                                                   with the authors' run of SCENE, finish's speed row for it
 #   bash benchmarks/gpu/peers.sh wait [SECONDS]     until every detached job has finished (default 560 s;
 #                                                   exit 3 while some still run)
-#   bash benchmarks/gpu/peers.sh finish             render and score every finished run not scored yet, and the
+#   bash benchmarks/gpu/peers.sh finish             render and score every finished run not scored yet (a warpgs
+#                                                   run's error maps too: error_maps.py, $OUT/errors.tgz), and the
 #                                                   speed rows (lego_10k against warpgs's lego auto run; each
 #                                                   wg-speed run against the authors' run of its scene, or
 #                                                   of its first 10k);
@@ -246,7 +247,10 @@ cmd_finish() {
         settings="warpgs synthetic preset, --reflection $mode"
         [ -z "$tag" ] || { tool=$tool+$tag; settings="$settings $(cat "$JOBS/$n/args" 2>/dev/null)"; }
         warpgs render --ckpt "$r" --split test --outputs final,normal --out "$r/test_renders" --device "$DEVICE" \
-            && score "$r/test_renders" "$(data_of "$s")" "$tool" "$settings" "$r/summary.json" "$n" && touch "$r/.scored"
+            && score "$r/test_renders" "$(data_of "$s")" "$tool" "$settings" "$r/summary.json" "$n" && touch "$r/.scored" \
+            && { python benchmarks/error_maps.py --ckpt "$r" --out "$r/errors" --images 1 --device "$DEVICE" \
+                     --results "$ROWS/error_maps.jsonl" $COMMIT_ARG > "$r/errors.txt" 2>&1 \
+                     && head -1 "$r/errors.txt" || say "$n: no error maps ($r/errors.txt)"; }
     done
     if [ -f "$RUNS/dr_lego_10k/timing.json" ] && [ -f "$RUNS/wg_auto_lego/metrics.jsonl" ] && [ ! -f "$P/.speed" ]; then
         python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_lego_10k" --warpgs "$RUNS/wg_auto_lego" \
@@ -265,6 +269,8 @@ cmd_finish() {
     (cd "$P" && tar czf "$final/.peers.tgz" rows jobs runs/*/timing.json runs/*/train.log runs/*/summary.json \
         runs/*/metrics.jsonl runs/speed_*/run/metrics.jsonl runs/*/test/*/views.json runs/*/test_first*/*/views.json dr_build.txt setup.txt 2>/dev/null; \
         mv -f "$final/.peers.tgz" "$final/peers.tgz")
+    (cd "$P" && ls runs/*/errors/*.png > /dev/null 2>&1 \
+        && tar czf "$final/.errors.tgz" runs/*/errors/*.png && mv -f "$final/.errors.tgz" "$final/errors.tgz")
     if [ -d "$SRC/.dr_site" ] && [ ! -f "$WP/dr_site.tgz" ] && [ ! -f "$P/.dr_site_sent" ]; then  # once a machine
         tar czf "$final/dr_site.tgz" -C "$SRC" --exclude='build_*.log' .dr_site && touch "$P/.dr_site_sent"
     fi
