@@ -1,15 +1,19 @@
 #!/usr/bin/env python
-"""One densification (clone, split, prune, storage order) at a given Gaussian count, as the trainer runs it.
+"""One densification (clone, split, prune, storage order) or one normal propagation at a given Gaussian count, as
+the trainer runs it.
 
     python benchmarks/bench_densify.py [--gaussians 300000] [--device cuda] [--rounds 5] [--grow 0.03]
+    python benchmarks/bench_densify.py --op propagation [--gaussians 300000] [--device cuda]
 
 Each round builds a trainer holding ``--gaussians`` random Gaussians (the `synthetic` preset, SH degree 3 rows, a
 tiny built-in scene for the cameras), sets the densification statistics so that a ``--grow`` share of them pass
 the gradient threshold (clones and splits by their sizes) and about 1 % are transparent (pruned), and times
 ``Strategy.densify_and_prune`` with the device synchronised before and after: the host's decisions and copies
 and the device's gathers and sort together, what a densification costs the training loop beyond its
-iterations. Prints the rounds and their median; appends one row to ``benchmarks/results/bench_densify.jsonl``
-(``--results``: another file, ``-``: none).
+iterations. ``--op propagation`` times ``Strategy.normal_propagation`` on the same trainer instead (opacity and
+strength floors, the enlarged axes, the colour noise: the host's share and the transfers). Prints the rounds
+and their median; appends one row to ``benchmarks/results/bench_densify.jsonl`` (``--results``: another file,
+``-``: none).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--grow", type=float, default=0.03, help="share of the Gaussians past the gradient threshold")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--op", choices=("densify", "propagation"), default="densify", help="the periodic event timed")
     ap.add_argument("--results", default=None,
                     help="JSON-lines file for the row (default results/bench_densify.jsonl; '-': none)")
     args = ap.parse_args(argv)
@@ -76,13 +81,17 @@ def main(argv=None):
             t.grad2d_sum.assign(grads.astype(np.float32))
             wp.synchronize_device(t.device)
             t0 = time.perf_counter()
-            t.strategy.densify_and_prune(t, 1000, False)
+            if args.op == "densify":
+                t.strategy.densify_and_prune(t, 1000, False)
+            else:
+                t.strategy.normal_propagation(t, 1000)
             wp.synchronize_device(t.device)
             if r:
                 times.append((time.perf_counter() - t0) * 1e3)
                 counts.append(t.gaussians.count)
     med = statistics.median(times)
-    print(f"device {device}  Gaussians {args.gaussians} -> {counts[-1]}  grow {args.grow}")
+    print(f"device {device}  {args.op}  Gaussians {args.gaussians} -> {counts[-1]}" +
+          (f"  grow {args.grow}" if args.op == "densify" else ""))  # fmt: skip
     print("  rounds ms " + " ".join(f"{x:.1f}" for x in times))
     print(f"  median {med:.1f} ms  best {min(times):.1f} ms")
     append_row("bench_densify", device=device, options=vars(args), path=args.results,

@@ -350,7 +350,8 @@ class Strategy:
         """[paper]/[ref] opacity >= 0.9, refl floored, the two longest axes of reflective Gaussians enlarged,
         colour noise on the others, opacity frozen for ``opacity_lr0_iterations``."""
         rc = self.cfg.reflection
-        p = trainer.params_np()
+        # only what the step reads comes to the host; of the SH, the DC column it perturbs
+        p = trainer.params_np(("means", "opacity_logits", "refl_logits", "log_scales"))
         refl = 1.0 / (1.0 + np.exp(-p["refl_logits"].astype(np.float64)))
         inside = self._inside_scope(p["means"])  # the sphere domain: outside Gaussians are left alone ([ref])
         trainer.assign("opacity_logits", np.where(inside, np.maximum(p["opacity_logits"], logit(rc.propagation_opacity)),
@@ -365,15 +366,15 @@ class Strategy:
         bump[np.arange(len(ls)), keep_axis] = 0.0
         ls[enlarge] += bump[enlarge]
         trainer.assign("log_scales", ls)
-        sh = p["sh"].copy()
+        dc = trainer.sh_dc()
         if rc.sabotage_mode == "paper":
             victims = inside & (refl <= rc.paper_sabotage_max_refl)
-            noise = trainer.rng.uniform(-rc.paper_sabotage_fraction, rc.paper_sabotage_fraction, (len(sh), 3)) / SH_C0
+            noise = trainer.rng.uniform(-rc.paper_sabotage_fraction, rc.paper_sabotage_fraction, (len(dc), 3)) / SH_C0
         else:
             victims = inside & (refl <= rc.sabotage_max_refl)
-            noise = trainer.rng.uniform(-rc.sabotage_noise, rc.sabotage_noise, (len(sh), 3))
-        sh[victims, 0] += noise[victims]
-        trainer.assign("sh", sh)
+            noise = trainer.rng.uniform(-rc.sabotage_noise, rc.sabotage_noise, (len(dc), 3))
+        dc[victims] += noise[victims]
+        trainer.assign_sh_dc(dc)
         self.opacity_frozen_until = it + self.schedule.opacity_lr0_iterations
         trainer.log(dict(event="propagation", iteration=it, enlarged=int(enlarge.sum()), sabotaged=int(victims.sum())))
 

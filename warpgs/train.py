@@ -410,12 +410,20 @@ class Trainer:
                outputs=[v_refl_logits], device=self.device)  # fmt: skip
 
     # ------------------------------------------------------------------ model edits (the strategy's tools)
-    def params_np(self) -> dict:
-        return self.gaussians.to_numpy()
+    def params_np(self, names=PARAM_NAMES) -> dict:
+        """The parameters ``names`` on the host (on CPU, views of the live arrays)."""
+        return {k: getattr(self.gaussians, k).numpy() for k in names}
 
     def assign(self, name: str, value: np.ndarray):
         arr = getattr(self.gaussians, name)
         arr.assign(wp.array(np.ascontiguousarray(value, np.float32), dtype=arr.dtype, device=self.device))
+
+    def sh_dc(self) -> np.ndarray:
+        """[N, 3] host copy of the SH DC coefficients alone (a strided column: the higher bands stay put)."""
+        return self.gaussians.sh[:, 0].numpy().copy()
+
+    def assign_sh_dc(self, dc: np.ndarray):
+        self.gaussians.sh[:, 0].assign(wp.array(np.ascontiguousarray(dc, np.float32), dtype=wp.vec3, device=self.device))
 
     def param_rows(self, rows: np.ndarray, names=PARAM_NAMES) -> dict:
         """Device copies of the rows ``rows`` (host ints) of the parameters ``names`` (name -> array)."""

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # GPU measurements in one device call after stage_part.sh 0 .. 3 (see stage_part.sh): the CUDA tests, the
-# rasterizer against gsplat with the per-stage table, one densification and the reflection decision's
-# evaluation at 300k Gaussians, the deterministic mode's cost, auto-vs-off quality at GPU scale, the CUDA
+# rasterizer against gsplat with the per-stage table, one densification, one normal propagation and the
+# reflection decision's evaluation at 300k Gaussians, the deterministic mode's cost, auto-vs-off quality at GPU scale, the CUDA
 # run-time-vs-error sweep, training throughput at 800x800 and render-only speed of the trained scene. Each
 # step is capped by what is left of DEADLINE seconds (default 420), so a slow step cannot eat the whole call.
 #
-#   STEPS="tests raster densify decision det quality rte train render" COMMIT=$(git rev-parse --short=12 HEAD) \
+#   STEPS="tests raster densify propagation decision det quality rte train render" COMMIT=$(git rev-parse --short=12 HEAD) \
 #       bash benchmarks/gpu/measure.sh
 #
 # Every benchmark appends its row to $OUT/rows/<benchmark>.jsonl (the rows of benchmarks/results/, with COMMIT
@@ -77,7 +77,7 @@ pack
 CUDA_TESTS="tests/test_rasterize.py tests/test_fixed_order_adjoint.py tests/test_reuse.py tests/test_adam.py
     tests/test_sh_adjoint.py tests/test_hard_cases.py tests/test_deferred.py tests/test_densify_stats.py
     tests/test_projection.py tests/test_coarse_to_fine.py tests/test_binning.py tests/test_loss.py tests/test_order.py
-    tests/test_envmap.py tests/test_end_to_end.py tests/test_evidence.py"
+    tests/test_envmap.py tests/test_end_to_end.py tests/test_evidence.py tests/test_propagation.py"
 if has tests; then  # the CUDA variants of every test file with one (TEST_FILES: others, e.g. tests/stress)
     say "pytest cuda"
     timeout "$(cap ${TESTS_CAP:-200})" python -m pytest -q -p no:cacheprovider -k cuda ${TEST_FILES:-$CUDA_TESTS} \
@@ -120,6 +120,13 @@ event_bench() {  # STEP CAP TITLE: benchmarks/bench_STEP.py on CUDA with its def
     quiet < "$OUT/$1.txt" | tail -3
 }
 event_bench densify 120 "densification, 300k Gaussians"; pack
+if has propagation; then
+    say "normal propagation, 300k Gaussians"
+    timeout "$(cap 120)" python benchmarks/bench_densify.py --op propagation --device cuda \
+        --results "$ROWS/bench_densify.jsonl" > "$OUT/propagation.txt" 2>&1
+    quiet < "$OUT/propagation.txt" | tail -3
+fi
+pack
 event_bench decision 150 "the reflection decision's evaluation, 300k Gaussians at 800x800"; pack
 if has rte; then
     say "run time vs error"
