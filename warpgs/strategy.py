@@ -338,7 +338,7 @@ class Strategy:
 
     def opacity_reset(self, trainer, it: int):
         """[3dgs]/[ref] opacity <= 0.01 for all (moments zeroed), refl floored at 1e-3."""
-        p = {k: getattr(trainer.gaussians, k).numpy() for k in ("means", "opacity_logits", "refl_logits")}
+        p = trainer.params_np(("means", "opacity_logits", "refl_logits"))
         trainer.assign("opacity_logits", np.minimum(p["opacity_logits"], logit(0.01)))
         trainer.opt.reset_moments("opacity_logits")
         inside = self._inside_scope(p["means"])
@@ -389,7 +389,7 @@ class Strategy:
         grads = np.where(count > 0, trainer.grad2d_sum.numpy() / np.maximum(count, 1), 0.0)
         # only what the decisions read comes to the host; the copied rows' other parameters are gathered on the
         # device
-        p = {k: getattr(g, k).numpy() for k in ("means", "quats", "log_scales", "opacity_logits")}
+        p = trainer.params_np(("means", "quats", "log_scales", "opacity_logits"))
         ls = p["log_scales"]
         # per column: numpy's reductions across the rows of an [n, 3] array are 10-20x slower
         max_scale = np.exp(np.maximum(np.maximum(ls[:, 0], ls[:, 1]), ls[:, 2]).astype(np.float64))

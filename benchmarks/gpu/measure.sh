@@ -112,21 +112,17 @@ if has raster; then  # bench_raster.py at 800x800 with the per-stage pipeline, a
     quiet < "$OUT/raster.txt" | tail -30
 fi
 pack
-event_bench() {  # STEP CAP TITLE: benchmarks/bench_STEP.py on CUDA with its defaults (300k Gaussians)
-    has "$1" || return 0
-    say "$3"
-    timeout "$(cap "$2")" python "benchmarks/bench_$1.py" --device cuda --results "$ROWS/bench_$1.jsonl" \
-        > "$OUT/$1.txt" 2>&1
-    quiet < "$OUT/$1.txt" | tail -3
+event_bench() {  # STEP CAP TITLE [BENCH [ARGS...]]: benchmarks/bench_BENCH.py (default: STEP) on CUDA, 300k Gaussians
+    local step=$1 limit=$2 title=$3 bench=${4:-$1}
+    has "$step" || return 0
+    shift $(( $# < 4 ? $# : 4 ))
+    say "$title"
+    timeout "$(cap "$limit")" python "benchmarks/bench_$bench.py" --device cuda --results "$ROWS/bench_$bench.jsonl" \
+        "$@" > "$OUT/$step.txt" 2>&1
+    quiet < "$OUT/$step.txt" | tail -3
 }
 event_bench densify 120 "densification, 300k Gaussians"; pack
-if has propagation; then
-    say "normal propagation, 300k Gaussians"
-    timeout "$(cap 120)" python benchmarks/bench_densify.py --op propagation --device cuda \
-        --results "$ROWS/bench_densify.jsonl" > "$OUT/propagation.txt" 2>&1
-    quiet < "$OUT/propagation.txt" | tail -3
-fi
-pack
+event_bench propagation 120 "normal propagation, 300k Gaussians" densify --op propagation; pack
 event_bench decision 150 "the reflection decision's evaluation, 300k Gaussians at 800x800"; pack
 if has rte; then
     say "run time vs error"
