@@ -195,10 +195,15 @@ def plot_runs(runs: list, out_path: str, title: str | None = None) -> str:
                bbox_to_anchor=(0.5, 0.955))  # fmt: skip
     fig.suptitle(title or _title(runs), fontsize=12, y=0.985)
     fig.tight_layout(rect=(0, 0, 1, 0.93))
-    with atomic_path(out_path, ".png") as tmp:
+    return save_png(plt, fig, out_path)
+
+
+def save_png(plt, fig, path: str) -> str:
+    """Write ``fig`` to ``path`` as a PNG atomically (temporary file, then rename) and close it."""
+    with atomic_path(path, ".png") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
-    return out_path
+    return path
 
 
 def _count_label(v, _pos):

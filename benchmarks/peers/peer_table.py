@@ -84,10 +84,7 @@ def speed_spans(rows: list[dict]) -> dict[tuple[str, int], dict]:
 def latest_speed(rows: list[dict]) -> dict:
     """scene -> the row the speed target reads: of the longest span timed on it (a whole schedule is the training
     time a user waits for; its first 10k iterations are a part of it), the latest."""
-    out = {}
-    for (s, at), r in sorted(speed_spans(rows).items()):
-        out[s] = r  # (sorted: the longest span last)
-    return out
+    return {s: r for (s, _), r in sorted(speed_spans(rows).items())}  # (sorted: each scene's longest span last)
 
 
 def table(rows: list[dict], tools: list[str], ours: str, authors: str, plain: str, speed: list[dict]) -> str:
@@ -248,8 +245,7 @@ def curve(pts: dict[str, dict[int, float]]) -> str:
 
 def plot_curve(pts: dict[str, dict[int, float]], scene: str, path: str) -> str:
     """The curve as a PNG at ``path`` (written atomically); needs the ``plot`` extra (matplotlib)."""
-    from warpgs.atomic import atomic_path
-    from warpgs.plots import RUN_COLOURS, PlotUnavailable, pyplot
+    from warpgs.plots import RUN_COLOURS, PlotUnavailable, pyplot, save_png
 
     try:
         plt = pyplot()
@@ -266,10 +262,7 @@ def plot_curve(pts: dict[str, dict[int, float]], scene: str, path: str) -> str:
     ax.grid(True, alpha=0.3, lw=0.5)
     ax.legend(loc="lower right", fontsize=9)
     fig.tight_layout()
-    with atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
-    return path
+    return save_png(plt, fig, path)
 
 
 def trial_text(t: dict) -> str:
