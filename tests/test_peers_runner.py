@@ -7,14 +7,18 @@ import subprocess
 import tarfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RUNNER = os.path.join(ROOT, "benchmarks", "gpu", "peers.sh")
+
+
+def peers(env: dict, *args, timeout=60) -> subprocess.CompletedProcess:
+    return subprocess.run(["bash", RUNNER, *args], capture_output=True, text=True, env=env, timeout=timeout)
 
 
 def test_gpu_runner_arguments(tmp_path):
-    runner = os.path.join(ROOT, "benchmarks", "gpu", "peers.sh")
     env = dict(os.environ, WP_DIR=str(tmp_path / "wp"))
 
     def run(*args):
-        return subprocess.run(["bash", runner, *args], capture_output=True, text=True, env=env, timeout=60)
+        return peers(env, *args)
 
     assert run().returncode == 2 and "usage:" in run().stderr
     for args, needle in ((("bogus",), "unknown step"), (("wg-train", "sometimes", "lego"), "auto, on or off"),
@@ -31,7 +35,6 @@ def test_gpu_runner_arguments(tmp_path):
 
 def test_trainings_spread_over_the_cards(tmp_path):
     """With CARDS=2 each detached training takes the card with the fewest running ones; the card is recorded."""
-    runner = os.path.join(ROOT, "benchmarks", "gpu", "peers.sh")
     wp = tmp_path / "wp"
     for s in ("a", "b", "c"):
         (wp / "pbr512" / s).mkdir(parents=True)
@@ -43,12 +46,11 @@ def test_trainings_spread_over_the_cards(tmp_path):
     fake.write_text('#!/bin/sh\necho "card $CUDA_VISIBLE_DEVICES"\nsleep 3\n')
     fake.chmod(0o755)
     env = dict(os.environ, WP_DIR=str(wp), CARDS="2", DEVICE="cpu", PATH=f"{bin_dir}:{os.environ['PATH']}")
-    p = subprocess.run(["bash", runner, "wg-train", "auto", "a", "b", "c"], capture_output=True, text=True, env=env,
-                       timeout=60)  # fmt: skip
+    p = peers(env, "wg-train", "auto", "a", "b", "c")
     assert p.returncode == 0, p.stdout + p.stderr
     jobs = wp / "peers" / "jobs"
     assert [(jobs / f"wg_auto_{s}" / "card").read_text().strip() for s in "abc"] == ["0", "1", "0"]
-    p = subprocess.run(["bash", runner, "wait", "30"], capture_output=True, text=True, env=env, timeout=60)
+    p = peers(env, "wait", "30")
     assert p.returncode == 0, p.stdout + p.stderr
     assert (jobs / "wg_auto_b" / "log").read_text().strip() == "card 1"
 
@@ -58,7 +60,6 @@ def test_finish_scores_a_warpgs_run_on_cpu(tmp_path):
     image, and the two archives that a GPU period brings back."""
     from warpgs.data_tools.synthetic import generate
 
-    runner = os.path.join(ROOT, "benchmarks", "gpu", "peers.sh")
     wp, out = tmp_path / "wp", tmp_path / "out"
     generate(str(wp / "pbr512" / "tiny"), "reflective", width=32, height=32, n_train=4, n_test=3)
     (wp / "env.sh").write_text("")
@@ -66,7 +67,7 @@ def test_finish_scores_a_warpgs_run_on_cpu(tmp_path):
                WG_ARGS="--iterations 60 --preset quick")  # fmt: skip
 
     def run(*args):
-        p = subprocess.run(["bash", runner, *args], capture_output=True, text=True, env=env, timeout=600)
+        p = peers(env, *args, timeout=600)
         assert p.returncode == 0, (args, p.stdout + p.stderr)
         return p.stdout
 
