@@ -415,15 +415,17 @@ class Trainer:
         return {k: getattr(self.gaussians, k).numpy() for k in names}
 
     def assign(self, name: str, value: np.ndarray):
-        arr = getattr(self.gaussians, name)
-        arr.assign(wp.array(np.ascontiguousarray(value, np.float32), dtype=arr.dtype, device=self.device))
+        self._upload(getattr(self.gaussians, name), value)
 
     def sh_dc(self) -> np.ndarray:
         """[N, 3] host copy of the SH DC coefficients alone (a strided column: the higher bands stay put)."""
         return self.gaussians.sh[:, 0].numpy().copy()
 
     def assign_sh_dc(self, dc: np.ndarray):
-        self.gaussians.sh[:, 0].assign(wp.array(np.ascontiguousarray(dc, np.float32), dtype=wp.vec3, device=self.device))
+        self._upload(self.gaussians.sh[:, 0], dc)
+
+    def _upload(self, arr: wp.array, value: np.ndarray):
+        arr.assign(wp.array(np.ascontiguousarray(value, np.float32), dtype=arr.dtype, device=self.device))
 
     def param_rows(self, rows: np.ndarray, names=PARAM_NAMES) -> dict:
         """Device copies of the rows ``rows`` (host ints) of the parameters ``names`` (name -> array)."""
