@@ -9,6 +9,13 @@ clipped to [0, 1], as its PNG) and its normal MAE where the dataset has ground-t
 PSNR and the pooled PSNR without the highlight pixels' error, the median reflection strength over object pixels,
 and the learned env map against ``envmap_gt.exr`` when the dataset has one (PSNR in the map's lat-long).
 
+Where the dataset has ground-truth normals, ``by_elevation`` splits the covered pixels by the height (world z) of
+the view ray mirrored about the true normal: each band's share of the pixels and of the error, and its median
+strength (a map that is learned only where reflections look shows which directions it failed to learn). Where its
+``scene.json`` has only analytic objects (benchmarks/scenes/scene_rays.py), the bands hold the glossy objects'
+pixels only, and ``mirrored`` is those whose mirror reflection hits an object: an inter-reflection, which a
+distant env map cannot show.
+
 ``--split val`` scores every 8th training view (the validation split of ``pbr_quality.py --split val``, for a run
 trained on the others). Writes ``DIR/<view>_errors.png`` for the first ``--images`` views: ground truth, render,
 base colour, strength, reflected colour / squared error, normal error (0-60 deg), and one row to
@@ -31,6 +38,34 @@ from results_log import append_row  # noqa: E402
 
 HIGHLIGHT = 0.85
 CLASSES = ("highlight", "rim", "object", "background")
+ELEVATION_BANDS = (-1.0, -0.5, 0.0, 0.5, 0.8, 1.0)  # z of the mirrored ray
+
+
+def mirrored_z(camera, normal: np.ndarray) -> np.ndarray:
+    """[H, W] world z of each pixel's view ray mirrored about ``normal`` [H, W, 3]."""
+    H, W = camera.height, camera.width
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
+    K = camera.K
+    d = np.stack([(xs + 0.5 - K[0, 2]) / K[0, 0], (ys + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1)
+    d = d @ camera.viewmat[:3, :3]  # R^T d, row vectors
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    n = normal.astype(np.float64)
+    return (d - 2.0 * (d * n).sum(-1, keepdims=True) * n)[..., 2]
+
+
+def scene_objects(data: str) -> list | None:
+    """The analytic objects of ``DATA/scene.json``, or None (no spec, or a mesh among them)."""
+    path = os.path.join(data, "scene.json")
+    if not os.path.isfile(path):
+        return None
+    import json
+
+    sys.path.insert(0, os.path.join(HERE, "scenes"))
+    import scene_rays
+
+    with open(path) as f:
+        objects = json.load(f).get("objects", [])
+    return objects if scene_rays.supported(objects) else None
 
 
 def classify(gt: np.ndarray, alpha: np.ndarray | None) -> dict:
@@ -82,7 +117,7 @@ def error_grid(view, maps: dict, final: np.ndarray, err: np.ndarray, ne: np.ndar
     return np.concatenate([np.concatenate(first, 1), np.concatenate(second, 1)], 0)
 
 
-def analyse(scene, views, images: int, out: str | None) -> dict:
+def analyse(scene, views, images: int, out: str | None, objects: list | None = None) -> dict:
     from warpgs.data_tools.writers import write_png
     from warpgs.evaluate import render_scene
     from warpgs.metrics import normal_angles_deg
@@ -91,6 +126,8 @@ def analyse(scene, views, images: int, out: str | None) -> dict:
     px = dict.fromkeys(CLASSES, 0)
     nerr = {c: [] for c in CLASSES}
     strength = []
+    bands = [dict(se=0.0, px=0, strength=[]) for _ in ELEVATION_BANDS[:-1]]
+    mir = dict(se=0.0, px=0, strength=[]) if objects is not None else None
     for i, v in enumerate(views):
         m = render_scene(scene, v, None).maps()
         final = np.clip(m["final"], 0.0, 1.0)
@@ -104,17 +141,42 @@ def analyse(scene, views, images: int, out: str | None) -> dict:
             px[c] += int(mask.sum())
             if ne is not None and c != "background":
                 nerr[c].append(ne[mask])
+        covered = cls["object"] | cls["highlight"]
         if "strength" in m:
-            strength.append(m["strength"][cls["object"] | cls["highlight"]])
+            strength.append(m["strength"][covered])
+        parts = []
+        if objects is not None:
+            import scene_rays
+
+            glossy, mirrored = scene_rays.glossy_masks(objects, v.camera)
+            covered &= glossy
+            parts.append((mir, mirrored & ~cls["background"]))
+        if v.normal is not None:
+            z = mirrored_z(v.camera, v.normal)
+            parts += [(b, covered & (z >= lo) & (z < hi if k < len(bands) - 1 else z <= hi))
+                      for k, (b, lo, hi) in enumerate(zip(bands, ELEVATION_BANDS[:-1], ELEVATION_BANDS[1:]))]
+        for acc, mask in parts:
+            acc["se"] += float(err[mask].sum())
+            acc["px"] += int(mask.sum())
+            if "strength" in m:
+                acc["strength"].append(m["strength"][mask])
         if out is not None and i < images:
             write_png(os.path.join(out, f"{v.name}_errors.png"), error_grid(v, m, final, err, ne))
     total_se, total_px = sum(se.values()), sum(px.values())
+
+    def part(acc: dict) -> dict:
+        return dict(pixel_share=acc["px"] / total_px, error_share=acc["se"] / total_se if total_se > 0 else 0.0,
+                    median_strength=pooled(acc["strength"], np.median))
+
     return dict(
         views=len(views), psnr_pooled=psnr_of(total_se, total_px),
         psnr_without_highlights=psnr_of(total_se - se["highlight"], total_px),
         median_strength=pooled(strength, np.median),
         classes={c: dict(pixel_share=px[c] / total_px, error_share=se[c] / total_se if total_se > 0 else 0.0,
                          normal_mae_deg=pooled(nerr[c], np.mean)) for c in CLASSES},
+        by_elevation=[dict(z=[lo, hi], **part(b)) for b, lo, hi in zip(bands, ELEVATION_BANDS[:-1], ELEVATION_BANDS[1:])]
+        if views and all(v.normal is not None for v in views) else None,
+        mirrored=None if mir is None else part(mir),
     )  # fmt: skip
 
 
@@ -147,7 +209,7 @@ def main(argv=None) -> int:
         ds = val_split(ds)
     if args.out:
         os.makedirs(args.out, exist_ok=True)
-    res = analyse(scene, ds.test, args.images, args.out)
+    res = analyse(scene, ds.test, args.images, args.out, scene_objects(data))
     env = envmap_against_gt(scene, data)
     res["envmap_psnr"] = None if env is None else env["envmap_psnr"]
     print(f"{args.ckpt}: {args.split} views {res['views']}, pooled PSNR {res['psnr_pooled']:.2f} dB, without the "
@@ -158,6 +220,13 @@ def main(argv=None) -> int:
     for c, r in res["classes"].items():
         mae = "-" if r["normal_mae_deg"] is None else f"{r['normal_mae_deg']:.1f} deg"
         print(f"{c:12s} {100 * r['pixel_share']:7.2f}% {100 * r['error_share']:7.1f}% {mae:>11s}")
+    rows = [(f"z {b['z'][0]:+.1f}..{b['z'][1]:+.1f}", b) for b in res["by_elevation"] or []]
+    rows += [("mirrored", res["mirrored"])] if res["mirrored"] else []
+    if rows:
+        print(f"{'reflected':12s} {'pixels':>8s} {'error':>8s} {'strength':>11s}  (covered pixels by their mirror ray)")
+    for name, b in rows:
+        st = "-" if b["median_strength"] is None else f"{b['median_strength']:.3f}"
+        print(f"{name:12s} {100 * b['pixel_share']:7.2f}% {100 * b['error_share']:7.1f}% {st:>11s}")
     append_row("error_maps", device=device, options=dict(ckpt=os.path.abspath(args.ckpt), data=os.path.abspath(data),
                                                          split=args.split), metrics=res, path=args.results,
                commit=args.commit)  # fmt: skip
