@@ -25,6 +25,7 @@ base colour, strength, reflected colour / squared error, normal error (0-60 deg)
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 
@@ -32,7 +33,9 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(HERE, "scenes"))
 
+import scene_rays  # noqa: E402
 from pbr_quality import val_split  # noqa: E402
 from results_log import append_row  # noqa: E402
 
@@ -43,12 +46,7 @@ ELEVATION_BANDS = (-1.0, -0.5, 0.0, 0.5, 0.8, 1.0)  # z of the mirrored ray
 
 def mirrored_z(camera, normal: np.ndarray) -> np.ndarray:
     """[H, W] world z of each pixel's view ray mirrored about ``normal`` [H, W, 3]."""
-    H, W = camera.height, camera.width
-    ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
-    K = camera.K
-    d = np.stack([(xs + 0.5 - K[0, 2]) / K[0, 0], (ys + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1)
-    d = d @ camera.viewmat[:3, :3]  # R^T d, row vectors
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    d = scene_rays.pixel_rays(camera)
     n = normal.astype(np.float64)
     return (d - 2.0 * (d * n).sum(-1, keepdims=True) * n)[..., 2]
 
@@ -58,11 +56,6 @@ def scene_objects(data: str) -> list | None:
     path = os.path.join(data, "scene.json")
     if not os.path.isfile(path):
         return None
-    import json
-
-    sys.path.insert(0, os.path.join(HERE, "scenes"))
-    import scene_rays
-
     with open(path) as f:
         objects = json.load(f).get("objects", [])
     return objects if scene_rays.supported(objects) else None
@@ -146,8 +139,6 @@ def analyse(scene, views, images: int, out: str | None, objects: list | None = N
             strength.append(m["strength"][covered])
         parts = []
         if objects is not None:
-            import scene_rays
-
             glossy, mirrored = scene_rays.glossy_masks(objects, v.camera)
             covered &= glossy
             parts.append((mir, mirrored & ~cls["background"]))

@@ -91,16 +91,20 @@ def first_hit(objects: list[dict], org: np.ndarray, d: np.ndarray):
     return idx, best_t, nrm
 
 
+def pixel_rays(camera) -> np.ndarray:
+    """[H, W, 3] unit world directions through the pixel centres of a warpgs Camera (OpenCV axes: x right, y down,
+    z forward)."""
+    ys, xs = np.mgrid[0 : camera.height, 0 : camera.width].astype(np.float64)
+    K = camera.K
+    d = np.stack([(xs + 0.5 - K[0, 2]) / K[0, 0], (ys + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1)
+    d = d @ camera.viewmat[:3, :3]  # R^T d, row vectors
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
 def glossy_masks(objects: list[dict], camera) -> tuple[np.ndarray, np.ndarray]:
     """[H, W] bool masks of the pixel centres that see a non-diffuse object, and of those whose ideal mirror
-    reflection there hits an object of the scene. ``camera``: a warpgs Camera (OpenCV axes: x right, y down, z
-    forward)."""
-    H, W = camera.height, camera.width
-    ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
-    K = camera.K
-    dc = np.stack([(xs + 0.5 - K[0, 2]) / K[0, 0], (ys + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1).reshape(-1, 3)
-    d = dc @ camera.viewmat[:3, :3]  # R^T dc, row vectors
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    reflection there hits an object of the scene (``camera``: as in :func:`pixel_rays`)."""
+    d = pixel_rays(camera).reshape(-1, 3)
     org = np.broadcast_to(camera.center, d.shape)
     idx, t, n = first_hit(objects, org, d)
     glossy = np.array([o["bsdf"].get("type") != "diffuse" for o in objects] + [False])  # [-1] is "no object"
@@ -108,4 +112,5 @@ def glossy_masks(objects: list[dict], camera) -> tuple[np.ndarray, np.ndarray]:
     p = org + np.where(np.isfinite(t), t, 0.0)[:, None] * d
     r = d - 2.0 * (d * n).sum(-1, keepdims=True) * n
     hit2, _, _ = first_hit(objects, p + 1e-5 * n, r)
-    return seen.reshape(H, W), (seen & (hit2 >= 0)).reshape(H, W)
+    shape = (camera.height, camera.width)
+    return seen.reshape(shape), (seen & (hit2 >= 0)).reshape(shape)
