@@ -5,7 +5,8 @@ runs, then test PSNR, SSIM and normal MAE (object pixels) and the training time.
         --work /work/runs/pbr_quality
 
 A run whose folder already holds a finished run is evaluated, not retrained (so the table accumulates). Prints a
-table and appends one row per (scene, mode, seed) to ``benchmarks/results/pbr_quality.jsonl``, then the mean
+table and appends one row per (scene, mode, seed) trained by the call to ``benchmarks/results/pbr_quality.jsonl``
+(a kept run's row is the one written when it was trained, with that commit), then the mean
 over seeds per scene, mode and variant with each variant's paired difference from the same runs without it
 (``--seed 0,1,2``). ``--summarize FILE`` prints that summary from the rows of an earlier run's file.
 
@@ -75,7 +76,8 @@ def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, d
         cfg = with_variant(cfg, *variant)
     summary_path = os.path.join(out, SUMMARY_FILE)
     summary = json.load(open(summary_path)) if os.path.isfile(summary_path) else None
-    if summary is None or summary.get("interrupted") or summary["iterations"] < cfg.schedule.total:
+    trained = summary is None or summary.get("interrupted") or summary["iterations"] < cfg.schedule.total
+    if trained:
         t0 = time.time()
         summary = run_training(ds, cfg, out, device, progress=False)
         print(f"  trained {name} {mode} seed {seed} in {time.time() - t0:.0f} s", flush=True)
@@ -85,7 +87,7 @@ def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, d
                 psnr=ev["psnr"], ssim=ev["ssim"],
                 normal_mae_deg=ev["normal_mae_deg"], train_seconds=summary["train_seconds"],
                 gaussians=summary["num_gaussians"], reflection_active=summary["reflection_active"],
-                decision=summary.get("reflection_decision"), run=out)  # fmt: skip
+                decision=summary.get("reflection_decision"), run=out, trained=bool(trained))  # fmt: skip
 
 
 def seed_summary(rows: list[dict]) -> list[dict]:
@@ -179,10 +181,11 @@ def main(argv=None):
         for mode, variant in [(m, v) for v in variants for m in args.modes.split(",")]:
             row = run_one(data, mode, seed, args, device, variant)
             rows.append(dict(row, data=data))
-            append_row("pbr_quality", path=args.results, device=device,
-                       options=dict(data=data, mode=mode, seed=seed, preset=args.preset, iterations=args.iterations,
-                                    variant=variant, split=args.split),
-                       metrics={k: v for k, v in row.items() if k not in ("run",)})  # fmt: skip
+            if row["trained"]:
+                append_row("pbr_quality", path=args.results, device=device,
+                           options=dict(data=data, mode=mode, seed=seed, preset=args.preset,
+                                        iterations=args.iterations, variant=variant, split=args.split),
+                           metrics={k: v for k, v in row.items() if k not in ("run", "trained")})  # fmt: skip
             nm = row["normal_mae_deg"]
             print(f"  {row['scene']:24s} {mode:4s} {row['variant'] or '':12s} PSNR {row['psnr']:6.2f}  SSIM {row['ssim']:.4f}  normal "
                   f"{'-' if nm is None else f'{nm:5.1f}'}  {row['train_seconds']:6.0f} s  "

@@ -26,3 +26,19 @@ def test_variant_sets_group_fields_and_top_level_fields():
 def test_variant_rejects_unknown_keys(overrides, says):
     with pytest.raises(SystemExit, match=says):
         pbr_quality.with_variant(preset("quick"), "v", overrides)
+
+
+def test_a_kept_run_writes_no_second_row(tmp_path):
+    """The second call finds the finished run, scores it again and leaves the rows file alone: a row carries the
+    commit that trained its run."""
+    from warpgs.data_tools.synthetic import generate
+
+    data = tmp_path / "tiny"
+    generate(str(data), "reflective", width=24, height=24, n_train=3, n_test=2)
+    rows = tmp_path / "rows.jsonl"
+    args = ["--data", str(data), "--modes", "on", "--preset", "quick", "--iterations", "30", "--device", "cpu",
+            "--work", str(tmp_path / "runs"), "--results", str(rows)]  # fmt: skip
+    pbr_quality.main(args)
+    assert len(rows.read_text().splitlines()) == 1
+    pbr_quality.main(args)
+    assert len(rows.read_text().splitlines()) == 1
