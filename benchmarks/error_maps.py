@@ -46,9 +46,7 @@ ELEVATION_BANDS = (-1.0, -0.5, 0.0, 0.5, 0.8, 1.0)  # z of the mirrored ray
 
 def mirrored_z(camera, normal: np.ndarray) -> np.ndarray:
     """[H, W] world z of each pixel's view ray mirrored about ``normal`` [H, W, 3]."""
-    d = scene_rays.pixel_rays(camera)
-    n = normal.astype(np.float64)
-    return (d - 2.0 * (d * n).sum(-1, keepdims=True) * n)[..., 2]
+    return scene_rays.mirror(scene_rays.pixel_rays(camera), normal.astype(np.float64))[..., 2]
 
 
 def scene_objects(data: str) -> list | None:

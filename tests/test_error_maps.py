@@ -12,6 +12,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
 import error_maps  # noqa: E402
+import scene_rays  # noqa: E402  (benchmarks/scenes, on the path error_maps sets)
 
 
 def test_classes_partition_the_image():
@@ -48,9 +49,6 @@ def test_on_a_trained_scene(tmp_path):
 
 
 def test_scene_rays_hit_the_analytic_shapes():
-    sys.path.insert(0, os.path.join(ROOT, "benchmarks", "scenes"))
-    import scene_rays
-
     objects = [dict(shape="sphere", center=[0, 0, 0], radius=1.0, bsdf=dict(type="conductor")),
                dict(shape="cube", center=[4, 0, 0], half=[0.5, 0.5, 0.5], rotate=[0, 0, 45], bsdf=dict(type="diffuse")),
                dict(shape="cylinder", center=[0, 4, 0], radius=0.5, height=2.0, bsdf=dict(type="diffuse"))]  # fmt: skip
@@ -65,8 +63,6 @@ def test_scene_rays_hit_the_analytic_shapes():
 
 
 def test_glossy_masks_find_the_interreflection():
-    sys.path.insert(0, os.path.join(ROOT, "benchmarks", "scenes"))
-    import scene_rays
     from warpgs.camera import Camera
 
     # a camera on -x looking at a mirror sphere at the origin: its centre pixel reflects straight back, the rim

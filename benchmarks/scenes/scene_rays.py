@@ -101,6 +101,11 @@ def pixel_rays(camera) -> np.ndarray:
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
+def mirror(d: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Directions ``d`` reflected about unit normals ``n`` (``[..., 3]`` each)."""
+    return d - 2.0 * (d * n).sum(-1, keepdims=True) * n
+
+
 def glossy_masks(objects: list[dict], camera) -> tuple[np.ndarray, np.ndarray]:
     """[H, W] bool masks of the pixel centres that see a non-diffuse object, and of those whose ideal mirror
     reflection there hits an object of the scene (``camera``: as in :func:`pixel_rays`)."""
@@ -110,7 +115,6 @@ def glossy_masks(objects: list[dict], camera) -> tuple[np.ndarray, np.ndarray]:
     glossy = np.array([o["bsdf"].get("type") != "diffuse" for o in objects] + [False])  # [-1] is "no object"
     seen = glossy[idx]
     p = org + np.where(np.isfinite(t), t, 0.0)[:, None] * d
-    r = d - 2.0 * (d * n).sum(-1, keepdims=True) * n
-    hit2, _, _ = first_hit(objects, p + 1e-5 * n, r)
+    hit2, _, _ = first_hit(objects, p + 1e-5 * n, mirror(d, n))
     shape = (camera.height, camera.width)
     return seen.reshape(shape), (seen & (hit2 >= 0)).reshape(shape)
