@@ -156,6 +156,7 @@ def main(argv=None):
     ap.add_argument("--results", default=None, help="JSON-lines file for the rows (default "
                     "benchmarks/results/pbr_quality.jsonl)")
     ap.add_argument("--work", help="folder of the runs (kept: a finished run is not retrained)")
+    ap.add_argument("--commit", help="the commit measured, for a copy of the tree without git (the GPU machine)")
     ap.add_argument("--summarize", metavar="FILE", help="only print the summary over seeds of FILE's rows "
                     "(those of --split, --preset and --iterations)")
     args = ap.parse_args(argv)
@@ -182,7 +183,7 @@ def main(argv=None):
             row = run_one(data, mode, seed, args, device, variant)
             rows.append(dict(row, data=data))
             if row["trained"]:
-                append_row("pbr_quality", path=args.results, device=device,
+                append_row("pbr_quality", path=args.results, device=device, commit=args.commit,
                            options=dict(data=data, mode=mode, seed=seed, preset=args.preset,
                                         iterations=args.iterations, variant=variant, split=args.split),
                            metrics={k: v for k, v in row.items() if k not in ("run", "trained")})  # fmt: skip

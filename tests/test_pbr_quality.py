@@ -1,5 +1,6 @@
 """benchmarks/pbr_quality.py: a ``--variant``'s overrides applied to the preset's config."""
 
+import json
 import os
 import sys
 
@@ -30,15 +31,16 @@ def test_variant_rejects_unknown_keys(overrides, says):
 
 def test_a_kept_run_writes_no_second_row(tmp_path):
     """The second call finds the finished run, scores it again and leaves the rows file alone: a row carries the
-    commit that trained its run."""
+    commit that trained its run (``--commit``, where the tree has no git)."""
     from warpgs.data_tools.synthetic import generate
 
     data = tmp_path / "tiny"
     generate(str(data), "reflective", width=24, height=24, n_train=3, n_test=2)
     rows = tmp_path / "rows.jsonl"
     args = ["--data", str(data), "--modes", "on", "--preset", "quick", "--iterations", "30", "--device", "cpu",
-            "--work", str(tmp_path / "runs"), "--results", str(rows)]  # fmt: skip
+            "--work", str(tmp_path / "runs"), "--results", str(rows), "--commit", "0123abc"]  # fmt: skip
     pbr_quality.main(args)
     assert len(rows.read_text().splitlines()) == 1
+    assert json.loads(rows.read_text())["commit"] == "0123abc"
     pbr_quality.main(args)
     assert len(rows.read_text().splitlines()) == 1

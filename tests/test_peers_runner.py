@@ -30,6 +30,12 @@ def test_gpu_runner_arguments(tmp_path):
         p = run("wg-train", "on", "lego")
         assert p.returncode == 2 and p.stderr.startswith("warpgs: error: ") and needle in p.stderr, (tag, p.stderr)
     env.update(WG_TAG="", WG_ARGS="")
+    for variant, needle in (("", "auto, on or off"), ("C2F={}", "NAME={JSON}"), ("c2f", "NAME={JSON}"),
+                            ("""c2f={"a": 'b'}""", "no single quotes")):  # fmt: skip
+        env.update(VAL_VARIANT=variant)
+        p = run("wg-val", "sometimes" if not variant else "auto", "lego")
+        assert p.returncode == 2 and p.stderr.startswith("warpgs: error: ") and needle in p.stderr, (variant, p.stderr)
+    env.update(VAL_VARIANT="")
     assert run("wait", "1").returncode == 0  # no jobs
 
 
@@ -53,6 +59,33 @@ def test_trainings_spread_over_the_cards(tmp_path):
     p = peers(env, "wait", "30")
     assert p.returncode == 0, p.stdout + p.stderr
     assert (jobs / "wg_auto_b" / "log").read_text().strip() == "card 1"
+
+
+def test_validation_jobs_run_pbr_quality_on_the_held_out_views(tmp_path):
+    """wg-val starts one detached pbr_quality.py per scene on the validation split of the synthetic preset, with
+    the variant, the commit and the rows file of the period."""
+    wp = tmp_path / "wp"
+    (wp / "pbr512" / "a").mkdir(parents=True)
+    (wp / "pbr512" / "a" / "transforms_train.json").write_text("{}")
+    (wp / "env.sh").write_text("")
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "python"
+    fake.write_text('#!/bin/sh\nfor a in "$@"; do echo "$a"; done\n')
+    fake.chmod(0o755)
+    variant = 'c2f={"reflection": {"envmap_resolution": 32, "envmap_refine_resolution": 128}}'
+    env = dict(os.environ, WP_DIR=str(wp), DEVICE="cpu", COMMIT="0123abc", VAL_VARIANT=variant,
+               PATH=f"{bin_dir}:{os.environ['PATH']}")
+    p = peers(env, "wg-val", "auto", "a")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert peers(env, "wait", "30").returncode == 0
+    args = (wp / "peers" / "jobs" / "val_auto-c2f_a" / "log").read_text().splitlines()
+    assert args[0] == "benchmarks/pbr_quality.py"
+    opt = dict(zip(args[1::2], args[2::2]))
+    assert opt["--data"] == str(wp / "pbr512" / "a") and opt["--modes"] == "auto" and opt["--split"] == "val"
+    assert opt["--preset"] == "synthetic" and opt["--variant"] == variant and opt["--commit"] == "0123abc"
+    assert opt["--results"] == str(wp / "peers" / "rows" / "pbr_quality.jsonl")
+    assert opt["--work"] == str(wp / "peers" / "runs" / "val_auto-c2f_a")
 
 
 def test_finish_scores_a_warpgs_run_on_cpu(tmp_path):

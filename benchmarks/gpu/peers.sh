@@ -19,6 +19,11 @@
 #   bash benchmarks/gpu/peers.sh wg-train MODE SCENE...   warpgs trainings (MODE auto, on or off), detached; with
 #                                                   WG_TAG=NAME WG_ARGS="--fresnel 0.1" a variant (runs wg_MODE-NAME_SCENE,
 #                                                   scored as tool warpgs+NAME, warpgs-on+NAME or 3dgs+NAME)
+#   bash benchmarks/gpu/peers.sh wg-val MODE SCENE...  the validation split, for choosing a variant: every 8th
+#                                                   training view held out and scored (pbr_quality.py --split val,
+#                                                   synthetic preset, seed 0), one detached job per scene that
+#                                                   trains MODE, then with VAL_VARIANT='NAME={"group": {...}}'
+#                                                   the variant; rows in pbr_quality.jsonl
 #   bash benchmarks/gpu/peers.sh wg-stages SCENE...  warpgs's first 10k iterations with every stage timed
 #                                                   (bench_train.py --stages; alone on the card, in the call)
 #   bash benchmarks/gpu/peers.sh wg-speed SCENE...   warpgs default's first 10k iterations alone, in the call:
@@ -52,6 +57,8 @@ DEVICE=${DEVICE:-cuda}  # (cpu only to try the steps out on a machine without a 
 DR_ARGS=${DR_ARGS:-}    # more dr_authors.sh train options, e.g. "--iterations 500" for a smoke test
 WG_ARGS=${WG_ARGS:-}    # more warpgs train options, e.g. "--iterations 500"
 WG_TAG=${WG_TAG:-}      # names a wg-train variant (with its WG_ARGS), e.g. WG_TAG=fresnel01 WG_ARGS="--fresnel 0.1"
+VAL_VARIANT=${VAL_VARIANT:-}  # wg-val's variant, pbr_quality.py's NAME=JSON, e.g. c2f="$(cat benchmarks/gpu/envmap_c2f.json)"
+VAL_ARGS=${VAL_ARGS:-}  # more pbr_quality.py options for wg-val, e.g. "--iterations 500"
 SCENES512="shiny_ball metal_rough010 mirror_scene diffuse_textured"
 CARDS=${CARDS:-$(nvidia-smi -L 2>/dev/null | grep -c '^GPU')}  # cards to spread trainings over (each on the least busy)
 CURVE_VIEWS=13  # the lego curve's test views: warpgs's periodic evaluation takes the first 13 (lego_curve.json)
@@ -164,6 +171,23 @@ cmd_wg_train() {
     done
 }
 
+cmd_wg_val() {
+    local mode=$1 s name
+    case $mode in auto|on|off) ;; *) die "wg-val: MODE is auto, on or off, got '$mode'";; esac
+    [ -z "$VAL_VARIANT" ] || [[ $VAL_VARIANT =~ ^[a-z0-9]+=\{.*\}$ ]] \
+        || die "VAL_VARIANT: NAME={JSON} with NAME of lower-case letters and digits, got '$VAL_VARIANT'"
+    [[ $VAL_VARIANT != *"'"* ]] || die "VAL_VARIANT: no single quotes, got '$VAL_VARIANT'"
+    shift
+    for s in "$@"; do
+        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        name=val_${mode}${VAL_VARIANT:+-${VAL_VARIANT%%=*}}_$s
+        job "$name" "$ENVS; python benchmarks/pbr_quality.py --data '$(data_of "$s")' --modes $mode \
+            --preset synthetic --split val --seed 0 --device $DEVICE --work '$RUNS/$name' \
+            --results '$ROWS/pbr_quality.jsonl' $COMMIT_ARG ${VAL_VARIANT:+--variant '$VAL_VARIANT'} $VAL_ARGS" \
+            "$(least_busy)"
+    done
+}
+
 wg_first_10k() {  # WORK_PREFIX TAIL_LINES BENCH_OPTIONS SCENE...: warpgs's first 10k iterations, in the call
     local prefix=$1 lines=$2 extra=($3) s; shift 3
     envs; alone_card
@@ -175,7 +199,7 @@ wg_first_10k() {  # WORK_PREFIX TAIL_LINES BENCH_OPTIONS SCENE...: warpgs's firs
 }
 
 cmd_wait() {
-    local limit=${1:-560} t0 d n running failed=0
+    local limit=${1:-560} t0 d n running failed=0 progress
     t0=$(date +%s)
     while :; do
         running=0
@@ -191,8 +215,9 @@ cmd_wait() {
         [ -d "$d" ] || continue
         n=$(basename "$d")
         [ "$(cat "$d/rc" 2>/dev/null || echo 0)" = 0 ] || failed=1
-        printf '%-22s %-8s %s\n' "$n" "$(cat "$d/rc" 2>/dev/null || echo running)" \
-            "$(cat "$RUNS/$n/train.log" "$d/log" 2>/dev/null | tr '\r' '\n' | grep -o '[0-9]*/[0-9]* \[[^]]*\]' | tail -1)"
+        progress=$(cat "$RUNS/$n/train.log" "$d/log" 2>/dev/null | tr '\r' '\n' | grep -o '[0-9]*/[0-9]* \[[^]]*\]' | tail -1)
+        [ -n "$progress" ] || progress=$(tail -1 "$d/log" 2>/dev/null | cut -c1-100)  # wg-val: no progress bar
+        printf '%-22s %-8s %s\n' "$n" "$(cat "$d/rc" 2>/dev/null || echo running)" "$progress"
     done
     [ $running = 0 ] || exit 3
     [ $failed = 0 ] || { say "a job failed: see its log ($JOBS/NAME/log)"; exit 1; }
@@ -267,7 +292,7 @@ cmd_finish() {
         --speed-results "$ROWS/peer_speed.jsonl"
     local final=${OUT:-/tmp/out}; mkdir -p "$final"
     (cd "$P" && tar czf "$final/.peers.tgz" rows jobs runs/*/timing.json runs/*/train.log runs/*/summary.json \
-        runs/*/metrics.jsonl runs/speed_*/run/metrics.jsonl runs/*/test/*/views.json runs/*/test_first*/*/views.json dr_build.txt setup.txt 2>/dev/null; \
+        runs/*/metrics.jsonl runs/speed_*/run/metrics.jsonl runs/val_*/*/summary.json runs/val_*/*/metrics.jsonl runs/*/test/*/views.json runs/*/test_first*/*/views.json dr_build.txt setup.txt 2>/dev/null; \
         mv -f "$final/.peers.tgz" "$final/peers.tgz")
     (cd "$P" && ls runs/*/errors/*.png > /dev/null 2>&1 \
         && tar czf "$final/.errors.tgz" runs/*/errors/*.png && mv -f "$final/.errors.tgz" "$final/errors.tgz")
@@ -287,9 +312,10 @@ case $step in
     dr-train) [ $# -ge 1 ] || die "dr-train: name the scenes"; cmd_dr_train "$@";;
     wg-warm) cmd_wg_warm "$@";;
     wg-train) [ $# -ge 2 ] || die "wg-train: MODE SCENE..."; cmd_wg_train "$@";;
+    wg-val) [ $# -ge 2 ] || die "wg-val: MODE SCENE..."; cmd_wg_val "$@";;
     wg-stages) [ $# -ge 1 ] || die "wg-stages: name the scenes"; wg_first_10k stages 32 --stages "$@";;
     wg-speed) [ $# -ge 1 ] || die "wg-speed: name the scenes"; wg_first_10k speed 6 "" "$@";;
     wait) cmd_wait "$@";;
     finish) cmd_finish;;
-    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-stages, wg-speed, wait, finish)";;
+    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-val, wg-stages, wg-speed, wait, finish)";;
 esac
