@@ -14,6 +14,22 @@ def peers(env: dict, *args, timeout=60) -> subprocess.CompletedProcess:
     return subprocess.run(["bash", RUNNER, *args], capture_output=True, text=True, env=env, timeout=timeout)
 
 
+def fake_machine(tmp_path, scenes: str, tool: str, script: str):
+    """A set-up GPU machine's folder with empty scenes (one a letter) and ``tool`` on a PATH folder running the
+    shell ``script``: (the machine's folder, the PATH folder)."""
+    wp = tmp_path / "wp"
+    for s in scenes:
+        (wp / "pbr512" / s).mkdir(parents=True)
+        (wp / "pbr512" / s / "transforms_train.json").write_text("{}")
+    (wp / "env.sh").write_text("")
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / tool
+    fake.write_text(f"#!/bin/sh\n{script}\n")
+    fake.chmod(0o755)
+    return wp, bin_dir
+
+
 def test_gpu_runner_arguments(tmp_path):
     env = dict(os.environ, WP_DIR=str(tmp_path / "wp"))
 
@@ -41,16 +57,7 @@ def test_gpu_runner_arguments(tmp_path):
 
 def test_trainings_spread_over_the_cards(tmp_path):
     """With CARDS=2 each detached training takes the card with the fewest running ones; the card is recorded."""
-    wp = tmp_path / "wp"
-    for s in ("a", "b", "c"):
-        (wp / "pbr512" / s).mkdir(parents=True)
-        (wp / "pbr512" / s / "transforms_train.json").write_text("{}")
-    (wp / "env.sh").write_text("")
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    fake = bin_dir / "warpgs"
-    fake.write_text('#!/bin/sh\necho "card $CUDA_VISIBLE_DEVICES"\nsleep 3\n')
-    fake.chmod(0o755)
+    wp, bin_dir = fake_machine(tmp_path, "abc", "warpgs", 'echo "card $CUDA_VISIBLE_DEVICES"\nsleep 3')
     env = dict(os.environ, WP_DIR=str(wp), CARDS="2", DEVICE="cpu", PATH=f"{bin_dir}:{os.environ['PATH']}")
     p = peers(env, "wg-train", "auto", "a", "b", "c")
     assert p.returncode == 0, p.stdout + p.stderr
@@ -64,15 +71,7 @@ def test_trainings_spread_over_the_cards(tmp_path):
 def test_validation_jobs_run_pbr_quality_on_the_held_out_views(tmp_path):
     """wg-val starts one detached pbr_quality.py per scene on the validation split of the synthetic preset, with
     the variant, the commit and the rows file of the period."""
-    wp = tmp_path / "wp"
-    (wp / "pbr512" / "a").mkdir(parents=True)
-    (wp / "pbr512" / "a" / "transforms_train.json").write_text("{}")
-    (wp / "env.sh").write_text("")
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    fake = bin_dir / "python"
-    fake.write_text('#!/bin/sh\nfor a in "$@"; do echo "$a"; done\n')
-    fake.chmod(0o755)
+    wp, bin_dir = fake_machine(tmp_path, "a", "python", 'for a in "$@"; do echo "$a"; done')
     variant = 'c2f={"reflection": {"envmap_resolution": 32, "envmap_refine_resolution": 128}}'
     env = dict(os.environ, WP_DIR=str(wp), DEVICE="cpu", COMMIT="0123abc", VAL_VARIANT=variant,
                PATH=f"{bin_dir}:{os.environ['PATH']}")
