@@ -68,6 +68,8 @@ say() { echo "== [peers] $*"; }
 die() { echo "warpgs: error: $*" >&2; exit 2; }
 envs() { [ -f "$WP/env.sh" ] || die "warpgs is not set up here (setup)"; eval "$ENVS"; }
 data_of() { case $1 in lego|lego_10k) echo "$WP/lego";; *) echo "$WP/pbr512/$1";; esac; }
+need_scene() { [ -f "$(data_of "$1")/transforms_train.json" ] || die "$(data_of "$1"): no such scene"; }
+need_mode() { case $2 in auto|on|off) ;; *) die "$1: MODE is auto, on or off, got '$2'";; esac; }  # STEP MODE
 job() {  # NAME COMMAND [CARD]: COMMAND detached (setsid), on CARD where given; log, pid, card, exit status in $JOBS/NAME
     local d=$JOBS/$1 pre=""
     [ ! -e "$d" ] || { say "job $1 exists: not started again"; return 0; }
@@ -137,7 +139,7 @@ cmd_dr_train() {
     local s args
     [ -f "$SRC/.dr_site/env.sh" ] || die "the authors' code is not built (dr-build, then wait)"
     for s in "$@"; do
-        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        need_scene "$s"
         case $s in
             lego) args="--nerf-synthetic $DR_ARGS -- --save_iterations $CURVE_SAVES";;
             lego_10k) args="--nerf-synthetic --iterations 10000 $DR_ARGS";;
@@ -156,13 +158,13 @@ cmd_wg_warm() {
 
 cmd_wg_train() {
     local mode=$1 s cfg="" name
-    case $mode in auto|on|off) ;; *) die "wg-train: MODE is auto, on or off, got '$mode'";; esac
+    need_mode wg-train "$mode"
     [[ $WG_TAG =~ ^[a-z0-9]*$ ]] || die "WG_TAG: lower-case letters and digits only, got '$WG_TAG'"
     [ -z "$WG_TAG" ] || [ -n "$WG_ARGS" ] || die "WG_TAG=$WG_TAG names a variant: give its options in WG_ARGS"
     shift
     printf '{"eval_views": %d, "schedule": {"eval_every": 3000}}\n' $CURVE_VIEWS > "$P/lego_curve.json"
     for s in "$@"; do
-        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        need_scene "$s"
         cfg=""; [ "$s" = lego ] && cfg="--config '$P/lego_curve.json'"
         name=wg_${mode}${WG_TAG:+-$WG_TAG}_$s
         job "$name" "$ENVS; warpgs train '$(data_of "$s")' --out '$RUNS/$name' --device $DEVICE \
@@ -173,13 +175,13 @@ cmd_wg_train() {
 
 cmd_wg_val() {
     local mode=$1 s name
-    case $mode in auto|on|off) ;; *) die "wg-val: MODE is auto, on or off, got '$mode'";; esac
+    need_mode wg-val "$mode"
     [ -z "$VAL_VARIANT" ] || [[ $VAL_VARIANT =~ ^[a-z0-9]+=\{.*\}$ ]] \
         || die "VAL_VARIANT: NAME={JSON} with NAME of lower-case letters and digits, got '$VAL_VARIANT'"
     [[ $VAL_VARIANT != *"'"* ]] || die "VAL_VARIANT: no single quotes, got '$VAL_VARIANT'"
     shift
     for s in "$@"; do
-        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        need_scene "$s"
         name=val_${mode}${VAL_VARIANT:+-${VAL_VARIANT%%=*}}_$s
         job "$name" "$ENVS; python benchmarks/pbr_quality.py --data '$(data_of "$s")' --modes $mode \
             --preset synthetic --split val --seed 0 --device $DEVICE --work '$RUNS/$name' \
@@ -192,7 +194,7 @@ wg_first_10k() {  # WORK_PREFIX TAIL_LINES BENCH_OPTIONS SCENE...: warpgs's firs
     local prefix=$1 lines=$2 extra=($3) s; shift 3
     envs; alone_card
     for s in "$@"; do
-        [ -f "$(data_of "$s")/transforms_train.json" ] || die "$(data_of "$s"): no such scene"
+        need_scene "$s"
         python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 "${extra[@]}" \
             --results "$ROWS/bench_train.jsonl" --work "$RUNS/${prefix}_$s" $WG_ARGS 2>&1 | tail -"$lines"
     done
