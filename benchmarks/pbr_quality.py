@@ -153,6 +153,9 @@ def main(argv=None):
     ap.add_argument("--variant", action="append", default=[], metavar="NAME=JSON",
                     help='also train each mode with these config overrides, e.g. color={"densify": '
                          '{"grad_channels": "color"}} (repeatable)')
+    ap.add_argument("--variants-only", action="store_true",
+                    help="train only the --variant runs: their runs without it come from another call that writes "
+                         "the same --results file (variants trained at once beside one shared baseline)")
     ap.add_argument("--results", default=None, help="JSON-lines file for the rows (default "
                     "benchmarks/results/pbr_quality.jsonl)")
     ap.add_argument("--work", help="folder of the runs (kept: a finished run is not retrained)")
@@ -176,7 +179,9 @@ def main(argv=None):
 
     device = resolve_device(args.device)
     os.makedirs(args.work, exist_ok=True)
-    variants = [None] + [(v.split("=", 1)[0], json.loads(v.split("=", 1)[1])) for v in args.variant]
+    if args.variants_only and not args.variant:
+        ap.error("--variants-only needs a --variant")
+    variants = [None] * (not args.variants_only) + [(v.split("=", 1)[0], json.loads(v.split("=", 1)[1])) for v in args.variant]
     rows = []
     for data, seed in [(d, s) for d in args.data for s in seeds]:
         for mode, variant in [(m, v) for v in variants for m in args.modes.split(",")]:

@@ -41,6 +41,26 @@ def test_a_kept_run_writes_no_second_row(tmp_path):
             "--work", str(tmp_path / "runs"), "--results", str(rows), "--commit", "0123abc"]  # fmt: skip
     pbr_quality.main(args)
     assert len(rows.read_text().splitlines()) == 1
+    assert json.loads(rows.read_text())["options"]["variant"] is None
     assert json.loads(rows.read_text())["commit"] == "0123abc"
     pbr_quality.main(args)
     assert len(rows.read_text().splitlines()) == 1
+
+
+def test_variants_only_trains_the_variant_alone(tmp_path, capsys):
+    """``--variants-only`` trains the variant without its baseline (a shared baseline runs in another call), and
+    refuses to run with no variant."""
+    from warpgs.data_tools.synthetic import generate
+
+    data = tmp_path / "tiny"
+    generate(str(data), "reflective", width=24, height=24, n_train=3, n_test=2)
+    rows = tmp_path / "rows.jsonl"
+    args = ["--data", str(data), "--modes", "on", "--preset", "quick", "--iterations", "30", "--device", "cpu",
+            "--work", str(tmp_path / "runs"), "--results", str(rows), "--variants-only"]  # fmt: skip
+    with pytest.raises(SystemExit):
+        pbr_quality.main(args)
+    assert "--variants-only needs a --variant" in capsys.readouterr().err
+    pbr_quality.main(args + ["--variant", 'sh1={"sh_degree": 1}'])
+    (row,) = map(json.loads, rows.read_text().splitlines())
+    assert row["options"]["variant"] == ["sh1", {"sh_degree": 1}]
+    assert os.listdir(tmp_path / "runs") == ["tiny_on_s0_sh1"]

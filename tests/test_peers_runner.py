@@ -69,22 +69,36 @@ def test_trainings_spread_over_the_cards(tmp_path):
 
 
 def test_validation_jobs_run_pbr_quality_on_the_held_out_views(tmp_path):
-    """wg-val starts one detached pbr_quality.py per scene on the validation split of the synthetic preset, with
-    the variant, the commit and the rows file of the period."""
+    """wg-val starts detached pbr_quality.py jobs on the validation split of the synthetic preset, with the commit
+    and the rows file of the period: the baseline once per scene and mode, each variant beside it on its own."""
     wp, bin_dir = fake_machine(tmp_path, "a", "python", 'for a in "$@"; do echo "$a"; done')
-    variant = 'c2f={"reflection": {"envmap_resolution": 32, "envmap_refine_resolution": 128}}'
-    env = dict(os.environ, WP_DIR=str(wp), DEVICE="cpu", COMMIT="0123abc", VAL_VARIANT=variant,
-               PATH=f"{bin_dir}:{os.environ['PATH']}")
-    p = peers(env, "wg-val", "auto", "a")
-    assert p.returncode == 0, p.stdout + p.stderr
+    variants = ['c2f={"reflection": {"envmap_resolution": 32, "envmap_refine_resolution": 128}}',
+                'shiny={"schedule": {"densify_every_during_propagation": 500}}']
+    env = dict(os.environ, WP_DIR=str(wp), DEVICE="cpu", COMMIT="0123abc", PATH=f"{bin_dir}:{os.environ['PATH']}")
+    for v in variants:
+        p = peers(dict(env, VAL_VARIANT=v), "wg-val", "auto", "a")
+        assert p.returncode == 0, p.stdout + p.stderr
+    assert "job val_auto_a exists" in p.stdout
     assert peers(env, "wait", "30").returncode == 0
-    args = (wp / "peers" / "jobs" / "val_auto-c2f_a" / "log").read_text().splitlines()
-    assert args[0] == "benchmarks/pbr_quality.py"
-    opt = dict(zip(args[1::2], args[2::2]))
-    assert opt["--data"] == str(wp / "pbr512" / "a") and opt["--modes"] == "auto" and opt["--split"] == "val"
-    assert opt["--preset"] == "synthetic" and opt["--variant"] == variant and opt["--commit"] == "0123abc"
-    assert opt["--results"] == str(wp / "peers" / "rows" / "pbr_quality.jsonl")
-    assert opt["--work"] == str(wp / "peers" / "runs" / "val_auto-c2f_a")
+    jobs = wp / "peers" / "jobs"
+    assert sorted(d.name for d in jobs.iterdir()) == ["val_auto-c2f_a", "val_auto-shiny_a", "val_auto_a"]
+
+    def options(job):
+        args = (jobs / job / "log").read_text().splitlines()
+        assert args[0] == "benchmarks/pbr_quality.py"
+        flags = {a for a in args if a == "--variants-only"}
+        opt = dict(zip(*[iter(a for a in args[1:] if a not in flags)] * 2))
+        assert opt["--data"] == str(wp / "pbr512" / "a") and opt["--modes"] == "auto" and opt["--split"] == "val"
+        assert opt["--preset"] == "synthetic" and opt["--commit"] == "0123abc"
+        assert opt["--results"] == str(wp / "peers" / "rows" / "pbr_quality.jsonl")
+        assert opt["--work"] == str(wp / "peers" / "runs" / job)
+        return opt, flags
+
+    opt, flags = options("val_auto_a")
+    assert "--variant" not in opt and not flags
+    for v in variants:
+        opt, flags = options(f"val_auto-{v.split('=')[0]}_a")
+        assert opt["--variant"] == v and flags == {"--variants-only"}
 
 
 def test_finish_scores_a_warpgs_run_on_cpu(tmp_path):

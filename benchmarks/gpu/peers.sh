@@ -21,9 +21,10 @@
 #                                                   scored as tool warpgs+NAME, warpgs-on+NAME or 3dgs+NAME)
 #   bash benchmarks/gpu/peers.sh wg-val MODE SCENE...  the validation split, for choosing a variant: every 8th
 #                                                   training view held out and scored (pbr_quality.py --split val,
-#                                                   synthetic preset, seed 0), one detached job per scene that
-#                                                   trains MODE, then with VAL_VARIANT='NAME={"group": {...}}'
-#                                                   the variant; rows in pbr_quality.jsonl
+#                                                   synthetic preset, seed 0): a detached job per scene trains
+#                                                   MODE (once: later calls reuse it), and with
+#                                                   VAL_VARIANT='NAME={"group": {...}}' another the variant
+#                                                   beside it; rows in pbr_quality.jsonl
 #   bash benchmarks/gpu/peers.sh wg-stages SCENE...  warpgs's first 10k iterations with every stage timed
 #                                                   (bench_train.py --stages; alone on the card, in the call)
 #   bash benchmarks/gpu/peers.sh wg-speed SCENE...   warpgs default's first 10k iterations alone, in the call:
@@ -174,7 +175,7 @@ cmd_wg_train() {
 }
 
 cmd_wg_val() {
-    local mode=$1 s name
+    local mode=$1 s base name vname=${VAL_VARIANT%%=*}
     need_mode wg-val "$mode"
     [ -z "$VAL_VARIANT" ] || [[ $VAL_VARIANT =~ ^[a-z0-9]+=\{.*\}$ ]] \
         || die "VAL_VARIANT: NAME={JSON} with NAME of lower-case letters and digits, got '$VAL_VARIANT'"
@@ -182,11 +183,13 @@ cmd_wg_val() {
     shift
     for s in "$@"; do
         need_scene "$s"
-        name=val_${mode}${VAL_VARIANT:+-${VAL_VARIANT%%=*}}_$s
-        job "$name" "$ENVS; python benchmarks/pbr_quality.py --data '$(data_of "$s")' --modes $mode \
-            --preset synthetic --split val --seed 0 --device $DEVICE --work '$RUNS/$name' \
-            --results '$ROWS/pbr_quality.jsonl' $COMMIT_ARG ${VAL_VARIANT:+--variant '$VAL_VARIANT'} $VAL_ARGS" \
-            "$(least_busy)"
+        base="$ENVS; python benchmarks/pbr_quality.py --data '$(data_of "$s")' --modes $mode --preset synthetic \
+            --split val --seed 0 --device $DEVICE --results '$ROWS/pbr_quality.jsonl' $COMMIT_ARG $VAL_ARGS"
+        # the baseline is one job per scene and mode, shared by every variant that a later wg-val starts
+        job "val_${mode}_$s" "$base --work '$RUNS/val_${mode}_$s'" "$(least_busy)"
+        [ -n "$VAL_VARIANT" ] || continue
+        name=val_$mode-${vname}_$s
+        job "$name" "$base --work '$RUNS/$name' --variant '$VAL_VARIANT' --variants-only" "$(least_busy)"
     done
 }
 
