@@ -91,7 +91,7 @@ def cmd_evidence(args):
         t.step()
     label = scene_label(args.data)
     print(f"{os.path.basename(os.path.normpath(args.data))} ({label}): {len(rows)} probes, {time.time() - t0:.0f} s")
-    append_row("reflection_decision", path=args.results, device=device,
+    append_row("reflection_decision", path=args.results, device=device, commit=args.commit,
                options=dict(kind="evidence", data=args.data, preset=args.preset, seed=args.seed, until=args.until,
                             iterations=args.iterations, config=args.config),
                metrics=dict(label=label, scene=os.path.basename(os.path.normpath(args.data)), probes=rows,
@@ -121,7 +121,7 @@ def cmd_confusion(args):
             print(f"  {table[-1][0]:24s} {label or '-':9s} seed {seed}: {'kept' if kept else 'dropped':7s} "
                   f"gain {d.get('gain_db', float('nan')):6.2f} dB at it {d.get('iteration')}  "
                   f"{'ok' if right else ('WRONG' if right is False else '')}  ({time.time() - t0:.0f} s)", flush=True)
-            append_row("reflection_decision", path=args.results, device=device,
+            append_row("reflection_decision", path=args.results, device=device, commit=args.commit,
                        options=dict(kind="confusion", data=data, preset=args.preset, seed=seed,
                                     iterations=args.iterations, config=args.config),
                        metrics=dict(label=label, scene=table[-1][0], kept=kept, right=right, decision=d,
@@ -147,6 +147,7 @@ def main(argv=None):
         p.add_argument("--config", default=None, help="JSON overrides, as `warpgs train --config`")
         p.add_argument("--results", default=None, help="JSON-lines file for the rows (default "
                        "benchmarks/results/reflection_decision.jsonl)")
+        p.add_argument("--commit", help="the commit measured, for a copy of the tree without git (the GPU machine)")
         if name == "evidence":
             p.add_argument("--seed", type=int, default=0)
             p.add_argument("--until", type=int, default=1400, help="stop after this iteration")

@@ -99,6 +99,32 @@ def test_validation_jobs_run_pbr_quality_on_the_held_out_views(tmp_path):
     for v in variants:
         opt, flags = options(f"val_auto-{v.split('=')[0]}_a")
         assert opt["--variant"] == v and flags == {"--variants-only"}
+    # wait reports a job without a progress bar by its run's last training row
+    run = wp / "peers" / "runs" / "val_auto_a" / "a_auto_s0_val"
+    run.mkdir(parents=True)
+    rows = [{"event": "train", "iteration": 10}, {"event": "train", "iteration": 20}, {"event": "eval", "iteration": 30}]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
+    lines = peers(env, "wait", "30").stdout.splitlines()
+    assert [ln.split()[2:] for ln in lines if ln.startswith("val_auto_a ")] == [["iteration", "20"]]
+
+
+def test_evidence_jobs_run_the_decision_timeline(tmp_path):
+    """wg-evidence starts one detached reflection_decision.py evidence per scene, to the synthetic preset's
+    decision, with a variant's options, the commit and the period's rows file."""
+    wp, bin_dir = fake_machine(tmp_path, "a", "python", 'for a in "$@"; do echo "$a"; done')
+    env = dict(os.environ, WP_DIR=str(wp), DEVICE="cpu", COMMIT="0123abc", WG_TAG="c2f", WG_ARGS="--config /x.json",
+               PATH=f"{bin_dir}:{os.environ['PATH']}")  # fmt: skip
+    p = peers(env, "wg-evidence", "a")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert peers(env, "wait", "30").returncode == 0
+    args = (wp / "peers" / "jobs" / "ev-c2f_a" / "log").read_text().splitlines()
+    assert args[:2] == ["benchmarks/reflection_decision.py", "evidence"]
+    opt = dict(zip(args[2::2], args[3::2]))
+    assert opt == {"--data": str(wp / "pbr512" / "a"), "--preset": "synthetic", "--seed": "0", "--until": "9001",
+                   "--device": "cpu", "--results": str(wp / "peers" / "rows" / "reflection_decision.jsonl"),
+                   "--commit": "0123abc", "--config": "/x.json"}  # fmt: skip
+    assert peers(dict(env, WG_TAG="C2F"), "wg-evidence", "a").returncode == 2
+    assert "no such scene" in peers(env, "wg-evidence", "b").stderr
 
 
 def test_finish_scores_a_warpgs_run_on_cpu(tmp_path):

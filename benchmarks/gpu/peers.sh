@@ -25,6 +25,11 @@
 #                                                   MODE (once: later calls reuse it), and with
 #                                                   VAL_VARIANT='NAME={"group": {...}}' another the variant
 #                                                   beside it; rows in pbr_quality.jsonl
+#   bash benchmarks/gpu/peers.sh wg-evidence SCENE...  the reflection decision's evidence at each settled point of
+#                                                   discovery to the decision (reflection_decision.py evidence,
+#                                                   synthetic preset, seed 0, to iteration 9001), one detached job
+#                                                   per scene; WG_TAG=NAME WG_ARGS="--config FILE" for a variant;
+#                                                   rows in reflection_decision.jsonl
 #   bash benchmarks/gpu/peers.sh wg-stages SCENE...  warpgs's first 10k iterations with every stage timed
 #                                                   (bench_train.py --stages; alone on the card, in the call)
 #   bash benchmarks/gpu/peers.sh wg-speed SCENE...   warpgs default's first 10k iterations alone, in the call:
@@ -193,6 +198,18 @@ cmd_wg_val() {
     done
 }
 
+cmd_wg_evidence() {
+    local s name
+    [[ $WG_TAG =~ ^[a-z0-9]*$ ]] || die "WG_TAG: lower-case letters and digits only, got '$WG_TAG'"
+    for s in "$@"; do
+        need_scene "$s"
+        name=ev${WG_TAG:+-$WG_TAG}_$s
+        job "$name" "$ENVS; python benchmarks/reflection_decision.py evidence --data '$(data_of "$s")' \
+            --preset synthetic --seed 0 --until 9001 --device $DEVICE --results '$ROWS/reflection_decision.jsonl' \
+            $COMMIT_ARG $WG_ARGS" "$(least_busy)"
+    done
+}
+
 wg_first_10k() {  # WORK_PREFIX TAIL_LINES BENCH_OPTIONS SCENE...: warpgs's first 10k iterations, in the call
     local prefix=$1 lines=$2 extra=($3) s; shift 3
     envs; alone_card
@@ -201,6 +218,11 @@ wg_first_10k() {  # WORK_PREFIX TAIL_LINES BENCH_OPTIONS SCENE...: warpgs's firs
         python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 "${extra[@]}" \
             --results "$ROWS/bench_train.jsonl" --work "$RUNS/${prefix}_$s" $WG_ARGS 2>&1 | tail -"$lines"
     done
+}
+
+last_iteration() {  # DIR: "iteration N" of the newest training row of a metrics.jsonl under DIR, or nothing
+    local f; f=$(ls -t "$1"/*/metrics.jsonl 2>/dev/null | head -1)
+    [ -n "$f" ] && grep '"event": "train"' "$f" | tail -1 | grep -o '"iteration": [0-9]*' | sed 's/"//g; s/:/ /'
 }
 
 cmd_wait() {
@@ -221,7 +243,8 @@ cmd_wait() {
         n=$(basename "$d")
         [ "$(cat "$d/rc" 2>/dev/null || echo 0)" = 0 ] || failed=1
         progress=$(cat "$RUNS/$n/train.log" "$d/log" 2>/dev/null | tr '\r' '\n' | grep -o '[0-9]*/[0-9]* \[[^]]*\]' | tail -1)
-        [ -n "$progress" ] || progress=$(tail -1 "$d/log" 2>/dev/null | cut -c1-100)  # wg-val: no progress bar
+        [ -n "$progress" ] || progress=$(last_iteration "$RUNS/$n")  # wg-val: no progress bar, its runs' metrics
+        [ -n "$progress" ] || progress=$(tail -1 "$d/log" 2>/dev/null | cut -c1-100)
         printf '%-22s %-8s %s\n' "$n" "$(cat "$d/rc" 2>/dev/null || echo running)" "$progress"
     done
     [ $running = 0 ] || exit 3
@@ -318,9 +341,10 @@ case $step in
     wg-warm) cmd_wg_warm "$@";;
     wg-train) [ $# -ge 2 ] || die "wg-train: MODE SCENE..."; cmd_wg_train "$@";;
     wg-val) [ $# -ge 2 ] || die "wg-val: MODE SCENE..."; cmd_wg_val "$@";;
+    wg-evidence) [ $# -ge 1 ] || die "wg-evidence: name the scenes"; cmd_wg_evidence "$@";;
     wg-stages) [ $# -ge 1 ] || die "wg-stages: name the scenes"; wg_first_10k stages 32 --stages "$@";;
     wg-speed) [ $# -ge 1 ] || die "wg-speed: name the scenes"; wg_first_10k speed 6 "" "$@";;
     wait) cmd_wait "$@";;
     finish) cmd_finish;;
-    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-val, wg-stages, wg-speed, wait, finish)";;
+    *) die "unknown step '$step' (stage, setup, scenes, dr-build, dr-train, wg-warm, wg-train, wg-val, wg-evidence, wg-stages, wg-speed, wait, finish)";;
 esac
