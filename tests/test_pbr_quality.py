@@ -64,3 +64,15 @@ def test_variants_only_trains_the_variant_alone(tmp_path, capsys):
     (row,) = map(json.loads, rows.read_text().splitlines())
     assert row["options"]["variant"] == ["sh1", {"sh_degree": 1}]
     assert os.listdir(tmp_path / "runs") == ["tiny_on_s0_sh1"]
+
+
+@pytest.mark.parametrize("name", sorted(f for f in os.listdir(os.path.join(ROOT, "benchmarks", "gpu"))
+                                        if f.endswith(".json")))
+def test_gpu_variant_files_name_real_config_fields(name):
+    """The configurations the GPU periods pass as --config or VAL_VARIANT override fields the preset has."""
+    with open(os.path.join(ROOT, "benchmarks", "gpu", name)) as f:
+        overrides = json.load(f)
+    cfg = pbr_quality.with_variant(preset("synthetic"), name, overrides)
+    for group, fields in overrides.items():
+        for key, value in fields.items():
+            assert getattr(getattr(cfg, group), key) == value
