@@ -72,7 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "is at least K (0.1: +0.2 to +0.6 dB on clear coats and plastic, about even on gold and "
                         "mirrors, -0.3 on rough copper). Default 0: the paper's constant strength "
                         "(docs/performance.md)")  # fmt: skip
-    t.add_argument("--config", metavar="FILE", help="JSON file overriding config fields, e.g. {\"schedule\": {\"eval_every\": 500}}")
+    t.add_argument("--config", metavar="FILE", action="append",
+                   help="JSON file overriding config fields, e.g. {\"schedule\": {\"eval_every\": 500}}; "
+                        "repeatable, a later file overriding an earlier one")
     t.add_argument("--resume", metavar="RUN", help="continue from a checkpoint file or a run directory (its newest checkpoint), "
                                     "on the dataset the run recorded unless DATA is given")  # fmt: skip
     t.add_argument("--seed", metavar="S", type=int, default=None,
@@ -128,20 +130,20 @@ def _config(args):
         cfg = preset(args.preset, args.iterations)
     except ValueError as e:
         raise UserError(str(e)) from None
-    if args.config:
+    for file in args.config or []:  # in order: a later file overrides an earlier one
         try:
-            with open(args.config) as f:
+            with open(file) as f:
                 override = json.load(f)
         except OSError as e:
-            raise UserError(f"{args.config}: cannot read config file ({e.strerror})") from None
+            raise UserError(f"{file}: cannot read config file ({e.strerror})") from None
         except ValueError as e:
-            raise UserError(f"{args.config}: invalid JSON ({e})") from None
+            raise UserError(f"{file}: invalid JSON ({e})") from None
         if not isinstance(override, dict):
-            raise UserError(f"{args.config}: the config must be a JSON object")
+            raise UserError(f"{file}: the config must be a JSON object")
         try:
-            cfg = TrainConfig.from_dict(_merge(cfg.to_dict(), override, args.config))
+            cfg = TrainConfig.from_dict(_merge(cfg.to_dict(), override, file))
         except (TypeError, ValueError) as e:
-            raise UserError(f"{args.config}: {e}") from None
+            raise UserError(f"{file}: {e}") from None
     if args.reflection is not None:
         cfg.reflection.mode = args.reflection
     if args.seed is not None:

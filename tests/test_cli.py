@@ -79,6 +79,24 @@ def test_bad_input_is_one_line_exit_2(tmp_path, case):
     assert not os.path.exists(out), "nothing may be written for bad input"
 
 
+def test_config_files_apply_in_order(tmp_path):
+    """``--config`` repeats: each file overrides the preset and the files before it, field by field."""
+    from warpgs.cli.main import _config, build_parser
+
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps({"reflection": {"envmap_resolution": 32, "envmap_refine_resolution": 128}}))
+    b.write_text(json.dumps({"reflection": {"envmap_resolution": 64}, "schedule": {"eval_every": 3000}}))
+    def config(*files):
+        return _config(build_parser().parse_args(["train", "--preset", "synthetic"] + [
+            x for f in files for x in ("--config", str(f))]))
+
+    cfg = config(a, b)
+    assert cfg.reflection.envmap_resolution == 64 and cfg.reflection.envmap_refine_resolution == 128
+    assert cfg.schedule.eval_every == 3000
+    cfg = config(b, a)
+    assert cfg.reflection.envmap_resolution == 32 and cfg.schedule.eval_every == 3000
+
+
 def test_train_builtin_scene_end_to_end(tmp_path):
     """``warpgs train`` with no DATA generates the built-in scene and trains it; summary and logs written."""
     out = tmp_path / "run"
