@@ -181,7 +181,8 @@ def main(argv=None):
     os.makedirs(args.work, exist_ok=True)
     if args.variants_only and not args.variant:
         ap.error("--variants-only needs a --variant")
-    variants = [None] * (not args.variants_only) + [(v.split("=", 1)[0], json.loads(v.split("=", 1)[1])) for v in args.variant]
+    variants = [(v.split("=", 1)[0], json.loads(v.split("=", 1)[1])) for v in args.variant]
+    variants = variants if args.variants_only else [None] + variants
     rows = []
     for data, seed in [(d, s) for d in args.data for s in seeds]:
         for mode, variant in [(m, v) for v in variants for m in args.modes.split(",")]:
