@@ -75,6 +75,7 @@ die() { echo "warpgs: error: $*" >&2; exit 2; }
 envs() { [ -f "$WP/env.sh" ] || die "warpgs is not set up here (setup)"; eval "$ENVS"; }
 data_of() { case $1 in lego|lego_10k) echo "$WP/lego";; *) echo "$WP/pbr512/$1";; esac; }
 need_scene() { [ -f "$(data_of "$1")/transforms_train.json" ] || die "$(data_of "$1"): no such scene"; }
+need_tag() { [[ $WG_TAG =~ ^[a-z0-9]*$ ]] || die "WG_TAG: lower-case letters and digits only, got '$WG_TAG'"; }
 need_mode() { case $2 in auto|on|off) ;; *) die "$1: MODE is auto, on or off, got '$2'";; esac; }  # STEP MODE
 job() {  # NAME COMMAND [CARD]: COMMAND detached (setsid), on CARD where given; log, pid, card, exit status in $JOBS/NAME
     local d=$JOBS/$1 pre=""
@@ -165,7 +166,7 @@ cmd_wg_warm() {
 cmd_wg_train() {
     local mode=$1 s cfg="" name
     need_mode wg-train "$mode"
-    [[ $WG_TAG =~ ^[a-z0-9]*$ ]] || die "WG_TAG: lower-case letters and digits only, got '$WG_TAG'"
+    need_tag
     [ -z "$WG_TAG" ] || [ -n "$WG_ARGS" ] || die "WG_TAG=$WG_TAG names a variant: give its options in WG_ARGS"
     shift
     printf '{"eval_views": %d, "schedule": {"eval_every": 3000}}\n' $CURVE_VIEWS > "$P/lego_curve.json"
@@ -200,7 +201,7 @@ cmd_wg_val() {
 
 cmd_wg_evidence() {
     local s name
-    [[ $WG_TAG =~ ^[a-z0-9]*$ ]] || die "WG_TAG: lower-case letters and digits only, got '$WG_TAG'"
+    need_tag
     for s in "$@"; do
         need_scene "$s"
         name=ev${WG_TAG:+-$WG_TAG}_$s
