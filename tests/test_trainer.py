@@ -356,6 +356,17 @@ def test_discovery_densify_interval_follows_the_reference_launch_lines():
     assert Schedule().densify_every_during_propagation == 500
 
 
+def test_synthetic_preset_refines_a_coarse_env_map_and_judges_it_at_its_margin():
+    """[ours] The synthetic preset learns a 32^2 map through discovery and refines it at 128^2, and keeps the
+    reflection at 0.15 dB of held-out gain (docs/performance.md); the other presets keep their maps."""
+    syn = preset("synthetic").reflection
+    assert (syn.envmap_resolution, syn.envmap_refine_resolution, syn.keep_margin_db) == (32, 128, 0.15)
+    real = preset("real").reflection
+    assert (real.envmap_resolution, real.envmap_refine_resolution, real.keep_margin_db) == (128, None, 0.08)
+    quick = preset("quick").reflection
+    assert (quick.envmap_resolution, quick.envmap_refine_resolution, quick.keep_margin_db) == (16, 32, 0.08)
+
+
 def test_no_preset_prunes_by_screen_size():
     assert not preset("quick").densify.screen_size_prune
     assert not preset("synthetic").densify.screen_size_prune

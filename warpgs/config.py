@@ -355,6 +355,13 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         # [ref] their NeRF-synthetic launch line passes --densification_interval_when_prop 100 (the 500 default
         # is what the real scenes run with)
         cfg = TrainConfig(preset=name, schedule=dataclasses.replace(Schedule(), densify_every_during_propagation=100))
+        # [ours] coarse to fine: a 32^2 map through discovery, resampled to 128^2 when refinement starts; it won on
+        # the 512 px validation split of every specular scene (docs/performance.md, "the coarse-to-fine map")
+        cfg.reflection.envmap_resolution = 32
+        cfg.reflection.envmap_refine_resolution = 128
+        # [ours] with that map the held-out gains at the decision are >= 0.17 dB on every specular timeline measured
+        # (256 and 512 px) and <= 0.13 on every diffuse one: the margin sits between them
+        cfg.reflection.keep_margin_db = 0.15
     elif name == "real":
         # [ref] real scenes: --longer_prop_iter 36000 --use_env_scope: 97k in all, propagation to 60k,
         # densification to 66k (the scope itself comes from --scope)

@@ -63,7 +63,7 @@ DEVICE=${DEVICE:-cuda}  # (cpu only to try the steps out on a machine without a 
 DR_ARGS=${DR_ARGS:-}    # more dr_authors.sh train options, e.g. "--iterations 500" for a smoke test
 WG_ARGS=${WG_ARGS:-}    # more warpgs train options, e.g. "--iterations 500"
 WG_TAG=${WG_TAG:-}      # names a wg-train variant (with its WG_ARGS), e.g. WG_TAG=fresnel01 WG_ARGS="--fresnel 0.1"
-VAL_VARIANT=${VAL_VARIANT:-}  # wg-val's variant, pbr_quality.py's NAME=JSON, e.g. c2f="$(cat benchmarks/gpu/envmap_c2f.json)"
+VAL_VARIANT=${VAL_VARIANT:-}  # wg-val's variant, pbr_quality.py's NAME=JSON, e.g. shiny="$(cat benchmarks/gpu/shiny_line.json)"
 VAL_ARGS=${VAL_ARGS:-}  # more pbr_quality.py options for wg-val, e.g. "--iterations 500"
 SCENES512="shiny_ball metal_rough010 mirror_scene diffuse_textured"
 CARDS=${CARDS:-$(nvidia-smi -L 2>/dev/null | grep -c '^GPU')}  # cards to spread trainings over (each on the least busy)
