@@ -40,20 +40,14 @@ def val_split(ds):
 
 
 def with_variant(cfg, name: str, overrides: dict):
-    """``cfg`` with a ``--variant``'s overrides: a group's fields (``{"reflection": {"fresnel": 0.1}}``) or a
-    top-level field (``{"sh_degree": 1}``); an unknown key ends the script with a one-line error."""
-    from warpgs.config import TrainConfig
+    """``cfg`` with a ``--variant``'s overrides (``warpgs.config.with_overrides``: groups and fields as
+    ``--config`` takes them); a bad key ends the script with a one-line error."""
+    from warpgs.config import with_overrides
 
-    d = cfg.to_dict()
-    for key, value in overrides.items():
-        if key not in d or isinstance(d[key], dict) != isinstance(value, dict):
-            raise SystemExit(f"pbr_quality.py: error: --variant {name}: {key!r} is not a config "
-                             f"{'group' if isinstance(value, dict) else 'field'}")
-        unknown = set(value) - set(d[key]) if isinstance(value, dict) else set()
-        if unknown:
-            raise SystemExit(f"pbr_quality.py: error: --variant {name}: {key} has no field {sorted(unknown)[0]!r}")
-        d[key] = {**d[key], **value} if isinstance(value, dict) else value
-    return TrainConfig.from_dict(d)
+    try:
+        return with_overrides(cfg, overrides)
+    except (TypeError, ValueError) as e:
+        raise SystemExit(f"pbr_quality.py: error: --variant {name}: {e}") from None
 
 
 def run_one(data: str, mode: str, seed: int, args, device, variant: tuple[str, dict] | None = None) -> dict:

@@ -47,14 +47,13 @@ def _config(args, mode: str, seed: int):
     cfg.reflection.mode = mode
     cfg.seed = seed
     if args.config:
-        from warpgs.config import TrainConfig
+        from warpgs.config import with_overrides
 
-        with open(args.config) as f:
-            override = json.load(f)
-        d = cfg.to_dict()
-        for k, v in override.items():
-            d[k].update(v) if isinstance(v, dict) else d.__setitem__(k, v)
-        cfg = TrainConfig.from_dict(d)
+        try:
+            with open(args.config) as f:
+                cfg = with_overrides(cfg, json.load(f))
+        except (OSError, TypeError, ValueError) as e:
+            raise SystemExit(f"reflection_decision.py: error: --config {args.config}: {e}") from None
     return cfg
 
 

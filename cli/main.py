@@ -107,24 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _merge(base: dict, override: dict, file: str, prefix: str = "") -> dict:
-    """``base`` with ``override``'s values; an unknown key is an error naming its dotted path and the closest
-    known one."""
-    import difflib
-
-    out = dict(base)
-    for k, v in override.items():
-        path = prefix + str(k)
-        if k not in base:
-            close = difflib.get_close_matches(str(k), [str(b) for b in base], n=1, cutoff=0.6)
-            hint = f" (did you mean {prefix + close[0]}?)" if close else f" (known: {', '.join(map(str, base))})"
-            raise UserError(f"{file}: unknown config key {path}{hint}")
-        out[k] = _merge(base[k], v, file, path + ".") if isinstance(base[k], dict) and isinstance(v, dict) else v
-    return out
-
-
 def _config(args):
-    from warpgs.config import RANGES, TrainConfig, preset, validate
+    from warpgs.config import RANGES, preset, validate, with_overrides
 
     try:
         cfg = preset(args.preset, args.iterations)
@@ -138,10 +122,8 @@ def _config(args):
             raise UserError(f"{file}: cannot read config file ({e.strerror})") from None
         except ValueError as e:
             raise UserError(f"{file}: invalid JSON ({e})") from None
-        if not isinstance(override, dict):
-            raise UserError(f"{file}: the config must be a JSON object")
         try:
-            cfg = TrainConfig.from_dict(_merge(cfg.to_dict(), override, file))
+            cfg = with_overrides(cfg, override)
         except (TypeError, ValueError) as e:
             raise UserError(f"{file}: {e}") from None
     if args.reflection is not None:

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import sys
 
 import pytest
@@ -20,12 +21,13 @@ def test_variant_sets_group_fields_and_top_level_fields():
     assert cfg.schedule == preset("quick").schedule
 
 
-@pytest.mark.parametrize("overrides, says", [({"shdegree": 1}, "'shdegree' is not a config field"),
-                                             ({"sh_degree": {"x": 1}}, "'sh_degree' is not a config group"),
-                                             ({"reflection": 0.1}, "'reflection' is not a config field"),
-                                             ({"reflection": {"fresnell": 0.1}}, "reflection has no field 'fresnell'")])
+@pytest.mark.parametrize("overrides, says", [({"shdegree": 1}, "unknown config key shdegree (did you mean sh_degree?)"),
+                                             ({"sh_degree": {"x": 1}}, "sh_degree is a config field"),
+                                             ({"reflection": 0.1}, "reflection must be an object"),
+                                             ({"reflection": {"fresnell": 0.1}},
+                                              "unknown config key reflection.fresnell (did you mean reflection.fresnel?)")])
 def test_variant_rejects_unknown_keys(overrides, says):
-    with pytest.raises(SystemExit, match=says):
+    with pytest.raises(SystemExit, match=re.escape(says)):
         pbr_quality.with_variant(preset("quick"), "v", overrides)
 
 

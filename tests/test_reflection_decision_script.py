@@ -25,3 +25,22 @@ def test_evidence_row_holds_each_probe_and_the_given_commit(tmp_path):
     for p in probes:
         assert p["judged"]["gain_db"] == p["judged"]["psnr_deferred"] - max(p["judged"]["psnr_folded"],
                                                                             p["judged"]["psnr_normal_indexed"])
+
+
+def test_config_overrides_the_preset_and_a_bad_key_is_one_line(tmp_path):
+    """--config takes what `warpgs train --config` takes (warpgs.config.with_overrides); a key the config lacks
+    ends the script with one line naming it."""
+    import argparse
+
+    import pytest
+
+    good, bad = tmp_path / "good.json", tmp_path / "bad.json"
+    good.write_text(json.dumps({"reflection": {"envmap_resolution": 64}, "sh_degree": 1}))
+    bad.write_text(json.dumps({"reflection": {"envmap_res": 64}}))
+    args = argparse.Namespace(preset="synthetic", iterations=None, config=str(good))
+    cfg = reflection_decision._config(args, "auto", 3)
+    assert (cfg.reflection.envmap_resolution, cfg.reflection.envmap_refine_resolution) == (64, 128)
+    assert cfg.sh_degree == 1 and cfg.seed == 3 and cfg.reflection.mode == "auto"
+    args.config = str(bad)
+    with pytest.raises(SystemExit, match=r"unknown config key reflection\.envmap_res \(did you mean"):
+        reflection_decision._config(args, "auto", 0)

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -365,6 +366,22 @@ def test_synthetic_preset_refines_a_coarse_env_map_and_judges_it_at_its_margin()
     assert (real.envmap_resolution, real.envmap_refine_resolution, real.keep_margin_db) == (128, None, 0.08)
     quick = preset("quick").reflection
     assert (quick.envmap_resolution, quick.envmap_refine_resolution, quick.keep_margin_db) == (16, 32, 0.08)
+
+
+def test_overrides_merge_field_by_field_and_name_a_bad_key():
+    from warpgs.config import with_overrides
+
+    base = preset("quick")
+    cfg = with_overrides(base, {"reflection": {"fresnel": 0.1}, "sh_degree": 1})
+    assert cfg.reflection.fresnel == 0.1 and cfg.sh_degree == 1
+    assert cfg.reflection.envmap_resolution == base.reflection.envmap_resolution and cfg.schedule == base.schedule
+    for override, says in [({"schedule": {"totl": 5}}, "unknown config key schedule.totl (did you mean schedule.total?)"),
+                           ({"reflection": 0.1}, "reflection must be an object"),
+                           ({"sh_degree": {"x": 1}}, "sh_degree is a config field"),
+                           ([1], "the config must be a JSON object"),
+                           ({"sh_degree": 9}, "sh_degree")]:
+        with pytest.raises(ValueError, match=re.escape(says)):
+            with_overrides(base, override)
 
 
 def test_no_preset_prunes_by_screen_size():

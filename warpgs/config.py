@@ -302,6 +302,31 @@ def _type_ok(value, annotation: str) -> tuple[bool, str]:
     return ok, " or ".join(names.get(k, k) for k in wanted) + (" or null" if "None" in kinds else "")
 
 
+def with_overrides(cfg: TrainConfig, override: dict) -> TrainConfig:
+    """``cfg`` with ``override``'s values: a JSON object of groups and fields as ``--config`` takes
+    (``{"reflection": {"fresnel": 0.1}, "sh_degree": 1}``), validated. An unknown key, or a group given as a field or
+    the reverse, raises ValueError naming its dotted path (and the closest known key)."""
+    if not isinstance(override, dict):
+        raise ValueError("the config must be a JSON object")
+    return TrainConfig.from_dict(_merged(cfg.to_dict(), override, ""))
+
+
+def _merged(base: dict, override: dict, prefix: str) -> dict:
+    import difflib
+
+    out = dict(base)
+    for k, v in override.items():
+        path = prefix + str(k)
+        if k not in base:
+            close = difflib.get_close_matches(str(k), [str(b) for b in base], n=1, cutoff=0.6)
+            hint = f" (did you mean {prefix + close[0]}?)" if close else f" (known: {', '.join(map(str, base))})"
+            raise ValueError(f"unknown config key {path}{hint}")
+        if isinstance(v, dict) and not isinstance(base[k], dict):
+            raise ValueError(f"{path} is a config field, not a group, got {v!r}")
+        out[k] = _merged(base[k], v, path + ".") if isinstance(v, dict) else v  # a group's scalar: from_dict says
+    return out
+
+
 def validate(cfg: "TrainConfig") -> None:
     """Raise ValueError naming the first field of ``cfg`` with a wrong type or a value outside its range."""
     groups = [(None, cfg)] + [(f.name, getattr(cfg, f.name)) for f in dataclasses.fields(cfg)
