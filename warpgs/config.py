@@ -385,7 +385,7 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         cfg.reflection.envmap_resolution = 32
         cfg.reflection.envmap_refine_resolution = 128
         # [ours] with that map the held-out gains at the decision are >= 0.17 dB on every specular timeline measured
-        # (256 and 512 px) and <= 0.13 on every diffuse one: the margin sits between them
+        # (256 and 512 px) and <= 0.14 on every diffuse one (<= 0.10 at 512 px): the margin sits between them
         cfg.reflection.keep_margin_db = 0.15
     elif name == "real":
         # [ref] real scenes: --longer_prop_iter 36000 --use_env_scope: 97k in all, propagation to 60k,
