@@ -13,8 +13,9 @@
 #                                                   (run it again: it resumes)
 #   bash benchmarks/gpu/peers.sh dr-build           the authors' code (dr_authors.sh build), detached
 #   bash benchmarks/gpu/peers.sh dr-train SCENE...  its trainings, detached: lego with --nerf-synthetic and saves at
-#                                                   every 3000th iteration (the curve), lego_10k its first 10k
-#                                                   iterations (speed), any other scene of pbr512 with --shiny
+#                                                   every 3000th iteration (the curve), any other scene of pbr512
+#                                                   with --shiny; SCENE_10k (lego_10k, shiny_ball_10k) its first
+#                                                   10k iterations, for speed only (not scored)
 #   bash benchmarks/gpu/peers.sh wg-warm [SCENE]    compile warpgs's CUDA kernels (a short run, lego by default)
 #   bash benchmarks/gpu/peers.sh wg-train MODE SCENE...   warpgs trainings (MODE auto, on or off), detached; with
 #                                                   WG_TAG=NAME WG_ARGS="--fresnel 0.1" a variant (runs wg_MODE-NAME_SCENE,
@@ -73,7 +74,7 @@ mkdir -p "$WP" "$P" "$RUNS" "$JOBS" "$ROWS"
 say() { echo "== [peers] $*"; }
 die() { echo "warpgs: error: $*" >&2; exit 2; }
 envs() { [ -f "$WP/env.sh" ] || die "warpgs is not set up here (setup)"; eval "$ENVS"; }
-data_of() { case $1 in lego|lego_10k) echo "$WP/lego";; *) echo "$WP/pbr512/$1";; esac; }
+data_of() { case ${1%_10k} in lego) echo "$WP/lego";; *) echo "$WP/pbr512/${1%_10k}";; esac; }  # SCENE[_10k]
 need_scene() { [ -f "$(data_of "$1")/transforms_train.json" ] || die "$(data_of "$1"): no such scene"; }
 need_tag() { [[ $WG_TAG =~ ^[a-z0-9]*$ ]] || die "WG_TAG: lower-case letters and digits only, got '$WG_TAG'"; }
 need_mode() { case $2 in auto|on|off) ;; *) die "$1: MODE is auto, on or off, got '$2'";; esac; }  # STEP MODE
@@ -150,6 +151,7 @@ cmd_dr_train() {
         case $s in
             lego) args="--nerf-synthetic $DR_ARGS -- --save_iterations $CURVE_SAVES";;
             lego_10k) args="--nerf-synthetic --iterations 10000 $DR_ARGS";;
+            *_10k) args="--shiny --iterations 10000 $DR_ARGS";;
             *) args="--shiny $DR_ARGS";;
         esac
         job "dr_$s" "bash '$BIN/dr_authors.sh' train '$SRC' '$(data_of "$s")' '$RUNS/dr_$s' $args" "$(least_busy)"
@@ -281,7 +283,7 @@ cmd_finish() {
     envs
     for r in "$RUNS"/dr_*/; do
         r=${r%/}; n=$(basename "$r"); s=${n#dr_}
-        [ -f "$r/timing.json" ] && [ ! -f "$r/.scored" ] && [ "$s" != lego_10k ] || continue
+        [ -f "$r/timing.json" ] && [ ! -f "$r/.scored" ] && [ "${s%_10k}" = "$s" ] || continue
         grep -q '"exit_status": 0' "$r/timing.json" || { say "$n failed: not scored"; continue; }
         settings="3DGS-DR $(head -c 7 "$SRC/.commit" 2>/dev/null): $(python -c "import json,sys; print(json.load(open(sys.argv[1]))['settings'])" "$r/timing.json")"
         bash "$BIN/dr_authors.sh" render "$SRC" "$r" --iteration latest \
