@@ -49,6 +49,7 @@ def main(argv=None):
                     help="time every stage of the step and every periodic event (the device synchronised around "
                          "each: a slower run, for finding where the time goes)")
     ap.add_argument("--work", default=None, help="folder for the run (checkpoints kept; default: a new temp folder)")
+    ap.add_argument("--commit", help="the commit measured, where this copy of the tree has no git")
     args = ap.parse_args(argv)
 
     import warp as wp
@@ -138,10 +139,11 @@ def main(argv=None):
         rest = wall - sum(v["seconds"] for v in res["stages"].values())
         print(f"  {'(outside the stages)':<20} {'':>7} {rest:>9.2f} {'':>9} {100 * rest / max(wall, 1e-9):>7.1f}%")
     if args.results != "-":
-        options = {k: v for k, v in vars(args).items() if k not in ("results", "work")}
+        options = {k: v for k, v in vars(args).items() if k not in ("results", "work", "commit")}
         metrics = {k: v for k, v in res.items() if k not in ("device", "device_name", "dataset", "deterministic",
                                                                "preset")}  # fmt: skip
-        append_row("bench_train", device=device, options=options, metrics=metrics, path=args.results)
+        append_row("bench_train", device=device, options=options, metrics=metrics, path=args.results,
+                   commit=args.commit)
     return 0
 
 

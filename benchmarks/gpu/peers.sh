@@ -219,7 +219,7 @@ wg_first_10k() {  # WORK_PREFIX TAIL_LINES BENCH_OPTIONS SCENE...: warpgs's firs
     for s in "$@"; do
         need_scene "$s"
         python benchmarks/bench_train.py --data "$(data_of "$s")" --device "$DEVICE" --stop-after 10000 "${extra[@]}" \
-            --results "$ROWS/bench_train.jsonl" --work "$RUNS/${prefix}_$s" $WG_ARGS 2>&1 | tail -"$lines"
+            --results "$ROWS/bench_train.jsonl" --work "$RUNS/${prefix}_$s" $COMMIT_ARG $WG_ARGS 2>&1 | tail -"$lines"
     done
 }
 
