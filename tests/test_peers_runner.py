@@ -157,3 +157,8 @@ def test_finish_scores_a_warpgs_run_on_cpu(tmp_path):
     run("finish")  # a second finish scores nothing again
     with tarfile.open(out / "peers.tgz") as t:
         assert len(t.extractfile("rows/peer_scores.jsonl").read().splitlines()) == 1
+    (wp / "peers" / "runs" / "wg_on_tiny" / ".errors").unlink()  # as a finish cut off after the score row
+    run("finish")
+    with tarfile.open(out / "peers.tgz") as t:
+        assert len(t.extractfile("rows/peer_scores.jsonl").read().splitlines()) == 1
+        assert len(t.extractfile("rows/error_maps.jsonl").read().splitlines()) == 2

@@ -297,16 +297,20 @@ cmd_finish() {
     done
     for r in "$RUNS"/wg_*/; do
         r=${r%/}; n=$(basename "$r"); mode=${n#wg_}; mode=${mode%%_*}; s=${n#wg_"${mode}"_}
-        [ -f "$r/summary.json" ] && [ ! -f "$r/.scored" ] || continue
-        tag=${mode#*-}; [ "$tag" = "$mode" ] && tag=""; mode=${mode%%-*}  # wg_MODE-TAG_SCENE: a variant
-        case $mode in auto) tool=warpgs;; on) tool=warpgs-on;; off) tool=3dgs;; esac
-        settings="warpgs synthetic preset, --reflection $mode"
-        [ -z "$tag" ] || { tool=$tool+$tag; settings="$settings $(cat "$JOBS/$n/args" 2>/dev/null)"; }
-        warpgs render --ckpt "$r" --split test --outputs final,normal --out "$r/test_renders" --device "$DEVICE" \
-            && score "$r/test_renders" "$(data_of "$s")" "$tool" "$settings" "$r/summary.json" "$n" && touch "$r/.scored" \
-            && { python benchmarks/error_maps.py --ckpt "$r" --out "$r/errors" --images 1 --device "$DEVICE" \
-                     --results "$ROWS/error_maps.jsonl" $COMMIT_ARG > "$r/errors.txt" 2>&1 \
-                     && head -1 "$r/errors.txt" || say "$n: no error maps ($r/errors.txt)"; }
+        [ -f "$r/summary.json" ] || continue
+        if [ ! -f "$r/.scored" ]; then
+            tag=${mode#*-}; [ "$tag" = "$mode" ] && tag=""; mode=${mode%%-*}  # wg_MODE-TAG_SCENE: a variant
+            case $mode in auto) tool=warpgs;; on) tool=warpgs-on;; off) tool=3dgs;; esac
+            settings="warpgs synthetic preset, --reflection $mode"
+            [ -z "$tag" ] || { tool=$tool+$tag; settings="$settings $(cat "$JOBS/$n/args" 2>/dev/null)"; }
+            warpgs render --ckpt "$r" --split test --outputs final,normal --out "$r/test_renders" --device "$DEVICE" \
+                && score "$r/test_renders" "$(data_of "$s")" "$tool" "$settings" "$r/summary.json" "$n" \
+                && touch "$r/.scored" || continue
+        fi
+        [ ! -f "$r/.errors" ] || continue  # its own mark: a finish cut off after the score row tries these again
+        python benchmarks/error_maps.py --ckpt "$r" --out "$r/errors" --images 1 --device "$DEVICE" \
+            --results "$ROWS/error_maps.jsonl" $COMMIT_ARG > "$r/errors.txt" 2>&1 \
+            && touch "$r/.errors" && head -1 "$r/errors.txt" || say "$n: no error maps ($r/errors.txt)"
     done
     if [ -f "$RUNS/dr_lego_10k/timing.json" ] && [ -f "$RUNS/wg_auto_lego/metrics.jsonl" ] && [ ! -f "$P/.speed" ]; then
         python benchmarks/peers/peer_table.py speed --authors "$RUNS/dr_lego_10k" --warpgs "$RUNS/wg_auto_lego" \
