@@ -86,15 +86,20 @@ def cmd_evidence(args):
               f"{ev_fit.gain_db:6.2f} dB  r>0.1 {ev.reflective_gaussians:6d}  n {t.gaussians.count}", flush=True)
 
     t.before_events = probe
+    steps, discovering = 0, False
     while t.iteration < args.until and t.phase != Phase.DONE:
+        discovering |= t.phase == Phase.DISCOVERY
+        if discovering and t.phase != Phase.DISCOVERY:
+            break  # discovery has ended and decided: no probe can follow (a drop would retrain from the bootstrap)
         t.step()
+        steps += 1
     label = scene_label(args.data)
     print(f"{os.path.basename(os.path.normpath(args.data))} ({label}): {len(rows)} probes, {time.time() - t0:.0f} s")
     append_row("reflection_decision", path=args.results, device=device, commit=args.commit,
                options=dict(kind="evidence", data=args.data, preset=args.preset, seed=args.seed, until=args.until,
                             iterations=args.iterations, config=args.config),
                metrics=dict(label=label, scene=os.path.basename(os.path.normpath(args.data)), probes=rows,
-                            wall_seconds=time.time() - t0))  # fmt: skip
+                            steps=steps, wall_seconds=time.time() - t0))  # fmt: skip
 
 
 def cmd_confusion(args):

@@ -27,6 +27,21 @@ def test_evidence_row_holds_each_probe_and_the_given_commit(tmp_path):
                                                                             p["judged"]["psnr_normal_indexed"])
 
 
+def test_evidence_ends_with_discovery(tmp_path):
+    """Once discovery has ended (and decided) no probe can follow, so the script stops there rather than train on
+    to --until."""
+    from warpgs.data_tools.synthetic import generate
+
+    data = tmp_path / "tiny"
+    generate(str(data), "reflective", width=24, height=24, n_train=4, n_test=2)
+    rows = tmp_path / "rows.jsonl"
+    reflection_decision.main(["evidence", "--data", str(data), "--preset", "quick", "--iterations", "200",
+                              "--until", "200", "--device", "cpu", "--results", str(rows)])
+    (row,) = map(json.loads, rows.read_text().splitlines())
+    probes = row["metrics"]["probes"]
+    assert probes and probes[-1]["iteration"] <= row["metrics"]["steps"] < 150
+
+
 def test_config_overrides_the_preset_and_a_bad_key_is_one_line(tmp_path):
     """--config takes what `warpgs train --config` takes (warpgs.config.with_overrides); a key the config lacks
     ends the script with one line naming it."""
