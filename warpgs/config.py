@@ -384,8 +384,9 @@ def preset(name: str, iterations: int | None = None) -> TrainConfig:
         # the 512 px validation split of every specular scene (docs/performance.md, "the coarse-to-fine map")
         cfg.reflection.envmap_resolution = 32
         cfg.reflection.envmap_refine_resolution = 128
-        # [ours] with that map the held-out gains at the decision are >= 0.17 dB on every specular timeline measured
-        # (256 and 512 px) and <= 0.14 on every diffuse one (<= 0.10 at 512 px): the margin sits between them
+        # [ours] with that map the held-out gains at the decision are >= 0.58 dB on every specular timeline at 512 px
+        # and on lego and <= 0.10 on every diffuse one; at 256 px they overlap (0.11 against 0.14), and the margin
+        # sits between the 256 px values it was chosen on (0.17 against 0.13; docs/performance.md)
         cfg.reflection.keep_margin_db = 0.15
     elif name == "real":
         # [ref] real scenes: --longer_prop_iter 36000 --use_env_scope: 97k in all, propagation to 60k,
