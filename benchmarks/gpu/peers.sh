@@ -59,7 +59,7 @@ JOBS=$P/jobs
 ROWS=$P/rows
 BIN=$P/bin  # a copy of benchmarks/peers for detached jobs: a later call lays the working tree anew
 ENVS=". '$WP/env.sh'; export PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/root/.cache/warp"
-COMMIT_ARG=${COMMIT:+--commit $COMMIT}  # the commit measured (the device's copy of the tree has no git)
+COMMIT_ARG=${COMMIT:+--commit $COMMIT}  # the commit measured (git on the device does not name the tree it was sent)
 DEVICE=${DEVICE:-cuda}  # (cpu only to try the steps out on a machine without a GPU)
 DR_ARGS=${DR_ARGS:-}    # more dr_authors.sh train options, e.g. "--iterations 500" for a smoke test
 WG_ARGS=${WG_ARGS:-}    # more warpgs train options, e.g. "--iterations 500"
