@@ -86,11 +86,9 @@ def cmd_evidence(args):
               f"{ev_fit.gain_db:6.2f} dB  r>0.1 {ev.reflective_gaussians:6d}  n {t.gaussians.count}", flush=True)
 
     t.before_events = probe
-    steps, discovering = 0, False
-    while t.iteration < args.until and t.phase != Phase.DONE:
-        discovering |= t.phase == Phase.DISCOVERY
-        if discovering and t.phase != Phase.DISCOVERY:
-            break  # discovery has ended and decided: no probe can follow (a drop would retrain from the bootstrap)
+    steps = 0
+    # once decided no probe can follow (probe's own guard), and a drop would retrain from the bootstrap
+    while t.iteration < args.until and t.phase != Phase.DONE and t.strategy.deciding():
         t.step()
         steps += 1
     label = scene_label(args.data)
